@@ -1,0 +1,127 @@
+"""The one data model for a set of 3D Gaussians.
+
+Activation spaces are the ones 3DGS files store, so values round-trip without conversion:
+
+- ``means`` [N, 3]: centres, in the file's frame (for backbone output: the source camera's
+  OpenCV frame, x right, y down, z forward).
+- ``quats`` [N, 4]: rotation quaternions, w first, not necessarily normalised.
+- ``log_scales`` [N, 3]: natural log of the per-axis standard deviations.
+- ``opacity_logits`` [N]: opacity before the sigmoid.
+- ``sh_dc`` [N, 3]: degree-0 SH coefficients (colour = 0.2820948 * dc + 0.5).
+- ``sh_rest`` [N, K, 3]: higher SH bands, K in {0, 3, 8, 15}, coefficient-major then RGB.
+- ``extra``: every other per-vertex property (normals included), by name, untouched.
+- ``header``: the source file's header with its other elements and comments, so that
+  writing the set back reproduces the input's layout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+SH_C0 = 0.28209479177387814
+SH_REST_COUNTS = {0: 0, 1: 3, 2: 8, 3: 15}
+
+
+def sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+@dataclass
+class GaussianSet:
+    """A set of N Gaussians plus what is needed to write them back in their file's layout."""
+
+    means: np.ndarray
+    quats: np.ndarray
+    log_scales: np.ndarray
+    opacity_logits: np.ndarray
+    sh_dc: np.ndarray
+    sh_rest: np.ndarray
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+    header: object = None  # phgs_cli.ply.header.PlyHeader of the source file, or None
+    layout: str = "inria"  # "inria" or "sharp"
+
+    def __post_init__(self):
+        n = len(self.means)
+        shapes = {
+            "means": (self.means, (n, 3)),
+            "quats": (self.quats, (n, 4)),
+            "log_scales": (self.log_scales, (n, 3)),
+            "opacity_logits": (self.opacity_logits, (n,)),
+            "sh_dc": (self.sh_dc, (n, 3)),
+        }
+        for name, (arr, shape) in shapes.items():
+            if arr.shape != shape:
+                raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")
+        if self.sh_rest.ndim != 3 or self.sh_rest.shape[0] != n or self.sh_rest.shape[2] != 3:
+            raise ValueError(f"sh_rest has shape {self.sh_rest.shape}, expected [{n}, K, 3]")
+        if self.sh_rest.shape[1] not in SH_REST_COUNTS.values():
+            raise ValueError(f"sh_rest has K={self.sh_rest.shape[1]}, expected 0, 3, 8 or 15")
+
+    def __len__(self) -> int:
+        return len(self.means)
+
+    @property
+    def sh_degree(self) -> int:
+        k = self.sh_rest.shape[1]
+        return {v: d for d, v in SH_REST_COUNTS.items()}[k]
+
+    @property
+    def opacities(self) -> np.ndarray:
+        """Opacity after the sigmoid, [N]."""
+        return sigmoid(self.opacity_logits.astype(np.float64))
+
+    @property
+    def scales(self) -> np.ndarray:
+        """Standard deviations after exp, [N, 3]."""
+        return np.exp(self.log_scales.astype(np.float64))
+
+    @property
+    def stored_floats(self) -> int:
+        """C: stored floats per Gaussian as the paper counts them (normals excluded)."""
+        return 14 + 3 * self.sh_rest.shape[1]
+
+    def float32_bytes(self, n: int | None = None) -> int:
+        """Storage as the paper counts it: ``n * C * 4`` bytes."""
+        return (len(self) if n is None else n) * self.stored_floats * 4
+
+    def param_arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "means": self.means,
+            "quats": self.quats,
+            "log_scales": self.log_scales,
+            "opacity_logits": self.opacity_logits,
+            "sh_dc": self.sh_dc,
+            "sh_rest": self.sh_rest,
+        }
+
+    def invalid_mask(self) -> np.ndarray:
+        """[N] bool: rows with a NaN or Inf in any Gaussian parameter."""
+        bad = np.zeros(len(self), dtype=bool)
+        for arr in self.param_arrays().values():
+            flat = arr.reshape(len(self), -1)
+            bad |= ~np.isfinite(flat).all(axis=1)
+        return bad
+
+    def subset(self, index: np.ndarray) -> GaussianSet:
+        """The Gaussians at ``index`` (int indices or a bool mask), in that order."""
+        index = np.asarray(index)
+        out = replace(
+            self,
+            **{k: v[index] for k, v in self.param_arrays().items()},
+            extra={k: v[index] for k, v in self.extra.items()},
+        )
+        return out
+
+    def with_sh_degree(self, degree: int) -> GaussianSet:
+        """Drop SH bands above ``degree`` (never adds bands)."""
+        k = SH_REST_COUNTS[degree]
+        if k >= self.sh_rest.shape[1]:
+            return self
+        return replace(self, sh_rest=self.sh_rest[:, :k].copy())
+
+    def without_normals(self) -> GaussianSet:
+        return replace(
+            self, extra={k: v for k, v in self.extra.items() if k not in ("nx", "ny", "nz")}
+        )

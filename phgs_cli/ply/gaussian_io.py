@@ -1,0 +1,191 @@
+"""Gaussian sets to and from PLY files, preserving the input's exact layout."""
+
+from __future__ import annotations
+
+import copy
+import os
+from pathlib import Path
+
+import numpy as np
+
+from phgs_cli.atomic import atomic_output
+from phgs_cli.errors import PlyError
+from phgs_cli.gaussians import SH_REST_COUNTS, GaussianSet
+from phgs_cli.ply import properties as P
+from phgs_cli.ply.body import read_body, write_body
+from phgs_cli.ply.header import PlyElement, PlyHeader, PlyProperty, parse_header
+
+VERTEX = "vertex"
+
+
+def read_ply(path: str | Path) -> PlyHeader:
+    """Read any PLY file into a header whose elements hold their data.
+
+    Raises:
+        PlyError: the file is missing, not a PLY file, or malformed or truncated.
+    """
+    path = str(path)
+    try:
+        with open(path, "rb") as fh:
+            buf = fh.read()
+    except FileNotFoundError:
+        raise PlyError("no such file", path) from None
+    except IsADirectoryError:
+        raise PlyError("is a folder, not a PLY file", path) from None
+    except OSError as exc:
+        raise PlyError(f"cannot read: {exc.strerror}", path) from None
+    header, offset = parse_header(buf, path)
+    read_body(header, buf, offset, path)
+    return header
+
+
+def _column(data, name: str) -> np.ndarray:
+    col = data[name]
+    # Native byte order so arithmetic and torch work; the value is unchanged.
+    return col.astype(col.dtype.newbyteorder("=")) if col.dtype.byteorder == ">" else col
+
+
+def gaussians_from_ply(header: PlyHeader, path: str = "") -> GaussianSet:
+    """Build a :class:`GaussianSet` from a parsed PLY (its ``vertex`` element)."""
+    vertex = header.element(VERTEX)
+    if vertex is None:
+        raise PlyError("no 'vertex' element: not a Gaussian splatting file", path)
+    if vertex.has_lists:
+        raise PlyError("list properties are not supported for Gaussians", path, element=VERTEX)
+    names = [p.name for p in vertex.properties]
+    missing = [n for n in P.REQUIRED if n not in names]
+    if missing:
+        raise PlyError(
+            f"missing required properties: {', '.join(missing)}", path, element=VERTEX
+        )
+    if vertex.count == 0:
+        raise PlyError("the file holds zero Gaussians", path, element=VERTEX)
+    rest_idx = sorted(i for i in (P.f_rest_index(n) for n in names) if i is not None)
+    n_rest = len(rest_idx)
+    if n_rest % 3 or n_rest // 3 not in SH_REST_COUNTS.values() or rest_idx != list(range(n_rest)):
+        raise PlyError(
+            f"{n_rest} f_rest properties do not form SH degree 1, 2 or 3 (expected 9, 24 or 45 "
+            "named f_rest_0 upwards)",
+            path,
+            element=VERTEX,
+        )
+    k = n_rest // 3
+    data = vertex.data
+
+    def stack(cols) -> np.ndarray:
+        return np.stack([_column(data, c) for c in cols], axis=1)
+
+    n = vertex.count
+    if k:
+        # Channel-major on disk: [N, 3, K] -> [N, K, 3].
+        sh_rest = stack([f"f_rest_{i}" for i in range(3 * k)]).reshape(n, 3, k).transpose(0, 2, 1)
+        sh_rest = np.ascontiguousarray(sh_rest)
+    else:
+        sh_rest = np.zeros((n, 0, 3), dtype=_column(data, "f_dc_0").dtype)
+    extra = {nm: _column(data, nm) for nm in names if not P.is_gaussian_property(nm)}
+    return GaussianSet(
+        means=stack(P.MEANS),
+        quats=stack(P.ROTS),
+        log_scales=stack(P.SCALES),
+        opacity_logits=np.ascontiguousarray(_column(data, P.OPACITY)),
+        sh_dc=stack(P.SH_DC),
+        sh_rest=sh_rest,
+        extra=extra,
+        header=header,
+        layout=P.detect_layout([e.name for e in header.elements], n_rest),
+    )
+
+
+def read_gaussians(path: str | Path) -> GaussianSet:
+    """Read a Gaussian splatting .ply (INRIA or SHARP layout, any PLY format)."""
+    return gaussians_from_ply(read_ply(path), str(path))
+
+
+def _vertex_values(gs: GaussianSet, name: str) -> np.ndarray:
+    k = gs.sh_rest.shape[1]
+    if name in P.MEANS:
+        return gs.means[:, P.MEANS.index(name)]
+    if name in P.SH_DC:
+        return gs.sh_dc[:, P.SH_DC.index(name)]
+    if name == P.OPACITY:
+        return gs.opacity_logits
+    if name in P.SCALES:
+        return gs.log_scales[:, P.SCALES.index(name)]
+    if name in P.ROTS:
+        return gs.quats[:, P.ROTS.index(name)]
+    idx = P.f_rest_index(name)
+    if idx is not None:
+        return gs.sh_rest[:, idx % k, idx // k]
+    return gs.extra[name]
+
+
+def to_ply_header(gs: GaussianSet) -> PlyHeader:
+    """The header (with data) that writes ``gs`` in its source file's layout.
+
+    Properties keep the source's order and types; ``f_rest`` bands that ``gs`` no longer has
+    and extras it dropped (``--drop-normals``) are left out; counts follow ``len(gs)``.
+    A set with no source header gets the INRIA layout, binary little-endian float32.
+    """
+    k = gs.sh_rest.shape[1]
+    if gs.header is None:
+        names = P.default_vertex_properties(k, normals=False)
+        names += [n for n in gs.extra if n not in names]
+        header = PlyHeader("binary_little_endian", "1.0", [], [])
+        props = [PlyProperty(n, "float") for n in names]
+        vertex = PlyElement(VERTEX, len(gs), props)
+        header.elements.append(vertex)
+        header.layout.append(("element", 0))
+    else:
+        header = copy.copy(gs.header)
+        header.elements = [copy.copy(e) for e in gs.header.elements]
+        header.layout = list(gs.header.layout)
+        vertex = header.element(VERTEX)
+        keep = []
+        for p in vertex.properties:
+            idx = P.f_rest_index(p.name)
+            if idx is not None and idx >= 3 * k:
+                continue
+            if not P.is_gaussian_property(p.name) and p.name not in gs.extra:
+                continue
+            keep.append(p)
+        present = {p.name for p in keep}
+        keep += [PlyProperty(n, "float") for n in gs.extra if n not in present]
+        vertex.properties = keep
+        vertex.count = len(gs)
+    data = np.empty(len(gs), dtype=vertex.dtype("="))
+    for p in vertex.properties:
+        data[p.name] = _vertex_values(gs, p.name)
+    vertex.data = data
+    _update_counts(header, len(gs))
+    return header
+
+
+def _update_counts(header: PlyHeader, n: int) -> None:
+    """Counts that extra elements carry: SHARP's ``frame`` element is ``[1, N]``."""
+    frame = header.element("frame")
+    if frame is not None and not frame.has_lists and frame.count == 2:
+        data = np.array(frame.data, copy=True)
+        field = frame.properties[0].name
+        data[field][1] = n
+        frame.data = data
+
+
+def write_gaussians(gs: GaussianSet, path: str | Path, *, format: str | None = None) -> int:
+    """Write ``gs`` to ``path`` atomically in its source layout.
+
+    Args:
+        gs: the Gaussians.
+        path: destination; replaced only once the whole file is written.
+        format: override the PLY format (``ascii``, ``binary_little_endian``,
+            ``binary_big_endian``); default: the source's.
+
+    Returns:
+        The number of bytes written.
+    """
+    header = to_ply_header(gs)
+    if format is not None:
+        header.format = format
+    with atomic_output(path) as fh:
+        fh.write(header.to_bytes())
+        write_body(header, fh)
+    return os.path.getsize(path)
