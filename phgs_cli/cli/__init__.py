@@ -1,0 +1,39 @@
+"""Command-line interface. The only package that imports typer and rich."""
+
+from __future__ import annotations
+
+import sys
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``phgs``: known errors become one stderr line and an exit code, no traceback.
+
+    Exit codes: 0 ok, 1 failed input, 2 usage error, 130 interrupted.
+    """
+    import click
+
+    from phgs_cli.cli.app import app
+    from phgs_cli.errors import PhgsError, UsageError
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    try:
+        rv = app(args=args, prog_name="phgs", standalone_mode=False)
+    except PhgsError as exc:
+        if debug:
+            raise
+        sys.stderr.write(f"phgs: {exc}\n")
+        code = 2 if isinstance(exc, UsageError) else 1
+    except click.exceptions.Exit as exc:
+        code = exc.exit_code
+    except click.ClickException as exc:
+        exc.show()
+        code = exc.exit_code
+    except (KeyboardInterrupt, click.exceptions.Abort):
+        sys.stderr.write("phgs: interrupted\n")
+        code = 130
+    else:
+        code = rv if isinstance(rv, int) else 0
+    if argv is None:
+        sys.exit(code)
+    return code

@@ -1,0 +1,149 @@
+"""``phgs compact``: prune a dense Gaussian file with the importance mask."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from phgs_cli.cli.console import err, human_bytes, print_json, stages
+from phgs_cli.cli.options import CameraOpt, ForceOpt, JsonOpt, QuietOpt, SeedOpt
+from phgs_cli.errors import PhgsError, UsageError
+
+
+def compact(
+    ply: Annotated[Path | None, typer.Argument(help="Dense Gaussian .ply to compact.")] = None,
+    image: Annotated[Path | None, typer.Option("--image", "-i", help="Source image.")] = None,
+    camera: CameraOpt = None,
+    keep: Annotated[float | None, typer.Option("--keep", "-r", help="Keep ratio r in (0, 1]: keeps floor(r*N).")] = None,
+    count: Annotated[int | None, typer.Option("--count", help="Keep exactly M Gaussians.")] = None,
+    max_mb: Annotated[float | None, typer.Option("--max-mb", help="Keep the most Gaussians whose float32 storage fits X MB (10^6 bytes).")] = None,
+    output: Annotated[Path | None, typer.Option("--output", "-o", help="Output .ply (default IN.compact.ply).")] = None,
+    score: Annotated[str, typer.Option("--score", help="Importance criterion: im, opacity, edge, entropy, random, contribution, lightgaussian, pup.")] = "im",
+    seed: SeedOpt = 0,
+    refine_steps: Annotated[int, typer.Option("--refine-steps", "-T", help="Refinement steps (0 = prune only).")] = 0,
+    sh_degree: Annotated[int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")] = None,
+    drop_normals: Annotated[bool, typer.Option("--drop-normals", help="Leave nx, ny, nz out of the output.")] = False,
+    drop_invalid: Annotated[bool, typer.Option("--drop-invalid", help="Drop Gaussians with NaN/Inf instead of refusing the file.")] = False,
+    report: Annotated[Path | None, typer.Option("--report", help="Also write the report as JSON here.")] = None,
+    manifest: Annotated[Path | None, typer.Option("--manifest", help="CSV or JSONL with columns ply, image, camera, output, keep: run many scenes.")] = None,
+    json_out: JsonOpt = False,
+    quiet: QuietOpt = False,
+    force: ForceOpt = False,
+) -> int:  # fmt: skip
+    """Prune IN.ply to floor(r*N) Gaussians sampled by importance; write it in the input's layout.
+
+    Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25
+    """
+    from phgs_cli.compact import CompactOptions, compact_file
+    from phgs_cli.manifest import read_manifest
+
+    opts = CompactOptions(
+        keep=keep, count=count, max_mb=max_mb, score=score, seed=seed,
+        refine_steps=refine_steps, sh_degree=sh_degree, drop_normals=drop_normals,
+        drop_invalid=drop_invalid,
+    )  # fmt: skip
+    if manifest is None:
+        if ply is None or image is None:
+            raise UsageError("give IN.ply and --image SRC.png (or --manifest FILE)")
+        if keep is None and count is None and max_mb is None:
+            raise UsageError("give one of --keep R, --count M or --max-mb X")
+        if report is not None:
+            _check_report_path(report, force)
+        with stages(not (quiet or json_out), 4, "compact") as stage:
+            rep = compact_file(
+                ply, image, opts, camera_path=camera, output=output, force=force, stage=stage
+            )
+        if report is not None:
+            _write_json(report, rep)
+        if json_out:
+            print_json(rep)
+        elif not quiet:
+            _print_report(rep)
+        return 0
+
+    if ply is not None or image is not None:
+        raise UsageError("--manifest runs the scenes it lists; give no IN.ply or --image with it")
+    rows = read_manifest(manifest)
+    results, failed = [], 0
+    with stages(not (quiet or json_out), len(rows), "compact") as stage:
+        for row in rows:
+            stage(Path(row["ply"]).name)
+            row_opts = opts
+            if row.get("keep") is not None:
+                row_opts = CompactOptions(**{**opts.__dict__, "keep": row["keep"], "count": None, "max_mb": None})
+            try:
+                rep = compact_file(
+                    row["ply"], row["image"], row_opts, camera_path=row.get("camera"),
+                    output=row.get("output"), force=force,
+                )  # fmt: skip
+                results.append({"row": row["row"], "ok": True, **rep})
+                if not (quiet or json_out):
+                    err.print(
+                        f"{row['ply']} -> {rep['output']}: {rep['gaussians_before']:,} -> "
+                        f"{rep['gaussians_after']:,} Gaussians"
+                    )
+            except PhgsError as exc:
+                failed += 1
+                results.append({"row": row["row"], "ok": False, "ply": row["ply"], "error": str(exc)})
+                if not json_out:
+                    err.print(f"phgs: {manifest}: row {row['row']}: {exc}", markup=False)
+    doc = {"manifest": str(manifest), "scenes": len(rows), "failed": failed, "results": results}
+    if report is not None:
+        _write_json(report, doc)
+    if json_out:
+        print_json(doc)
+    elif not quiet:
+        err.print(f"{len(rows) - failed} of {len(rows)} scenes compacted")
+    return 1 if failed else 0
+
+
+def _check_report_path(path: Path, force: bool) -> None:
+    from phgs_cli.errors import OutputError
+
+    if not path.parent.is_dir():
+        raise OutputError(f"report folder {str(path.parent)!r} does not exist", path)
+    if path.exists() and not force:
+        raise OutputError("report exists (pass --force to overwrite)", path)
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    from phgs_cli.atomic import atomic_output
+
+    with atomic_output(path, "w") as fh:
+        json.dump(doc, fh, indent=2)
+        fh.write("\n")
+
+
+def _print_report(rep: dict) -> None:
+    from rich.table import Table
+
+    t = Table(title=f"phgs compact: {rep['input']} -> {rep['output']}", title_justify="left")
+    t.add_column("")
+    t.add_column("before", justify="right")
+    t.add_column("after", justify="right")
+    t.add_column("reduction", justify="right")
+    ng0, ng1 = rep["gaussians_before"], rep["gaussians_after"]
+    t.add_row("Gaussians", f"{ng0:,}", f"{ng1:,}", f"{1 - ng1 / ng0:.1%}")
+    t.add_row(
+        "floats per Gaussian (C)",
+        str(rep["floats_per_gaussian_before"]), str(rep["floats_per_gaussian_after"]), "",
+    )  # fmt: skip
+    t.add_row(
+        "float32 storage n*C*4",
+        human_bytes(rep["float32_bytes_before"]), human_bytes(rep["float32_bytes_after"]),
+        f"{rep['reduction_float32']:.1%}",
+    )  # fmt: skip
+    t.add_row(
+        "file size",
+        human_bytes(rep["file_bytes_before"]), human_bytes(rep["file_bytes_after"]),
+        f"{rep['reduction_file']:.1%}",
+    )  # fmt: skip
+    for layer, n0 in rep["layers_before"].items():
+        n1 = rep["layers_after"].get(layer, 0)
+        t.add_row(f"layer {layer}", f"{n0:,}", f"{n1:,}", f"kept {n1 / n0:.1%}")
+    err.print(t)
+    timings = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in rep["timings_s"].items())
+    err.print(f"score {rep['score']}, seed {rep['seed']}, camera {rep['camera']}; {timings}")

@@ -1,0 +1,62 @@
+"""Shared output helpers: human output on stderr, data on stdout."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sys
+
+from rich.console import Console
+
+err = Console(stderr=True, highlight=False)
+
+
+def print_json(doc) -> None:
+    """Exactly one JSON document on stdout."""
+    sys.stdout.write(json.dumps(doc, indent=2, default=_default) + "\n")
+    sys.stdout.flush()
+
+
+def _default(o):
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def human_bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if abs(n) < 1000 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.2f} {unit}"
+        n /= 1000.0
+    return f"{n} B"
+
+
+@contextlib.contextmanager
+def stages(enabled: bool, total: int, label: str = "phgs"):
+    """A progress bar on stderr advanced by calling the yielded ``stage(name)``.
+
+    Disabled (a no-op) for ``--quiet``/``--json`` or when stderr is not a terminal.
+    """
+    if not enabled or not err.is_terminal:
+        yield lambda _name: None
+        return
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), TimeElapsedColumn(),
+        console=err, transient=True,
+    ) as progress:  # fmt: skip
+        task = progress.add_task(label, total=total)
+        first = [True]
+
+        def stage(name: str) -> None:
+            if not first[0]:
+                progress.advance(task)
+            first[0] = False
+            progress.update(task, description=f"{label}: {name}")
+
+        yield stage

@@ -1,0 +1,255 @@
+"""The compaction pipeline: read, score, sample, (refine), write, report.
+
+:func:`compact_file` is what ``phgs compact`` runs for each scene; :func:`compact_gaussians`
+is the in-memory core for library users who already hold a :class:`GaussianSet`.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from phgs_cli.camera import Camera, camera_from_ply, load_camera
+from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, UsageError
+from phgs_cli.gaussians import GaussianSet
+from phgs_cli.image import load_image
+from phgs_cli.ply import read_gaussians, write_gaussians
+from phgs_cli.sampling import keep_count
+from phgs_cli.scores import ScoreContext, score_names, select
+
+
+@dataclass
+class CompactOptions:
+    """How to compact. Exactly one of ``keep``, ``count``, ``max_mb`` is set."""
+
+    keep: float | None = None
+    count: int | None = None
+    max_mb: float | None = None
+    score: str = "im"
+    seed: int = 0
+    refine_steps: int = 0
+    sh_degree: int | None = None
+    drop_normals: bool = False
+    drop_invalid: bool = False
+
+
+Stage = Callable[[str], None]
+
+
+def _noop(_: str) -> None:
+    pass
+
+
+def default_output(ply_path: str | Path) -> Path:
+    """``scene.ply`` -> ``scene.compact.ply`` beside the input."""
+    p = Path(ply_path)
+    return p.with_name(f"{p.stem}.compact{p.suffix or '.ply'}")
+
+
+def check_output(ply_path: str | Path, out_path: str | Path, force: bool) -> Path:
+    """Refuse an output before any work: same as the input, folder missing, or exists.
+
+    Raises:
+        OutputError: the output cannot or may not be written.
+    """
+    out = Path(out_path)
+    src = Path(ply_path)
+    same = out.resolve() == src.resolve()
+    if not same and out.exists() and src.exists():
+        same = os.path.samefile(out, src)
+    if same:
+        raise OutputError("output is the input file; the input is never modified", out)
+    if not out.parent.is_dir():
+        raise OutputError(f"output folder {str(out.parent)!r} does not exist", out)
+    if out.is_dir():
+        raise OutputError("output is a folder", out)
+    if out.exists() and not force:
+        raise OutputError("output exists (pass --force to overwrite)", out)
+    return out
+
+
+def resolve_camera(
+    gs: GaussianSet, camera_path: str | Path | None, image: np.ndarray, ply_path: str
+) -> tuple[Camera, str]:
+    """The source camera at the image's size, and where it came from.
+
+    Raises:
+        CameraError: no camera, a bad one, or an aspect ratio that differs from the image's.
+    """
+    if camera_path is not None:
+        cam, origin = load_camera(camera_path), str(camera_path)
+        where = str(camera_path)
+    else:
+        cam = camera_from_ply(gs.header, ply_path) if gs.header is not None else None
+        if cam is None:
+            raise CameraError("the file embeds no camera: pass --camera CAM.json", ply_path)
+        origin, where = "embedded", ply_path
+    h, w = image.shape[:2]
+    return cam.scaled_to(w, h, where), origin
+
+
+def check_valid(gs: GaussianSet, path: str, drop_invalid: bool) -> tuple[GaussianSet, int]:
+    """Refuse (or drop, with ``drop_invalid``) Gaussians with NaN/Inf parameters."""
+    bad = gs.invalid_mask()
+    n_bad = int(bad.sum())
+    if n_bad == 0:
+        return gs, 0
+    if not drop_invalid:
+        first = int(np.flatnonzero(bad)[0])
+        names = [k for k, v in gs.param_arrays().items() if not np.isfinite(v[first]).all()]
+        raise InvalidGaussiansError(
+            f"{n_bad} Gaussians have NaN or Inf parameters (first: row {first}, "
+            f"{', '.join(names)}); pass --drop-invalid to drop them",
+            path,
+        )
+    return gs.subset(~bad), n_bad
+
+
+def compact_gaussians(
+    gs: GaussianSet,
+    image: np.ndarray,
+    camera: Camera,
+    options: CompactOptions,
+    stage: Stage = _noop,
+) -> tuple[GaussianSet, dict]:
+    """Prune (and later refine) ``gs`` against its source ``image``.
+
+    Args:
+        gs: the dense Gaussians (all finite).
+        image: [H, W, 3] source image in [0, 1].
+        camera: the source camera at the image's size.
+        options: what to keep and how.
+        stage: called with each stage's name as it starts (for progress display).
+
+    Returns:
+        The compacted set (input order preserved) and a report fragment with counts, kept
+        share per layer and per-stage timings.
+    """
+    if options.score not in score_names():
+        raise UsageError(f"unknown score {options.score!r}; choose from {', '.join(score_names())}")
+    if options.refine_steps < 0:
+        raise UsageError("--refine-steps must be >= 0")
+    if options.refine_steps > 0:
+        raise UsageError(
+            "--refine-steps > 0 needs the bundled refiner, which this version does not ship yet; "
+            "use --refine-steps 0 (prune only)"
+        )
+    timings: dict[str, float] = {}
+    n = len(gs)
+    m = keep_count(
+        n, keep=options.keep, count=options.count, max_mb=options.max_mb,
+        floats_per_gaussian=_out_floats(gs, options),
+    )  # fmt: skip
+    stage("score")
+    t = time.perf_counter()
+    ctx = ScoreContext(gs, camera, image)
+    _ = ctx.pixels
+    timings["pixels"] = time.perf_counter() - t
+    stage("sample")
+    t = time.perf_counter()
+    kept = select(options.score, ctx, m, options.seed)
+    timings["score_and_sample"] = time.perf_counter() - t
+    out = gs.subset(kept)
+    if options.sh_degree is not None:
+        out = out.with_sh_degree(options.sh_degree)
+    if options.drop_normals:
+        out = out.without_normals()
+    layers = ctx.pixels.layer
+    report = {
+        "score": options.score,
+        "seed": options.seed,
+        "refine_steps": options.refine_steps,
+        "gaussians_before": n,
+        "gaussians_after": len(out),
+        "keep_ratio": len(out) / n,
+        "inside_image": int(ctx.pixels.inside.sum()),
+        "layers_before": _layer_counts(layers),
+        "layers_after": _layer_counts(layers[kept]),
+        "timings_s": timings,
+    }
+    return out, report
+
+
+def _out_floats(gs: GaussianSet, options: CompactOptions) -> int:
+    if options.sh_degree is None:
+        return gs.stored_floats
+    return gs.with_sh_degree(options.sh_degree).stored_floats
+
+
+def _layer_counts(layers: np.ndarray) -> dict[str, int]:
+    labels, counts = np.unique(layers, return_counts=True)
+    return {str(k): int(c) for k, c in zip(labels.tolist(), counts.tolist(), strict=True)}
+
+
+def compact_file(
+    ply_path: str | Path,
+    image_path: str | Path,
+    options: CompactOptions,
+    *,
+    camera_path: str | Path | None = None,
+    output: str | Path | None = None,
+    force: bool = False,
+    stage: Stage = _noop,
+) -> dict:
+    """Compact one .ply file and write the result; return the storage report.
+
+    The output is checked before any work, written to a temporary file and renamed; the
+    input is only read.
+
+    Raises:
+        PhgsError: bad input (file, image, camera, parameters) or output.
+    """
+    t0 = time.perf_counter()
+    ply_path = str(ply_path)
+    out_path = check_output(ply_path, output or default_output(ply_path), force)
+    if options.sh_degree is not None and options.sh_degree not in (0, 1, 2, 3):
+        raise UsageError(f"--sh-degree must be 0, 1, 2 or 3, got {options.sh_degree}")
+    # Ratio errors are usage errors: report them before reading a large file.
+    keep_count(10**9, keep=options.keep, count=options.count, max_mb=options.max_mb)
+    stage("read")
+    t = time.perf_counter()
+    gs = read_gaussians(ply_path)
+    image = load_image(image_path)
+    camera, origin = resolve_camera(gs, camera_path, image, ply_path)
+    gs, n_bad = check_valid(gs, ply_path, options.drop_invalid)
+    t_read = time.perf_counter() - t
+    out, report = compact_gaussians(gs, image, camera, options, stage)
+    stage("write")
+    t = time.perf_counter()
+    file_bytes_after = write_gaussians(out, out_path)
+    t_write = time.perf_counter() - t
+    c_in, c_out = gs.stored_floats, out.stored_floats
+    n_in = len(gs) + n_bad
+    f32_before, f32_after = n_in * c_in * 4, len(out) * c_out * 4
+    file_before = os.path.getsize(ply_path)
+    full = {
+        "input": ply_path,
+        "output": str(out_path),
+        "image": str(image_path),
+        "camera": origin,
+        "layout": gs.layout,
+        "sh_degree": out.sh_degree,
+        "dropped_invalid": n_bad,
+        **report,
+        "gaussians_before": n_in,
+        "floats_per_gaussian_before": c_in,
+        "floats_per_gaussian_after": c_out,
+        "float32_bytes_before": f32_before,
+        "float32_bytes_after": f32_after,
+        "file_bytes_before": file_before,
+        "file_bytes_after": file_bytes_after,
+        "reduction_float32": 1.0 - f32_after / f32_before,
+        "reduction_file": 1.0 - file_bytes_after / file_before,
+    }
+    full["timings_s"] = {
+        "read": t_read,
+        **report["timings_s"],
+        "write": t_write,
+        "total": time.perf_counter() - t0,
+    }
+    return full
