@@ -1,0 +1,50 @@
+"""Apple SHARP's .ply layout: 14 float vertex properties plus seven one-property elements."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from phgs_cli.ply.header import PlyElement, PlyHeader, PlyProperty
+
+SHARP_VERTEX = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
+                "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]  # fmt: skip
+
+
+def _element(name: str, ply_type: str, np_type: str, values) -> PlyElement:
+    vals = np.asarray(values, dtype=np_type)
+    data = np.empty(len(vals), dtype=[(name, "=" + np_type)])
+    data[name] = vals
+    return PlyElement(name, len(vals), [PlyProperty(name, ply_type)], data)
+
+
+def sharp_header(
+    n: int, width: int, height: int, focal: float, *, legacy: bool = False,
+    disparity: tuple[float, float] = (0.1, 1.0),
+) -> PlyHeader:  # fmt: skip
+    """A SHARP header for ``n`` Gaussians from a ``width x height`` image with focal ``focal``.
+
+    Args:
+        legacy: write the older 4-value ``intrinsic`` and 12-value ``extrinsic``.
+
+    The vertex element's data is left empty; a :class:`GaussianSet` with this header fills it
+    when written.
+    """
+    if legacy:
+        intrinsic = [focal, focal, width / 2, height / 2]
+        extrinsic = np.eye(4)[:3].reshape(-1)
+    else:
+        intrinsic = [focal, 0, width / 2, 0, focal, height / 2, 0, 0, 1]
+        extrinsic = np.eye(4).reshape(-1)
+    vertex = PlyElement("vertex", n, [PlyProperty(p, "float") for p in SHARP_VERTEX])
+    elements = [
+        vertex,
+        _element("extrinsic", "float", "f4", extrinsic),
+        _element("intrinsic", "float", "f4", intrinsic),
+        _element("image_size", "uint", "u4", [width, height]),
+        _element("frame", "int", "i4", [1, n]),
+        _element("disparity", "float", "f4", list(disparity)),
+        _element("color_space", "uchar", "u1", [1]),
+        _element("version", "uchar", "u1", [1, 5, 0]),
+    ]
+    layout = [("element", i) for i in range(len(elements))]
+    return PlyHeader("binary_little_endian", "1.0", elements, layout)

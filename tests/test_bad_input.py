@@ -1,0 +1,189 @@
+"""Every kind of bad input: one stderr line naming the file and the problem, no output written."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from phgs_cli.cli import main
+
+PROPS = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
+         "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]  # fmt: skip
+
+
+def ply_bytes(n_header: int, n_body: int, props=PROPS, values=None) -> bytes:
+    head = "ply\nformat binary_little_endian 1.0\n" + f"element vertex {n_header}\n"
+    head += "".join(f"property float {p}\n" for p in props) + "end_header\n"
+    if values is None:
+        values = np.random.default_rng(0).standard_normal((n_body, len(props)))
+        values[:, 2] = np.abs(values[:, 2]) + 1  # in front of the camera
+    return head.encode() + np.asarray(values, "<f4").tobytes()
+
+
+@pytest.fixture
+def scene(tmp_path, example_dir):
+    for name in ("source.png", "camera.json"):
+        shutil.copy(example_dir / name, tmp_path / name)
+    (tmp_path / "good.ply").write_bytes(ply_bytes(40, 40))
+    return tmp_path
+
+
+def run(capsys, *args):
+    code = main([str(a) for a in args])
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _nan_values():
+    v = np.random.default_rng(0).standard_normal((40, 14))
+    v[:, 2] = np.abs(v[:, 2]) + 1
+    v[7, 6] = np.nan
+    v[9, 0] = np.inf
+    return v
+
+
+CASES = [
+    # (name, ply bytes or None for good.ply, extra args, exit code, expected stderr after "phgs: ")
+    ("not a ply", b"hello world\n", [], 1, "{ply}: not a PLY file (it does not start with 'ply')"),
+    (
+        "truncated body", ply_bytes(40, 25), [], 1,
+        "{ply}: element 'vertex': truncated body: the header declares 40 rows (2240 bytes) "
+        "but the file holds only 1400 bytes for them (about 25 rows)",
+    ),
+    (
+        "header claims far more than the file", ply_bytes(10**12, 3), [], 1,
+        "{ply}: element 'vertex': truncated body: the header declares 1000000000000 rows "
+        "(56000000000000 bytes) but the file holds only 168 bytes for them (about 3 rows)",
+    ),
+    (
+        "missing properties", ply_bytes(5, 5, PROPS[:6] + PROPS[7:]), [], 1,
+        "{ply}: element 'vertex': missing required properties: opacity",
+    ),
+    ("zero gaussians", ply_bytes(0, 0), [], 1, "{ply}: element 'vertex': the file holds zero Gaussians"),
+    (
+        "nan and inf", ply_bytes(40, 40, values=_nan_values()), [], 1,
+        "{ply}: 2 Gaussians have NaN or Inf parameters (first: row 7, opacity_logits); "
+        "pass --drop-invalid to drop them",
+    ),
+    (
+        "keep above one", None, ["--keep", "1.5"], 2, "keep ratio must be in (0, 1], got 1.5",
+    ),
+    ("keep zero", None, ["--keep", "0"], 2, "keep ratio must be in (0, 1], got 0.0"),
+    ("keep and count", None, ["--keep", "0.5", "--count", "3"], 2, "give only one of --keep, --count, --max-mb"),
+    ("unknown score", None, ["--score", "magic"], 2, "unknown score 'magic'; choose from im, opacity, edge, entropy, random, contribution, lightgaussian, pup"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("name,data,extra,code,message", CASES, ids=[c[0] for c in CASES])
+def test_bad_ply_and_options(scene, capsys, name, data, extra, code, message):
+    ply = scene / "in.ply"
+    ply.write_bytes(data if data is not None else (scene / "good.ply").read_bytes())
+    before = digest(ply)
+    args = ["compact", ply, "--image", scene / "source.png", "--camera", scene / "camera.json"]
+    if "--keep" not in extra and "--count" not in extra:
+        args += ["--keep", "0.5"]
+    got, out, err = run(capsys, *args, *extra)
+    assert got == code
+    assert err == "phgs: " + message.format(ply=ply) + "\n"
+    assert out == ""
+    assert not (scene / "in.compact.ply").exists()
+    assert digest(ply) == before
+    assert sorted(p.name for p in scene.iterdir()) == ["camera.json", "good.ply", "in.ply", "source.png"]
+
+
+def test_drop_invalid_drops_and_reports(scene, capsys):
+    ply = scene / "in.ply"
+    ply.write_bytes(ply_bytes(40, 40, values=_nan_values()))
+    got, out, _ = run(
+        capsys, "compact", ply, "--image", scene / "source.png", "--camera", scene / "camera.json",
+        "--keep", "0.5", "--drop-invalid", "--json",
+    )  # fmt: skip
+    assert got == 0
+    rep = json.loads(out)
+    assert rep["dropped_invalid"] == 2
+    assert rep["gaussians_before"] == 40
+    assert rep["gaussians_after"] == 19  # floor(0.5 * 38 valid)
+
+
+IMAGE_CAMERA_OUTPUT = [
+    ("unreadable image", "image", b"not an image", 1, "{f}: cannot decode the image (not a PNG/JPEG/... file, or truncated)"),
+    ("missing image", "image", None, 1, "{f}: no such image file"),
+    ("bad camera json", "camera", b"{width: 3", 1, "{f}: camera file is not valid JSON (Expecting property name enclosed in double quotes, line 1)"),
+    ("camera lacks keys", "camera", b'{"width": 128, "height": 96, "fx": 100}', 1, "{f}: camera is missing fy, cx, cy"),
+    ("missing camera", "camera", None, 1, "{f}: no such camera file"),
+    ("aspect mismatch", "camera", b'{"width": 100, "height": 100, "fx": 90, "fy": 90, "cx": 50, "cy": 50}', 1,
+     "{f}: image is 128x96 but the camera is 100x100: aspect ratios differ (1.3333 vs 1.0000)"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "name,which,data,code,message", IMAGE_CAMERA_OUTPUT, ids=[c[0] for c in IMAGE_CAMERA_OUTPUT]
+)
+def test_bad_image_and_camera(scene, capsys, name, which, data, code, message):
+    f = scene / ("bad.png" if which == "image" else "bad.json")
+    if data is not None:
+        f.write_bytes(data)
+    image = f if which == "image" else scene / "source.png"
+    camera = f if which == "camera" else scene / "camera.json"
+    ply = scene / "good.ply"
+    got, out, err = run(capsys, "compact", ply, "--image", image, "--camera", camera, "--keep", "0.5")
+    assert (got, out) == (code, "")
+    assert err == "phgs: " + message.format(f=f) + "\n"
+    assert not (scene / "good.compact.ply").exists()
+
+
+def test_no_camera_anywhere(scene, capsys):
+    ply = scene / "good.ply"
+    got, _, err = run(capsys, "compact", ply, "--image", scene / "source.png", "--keep", "0.5")
+    assert got == 1
+    assert err == f"phgs: {ply}: the file embeds no camera: pass --camera CAM.json\n"
+
+
+@pytest.mark.parametrize("case", ["folder missing", "equals input", "exists"])
+def test_bad_output(scene, capsys, case):
+    ply = scene / "good.ply"
+    before = digest(ply)
+    out_path = {
+        "folder missing": scene / "nope" / "out.ply",
+        "equals input": scene / "." / "good.ply",
+        "exists": scene / "source.png",
+    }[case]
+    expected = {
+        "folder missing": f"output folder '{scene / 'nope'}' does not exist",
+        "equals input": "output is the input file; the input is never modified",
+        "exists": "output exists (pass --force to overwrite)",
+    }[case]
+    img_before = digest(scene / "source.png")
+    got, _, err = run(
+        capsys, "compact", ply, "--image", scene / "source.png", "--camera", scene / "camera.json",
+        "--keep", "0.5", "-o", out_path,
+    )  # fmt: skip
+    assert got == 1
+    assert err == f"phgs: {out_path}: {expected}\n"
+    assert digest(ply) == before and digest(scene / "source.png") == img_before
+    assert not (scene / "nope").exists()
+
+
+def test_stats_bad_file_is_one_line(tmp_path, capsys):
+    p = tmp_path / "x.ply"
+    p.write_bytes(b"plyx\nformat ascii 1.0\nelement vertex 3\nproperty float x\n")
+    got, out, err = run(capsys, "stats", p)
+    assert got == 1 and out == ""
+    assert err == f"phgs: {p}: no 'end_header' line found: not a PLY file or a truncated header\n"
+
+
+def test_debug_shows_traceback(tmp_path):
+    p = tmp_path / "x.ply"
+    p.write_bytes(b"junk")
+    from phgs_cli.errors import PlyError
+
+    with pytest.raises(PlyError):
+        main(["--debug", "stats", str(p)])

@@ -1,0 +1,186 @@
+"""End-to-end CLI behaviour: compact, stats, manifests, JSON, and what gets imported."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import random_gaussians
+from plyfile import PlyData
+
+from phgs_cli.camera import Camera, camera_from_ply, load_camera
+from phgs_cli.cli import main
+from phgs_cli.image import save_image
+from phgs_cli.ply import read_gaussians, write_gaussians
+from phgs_cli.ply.sharp import sharp_header
+
+
+def run(capsys, *args):
+    code = main([str(a) for a in args])
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def test_compact_example_keeps_exact_count_and_layout(example_dir, tmp_path, capsys):
+    out = tmp_path / "c.ply"
+    report = tmp_path / "r.json"
+    code, stdout, _ = run(
+        capsys, "compact", example_dir / "dense.ply", "--image", example_dir / "source.png",
+        "--camera", example_dir / "camera.json", "--keep", "0.25", "-o", out,
+        "--report", report, "--json",
+    )  # fmt: skip
+    assert code == 0
+    rep = json.loads(stdout)
+    assert rep == json.loads(report.read_text())
+    dense = read_gaussians(example_dir / "dense.ply")
+    n = len(dense)
+    assert rep["gaussians_before"] == n and rep["gaussians_after"] == n // 4
+    assert rep["float32_bytes_before"] == n * 23 * 4
+    assert rep["float32_bytes_after"] == (n // 4) * 23 * 4
+    assert rep["file_bytes_after"] == out.stat().st_size
+    src = PlyData.read(str(example_dir / "dense.ply"))["vertex"]
+    got = PlyData.read(str(out))["vertex"]
+    assert [p.name for p in got.properties] == [p.name for p in src.properties]
+    # Every kept row is an input row, unchanged, in input order.
+    kept = read_gaussians(out)
+    rows = {tuple(r) for r in dense.means.tolist()}
+    assert all(tuple(r) in rows for r in kept.means.tolist())
+    idx = [int(np.flatnonzero((dense.means == m).all(1))[0]) for m in kept.means[:50]]
+    assert idx == sorted(idx)
+
+
+def test_compact_seed_is_deterministic_and_default_output(example_dir, tmp_path, capsys):
+    import shutil
+
+    for name in ("dense.ply", "source.png", "camera.json"):
+        shutil.copy(example_dir / name, tmp_path / name)
+    args = ["compact", tmp_path / "dense.ply", "--image", tmp_path / "source.png",
+            "--camera", tmp_path / "camera.json", "--keep", "0.5", "--quiet"]  # fmt: skip
+    assert run(capsys, *args)[0] == 0
+    first = (tmp_path / "dense.compact.ply").read_bytes()
+    code, out, err = run(capsys, *args)
+    assert code == 1 and "output exists" in err
+    assert run(capsys, *args, "--force")[:3] == (0, "", "")
+    assert (tmp_path / "dense.compact.ply").read_bytes() == first
+    assert run(capsys, *args, "--force", "--seed", "1")[0] == 0
+    assert (tmp_path / "dense.compact.ply").read_bytes() != first
+
+
+def test_sharp_file_needs_no_camera_and_keeps_its_elements(tmp_path, capsys):
+    n = 2 * 24 * 32
+    gs = random_gaussians(n, k=0, header=sharp_header(n, 64, 48, 60.0))
+    ply = tmp_path / "sharp.ply"
+    write_gaussians(gs, ply)
+    save_image(tmp_path / "src.png", np.random.default_rng(0).random((24, 32, 3)))
+    code, out, _ = run(capsys, "compact", ply, "--image", tmp_path / "src.png", "--keep", "0.25", "--json")
+    assert code == 0
+    rep = json.loads(out)
+    assert rep["camera"] == "embedded" and rep["layout"] == "sharp"
+    got = PlyData.read(str(tmp_path / "sharp.compact.ply"))
+    assert list(got["frame"]["frame"]) == [1, n // 4]
+    assert got["vertex"].count == n // 4
+    assert [e.name for e in got.elements][1:] == ["extrinsic", "intrinsic", "image_size",
+                                                  "frame", "disparity", "color_space", "version"]  # fmt: skip
+
+
+def test_embedded_camera_is_scaled_to_the_image():
+    h = sharp_header(10, 640, 480, 500.0)
+    cam = camera_from_ply(h)
+    assert (cam.width, cam.height, cam.fx, cam.cx, cam.cy) == (640, 480, 500.0, 320.0, 240.0)
+    small = cam.scaled_to(320, 240)
+    assert (small.fx, small.fy, small.cx, small.cy) == (250.0, 250.0, 160.0, 120.0)
+    legacy = camera_from_ply(sharp_header(10, 640, 480, 500.0, legacy=True))
+    assert legacy.to_dict() == cam.to_dict()
+
+
+def test_projection_matches_pinhole_by_hand():
+    w2c = np.eye(4)
+    w2c[:3, 3] = [0.0, 0.0, 1.0]  # camera 1 m behind the world origin
+    cam = Camera(100, 80, 50.0, 60.0, 50.0, 40.0, w2c)
+    u, v, z = cam.project(np.array([[0.2, -0.1, 1.0], [0, 0, -2.0]]))
+    # Point at camera depth 2: u = 50 * 0.2 / 2 + 50 = 55, v = 60 * -0.1 / 2 + 40 = 37.
+    assert (u[0], v[0], z[0]) == pytest.approx((55.0, 37.0, 2.0))
+    assert np.isnan(u[1]) and z[1] == -1.0
+
+
+def test_manifest_runs_all_rows_and_reports_the_bad_one(example_dir, tmp_path, capsys):
+    lines = [
+        {"ply": str(example_dir / "dense.ply"), "image": str(example_dir / "source.png"),
+         "camera": str(example_dir / "camera.json"), "output": str(tmp_path / "a.ply"), "keep": 0.5},
+        {"ply": str(tmp_path / "missing.ply"), "image": str(example_dir / "source.png"),
+         "camera": str(example_dir / "camera.json"), "output": str(tmp_path / "b.ply")},
+        {"ply": str(example_dir / "dense.ply"), "image": str(example_dir / "source.png"),
+         "camera": str(example_dir / "camera.json"), "output": str(tmp_path / "c.ply"), "keep": 0.25},
+    ]  # fmt: skip
+    m = tmp_path / "m.jsonl"
+    m.write_text("\n".join(json.dumps(r) for r in lines) + "\n")
+    code, out, _ = run(capsys, "compact", "--manifest", m, "--keep", "0.75", "--json")
+    assert code == 1
+    doc = json.loads(out)
+    assert doc["failed"] == 1 and doc["scenes"] == 3
+    assert [r["ok"] for r in doc["results"]] == [True, False, True]
+    assert "no such file" in doc["results"][1]["error"]
+    n = len(read_gaussians(example_dir / "dense.ply"))
+    assert len(read_gaussians(tmp_path / "a.ply")) == n // 2
+    assert len(read_gaussians(tmp_path / "c.ply")) == n // 4
+    csv = tmp_path / "m.csv"
+    csv.write_text("ply,image,camera,output\n"
+                   f"{example_dir / 'dense.ply'},{example_dir / 'source.png'},"
+                   f"{example_dir / 'camera.json'},{tmp_path / 'd.ply'}\n")  # fmt: skip
+    assert run(capsys, "compact", "--manifest", csv, "--keep", "0.75", "--quiet")[0] == 0
+    assert len(read_gaussians(tmp_path / "d.ply")) == int(0.75 * n)
+
+
+def test_stats_json_counts_and_side_by_side(example_dir, tmp_path, capsys):
+    gs = random_gaussians(200, k=3)
+    gs.opacity_logits[:50] = -10.0  # sigmoid(-10) < 1/255
+    gs.means[3, 1] = np.nan
+    p = tmp_path / "s.ply"
+    write_gaussians(gs, p)
+    code, out, _ = run(capsys, "stats", p, "--json")
+    assert code == 0
+    d = json.loads(out)
+    assert d["gaussians"] == 200 and d["floats_per_gaussian"] == 23
+    assert d["float32_bytes"] == 200 * 23 * 4 and d["file_bytes"] == p.stat().st_size
+    assert d["layout"] == "INRIA SH degree 1"
+    assert d["low_opacity_share"] == pytest.approx(0.25)
+    assert d["parameters"]["y"]["nan"] == 1 and d["invalid_gaussians"] == 1
+    assert sum(d["opacity_histogram"]["counts"]) == 200
+    finite_y = np.delete(gs.means[:, 1], 3)
+    assert d["parameters"]["y"]["median"] == pytest.approx(float(np.median(finite_y)))
+    code, out, err = run(capsys, "stats", p, example_dir / "dense.ply")
+    assert code == 0 and out == "" and "dense.ply" in err and "s.ply" in err
+    code, out, _ = run(capsys, "stats", p, example_dir / "dense.ply", "--json")
+    assert [f["gaussians"] for f in json.loads(out)["files"]] == [200, 24576]
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["--help"], ["stats", "{ply}"], ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}",
+                                     "--keep", "0.5", "-o", "{out}"]],
+)  # fmt: skip
+def test_torch_is_not_imported(example_dir, tmp_path, args):
+    fill = {"ply": example_dir / "dense.ply", "img": example_dir / "source.png",
+            "cam": example_dir / "camera.json", "out": tmp_path / "o.ply"}  # fmt: skip
+    argv = [a.format(**fill) for a in args]
+    code = (
+        "import sys\nfrom phgs_cli.cli import main\n"
+        f"rc = main({argv!r})\n"
+        "assert rc == 0, rc\n"
+        "assert 'torch' not in sys.modules, 'torch was imported'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_load_camera_round_trip(tmp_path):
+    from phgs_cli.camera import save_camera
+
+    w2c = np.eye(4)
+    w2c[0, 3] = 0.5
+    cam = Camera(10, 8, 9.0, 9.5, 5.0, 4.0, w2c)
+    save_camera(cam, tmp_path / "c.json")
+    back = load_camera(tmp_path / "c.json")
+    assert back.to_dict() == cam.to_dict()

@@ -1,0 +1,105 @@
+"""Importance scores, source pixels and layers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import random_gaussians
+
+from phgs_cli.camera import Camera
+from phgs_cli.pixels import grid_layers, source_pixels
+from phgs_cli.scores import (
+    ScoreContext,
+    edge_score,
+    im_score,
+    laplacian_edges,
+    local_entropy,
+    select,
+)
+
+
+def test_laplacian_of_a_single_bright_pixel():
+    img = np.zeros((5, 5, 3))
+    img[2, 2] = 1.0
+    e = laplacian_edges(img)
+    # |4-neighbour Laplacian|: centre 4, its 4 neighbours 1, normalised by the max (4).
+    expected = np.zeros((5, 5))
+    expected[2, 2] = 1.0
+    expected[1, 2] = expected[3, 2] = expected[2, 1] = expected[2, 3] = 0.25
+    np.testing.assert_allclose(e, expected, atol=1e-12)
+    assert laplacian_edges(np.full((4, 4, 3), 0.3)).max() == 0.0
+
+
+def test_local_entropy_hand_cases():
+    flat = np.full((6, 6, 3), 0.5)
+    assert local_entropy(flat, radius=1).max() == 0.0
+    half = np.zeros((4, 4, 3))
+    half[:, 2:] = 0.99
+    ent = local_entropy(half, radius=1, bins=4)
+    # Window at (1, 1) covers columns 0..2: 6 dark, 3 bright -> H = h(1/3) bits, / log2(4).
+    h = -(1 / 3) * np.log2(1 / 3) - (2 / 3) * np.log2(2 / 3)
+    assert ent[1, 1] == pytest.approx(h / 2)
+
+
+def _grid_scene(h=6, w=8, k=2, pad=0):
+    """Gaussians on the rays through pixel centres, layer-major, deeper per layer."""
+    cam = Camera(w, h, 10.0, 10.0, w / 2, h / 2)
+    gh, gw = h + 2 * pad, w + 2 * pad
+    j, i = np.meshgrid(np.arange(gw) - pad + 0.5, np.arange(gh) - pad + 0.5)
+    rays = np.stack([(j - cam.cx) / cam.fx, (i - cam.cy) / cam.fy, np.ones_like(j)], -1).reshape(-1, 3)
+    depth = np.concatenate([np.full(gh * gw, 2.0 + layer) for layer in range(k)])
+    means = np.tile(rays, (k, 1)) * depth[:, None]
+    gs = random_gaussians(len(means), k=0)
+    gs.means[:] = means.astype(np.float32)
+    return gs, cam
+
+
+@pytest.mark.parametrize("pad", [0, 32])
+def test_projected_layers_match_grid_order(pad):
+    gs, cam = _grid_scene(pad=pad)
+    px = source_pixels(gs.means, cam)
+    np.testing.assert_array_equal(px.layer, grid_layers(len(gs), cam))
+    assert px.inside.sum() == 2 * 6 * 8
+    # Shuffling the file's order must not change any Gaussian's layer.
+    perm = np.random.default_rng(0).permutation(len(gs))
+    np.testing.assert_array_equal(source_pixels(gs.means[perm], cam).layer, px.layer[perm])
+
+
+def test_example_layers_agree_with_grid(example_dir):
+    from phgs_cli.camera import load_camera
+    from phgs_cli.ply import read_gaussians
+
+    gs = read_gaussians(example_dir / "dense.ply")
+    cam = load_camera(example_dir / "camera.json")
+    np.testing.assert_array_equal(source_pixels(gs.means, cam).layer, grid_layers(len(gs), cam))
+
+
+def test_edge_score_is_zero_outside_and_behind():
+    gs, cam = _grid_scene(pad=2)
+    gs.means[0] = [0, 0, -1.0]  # behind the camera
+    img = np.random.default_rng(0).random((6, 8, 3))
+    ctx = ScoreContext(gs, cam, img)
+    e = edge_score(ctx)
+    assert e[~ctx.pixels.inside].max() == 0.0
+    assert not ctx.pixels.inside[0]
+    edges = laplacian_edges(img)
+    inside = np.flatnonzero(ctx.pixels.inside)
+    px = ctx.pixels
+    np.testing.assert_array_equal(e[inside], edges[px.row[inside], px.col[inside]])
+
+
+def test_im_score_formula_and_random_matches_per_layer_counts():
+    gs, cam = _grid_scene(h=12, w=16, pad=0)
+    img = np.random.default_rng(1).random((12, 16, 3))
+    ctx = ScoreContext(gs, cam, img)
+    im = im_score(ctx)
+    edges = laplacian_edges(img).reshape(-1)
+    expected = 2.0 * np.tile(edges, 2) + 1.0 / (1.0 + np.exp(-gs.opacity_logits.astype(np.float64)))
+    np.testing.assert_allclose(im, expected, rtol=1e-12)
+    m = 100
+    kept_im = select("im", ctx, m, seed=4)
+    kept_rm = select("random", ctx, m, seed=4)
+    layers = ctx.pixels.layer
+    assert len(kept_rm) == m
+    np.testing.assert_array_equal(np.bincount(layers[kept_im], minlength=2),
+                                  np.bincount(layers[kept_rm], minlength=2))  # fmt: skip
