@@ -1,0 +1,228 @@
+"""Generate benchmark scenes: ray-cast views plus a simulated backbone's dense .ply.
+
+A scene folder holds::
+
+    source.png        the source view (8-bit sRGB)
+    camera.json       the source camera (identity pose: the world is its frame)
+    dense.ply         the simulated backbone output, in the source camera frame
+    targets/NN.png    target views, ray-cast exactly
+    targets/NN.json   their cameras (world-to-camera = source-to-target)
+    meta.json         seed, preset, grid, frame offsets, timings
+
+Everything is a deterministic function of the seed, preset, size and options.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from phgs_cli.camera import Camera, save_camera
+from phgs_cli.errors import OutputError
+from phgs_cli.ply import write_gaussians
+from phgs_cli.synth.backbone import BackboneStyle, simulate_flash3d, simulate_sharp
+from phgs_cli.synth.cameras import camera_at, source_camera, target_cameras
+from phgs_cli.synth.raycast import render_view
+from phgs_cli.synth.scene import random_scene
+from phgs_cli.synth.splits import split_of, split_seeds
+
+PRESETS = ("flash3d", "sharp")
+DEFAULT_SIZE = (256, 384)  # (height, width), RealEstate10K as Flash3D evaluates it
+FLASH3D_PAD = 32
+GENERATOR_VERSION = 1
+
+
+def to_uint8(img: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(img * 255.0), 0, 255).astype(np.uint8)
+
+
+def quantise(img: np.ndarray) -> np.ndarray:
+    """The image as it is after an 8-bit PNG round trip, in ``[0, 1]``."""
+    return to_uint8(img).astype(np.float64) / 255.0
+
+
+def write_png(path: Path, img: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), cv2.cvtColor(to_uint8(img), cv2.COLOR_RGB2BGR)):
+        raise OutputError("cannot write image", path)
+
+
+def read_png(path: str | Path) -> np.ndarray:
+    """[H, W, 3] float image in ``[0, 1]``, RGB."""
+    from phgs_cli.errors import ImageError
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ImageError("cannot read image (missing or not an image)", path)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB).astype(np.float64) / 255.0
+
+
+def _streams(seed: int) -> dict[str, np.random.Generator]:
+    # Independent streams: changing how many numbers one stage draws leaves the others alone.
+    names = ("scene", "cameras", "backbone", "fit")
+    kids = np.random.SeedSequence([seed, 0x50484753]).spawn(len(names))
+    return {n: np.random.default_rng(k) for n, k in zip(names, kids)}
+
+
+def fit_view_frames(target_frames: list[int], n: int = 2) -> list[int]:
+    """Frame offsets near the source for the fit's extra views, never a target's frame."""
+    out = []
+    for f in (3, -3, 6, -6, 2, -2, 8, -8):
+        if f not in target_frames and len(out) < n:
+            out.append(f)
+    return out
+
+
+def generate_scene(out_dir: str | Path, seed: int, preset: str = "flash3d",
+                   size: tuple[int, int] = DEFAULT_SIZE, *, n_targets: int = 4,
+                   fit_steps: int = 0, supersample: int = 2,
+                   style: BackboneStyle | None = None, force: bool = False) -> dict:
+    """Generate one scene folder.
+
+    Args:
+        out_dir: the scene folder (created; must not hold a scene unless ``force``).
+        seed: the scene's seed.
+        preset: ``flash3d`` (padded grid, K=2, SH 1) or ``sharp`` (768x768x2, SHARP layout).
+        size: ``(height, width)`` of the source and target views.
+        n_targets: number of target views (at least 4 for the benchmark).
+        fit_steps: optimiser steps of the brief fit (0: none), see
+            :mod:`phgs_cli.synth.fit`.
+        supersample: rays per pixel along each axis for the ground-truth views.
+        style: backbone simulation knobs.
+        force: overwrite an existing scene.
+
+    Returns:
+        The scene's metadata (what ``meta.json`` holds).
+
+    Raises:
+        OutputError: the folder already holds a scene and ``force`` is not set.
+        ValueError: unknown preset or bad size.
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
+    h, w = size
+    if h < 16 or w < 16:
+        raise ValueError(f"size {h}x{w} is too small (at least 16x16)")
+    out = Path(out_dir)
+    if (out / "dense.ply").exists() and not force:
+        raise OutputError("already holds a scene (use force to overwrite)", out)
+    style = style or BackboneStyle()
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    rng = _streams(seed)
+
+    scene = random_scene(rng["scene"])
+    src = source_camera(rng["cameras"], size)
+    targets, frames, traj = target_cameras(rng["cameras"], src, scene.free_space, n_targets)
+    timings["layout"] = time.perf_counter() - t0
+
+    t = time.perf_counter()
+    src_img = quantise(render_view(scene, src, supersample)[0])
+    tgt_imgs = [quantise(render_view(scene, cam, supersample)[0]) for cam in targets]
+    timings["raycast_views"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    if preset == "flash3d":
+        gs = simulate_flash3d(scene, src, src_img, rng["backbone"], FLASH3D_PAD, style)
+        grid = {"layers": 2, "height": h + 2 * FLASH3D_PAD, "width": w + 2 * FLASH3D_PAD,
+                "pad": FLASH3D_PAD, "order": "layer, row, column"}
+    else:
+        gs = simulate_sharp(scene, src, src_img, rng["backbone"], style)
+        grid = {"layers": 2, "height": 768, "width": 768, "pad": 0, "order": "layer, row, column"}
+    timings["backbone"] = time.perf_counter() - t
+
+    fit_info = None
+    if fit_steps > 0:
+        from phgs_cli.synth.fit import fit_gaussians
+
+        t = time.perf_counter()
+        extra_frames = fit_view_frames(frames)
+        views = [(src, src_img)]
+        for f in extra_frames:
+            cam = camera_at(src, traj.pose(f))
+            views.append((cam, quantise(render_view(scene, cam, supersample)[0])))
+        gs, fit_info = fit_gaussians(gs, views, steps=fit_steps, rng=rng["fit"],
+                                     eps2d=0.0 if preset == "sharp" else 0.3)
+        fit_info["extra_view_frames"] = extra_frames
+        timings["fit"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    (out / "targets").mkdir(parents=True, exist_ok=True)
+    write_png(out / "source.png", src_img)
+    save_camera(src, out / "camera.json")
+    for i, (cam, img) in enumerate(zip(targets, tgt_imgs)):
+        write_png(out / "targets" / f"{i:02d}.png", img)
+        save_camera(cam, out / "targets" / f"{i:02d}.json")
+    file_bytes = write_gaussians(gs, out / "dense.ply")
+    timings["write"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t0
+
+    meta = {
+        "generator_version": GENERATOR_VERSION,
+        "seed": int(seed),
+        "split": split_of(int(seed)),
+        "preset": preset,
+        "size": [h, w],
+        "supersample": supersample,
+        "grid": grid,
+        "gaussians": len(gs),
+        "file_bytes": file_bytes,
+        "target_frames": frames,
+        "trajectory": {"velocity_m_per_frame": traj.velocity.tolist(),
+                       "turn_rad_per_frame": traj.turn.tolist()},
+        "scene": scene.info,
+        "fit": fit_info,
+        "timings_s": {k: round(v, 4) for k, v in timings.items()},
+    }
+    (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    return meta
+
+
+def scene_name(split: str | None, seed: int) -> str:
+    return f"{split or 'scene'}_{seed:05d}"
+
+
+def generate_split(out_root: str | Path, split: str = "test", n: int = 30, *,
+                   preset: str = "flash3d", size: tuple[int, int] = DEFAULT_SIZE,
+                   start: int = 0, progress=None, **kwargs) -> list[dict]:
+    """Generate the first ``n`` scenes of a split under ``out_root`` and a ``manifest.json``.
+
+    Args:
+        out_root: folder for the scene folders (``<split>_<seed>``) and the manifest.
+        split: ``train``, ``val`` or ``test`` (see :mod:`phgs_cli.synth.splits`).
+        n: number of scenes.
+        preset, size: as for :func:`generate_scene`.
+        start: index of the first seed within the split.
+        progress: optional callable ``(i, n, meta)`` after each scene.
+        **kwargs: passed to :func:`generate_scene`.
+
+    Returns:
+        The scenes' metadata.
+    """
+    root = Path(out_root)
+    root.mkdir(parents=True, exist_ok=True)
+    metas = []
+    for i, seed in enumerate(split_seeds(split, n, start)):
+        meta = generate_scene(root / scene_name(split, seed), seed, preset, size, **kwargs)
+        metas.append(meta)
+        if progress is not None:
+            progress(i + 1, n, meta)
+    write_manifest(root, [scene_name(split, m["seed"]) for m in metas],
+                   {"split": split, "preset": preset, "size": list(size)})
+    return metas
+
+
+def write_manifest(root: Path, scenes: list[str], info: dict) -> Path:
+    """``manifest.json``: the scene folders (relative to it) and how they were made."""
+    path = Path(root) / "manifest.json"
+    path.write_text(json.dumps({**info, "scenes": scenes}, indent=2) + "\n")
+    return path
+
+
+def load_scene_camera(path: str | Path) -> Camera:
+    from phgs_cli.camera import load_camera
+
+    return load_camera(path)

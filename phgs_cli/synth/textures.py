@@ -1,0 +1,167 @@
+"""Procedural surface textures, evaluated at surface coordinates in metres.
+
+Each texture maps ``uv`` [M, 2] (metres along the surface) to an albedo [M, 3] in ``[0, 1]``.
+The kinds cover what makes single-view compaction hard or easy: flat regions (plaster,
+gradients), sharp periodic edges (stripes, checkers, tiles), noise at several scales, and
+text-like glyph rows whose detail is near the pixel size.
+"""
+
+from __future__ import annotations
+
+import colorsys
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from phgs_cli.synth.noise import fbm, hash2, value_noise
+
+KINDS = ("plaster", "stripes", "checker", "tiles", "gradient", "wood", "text")
+
+
+@dataclass(frozen=True)
+class Texture:
+    """A procedural texture.
+
+    Attributes:
+        kind: one of :data:`KINDS`.
+        c0: [3] base colour.
+        c1: [3] second colour (stripes, checkers, ink, grout ...).
+        scale: the pattern's characteristic length in metres (period, cell or glyph size).
+        angle: pattern direction in radians (stripes, gradients, wood grain).
+        seed: noise seed.
+        grain: amplitude of the fine multiplicative albedo noise every kind carries.
+    """
+
+    kind: str
+    c0: tuple
+    c1: tuple
+    scale: float
+    angle: float = 0.0
+    seed: int = 0
+    grain: float = 0.06
+    params: dict = field(default_factory=dict)
+
+    def albedo(self, uv: np.ndarray) -> np.ndarray:
+        """[M, 3] albedo at surface coordinates ``uv`` [M, 2] (metres)."""
+        u, v = uv[:, 0], uv[:, 1]
+        c0, c1 = np.asarray(self.c0, dtype=np.float64), np.asarray(self.c1, dtype=np.float64)
+        ca, sa = np.cos(self.angle), np.sin(self.angle)
+        s = u * ca + v * sa  # along the pattern direction
+        t = -u * sa + v * ca
+        sc = self.scale
+        kind = self.kind
+        if kind == "plaster":
+            w = fbm(u / sc, v / sc, self.seed, octaves=4)
+            w = np.clip((w - 0.5) * 2.2 + 0.5, 0, 1)
+        elif kind == "stripes":
+            duty = self.params.get("duty", 0.5)
+            w = (np.mod(s / sc, 1.0) < duty).astype(np.float64)
+            w = 0.85 * w + 0.15 * fbm(u / (4 * sc), v / (4 * sc), self.seed, octaves=3)
+        elif kind == "checker":
+            w = (np.mod(np.floor(s / sc) + np.floor(t / sc), 2) > 0).astype(np.float64)
+        elif kind == "tiles":
+            gs = self.params.get("grout", 0.08)
+            fu, fv = np.mod(s / sc, 1.0), np.mod(t / sc, 1.0)
+            grout = (fu < gs) | (fv < gs)
+            tile = hash2(np.floor(s / sc), np.floor(t / sc), self.seed)
+            w = np.where(grout, 1.0, 0.25 * tile)
+        elif kind == "gradient":
+            w = np.clip(s / sc + 0.5, 0, 1)
+            w = 0.8 * w + 0.2 * fbm(u / sc, v / sc, self.seed, octaves=3)
+        elif kind == "wood":
+            warp = fbm(s / (6 * sc), t / (0.7 * sc), self.seed, octaves=4)
+            w = 0.5 + 0.5 * np.sin(2 * np.pi * (t / sc + 3.0 * warp))
+            w = w**3
+        elif kind == "text":
+            w = _text_ink(u, v, sc, self.seed)
+        else:
+            raise ValueError(f"unknown texture kind {kind!r}")
+        rgb = c0 + w[:, None] * (c1 - c0)
+        if self.grain:
+            g = value_noise(u * 60.0, v * 60.0, self.seed + 1)
+            rgb = rgb * (1.0 + self.grain * (g[:, None] - 0.5) * 2.0)
+        return np.clip(rgb, 0.0, 1.0)
+
+
+def _text_ink(u: np.ndarray, v: np.ndarray, glyph: float, seed: int) -> np.ndarray:
+    """[M] 1 where a text-like glyph has ink: rows of random 3x5 bitmaps with word gaps."""
+    cell_w, line_h = glyph, glyph * 1.6
+    col, row = np.floor(u / cell_w), np.floor(v / line_h)
+    bu = np.floor(np.mod(u / cell_w, 1.0) * 4).astype(np.int64)  # 0..2 glyph, 3 spacing
+    bv = np.floor(np.mod(v / line_h, 1.0) * 8).astype(np.int64)  # 0..4 glyph, 5..7 leading
+    in_glyph = (bu < 3) & (bv < 5)
+    space = hash2(col, row, seed + 11) < 0.18
+    # Ragged line ends: each line stops at a random column of its 40-column block.
+    line_len = 12 + np.floor(hash2(np.floor(col / 40), row, seed + 23) * 28)
+    ends = np.mod(col, 40) > line_len
+    paragraph_gap = hash2(row, row * 0 + 5, seed + 31) < 0.12
+    bit = hash2(col * 16 + bu * 5 + bv, row, seed + 41) < 0.55
+    return (in_glyph & bit & ~space & ~ends & ~paragraph_gap).astype(np.float64)
+
+
+def _hsv(h: float, s: float, v: float) -> tuple:
+    return tuple(float(c) for c in colorsys.hsv_to_rgb(h % 1.0, s, v))
+
+
+def random_colour(rng: np.random.Generator, role: str) -> tuple:
+    """An interior-plausible colour for a ``role``: wall, floor, ceiling, furniture, accent."""
+    if role == "wall":
+        return _hsv(rng.uniform(0.05, 0.6), rng.uniform(0.03, 0.3), rng.uniform(0.6, 0.93))
+    if role == "ceiling":
+        return _hsv(rng.uniform(0.05, 0.15), rng.uniform(0.0, 0.08), rng.uniform(0.78, 0.95))
+    if role == "floor":
+        return _hsv(rng.uniform(0.03, 0.12), rng.uniform(0.25, 0.7), rng.uniform(0.25, 0.7))
+    if role == "accent":
+        return _hsv(rng.uniform(0, 1), rng.uniform(0.5, 0.95), rng.uniform(0.4, 0.95))
+    return _hsv(rng.uniform(0, 1), rng.uniform(0.15, 0.8), rng.uniform(0.2, 0.9))
+
+
+def _contrast(rng: np.random.Generator, c: tuple, amount: float) -> tuple:
+    """A second colour near ``c``: darker or lighter by ``amount`` with a small hue shift."""
+    h, s, v = colorsys.rgb_to_hsv(*c)
+    dv = amount if v < 0.5 else -amount
+    return _hsv(h + rng.uniform(-0.06, 0.06), np.clip(s + rng.uniform(-0.2, 0.2), 0, 1),
+                float(np.clip(v + dv, 0.02, 1.0)))
+
+
+def random_texture(rng: np.random.Generator, role: str, kinds: tuple | None = None) -> Texture:
+    """A random texture for a surface ``role`` (wall, floor, ceiling, furniture, accent, inset)."""
+    if kinds is None:
+        kinds = {
+            "wall": ("plaster", "plaster", "stripes", "gradient", "plaster"),
+            "ceiling": ("plaster", "gradient"),
+            "floor": ("wood", "tiles", "checker", "plaster", "wood"),
+            "furniture": ("plaster", "wood", "stripes", "checker", "gradient", "text", "tiles"),
+            "inset": ("text", "checker", "stripes", "gradient", "plaster", "wood"),
+        }.get(role, KINDS)
+    kind = str(rng.choice(kinds))
+    c0 = random_colour(rng, "furniture" if role == "inset" else role)
+    seed = int(rng.integers(0, 2**31 - 1))
+    angle = float(rng.choice([0.0, np.pi / 2, rng.uniform(0, np.pi)]))
+    if kind == "plaster":
+        return Texture(kind, c0, _contrast(rng, c0, rng.uniform(0.08, 0.35)),
+                       float(rng.uniform(0.08, 0.8)), angle, seed)
+    if kind == "stripes":
+        return Texture(kind, c0, _contrast(rng, c0, rng.uniform(0.2, 0.5)),
+                       float(rng.uniform(0.04, 0.3)), angle, seed,
+                       params={"duty": float(rng.uniform(0.2, 0.6))})
+    if kind == "checker":
+        return Texture(kind, c0, _contrast(rng, c0, rng.uniform(0.3, 0.6)),
+                       float(rng.uniform(0.06, 0.35)), angle, seed)
+    if kind == "tiles":
+        return Texture(kind, c0, _contrast(rng, c0, rng.uniform(0.2, 0.5)),
+                       float(rng.uniform(0.15, 0.5)), 0.0, seed,
+                       params={"grout": float(rng.uniform(0.03, 0.1))})
+    if kind == "gradient":
+        return Texture(kind, c0, _contrast(rng, c0, rng.uniform(0.2, 0.5)),
+                       float(rng.uniform(0.8, 4.0)), angle, seed)
+    if kind == "wood":
+        base = random_colour(rng, "floor")
+        return Texture(kind, base, _contrast(rng, base, rng.uniform(0.1, 0.3)),
+                       float(rng.uniform(0.03, 0.12)), angle, seed)
+    # text: dark ink on a light page or light ink on a dark board
+    paper = _hsv(rng.uniform(0, 1), rng.uniform(0, 0.2), rng.uniform(0.75, 0.97))
+    ink = _hsv(rng.uniform(0, 1), rng.uniform(0, 0.8), rng.uniform(0.02, 0.3))
+    if rng.uniform() < 0.3:
+        paper, ink = ink, paper
+    return Texture(kind, paper, ink, float(rng.uniform(0.012, 0.04)), 0.0, seed)
