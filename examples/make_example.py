@@ -70,8 +70,17 @@ def intersect(o, d, skip_spheres=False):
 def albedo(p, sid):
     """Procedural textures: checkers, stripes and a smooth gradient per surface."""
     x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    base = np.array([[0.8, 0.75, 0.65], [0.55, 0.4, 0.3], [0.9, 0.9, 0.9], [0.5, 0.6, 0.7],
-                     [0.7, 0.55, 0.6], [0.85, 0.3, 0.2], [0.2, 0.5, 0.8]])[sid]  # fmt: skip
+    base = np.array(
+        [
+            [0.8, 0.75, 0.65],
+            [0.55, 0.4, 0.3],
+            [0.9, 0.9, 0.9],
+            [0.5, 0.6, 0.7],
+            [0.7, 0.55, 0.6],
+            [0.85, 0.3, 0.2],
+            [0.2, 0.5, 0.8],
+        ]
+    )[sid]
     checker = ((np.floor(x * 2) + np.floor(y * 2) + np.floor(z * 2)) % 2)[:, None]
     stripes = (0.5 + 0.5 * np.sin(9 * x + 3 * z))[:, None]
     tex = np.where((sid == 0)[:, None], 0.6 + 0.4 * checker, 1.0)
@@ -82,7 +91,7 @@ def albedo(p, sid):
 
 def shade(o, d, t, normal, sid):
     p = o + t[:, None] * d
-    lam = np.clip(normal @ -(-LIGHT), 0, 1)[:, None] * 0.6 + 0.4
+    lam = np.clip(normal @ LIGHT, 0, 1)[:, None] * 0.6 + 0.4
     return np.clip(albedo(p, sid) * lam, 0, 1), p
 
 
@@ -111,8 +120,12 @@ def simulate_backbone(seed: int = 0) -> tuple[GaussianSet, np.ndarray]:
     depth = np.concatenate([z0, z1])
     n = len(means)
     log_s = np.log(np.repeat((depth / CAM.fx * 0.75)[:, None], 3, 1)).astype(np.float32)
-    op = np.concatenate([rng.normal(3.0, 1.0, len(p0)),
-                         np.where(behind, rng.normal(1.0, 1.0, len(p1)), rng.normal(-3.0, 1.5, len(p1)))])  # fmt: skip
+    op = np.concatenate(
+        [
+            rng.normal(3.0, 1.0, len(p0)),
+            np.where(behind, rng.normal(1.0, 1.0, len(p1)), rng.normal(-3.0, 1.5, len(p1))),
+        ]
+    )
     rgb = np.concatenate([rgb0, rgb1])
     gs = GaussianSet(
         means=means,

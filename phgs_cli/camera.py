@@ -58,9 +58,14 @@ class Camera:
                 path,
             )
         return Camera(
-            width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy,
+            width,
+            height,
+            self.fx * sx,
+            self.fy * sy,
+            self.cx * sx,
+            self.cy * sy,
             self.world_to_camera,
-        )  # fmt: skip
+        )
 
     def to_camera_frame(self, points: np.ndarray) -> np.ndarray:
         """[N, 3] world points to [N, 3] camera-frame points."""
@@ -112,7 +117,11 @@ def camera_from_dict(d: dict, path: str | None = None) -> Camera:
 
 
 def load_camera(path: str | Path) -> Camera:
-    """Read a camera JSON file ``{"width", "height", "fx", "fy", "cx", "cy"[, "world_to_camera"]}``."""
+    """Read a camera JSON file.
+
+    The file holds ``{"width", "height", "fx", "fy", "cx", "cy"}`` and optionally
+    ``"world_to_camera"`` (4x4, OpenCV axes; identity when absent).
+    """
     path = str(path)
     try:
         text = Path(path).read_text()
@@ -123,7 +132,9 @@ def load_camera(path: str | Path) -> Camera:
     try:
         d = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise CameraError(f"camera file is not valid JSON ({exc.msg}, line {exc.lineno})", path) from None
+        raise CameraError(
+            f"camera file is not valid JSON ({exc.msg}, line {exc.lineno})", path
+        ) from None
     return camera_from_dict(d, path)
 
 
@@ -168,8 +179,18 @@ def camera_from_ply(header, path: str | None = None) -> Camera | None:
         elif ext.size == 12:
             w2c[:3] = ext.reshape(3, 4)
         else:
-            raise CameraError(f"embedded 'extrinsic' has {ext.size} values, expected 16 or 12", path)
+            raise CameraError(
+                f"embedded 'extrinsic' has {ext.size} values, expected 16 or 12", path
+            )
     return camera_from_dict(
-        {"width": w, "height": h, "fx": fx, "fy": fy, "cx": cx, "cy": cy, "world_to_camera": w2c.tolist()},
+        {
+            "width": w,
+            "height": h,
+            "fx": fx,
+            "fy": fy,
+            "cx": cx,
+            "cy": cy,
+            "world_to_camera": w2c.tolist(),
+        },
         path,
     )

@@ -142,9 +142,12 @@ def compact_gaussians(
     timings: dict[str, float] = {}
     n = len(gs)
     m = keep_count(
-        n, keep=options.keep, count=options.count, max_mb=options.max_mb,
+        n,
+        keep=options.keep,
+        count=options.count,
+        max_mb=options.max_mb,
         floats_per_gaussian=_out_floats(gs, options),
-    )  # fmt: skip
+    )
     stage("score")
     t = time.perf_counter()
     ctx = ScoreContext(gs, camera, image)

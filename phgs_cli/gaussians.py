@@ -25,7 +25,8 @@ SH_REST_COUNTS = {0: 0, 1: 3, 2: 8, 3: 15}
 
 
 def sigmoid(x: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-x))
+    with np.errstate(over="ignore"):
+        return 1.0 / (1.0 + np.exp(-x))
 
 
 @dataclass
@@ -69,13 +70,14 @@ class GaussianSet:
 
     @property
     def opacities(self) -> np.ndarray:
-        """Opacity after the sigmoid, [N]."""
-        return sigmoid(self.opacity_logits.astype(np.float64))
+        """Opacity after the sigmoid, [N], in the parameters' float type."""
+        return sigmoid(self.opacity_logits)
 
     @property
     def scales(self) -> np.ndarray:
-        """Standard deviations after exp, [N, 3]."""
-        return np.exp(self.log_scales.astype(np.float64))
+        """Standard deviations after exp, [N, 3], in the parameters' float type."""
+        with np.errstate(over="ignore"):
+            return np.exp(self.log_scales)
 
     @property
     def stored_floats(self) -> int:
@@ -100,8 +102,10 @@ class GaussianSet:
         """[N] bool: rows with a NaN or Inf in any Gaussian parameter."""
         bad = np.zeros(len(self), dtype=bool)
         for arr in self.param_arrays().values():
-            flat = arr.reshape(len(self), -1)
-            bad |= ~np.isfinite(flat).all(axis=1)
+            # A float64 sum of finite float32 values is finite: one fast pass in the usual case.
+            if arr.size == 0 or np.isfinite(arr.sum(dtype=np.float64)):
+                continue
+            bad |= ~np.isfinite(arr.reshape(len(self), -1)).all(axis=1)
         return bad
 
     def subset(self, index: np.ndarray) -> GaussianSet:

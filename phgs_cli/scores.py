@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from phgs_cli.camera import Camera
-from phgs_cli.gaussians import GaussianSet
+from phgs_cli.gaussians import GaussianSet, sigmoid
 from phgs_cli.image import grayscale
 from phgs_cli.pixels import SourcePixels, source_pixels
 from phgs_cli.sampling import stratified_uniform_sample, weighted_sample
@@ -116,7 +116,7 @@ def im_score(ctx: ScoreContext) -> np.ndarray:
 
 @register_score("opacity", "opacity after the sigmoid")
 def opacity_score(ctx: ScoreContext) -> np.ndarray:
-    return ctx.gaussians.opacities
+    return sigmoid(ctx.gaussians.opacity_logits.astype(np.float64))
 
 
 @register_score("edge", "Laplacian edge response at the source pixel")

@@ -6,6 +6,7 @@ The CLI renders the same dict as a table or prints it as JSON, so both always ag
 from __future__ import annotations
 
 import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -13,9 +14,9 @@ import numpy as np
 from phgs_cli.camera import camera_from_ply
 from phgs_cli.errors import CameraError
 from phgs_cli.gaussians import GaussianSet
+from phgs_cli.pixels import grid_shape
 from phgs_cli.ply import gaussians_from_ply, read_ply
 from phgs_cli.ply.properties import NORMALS
-from phgs_cli.pixels import grid_shape
 
 LOW_OPACITY = 1.0 / 255.0
 HIST_BINS = 10
@@ -32,20 +33,57 @@ def describe_layout(gs: GaussianSet) -> tuple[str, str]:
     return "inria", f"INRIA SH degree {gs.sh_degree}{normals}"
 
 
+def kth_smallest(v: np.ndarray, ks: tuple[int, ...], lo: float, hi: float) -> list[float]:
+    """Exact order statistics of finite 1-D ``v`` (values in ``[lo, hi]``) in O(N).
+
+    Buckets the values into a histogram, then partitions only the bucket that holds each
+    rank: several times faster than ``np.partition`` on the whole array for the usual spread
+    of Gaussian parameters, and never slower by more than one histogram pass.
+    """
+    if hi <= lo:
+        return [float(lo)] * len(ks)
+    with np.errstate(over="ignore"):
+        overflow = not np.isfinite(v.dtype.type(hi) - v.dtype.type(lo))
+    if overflow:
+        part = np.partition(v, list(ks))  # the range overflows the bucket arithmetic
+        return [float(part[k]) for k in ks]
+    nb = 4096
+    scale = v.dtype.type(nb / (float(hi) - float(lo)))
+    # Values equal to hi land in bucket nb, a bucket of their own; that is still exact.
+    idx = ((v - lo) * scale).astype(np.int32)
+    cum = np.cumsum(np.bincount(idx, minlength=nb + 1))
+    out = []
+    for k in ks:
+        b = int(np.searchsorted(cum, k, side="right"))
+        below = int(cum[b - 1]) if b else 0
+        sub = v[idx == b]
+        out.append(float(np.partition(sub, k - below)[k - below]))
+    return out
+
+
 def summarise(values: np.ndarray) -> dict:
     """min/max/mean/median over the finite values, plus NaN and Inf counts."""
-    v = np.asarray(values)
-    finite = np.isfinite(v)
-    n_nan = int(np.isnan(v).sum())
-    n_inf = int(v.size - finite.sum() - n_nan)
-    f = v[finite] if n_nan or n_inf else v
+    v = np.ravel(values)
+    total = v.sum(dtype=np.float64)
+    if np.isfinite(total):
+        # A float64 sum of float32 values is finite only if every value is.
+        f, n_nan, n_inf = v, 0, 0
+    else:
+        finite = np.isfinite(v)
+        n_nan = int(np.isnan(v).sum())
+        n_inf = int(v.size - finite.sum() - n_nan)
+        f = v[finite]
+        total = f.sum(dtype=np.float64)
     if f.size == 0:
         return {"min": None, "max": None, "mean": None, "median": None, "nan": n_nan, "inf": n_inf}
+    lo, hi = f.min(), f.max()
+    n = f.size
+    a, b = kth_smallest(f, ((n - 1) // 2, n // 2), lo, hi)
     return {
-        "min": float(f.min()),
-        "max": float(f.max()),
-        "mean": float(f.mean(dtype=np.float64)),
-        "median": float(np.median(f)),
+        "min": float(lo),
+        "max": float(hi),
+        "mean": float(total / n),
+        "median": (a + b) / 2,
         "nan": n_nan,
         "inf": n_inf,
     }
@@ -64,17 +102,27 @@ def file_stats(path: str | Path) -> dict:
     opac = gs.opacities
     scales = gs.scales
     params = {
-        "x": gs.means[:, 0], "y": gs.means[:, 1], "z": gs.means[:, 2],
+        "x": gs.means[:, 0],
+        "y": gs.means[:, 1],
+        "z": gs.means[:, 2],
         "opacity": opac,
-        "scale_0": scales[:, 0], "scale_1": scales[:, 1], "scale_2": scales[:, 2],
-        "f_dc_0": gs.sh_dc[:, 0], "f_dc_1": gs.sh_dc[:, 1], "f_dc_2": gs.sh_dc[:, 2],
-    }  # fmt: skip
+        "scale_0": scales[:, 0],
+        "scale_1": scales[:, 1],
+        "scale_2": scales[:, 2],
+        "f_dc_0": gs.sh_dc[:, 0],
+        "f_dc_1": gs.sh_dc[:, 1],
+        "f_dc_2": gs.sh_dc[:, 2],
+    }
     if gs.sh_rest.shape[1]:
         params["f_rest"] = gs.sh_rest.reshape(-1)
-    finite_op = opac[np.isfinite(opac)]
-    counts, edges = np.histogram(finite_op, bins=HIST_BINS, range=(0.0, 1.0))
-    finite_rows = np.isfinite(gs.means).all(axis=1)
-    pts = gs.means[finite_rows]
+    # NumPy releases the GIL in these reductions, so two threads use both cores.
+    with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
+        summaries = dict(zip(params, pool.map(summarise, params.values()), strict=True))
+    finite_op = opac if summaries["opacity"]["nan"] == 0 else opac[np.isfinite(opac)]
+    edges = np.linspace(0.0, 1.0, HIST_BINS + 1)
+    counts = np.bincount(
+        np.minimum((finite_op * HIST_BINS).astype(np.int64), HIST_BINS - 1), minlength=HIST_BINS
+    )
     try:
         cam = camera_from_ply(header, path)
     except CameraError as exc:
@@ -95,17 +143,22 @@ def file_stats(path: str | Path) -> dict:
         "property_types": sorted({p.type for p in vertex.properties}),
         "floats_per_gaussian": gs.stored_floats,
         "float32_bytes": gs.float32_bytes(),
-        "parameters": {k: summarise(v) for k, v in params.items()},
+        "parameters": summaries,
         "invalid_gaussians": int(gs.invalid_mask().sum()),
         "opacity_histogram": {"edges": edges.tolist(), "counts": counts.tolist()},
         "low_opacity_share": float((finite_op < LOW_OPACITY).mean()) if finite_op.size else 0.0,
+        # Per-axis ranges over finite values (a Gaussian with one bad axis still counts).
         "bbox": {
-            "min": pts.min(axis=0).tolist() if len(pts) else None,
-            "max": pts.max(axis=0).tolist() if len(pts) else None,
+            "min": None if summaries["x"]["min"] is None else [summaries[a]["min"] for a in "xyz"],
+            "max": None if summaries["x"]["max"] is None else [summaries[a]["max"] for a in "xyz"],
         },
         "camera": cam.to_dict() if cam is not None else None,
         "camera_error": cam_error,
-        "grid": None if grid is None else {"name": grid[0], "K": grid[1], "H": grid[2], "W": grid[3]},
-        "elements": [{"name": e.name, "count": e.count} for e in header.elements if e.name != "vertex"],
+        "grid": None
+        if grid is None
+        else {"name": grid[0], "K": grid[1], "H": grid[2], "W": grid[3]},
+        "elements": [
+            {"name": e.name, "count": e.count} for e in header.elements if e.name != "vertex"
+        ],
         "comments": header.comments,
     }

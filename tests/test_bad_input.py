@@ -11,8 +11,22 @@ import pytest
 
 from phgs_cli.cli import main
 
-PROPS = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
-         "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]  # fmt: skip
+PROPS = [
+    "x",
+    "y",
+    "z",
+    "f_dc_0",
+    "f_dc_1",
+    "f_dc_2",
+    "opacity",
+    "scale_0",
+    "scale_1",
+    "scale_2",
+    "rot_0",
+    "rot_1",
+    "rot_2",
+    "rot_3",
+]
 
 
 def ply_bytes(n_header: int, n_body: int, props=PROPS, values=None) -> bytes:
@@ -54,32 +68,67 @@ CASES = [
     # (name, ply bytes or None for good.ply, extra args, exit code, expected stderr after "phgs: ")
     ("not a ply", b"hello world\n", [], 1, "{ply}: not a PLY file (it does not start with 'ply')"),
     (
-        "truncated body", ply_bytes(40, 25), [], 1,
+        "truncated body",
+        ply_bytes(40, 25),
+        [],
+        1,
         "{ply}: element 'vertex': truncated body: the header declares 40 rows (2240 bytes) "
         "but the file holds only 1400 bytes for them (about 25 rows)",
     ),
     (
-        "header claims far more than the file", ply_bytes(10**12, 3), [], 1,
+        "header claims far more than the file",
+        ply_bytes(10**12, 3),
+        [],
+        1,
         "{ply}: element 'vertex': truncated body: the header declares 1000000000000 rows "
         "(56000000000000 bytes) but the file holds only 168 bytes for them (about 3 rows)",
     ),
     (
-        "missing properties", ply_bytes(5, 5, PROPS[:6] + PROPS[7:]), [], 1,
+        "missing properties",
+        ply_bytes(5, 5, PROPS[:6] + PROPS[7:]),
+        [],
+        1,
         "{ply}: element 'vertex': missing required properties: opacity",
     ),
-    ("zero gaussians", ply_bytes(0, 0), [], 1, "{ply}: element 'vertex': the file holds zero Gaussians"),
     (
-        "nan and inf", ply_bytes(40, 40, values=_nan_values()), [], 1,
+        "zero gaussians",
+        ply_bytes(0, 0),
+        [],
+        1,
+        "{ply}: element 'vertex': the file holds zero Gaussians",
+    ),
+    (
+        "nan and inf",
+        ply_bytes(40, 40, values=_nan_values()),
+        [],
+        1,
         "{ply}: 2 Gaussians have NaN or Inf parameters (first: row 7, opacity_logits); "
         "pass --drop-invalid to drop them",
     ),
     (
-        "keep above one", None, ["--keep", "1.5"], 2, "keep ratio must be in (0, 1], got 1.5",
+        "keep above one",
+        None,
+        ["--keep", "1.5"],
+        2,
+        "keep ratio must be in (0, 1], got 1.5",
     ),
     ("keep zero", None, ["--keep", "0"], 2, "keep ratio must be in (0, 1], got 0.0"),
-    ("keep and count", None, ["--keep", "0.5", "--count", "3"], 2, "give only one of --keep, --count, --max-mb"),
-    ("unknown score", None, ["--score", "magic"], 2, "unknown score 'magic'; choose from im, opacity, edge, entropy, random, contribution, lightgaussian, pup"),
-]  # fmt: skip
+    (
+        "keep and count",
+        None,
+        ["--keep", "0.5", "--count", "3"],
+        2,
+        "give only one of --keep, --count, --max-mb",
+    ),
+    (
+        "unknown score",
+        None,
+        ["--score", "magic"],
+        2,
+        "unknown score 'magic'; choose from im, opacity, edge, entropy, random, "
+        "contribution, lightgaussian, pup",
+    ),
+]
 
 
 @pytest.mark.parametrize("name,data,extra,code,message", CASES, ids=[c[0] for c in CASES])
@@ -96,16 +145,30 @@ def test_bad_ply_and_options(scene, capsys, name, data, extra, code, message):
     assert out == ""
     assert not (scene / "in.compact.ply").exists()
     assert digest(ply) == before
-    assert sorted(p.name for p in scene.iterdir()) == ["camera.json", "good.ply", "in.ply", "source.png"]
+    assert sorted(p.name for p in scene.iterdir()) == [
+        "camera.json",
+        "good.ply",
+        "in.ply",
+        "source.png",
+    ]
 
 
 def test_drop_invalid_drops_and_reports(scene, capsys):
     ply = scene / "in.ply"
     ply.write_bytes(ply_bytes(40, 40, values=_nan_values()))
     got, out, _ = run(
-        capsys, "compact", ply, "--image", scene / "source.png", "--camera", scene / "camera.json",
-        "--keep", "0.5", "--drop-invalid", "--json",
-    )  # fmt: skip
+        capsys,
+        "compact",
+        ply,
+        "--image",
+        scene / "source.png",
+        "--camera",
+        scene / "camera.json",
+        "--keep",
+        "0.5",
+        "--drop-invalid",
+        "--json",
+    )
     assert got == 0
     rep = json.loads(out)
     assert rep["dropped_invalid"] == 2
@@ -114,14 +177,38 @@ def test_drop_invalid_drops_and_reports(scene, capsys):
 
 
 IMAGE_CAMERA_OUTPUT = [
-    ("unreadable image", "image", b"not an image", 1, "{f}: cannot decode the image (not a PNG/JPEG/... file, or truncated)"),
+    (
+        "unreadable image",
+        "image",
+        b"not an image",
+        1,
+        "{f}: cannot decode the image (not a PNG/JPEG/... file, or truncated)",
+    ),
     ("missing image", "image", None, 1, "{f}: no such image file"),
-    ("bad camera json", "camera", b"{width: 3", 1, "{f}: camera file is not valid JSON (Expecting property name enclosed in double quotes, line 1)"),
-    ("camera lacks keys", "camera", b'{"width": 128, "height": 96, "fx": 100}', 1, "{f}: camera is missing fy, cx, cy"),
+    (
+        "bad camera json",
+        "camera",
+        b"{width: 3",
+        1,
+        "{f}: camera file is not valid JSON "
+        "(Expecting property name enclosed in double quotes, line 1)",
+    ),
+    (
+        "camera lacks keys",
+        "camera",
+        b'{"width": 128, "height": 96, "fx": 100}',
+        1,
+        "{f}: camera is missing fy, cx, cy",
+    ),
     ("missing camera", "camera", None, 1, "{f}: no such camera file"),
-    ("aspect mismatch", "camera", b'{"width": 100, "height": 100, "fx": 90, "fy": 90, "cx": 50, "cy": 50}', 1,
-     "{f}: image is 128x96 but the camera is 100x100: aspect ratios differ (1.3333 vs 1.0000)"),
-]  # fmt: skip
+    (
+        "aspect mismatch",
+        "camera",
+        b'{"width": 100, "height": 100, "fx": 90, "fy": 90, "cx": 50, "cy": 50}',
+        1,
+        "{f}: image is 128x96 but the camera is 100x100: aspect ratios differ (1.3333 vs 1.0000)",
+    ),
+]
 
 
 @pytest.mark.parametrize(
@@ -134,7 +221,9 @@ def test_bad_image_and_camera(scene, capsys, name, which, data, code, message):
     image = f if which == "image" else scene / "source.png"
     camera = f if which == "camera" else scene / "camera.json"
     ply = scene / "good.ply"
-    got, out, err = run(capsys, "compact", ply, "--image", image, "--camera", camera, "--keep", "0.5")
+    got, out, err = run(
+        capsys, "compact", ply, "--image", image, "--camera", camera, "--keep", "0.5"
+    )
     assert (got, out) == (code, "")
     assert err == "phgs: " + message.format(f=f) + "\n"
     assert not (scene / "good.compact.ply").exists()
@@ -163,9 +252,18 @@ def test_bad_output(scene, capsys, case):
     }[case]
     img_before = digest(scene / "source.png")
     got, _, err = run(
-        capsys, "compact", ply, "--image", scene / "source.png", "--camera", scene / "camera.json",
-        "--keep", "0.5", "-o", out_path,
-    )  # fmt: skip
+        capsys,
+        "compact",
+        ply,
+        "--image",
+        scene / "source.png",
+        "--camera",
+        scene / "camera.json",
+        "--keep",
+        "0.5",
+        "-o",
+        out_path,
+    )
     assert got == 1
     assert err == f"phgs: {out_path}: {expected}\n"
     assert digest(ply) == before and digest(scene / "source.png") == img_before

@@ -28,10 +28,21 @@ def test_compact_example_keeps_exact_count_and_layout(example_dir, tmp_path, cap
     out = tmp_path / "c.ply"
     report = tmp_path / "r.json"
     code, stdout, _ = run(
-        capsys, "compact", example_dir / "dense.ply", "--image", example_dir / "source.png",
-        "--camera", example_dir / "camera.json", "--keep", "0.25", "-o", out,
-        "--report", report, "--json",
-    )  # fmt: skip
+        capsys,
+        "compact",
+        example_dir / "dense.ply",
+        "--image",
+        example_dir / "source.png",
+        "--camera",
+        example_dir / "camera.json",
+        "--keep",
+        "0.25",
+        "-o",
+        out,
+        "--report",
+        report,
+        "--json",
+    )
     assert code == 0
     rep = json.loads(stdout)
     assert rep == json.loads(report.read_text())
@@ -57,8 +68,17 @@ def test_compact_seed_is_deterministic_and_default_output(example_dir, tmp_path,
 
     for name in ("dense.ply", "source.png", "camera.json"):
         shutil.copy(example_dir / name, tmp_path / name)
-    args = ["compact", tmp_path / "dense.ply", "--image", tmp_path / "source.png",
-            "--camera", tmp_path / "camera.json", "--keep", "0.5", "--quiet"]  # fmt: skip
+    args = [
+        "compact",
+        tmp_path / "dense.ply",
+        "--image",
+        tmp_path / "source.png",
+        "--camera",
+        tmp_path / "camera.json",
+        "--keep",
+        "0.5",
+        "--quiet",
+    ]
     assert run(capsys, *args)[0] == 0
     first = (tmp_path / "dense.compact.ply").read_bytes()
     code, out, err = run(capsys, *args)
@@ -75,15 +95,24 @@ def test_sharp_file_needs_no_camera_and_keeps_its_elements(tmp_path, capsys):
     ply = tmp_path / "sharp.ply"
     write_gaussians(gs, ply)
     save_image(tmp_path / "src.png", np.random.default_rng(0).random((24, 32, 3)))
-    code, out, _ = run(capsys, "compact", ply, "--image", tmp_path / "src.png", "--keep", "0.25", "--json")
+    code, out, _ = run(
+        capsys, "compact", ply, "--image", tmp_path / "src.png", "--keep", "0.25", "--json"
+    )
     assert code == 0
     rep = json.loads(out)
     assert rep["camera"] == "embedded" and rep["layout"] == "sharp"
     got = PlyData.read(str(tmp_path / "sharp.compact.ply"))
     assert list(got["frame"]["frame"]) == [1, n // 4]
     assert got["vertex"].count == n // 4
-    assert [e.name for e in got.elements][1:] == ["extrinsic", "intrinsic", "image_size",
-                                                  "frame", "disparity", "color_space", "version"]  # fmt: skip
+    assert [e.name for e in got.elements][1:] == [
+        "extrinsic",
+        "intrinsic",
+        "image_size",
+        "frame",
+        "disparity",
+        "color_space",
+        "version",
+    ]
 
 
 def test_embedded_camera_is_scaled_to_the_image():
@@ -108,13 +137,27 @@ def test_projection_matches_pinhole_by_hand():
 
 def test_manifest_runs_all_rows_and_reports_the_bad_one(example_dir, tmp_path, capsys):
     lines = [
-        {"ply": str(example_dir / "dense.ply"), "image": str(example_dir / "source.png"),
-         "camera": str(example_dir / "camera.json"), "output": str(tmp_path / "a.ply"), "keep": 0.5},
-        {"ply": str(tmp_path / "missing.ply"), "image": str(example_dir / "source.png"),
-         "camera": str(example_dir / "camera.json"), "output": str(tmp_path / "b.ply")},
-        {"ply": str(example_dir / "dense.ply"), "image": str(example_dir / "source.png"),
-         "camera": str(example_dir / "camera.json"), "output": str(tmp_path / "c.ply"), "keep": 0.25},
-    ]  # fmt: skip
+        {
+            "ply": str(example_dir / "dense.ply"),
+            "image": str(example_dir / "source.png"),
+            "camera": str(example_dir / "camera.json"),
+            "output": str(tmp_path / "a.ply"),
+            "keep": 0.5,
+        },
+        {
+            "ply": str(tmp_path / "missing.ply"),
+            "image": str(example_dir / "source.png"),
+            "camera": str(example_dir / "camera.json"),
+            "output": str(tmp_path / "b.ply"),
+        },
+        {
+            "ply": str(example_dir / "dense.ply"),
+            "image": str(example_dir / "source.png"),
+            "camera": str(example_dir / "camera.json"),
+            "output": str(tmp_path / "c.ply"),
+            "keep": 0.25,
+        },
+    ]
     m = tmp_path / "m.jsonl"
     m.write_text("\n".join(json.dumps(r) for r in lines) + "\n")
     code, out, _ = run(capsys, "compact", "--manifest", m, "--keep", "0.75", "--json")
@@ -127,9 +170,11 @@ def test_manifest_runs_all_rows_and_reports_the_bad_one(example_dir, tmp_path, c
     assert len(read_gaussians(tmp_path / "a.ply")) == n // 2
     assert len(read_gaussians(tmp_path / "c.ply")) == n // 4
     csv = tmp_path / "m.csv"
-    csv.write_text("ply,image,camera,output\n"
-                   f"{example_dir / 'dense.ply'},{example_dir / 'source.png'},"
-                   f"{example_dir / 'camera.json'},{tmp_path / 'd.ply'}\n")  # fmt: skip
+    csv.write_text(
+        "ply,image,camera,output\n"
+        f"{example_dir / 'dense.ply'},{example_dir / 'source.png'},"
+        f"{example_dir / 'camera.json'},{tmp_path / 'd.ply'}\n"
+    )
     assert run(capsys, "compact", "--manifest", csv, "--keep", "0.75", "--quiet")[0] == 0
     assert len(read_gaussians(tmp_path / "d.ply")) == int(0.75 * n)
 
@@ -159,12 +204,30 @@ def test_stats_json_counts_and_side_by_side(example_dir, tmp_path, capsys):
 
 @pytest.mark.parametrize(
     "args",
-    [["--help"], ["stats", "{ply}"], ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}",
-                                     "--keep", "0.5", "-o", "{out}"]],
-)  # fmt: skip
+    [
+        ["--help"],
+        ["stats", "{ply}"],
+        [
+            "compact",
+            "{ply}",
+            "--image",
+            "{img}",
+            "--camera",
+            "{cam}",
+            "--keep",
+            "0.5",
+            "-o",
+            "{out}",
+        ],
+    ],
+)
 def test_torch_is_not_imported(example_dir, tmp_path, args):
-    fill = {"ply": example_dir / "dense.ply", "img": example_dir / "source.png",
-            "cam": example_dir / "camera.json", "out": tmp_path / "o.ply"}  # fmt: skip
+    fill = {
+        "ply": example_dir / "dense.ply",
+        "img": example_dir / "source.png",
+        "cam": example_dir / "camera.json",
+        "out": tmp_path / "o.ply",
+    }
     argv = [a.format(**fill) for a in args]
     code = (
         "import sys\nfrom phgs_cli.cli import main\n"

@@ -15,7 +15,7 @@ def _hand_file(path, props, rows, fmt="binary_little_endian", extra_header="", t
     """Write a PLY file by hand (independent of phgs's writer)."""
     types = types or ["float"] * len(props)
     lines = ["ply", f"format {fmt} 1.0", "comment made by hand", f"element vertex {len(rows)}"]
-    lines += [f"property {t} {p}" for t, p in zip(types, props)]
+    lines += [f"property {t} {p}" for t, p in zip(types, props, strict=True)]
     lines += [extra_header] if extra_header else []
     lines += ["end_header"]
     head = ("\n".join(lines) + "\n").encode()
@@ -24,15 +24,29 @@ def _hand_file(path, props, rows, fmt="binary_little_endian", extra_header="", t
     if order is None:
         body = "".join(" ".join(repr(float(v)) for v in r) + "\n" for r in rows).encode()
     else:
-        dt = np.dtype([(p, order + np_types[t]) for t, p in zip(types, props)])
+        dt = np.dtype([(p, order + np_types[t]) for t, p in zip(types, props, strict=True)])
         arr = np.array([tuple(r) for r in rows], dtype=dt)
         body = arr.tobytes()
     path.write_bytes(head + body)
     return head + body
 
 
-BASE = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
-        "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]  # fmt: skip
+BASE = [
+    "x",
+    "y",
+    "z",
+    "f_dc_0",
+    "f_dc_1",
+    "f_dc_2",
+    "opacity",
+    "scale_0",
+    "scale_1",
+    "scale_2",
+    "rot_0",
+    "rot_1",
+    "rot_2",
+    "rot_3",
+]
 
 
 @pytest.mark.parametrize("degree", [0, 1, 2, 3])
@@ -40,7 +54,9 @@ BASE = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
 @pytest.mark.parametrize("fmt", ["binary_little_endian", "binary_big_endian"])
 def test_inria_round_trip_is_bit_identical(tmp_path, degree, normals, fmt):
     k = {0: 0, 1: 3, 2: 8, 3: 15}[degree]
-    props = ["x", "y", "z"] + (["nx", "ny", "nz"] if normals else []) + ["f_dc_0", "f_dc_1", "f_dc_2"]
+    props = (
+        ["x", "y", "z"] + (["nx", "ny", "nz"] if normals else []) + ["f_dc_0", "f_dc_1", "f_dc_2"]
+    )
     props += [f"f_rest_{i}" for i in range(3 * k)] + BASE[6:]
     rng = np.random.default_rng(degree)
     rows = rng.standard_normal((50, len(props))).astype(np.float32)
@@ -55,8 +71,22 @@ def test_inria_round_trip_is_bit_identical(tmp_path, degree, normals, fmt):
 
 def test_values_match_plyfile_and_f_rest_is_channel_major(tmp_path):
     # Property order shuffled: everything must be found by name, not position.
-    props = ["opacity", "rot_0", "rot_1", "rot_2", "rot_3", "z", "y", "x",
-             "scale_2", "scale_1", "scale_0", "f_dc_2", "f_dc_1", "f_dc_0"]  # fmt: skip
+    props = [
+        "opacity",
+        "rot_0",
+        "rot_1",
+        "rot_2",
+        "rot_3",
+        "z",
+        "y",
+        "x",
+        "scale_2",
+        "scale_1",
+        "scale_0",
+        "f_dc_2",
+        "f_dc_1",
+        "f_dc_0",
+    ]
     props += [f"f_rest_{i}" for i in reversed(range(9))]
     rows = np.random.default_rng(1).standard_normal((20, len(props))).astype(np.float32)
     src = tmp_path / "shuffled.ply"
@@ -82,9 +112,12 @@ def test_extra_properties_types_and_elements_survive(tmp_path):
     rows = np.abs(np.random.default_rng(2).standard_normal((10, 16))) * 10
     src = tmp_path / "extra.ply"
     raw = _hand_file(
-        src, props, rows, types=types,
+        src,
+        props,
+        rows,
+        types=types,
         extra_header="element camera 2\nproperty double fov\ncomment trailing",
-    )  # fmt: skip
+    )
     # The hand file declared an extra element: append its body.
     raw += np.array([0.5, 0.7], "<f8").tobytes()
     src.write_bytes(raw)
@@ -130,9 +163,15 @@ def test_sharp_round_trip_and_counts(tmp_path, legacy):
     write_gaussians(gs, first)
     ref = PlyData.read(str(first))
     assert [e.name for e in ref.elements] == [
-        "vertex", "extrinsic", "intrinsic", "image_size", "frame", "disparity",
-        "color_space", "version",
-    ]  # fmt: skip
+        "vertex",
+        "extrinsic",
+        "intrinsic",
+        "image_size",
+        "frame",
+        "disparity",
+        "color_space",
+        "version",
+    ]
     assert len(ref["intrinsic"]["intrinsic"]) == (4 if legacy else 9)
     back = read_gaussians(first)
     assert back.layout == "sharp"
@@ -156,9 +195,12 @@ def test_sh_degree_and_normals_dropped_on_request(tmp_path):
     out = tmp_path / "small.ply"
     write_gaussians(gs.with_sh_degree(1).without_normals(), out)
     names = [p.name for p in PlyData.read(str(out))["vertex"].properties]
-    assert names == ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2"] + [
-        f"f_rest_{i}" for i in range(9)
-    ] + BASE[6:]
+    assert (
+        names
+        == ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2"]
+        + [f"f_rest_{i}" for i in range(9)]
+        + BASE[6:]
+    )
     small = read_gaussians(out)
     np.testing.assert_array_equal(small.sh_rest, gs.sh_rest[:, :3])
 

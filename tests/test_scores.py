@@ -46,7 +46,9 @@ def _grid_scene(h=6, w=8, k=2, pad=0):
     cam = Camera(w, h, 10.0, 10.0, w / 2, h / 2)
     gh, gw = h + 2 * pad, w + 2 * pad
     j, i = np.meshgrid(np.arange(gw) - pad + 0.5, np.arange(gh) - pad + 0.5)
-    rays = np.stack([(j - cam.cx) / cam.fx, (i - cam.cy) / cam.fy, np.ones_like(j)], -1).reshape(-1, 3)
+    rays = np.stack([(j - cam.cx) / cam.fx, (i - cam.cy) / cam.fy, np.ones_like(j)], -1).reshape(
+        -1, 3
+    )
     depth = np.concatenate([np.full(gh * gw, 2.0 + layer) for layer in range(k)])
     means = np.tile(rays, (k, 1)) * depth[:, None]
     gs = random_gaussians(len(means), k=0)
@@ -101,5 +103,6 @@ def test_im_score_formula_and_random_matches_per_layer_counts():
     kept_rm = select("random", ctx, m, seed=4)
     layers = ctx.pixels.layer
     assert len(kept_rm) == m
-    np.testing.assert_array_equal(np.bincount(layers[kept_im], minlength=2),
-                                  np.bincount(layers[kept_rm], minlength=2))  # fmt: skip
+    np.testing.assert_array_equal(
+        np.bincount(layers[kept_im], minlength=2), np.bincount(layers[kept_rm], minlength=2)
+    )

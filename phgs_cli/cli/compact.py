@@ -17,22 +17,57 @@ def compact(
     ply: Annotated[Path | None, typer.Argument(help="Dense Gaussian .ply to compact.")] = None,
     image: Annotated[Path | None, typer.Option("--image", "-i", help="Source image.")] = None,
     camera: CameraOpt = None,
-    keep: Annotated[float | None, typer.Option("--keep", "-r", help="Keep ratio r in (0, 1]: keeps floor(r*N).")] = None,
+    keep: Annotated[
+        float | None, typer.Option("--keep", "-r", help="Keep ratio r in (0, 1]: keeps floor(r*N).")
+    ] = None,
     count: Annotated[int | None, typer.Option("--count", help="Keep exactly M Gaussians.")] = None,
-    max_mb: Annotated[float | None, typer.Option("--max-mb", help="Keep the most Gaussians whose float32 storage fits X MB (10^6 bytes).")] = None,
-    output: Annotated[Path | None, typer.Option("--output", "-o", help="Output .ply (default IN.compact.ply).")] = None,
-    score: Annotated[str, typer.Option("--score", help="Importance criterion: im, opacity, edge, entropy, random, contribution, lightgaussian, pup.")] = "im",
+    max_mb: Annotated[
+        float | None,
+        typer.Option(
+            "--max-mb", help="Keep the most Gaussians whose float32 storage fits X MB (10^6 bytes)."
+        ),
+    ] = None,
+    output: Annotated[
+        Path | None, typer.Option("--output", "-o", help="Output .ply (default IN.compact.ply).")
+    ] = None,
+    score: Annotated[
+        str,
+        typer.Option(
+            "--score",
+            help="Importance criterion: im, opacity, edge, entropy, random, "
+            "contribution, lightgaussian, pup.",
+        ),
+    ] = "im",
     seed: SeedOpt = 0,
-    refine_steps: Annotated[int, typer.Option("--refine-steps", "-T", help="Refinement steps (0 = prune only).")] = 0,
-    sh_degree: Annotated[int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")] = None,
-    drop_normals: Annotated[bool, typer.Option("--drop-normals", help="Leave nx, ny, nz out of the output.")] = False,
-    drop_invalid: Annotated[bool, typer.Option("--drop-invalid", help="Drop Gaussians with NaN/Inf instead of refusing the file.")] = False,
-    report: Annotated[Path | None, typer.Option("--report", help="Also write the report as JSON here.")] = None,
-    manifest: Annotated[Path | None, typer.Option("--manifest", help="CSV or JSONL with columns ply, image, camera, output, keep: run many scenes.")] = None,
+    refine_steps: Annotated[
+        int, typer.Option("--refine-steps", "-T", help="Refinement steps (0 = prune only).")
+    ] = 0,
+    sh_degree: Annotated[
+        int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")
+    ] = None,
+    drop_normals: Annotated[
+        bool, typer.Option("--drop-normals", help="Leave nx, ny, nz out of the output.")
+    ] = False,
+    drop_invalid: Annotated[
+        bool,
+        typer.Option(
+            "--drop-invalid", help="Drop Gaussians with NaN/Inf instead of refusing the file."
+        ),
+    ] = False,
+    report: Annotated[
+        Path | None, typer.Option("--report", help="Also write the report as JSON here.")
+    ] = None,
+    manifest: Annotated[
+        Path | None,
+        typer.Option(
+            "--manifest",
+            help="CSV or JSONL with columns ply, image, camera, output, keep: run many scenes.",
+        ),
+    ] = None,
     json_out: JsonOpt = False,
     quiet: QuietOpt = False,
     force: ForceOpt = False,
-) -> int:  # fmt: skip
+) -> int:
     """Prune IN.ply to floor(r*N) Gaussians sampled by importance; write it in the input's layout.
 
     Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25
@@ -41,10 +76,16 @@ def compact(
     from phgs_cli.manifest import read_manifest
 
     opts = CompactOptions(
-        keep=keep, count=count, max_mb=max_mb, score=score, seed=seed,
-        refine_steps=refine_steps, sh_degree=sh_degree, drop_normals=drop_normals,
+        keep=keep,
+        count=count,
+        max_mb=max_mb,
+        score=score,
+        seed=seed,
+        refine_steps=refine_steps,
+        sh_degree=sh_degree,
+        drop_normals=drop_normals,
         drop_invalid=drop_invalid,
-    )  # fmt: skip
+    )
     if manifest is None:
         if ply is None or image is None:
             raise UsageError("give IN.ply and --image SRC.png (or --manifest FILE)")
@@ -73,12 +114,18 @@ def compact(
             stage(Path(row["ply"]).name)
             row_opts = opts
             if row.get("keep") is not None:
-                row_opts = CompactOptions(**{**opts.__dict__, "keep": row["keep"], "count": None, "max_mb": None})
+                row_opts = CompactOptions(
+                    **{**opts.__dict__, "keep": row["keep"], "count": None, "max_mb": None}
+                )
             try:
                 rep = compact_file(
-                    row["ply"], row["image"], row_opts, camera_path=row.get("camera"),
-                    output=row.get("output"), force=force,
-                )  # fmt: skip
+                    row["ply"],
+                    row["image"],
+                    row_opts,
+                    camera_path=row.get("camera"),
+                    output=row.get("output"),
+                    force=force,
+                )
                 results.append({"row": row["row"], "ok": True, **rep})
                 if not (quiet or json_out):
                     err.print(
@@ -87,7 +134,9 @@ def compact(
                     )
             except PhgsError as exc:
                 failed += 1
-                results.append({"row": row["row"], "ok": False, "ply": row["ply"], "error": str(exc)})
+                results.append(
+                    {"row": row["row"], "ok": False, "ply": row["ply"], "error": str(exc)}
+                )
                 if not json_out:
                     err.print(f"phgs: {manifest}: row {row['row']}: {exc}", markup=False)
     doc = {"manifest": str(manifest), "scenes": len(rows), "failed": failed, "results": results}
@@ -129,18 +178,22 @@ def _print_report(rep: dict) -> None:
     t.add_row("Gaussians", f"{ng0:,}", f"{ng1:,}", f"{1 - ng1 / ng0:.1%}")
     t.add_row(
         "floats per Gaussian (C)",
-        str(rep["floats_per_gaussian_before"]), str(rep["floats_per_gaussian_after"]), "",
-    )  # fmt: skip
+        str(rep["floats_per_gaussian_before"]),
+        str(rep["floats_per_gaussian_after"]),
+        "",
+    )
     t.add_row(
         "float32 storage n*C*4",
-        human_bytes(rep["float32_bytes_before"]), human_bytes(rep["float32_bytes_after"]),
+        human_bytes(rep["float32_bytes_before"]),
+        human_bytes(rep["float32_bytes_after"]),
         f"{rep['reduction_float32']:.1%}",
-    )  # fmt: skip
+    )
     t.add_row(
         "file size",
-        human_bytes(rep["file_bytes_before"]), human_bytes(rep["file_bytes_after"]),
+        human_bytes(rep["file_bytes_before"]),
+        human_bytes(rep["file_bytes_after"]),
         f"{rep['reduction_file']:.1%}",
-    )  # fmt: skip
+    )
     for layer, n0 in rep["layers_before"].items():
         n1 = rep["layers_after"].get(layer, 0)
         t.add_row(f"layer {layer}", f"{n0:,}", f"{n1:,}", f"kept {n1 / n0:.1%}")

@@ -14,8 +14,9 @@ SeedOpt = Annotated[int, typer.Option("--seed", help="Random seed (results are d
 CameraOpt = Annotated[
     Path | None,
     typer.Option(
-        "--camera", "-c",
+        "--camera",
+        "-c",
         help='Camera JSON {"width","height","fx","fy","cx","cy"[,"world_to_camera"]}; '
         "default: the camera embedded in the .ply (SHARP).",
     ),
-]  # fmt: skip
+]

@@ -88,12 +88,23 @@ def _render(docs: list[dict]) -> None:
     row("opacity < 1/255", lambda d: f"{d['low_opacity_share']:.2%}")
     row(
         "bounding box",
-        lambda d: "-" if d["bbox"]["min"] is None else
-        " ".join(f"{a:.3g}..{b:.3g}" for a, b in zip(d["bbox"]["min"], d["bbox"]["max"], strict=True)),
-    )  # fmt: skip
+        lambda d: (
+            "-"
+            if d["bbox"]["min"] is None
+            else " ".join(
+                f"{a:.3g}..{b:.3g}" for a, b in zip(d["bbox"]["min"], d["bbox"]["max"], strict=True)
+            )
+        ),
+    )
     row("embedded camera", _camera)
-    row("grid", lambda d: "-" if d["grid"] is None else "{K} x {H} x {W} ({name})".format(**d["grid"]))
-    row("other elements", lambda d: ", ".join(f"{e['name']}[{e['count']}]" for e in d["elements"]) or "-")
+    row(
+        "grid",
+        lambda d: "-" if d["grid"] is None else "{K} x {H} x {W} ({name})".format(**d["grid"]),
+    )
+    row(
+        "other elements",
+        lambda d: ", ".join(f"{e['name']}[{e['count']}]" for e in d["elements"]) or "-",
+    )
     err.print(t)
 
 

@@ -113,15 +113,21 @@ def _read_ascii(header: PlyHeader, body: bytes, path: str) -> None:
                         vals = tokens[pos + 1 : pos + 1 + n]
                         if len(vals) != n:
                             raise IndexError
-                        cols[p.name].append(np.array(vals, dtype=np.float64).astype(PLY_TYPES[p.type]))
+                        cols[p.name].append(
+                            np.array(vals, dtype=np.float64).astype(PLY_TYPES[p.type])
+                        )
                         pos += 1 + n
                     else:
                         cols[p.name].append(np.dtype(PLY_TYPES[p.type]).type(float(tokens[pos])))
                         pos += 1
                 except IndexError:
-                    raise PlyError("truncated body", path, element=el.name, row=row, prop=p.name) from None
+                    raise PlyError(
+                        "truncated body", path, element=el.name, row=row, prop=p.name
+                    ) from None
                 except ValueError:
-                    raise PlyError("a value is not a number", path, element=el.name, row=row, prop=p.name) from None
+                    raise PlyError(
+                        "a value is not a number", path, element=el.name, row=row, prop=p.name
+                    ) from None
         el.data = {k: _as_column(v) for k, v in cols.items()}
 
 
@@ -138,7 +144,9 @@ def write_body(header: PlyHeader, out) -> None:
                     v = el.data[p.name][row]
                     if p.is_list:
                         arr = np.asarray(v)
-                        out.write(np.array(len(arr), order + PLY_TYPES[p.list_count_type]).tobytes())
+                        out.write(
+                            np.array(len(arr), order + PLY_TYPES[p.list_count_type]).tobytes()
+                        )
                         out.write(arr.astype(order + PLY_TYPES[p.type]).tobytes())
                     else:
                         out.write(np.array(v, order + PLY_TYPES[p.type]).tobytes())

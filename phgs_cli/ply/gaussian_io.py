@@ -27,7 +27,9 @@ def read_ply(path: str | Path) -> PlyHeader:
     path = str(path)
     try:
         with open(path, "rb") as fh:
-            buf = fh.read()
+            # A bytearray keeps the arrays viewing it writable.
+            buf = bytearray(os.fstat(fh.fileno()).st_size)
+            fh.readinto(buf)
     except FileNotFoundError:
         raise PlyError("no such file", path) from None
     except IsADirectoryError:
@@ -45,6 +47,21 @@ def _column(data, name: str) -> np.ndarray:
     return col.astype(col.dtype.newbyteorder("=")) if col.dtype.byteorder == ">" else col
 
 
+def _as_matrix(data: np.ndarray) -> np.ndarray | None:
+    """[N, P] native view of a structured array whose fields all share one type, else None.
+
+    Gathering columns from this view is about twice as fast as stacking the fields.
+    """
+    types = {data.dtype.fields[f][0] for f in data.dtype.names}
+    if len(types) != 1:
+        return None
+    (t,) = types
+    if data.dtype.itemsize != t.itemsize * len(data.dtype.names):
+        return None
+    mat = data.view(t).reshape(len(data), len(data.dtype.names))
+    return mat.astype(t.newbyteorder("=")) if t.byteorder == ">" else mat
+
+
 def gaussians_from_ply(header: PlyHeader, path: str = "") -> GaussianSet:
     """Build a :class:`GaussianSet` from a parsed PLY (its ``vertex`` element)."""
     vertex = header.element(VERTEX)
@@ -55,9 +72,7 @@ def gaussians_from_ply(header: PlyHeader, path: str = "") -> GaussianSet:
     names = [p.name for p in vertex.properties]
     missing = [n for n in P.REQUIRED if n not in names]
     if missing:
-        raise PlyError(
-            f"missing required properties: {', '.join(missing)}", path, element=VERTEX
-        )
+        raise PlyError(f"missing required properties: {', '.join(missing)}", path, element=VERTEX)
     if vertex.count == 0:
         raise PlyError("the file holds zero Gaussians", path, element=VERTEX)
     rest_idx = sorted(i for i in (P.f_rest_index(n) for n in names) if i is not None)
@@ -72,7 +87,14 @@ def gaussians_from_ply(header: PlyHeader, path: str = "") -> GaussianSet:
     k = n_rest // 3
     data = vertex.data
 
+    matrix = _as_matrix(data)
+
     def stack(cols) -> np.ndarray:
+        if matrix is not None:
+            idx = [names.index(c) for c in cols]
+            if idx == list(range(idx[0], idx[0] + len(idx))):
+                return matrix[:, idx[0] : idx[0] + len(idx)]  # adjacent columns: a view
+            return matrix[:, idx]
         return np.stack([_column(data, c) for c in cols], axis=1)
 
     n = vertex.count

@@ -15,15 +15,23 @@ from phgs_cli.errors import PlyError
 
 # PLY type names (both spellings) -> numpy type character codes.
 PLY_TYPES: dict[str, str] = {
-    "char": "i1", "int8": "i1",
-    "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2",
-    "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4",
-    "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4",
-    "double": "f8", "float64": "f8",
-}  # fmt: skip
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
 
 FORMATS = {"ascii": "", "binary_little_endian": "<", "binary_big_endian": ">"}
 
@@ -87,7 +95,11 @@ class PlyHeader:
 
     @property
     def comments(self) -> list[str]:
-        return [t[len("comment ") :] for kind, t in self.layout if kind == "raw" and t.startswith("comment")]
+        return [
+            t[len("comment ") :]
+            for kind, t in self.layout
+            if kind == "raw" and t.startswith("comment")
+        ]
 
     def element(self, name: str) -> PlyElement | None:
         for e in self.elements:

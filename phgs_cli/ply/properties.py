@@ -17,7 +17,15 @@ ROTS = ("rot_0", "rot_1", "rot_2", "rot_3")
 REQUIRED = (*MEANS, *SH_DC, OPACITY, *SCALES, *ROTS)
 
 # The extra one-property elements of Apple SHARP's .ply files.
-SHARP_ELEMENTS = ("extrinsic", "intrinsic", "image_size", "frame", "disparity", "color_space", "version")
+SHARP_ELEMENTS = (
+    "extrinsic",
+    "intrinsic",
+    "image_size",
+    "frame",
+    "disparity",
+    "color_space",
+    "version",
+)
 
 _F_REST = re.compile(r"^f_rest_(\d+)$")
 

@@ -6,8 +6,22 @@ import numpy as np
 
 from phgs_cli.ply.header import PlyElement, PlyHeader, PlyProperty
 
-SHARP_VERTEX = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
-                "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]  # fmt: skip
+SHARP_VERTEX = [
+    "x",
+    "y",
+    "z",
+    "f_dc_0",
+    "f_dc_1",
+    "f_dc_2",
+    "opacity",
+    "scale_0",
+    "scale_1",
+    "scale_2",
+    "rot_0",
+    "rot_1",
+    "rot_2",
+    "rot_3",
+]
 
 
 def _element(name: str, ply_type: str, np_type: str, values) -> PlyElement:
@@ -18,9 +32,14 @@ def _element(name: str, ply_type: str, np_type: str, values) -> PlyElement:
 
 
 def sharp_header(
-    n: int, width: int, height: int, focal: float, *, legacy: bool = False,
+    n: int,
+    width: int,
+    height: int,
+    focal: float,
+    *,
+    legacy: bool = False,
     disparity: tuple[float, float] = (0.1, 1.0),
-) -> PlyHeader:  # fmt: skip
+) -> PlyHeader:
     """A SHARP header for ``n`` Gaussians from a ``width x height`` image with focal ``focal``.
 
     Args:

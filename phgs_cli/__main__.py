@@ -1,0 +1,3 @@
+from phgs_cli.cli import main
+
+main()
