@@ -1,0 +1,125 @@
+"""Differentiable 3D Gaussian rasterizer, bundled for CPUs, with gsplat 1.5.3's conventions.
+
+``rasterize`` renders torch tensors (gradients flow to means, quaternions, log-scales,
+opacity logits and SH coefficients); ``rasterize_gaussians`` renders a
+:class:`~phgs_cli.gaussians.GaussianSet`. Backends: ``"numba"`` (compiled tile kernels, the
+default for CPU tensors) and ``"torch"`` (a slow pure-PyTorch twin for tests; any dtype).
+See ``DESIGN.md``, "Rasterizer conventions", for the exact rules both follow.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from phgs_cli.raster._consts import DEPTH_ALPHA_EPS
+
+__all__ = ["RenderOutput", "rasterize", "rasterize_gaussians"]
+
+
+@dataclass
+class RenderOutput:
+    """One rendered view.
+
+    Attributes:
+        image: [H, W, 3] colour, composited over ``background``.
+        alpha: [H, W] accumulated opacity ``1 - T_final``.
+        depth: [H, W] expected depth ``sum_i(w_i z_i) / max(alpha, 1e-10)`` with ``w_i`` the
+            blending weights and ``z_i`` camera-frame depths (gsplat's "ED" mode): the mean
+            depth of what was drawn, not pulled towards 0 where alpha is small.
+        radii: [N, 2] int32 per-axis pixel radii, ``ceil(3.33 sqrt(cov2d_ii))``; 0 = culled
+            (behind the near plane, beyond far, outside the image, opacity < 1/255).
+        weight_sum: [N] sum over pixels of each Gaussian's blending weight ``alpha * T``
+            (not differentiable).
+    """
+
+    image: torch.Tensor
+    alpha: torch.Tensor
+    depth: torch.Tensor
+    radii: torch.Tensor
+    weight_sum: torch.Tensor
+
+
+def rasterize(
+    means: torch.Tensor,
+    quats: torch.Tensor,
+    log_scales: torch.Tensor,
+    opacity_logits: torch.Tensor,
+    sh: torch.Tensor,
+    camera,
+    *,
+    sh_degree: int | None = None,
+    background: torch.Tensor | None = None,
+    eps2d: float = 0.3,
+    near: float = 0.01,
+    far: float = 1e10,
+    backend: str = "auto",
+) -> RenderOutput:
+    """Render N Gaussians seen by ``camera``.
+
+    Args:
+        means: [N, 3] centres (world frame of ``camera.world_to_camera``).
+        quats: [N, 4] rotations, w first, any norm.
+        log_scales: [N, 3] log standard deviations.
+        opacity_logits: [N] opacity before the sigmoid.
+        sh: [N, K, 3] SH coefficients, DC first, K in {1, 4, 9, 16}.
+        camera: :class:`phgs_cli.camera.Camera` (pinhole, OpenCV axes, pixel centres at +0.5).
+        sh_degree: degree to evaluate (default: all of ``sh``).
+        background: [3] colour behind the Gaussians (default black).
+        eps2d: added to the 2D covariance diagonal (0.3 as 3DGS; SHARP renders with 0).
+        near, far: camera-depth culling planes.
+        backend: ``"auto"``/``"numba"`` (compiled CPU kernels; tensors on another device are
+            copied to the CPU and results back) or ``"torch"`` (dense reference, slow).
+
+    Returns:
+        :class:`RenderOutput`.
+    """
+    from phgs_cli.raster.function import RasterizeFunction, Settings, sh_degree_of
+
+    degree = sh_degree_of(sh, sh_degree)
+    if backend == "torch":
+        from phgs_cli.raster._torch_impl import rasterize_torch
+
+        image, alpha, depth, radii, wsum = rasterize_torch(
+            means, quats, log_scales, opacity_logits, sh, camera, sh_degree=degree,
+            background=background, eps2d=eps2d, near=near, far=far,
+        )  # fmt: skip
+        return RenderOutput(image, alpha, depth, radii, wsum)
+    if backend not in ("auto", "numba"):
+        raise ValueError(f"unknown backend {backend!r}: expected 'auto', 'numba' or 'torch'")
+    settings = Settings.make(camera, degree, eps2d, near, far)
+    color, alpha, depth_acc, radii, wsum = RasterizeFunction.apply(
+        means, quats, log_scales, opacity_logits, sh, settings
+    )
+    if background is not None:
+        bg = background.to(color.device, color.dtype)
+        color = color + (1.0 - alpha)[..., None] * bg
+    depth = depth_acc / alpha.clamp_min(DEPTH_ALPHA_EPS)
+    return RenderOutput(color, alpha, depth, radii, wsum)
+
+
+def gaussian_tensors(gs, dtype=torch.float32, device="cpu") -> dict[str, torch.Tensor]:
+    """A :class:`GaussianSet`'s parameters as the tensors ``rasterize`` takes."""
+    sh = np.concatenate([gs.sh_dc[:, None, :], gs.sh_rest], axis=1)
+
+    def t(a):
+        return torch.as_tensor(np.ascontiguousarray(a), dtype=dtype, device=device)
+
+    return {
+        "means": t(gs.means),
+        "quats": t(gs.quats),
+        "log_scales": t(gs.log_scales),
+        "opacity_logits": t(gs.opacity_logits),
+        "sh": t(sh),
+    }
+
+
+def rasterize_gaussians(gs, camera, **kw) -> RenderOutput:
+    """Render a :class:`~phgs_cli.gaussians.GaussianSet` (keyword arguments as ``rasterize``).
+
+    Runs without autograd; use :func:`gaussian_tensors` and :func:`rasterize` for gradients.
+    """
+    with torch.no_grad():
+        return rasterize(**gaussian_tensors(gs), camera=camera, **kw)
