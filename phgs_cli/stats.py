@@ -33,25 +33,36 @@ def describe_layout(gs: GaussianSet) -> tuple[str, str]:
     return "inria", f"INRIA SH degree {gs.sh_degree}{normals}"
 
 
-def kth_smallest(v: np.ndarray, ks: tuple[int, ...], lo: float, hi: float) -> list[float]:
+BUCKETS = 4096
+SPARK_BINS = 16
+
+
+def _bucketed(v: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Bucket index per value and cumulative counts over ``BUCKETS + 1`` equal buckets."""
+    with np.errstate(over="ignore"):
+        span = v.dtype.type(hi) - v.dtype.type(lo)
+    if hi <= lo or not np.isfinite(span):
+        return None  # a constant column, or a range that overflows the bucket arithmetic
+    scale = v.dtype.type(BUCKETS / (float(hi) - float(lo)))
+    # Values equal to hi land in bucket BUCKETS, a bucket of their own; that is still exact.
+    idx = ((v - lo) * scale).astype(np.int32)
+    return idx, np.cumsum(np.bincount(idx, minlength=BUCKETS + 1))
+
+
+def kth_smallest(v: np.ndarray, ks, lo: float, hi: float, buckets=None) -> list[float]:
     """Exact order statistics of finite 1-D ``v`` (values in ``[lo, hi]``) in O(N).
 
-    Buckets the values into a histogram, then partitions only the bucket that holds each
-    rank: several times faster than ``np.partition`` on the whole array for the usual spread
-    of Gaussian parameters, and never slower by more than one histogram pass.
+    Bucketing is monotone, so the k-th value lies in the bucket whose cumulative count first
+    exceeds k; only that bucket is partitioned. Several times faster than ``np.partition``
+    on the whole array for the usual spread of Gaussian parameters.
     """
     if hi <= lo:
         return [float(lo)] * len(ks)
-    with np.errstate(over="ignore"):
-        overflow = not np.isfinite(v.dtype.type(hi) - v.dtype.type(lo))
-    if overflow:
-        part = np.partition(v, list(ks))  # the range overflows the bucket arithmetic
+    buckets = buckets if buckets is not None else _bucketed(v, lo, hi)
+    if buckets is None:
+        part = np.partition(v, list(ks))
         return [float(part[k]) for k in ks]
-    nb = 4096
-    scale = v.dtype.type(nb / (float(hi) - float(lo)))
-    # Values equal to hi land in bucket nb, a bucket of their own; that is still exact.
-    idx = ((v - lo) * scale).astype(np.int32)
-    cum = np.cumsum(np.bincount(idx, minlength=nb + 1))
+    idx, cum = buckets
     out = []
     for k in ks:
         b = int(np.searchsorted(cum, k, side="right"))
@@ -62,7 +73,8 @@ def kth_smallest(v: np.ndarray, ks: tuple[int, ...], lo: float, hi: float) -> li
 
 
 def summarise(values: np.ndarray) -> dict:
-    """min/max/mean/median over the finite values, plus NaN and Inf counts."""
+    """min/max/mean/median/std over the finite values, NaN and Inf counts, and a
+    ``SPARK_BINS``-bin histogram between min and max."""
     v = np.ravel(values)
     total = v.sum(dtype=np.float64)
     if np.isfinite(total):
@@ -75,17 +87,29 @@ def summarise(values: np.ndarray) -> dict:
         f = v[finite]
         total = f.sum(dtype=np.float64)
     if f.size == 0:
-        return {"min": None, "max": None, "mean": None, "median": None, "nan": n_nan, "inf": n_inf}
+        return {"min": None, "max": None, "mean": None, "median": None, "std": None,
+                "nan": n_nan, "inf": n_inf, "histogram": []}  # fmt: skip
     lo, hi = f.min(), f.max()
     n = f.size
-    a, b = kth_smallest(f, ((n - 1) // 2, n // 2), lo, hi)
+    mean = total / n
+    buckets = _bucketed(f, lo, hi)
+    a, b = kth_smallest(f, ((n - 1) // 2, n // 2), lo, hi, buckets)
+    if buckets is None:
+        hist = np.histogram(f.astype(np.float64), bins=SPARK_BINS)[0] if hi > lo else np.array([n])
+    else:
+        edges = np.linspace(0, BUCKETS + 1, SPARK_BINS + 1).astype(np.int64)
+        cum = np.concatenate([[0], buckets[1]])
+        hist = np.diff(cum[edges])
+    d = f.astype(np.float64) - mean if buckets is None else f - f.dtype.type(mean)
     return {
         "min": float(lo),
         "max": float(hi),
-        "mean": float(total / n),
+        "mean": float(mean),
         "median": (a + b) / 2,
+        "std": float(np.sqrt(np.dot(d.astype(np.float64), d) / n)),
         "nan": n_nan,
         "inf": n_inf,
+        "histogram": hist.tolist(),
     }
 
 

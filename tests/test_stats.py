@@ -26,6 +26,12 @@ def test_summary_matches_numpy(values):
     assert s["min"] == float(values.min()) and s["max"] == float(values.max())
     assert s["mean"] == pytest.approx(float(values.astype(np.float64).mean()))
     assert s["nan"] == s["inf"] == 0
+    assert s["std"] == pytest.approx(float(values.astype(np.float64).std()), rel=1e-5)
+    assert sum(s["histogram"]) == values.size
+    if values.min() < values.max():
+        ref = np.histogram(values.astype(np.float64), bins=len(s["histogram"]))[0]
+        # Bucket edges are rounded to the 4096-bucket grid: allow the values near an edge.
+        assert np.abs(np.array(s["histogram"]) - ref).sum() <= 0.01 * values.size + 2
 
 
 def test_summary_counts_nan_and_inf_and_ignores_them():

@@ -10,7 +10,7 @@ def main(argv: list[str] | None = None) -> int:
 
     Exit codes: 0 ok, 1 failed input, 2 usage error, 130 interrupted.
     """
-    import click
+    import typer
 
     from phgs_cli.cli.app import app
     from phgs_cli.errors import PhgsError, UsageError
@@ -24,12 +24,16 @@ def main(argv: list[str] | None = None) -> int:
             raise
         sys.stderr.write(f"phgs: {exc}\n")
         code = 2 if isinstance(exc, UsageError) else 1
-    except click.exceptions.Exit as exc:
+    except typer.Exit as exc:
         code = exc.exit_code
-    except click.ClickException as exc:
-        exc.show()
+    except typer.TyperException as exc:
+        # Usage errors (Typer vendors click since 0.29; its exceptions derive from this).
+        if hasattr(exc, "show"):
+            exc.show()
+        else:
+            sys.stderr.write(f"phgs: {exc.format_message()}\n")
         code = exc.exit_code
-    except (KeyboardInterrupt, click.exceptions.Abort):
+    except (KeyboardInterrupt, typer.Abort):
         sys.stderr.write("phgs: interrupted\n")
         code = 130
     else:

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import sys
 
 from rich.console import Console
 
-err = Console(stderr=True, highlight=False)
+# Piped stderr (logs, CI) gets a wide layout instead of rich's 80-column default.
+_width = None if sys.stderr.isatty() else int(os.environ.get("COLUMNS", "120"))
+err = Console(stderr=True, highlight=False, width=_width)
 
 
 def print_json(doc) -> None:

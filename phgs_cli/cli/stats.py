@@ -39,7 +39,10 @@ def stats(
     if json_out:
         print_json(docs[0] if len(files) == 1 else {"files": docs})
     elif not quiet:
-        _render([d for d in docs if "error" not in d])
+        good = [d for d in docs if "error" not in d]
+        _render(good, parameters=len(good) > 1)
+        if len(good) == 1:
+            _render_parameters(good[0])
     return 1 if failed else 0
 
 
@@ -54,7 +57,7 @@ def _hist(counts: list[int]) -> str:
     return "".join(BARS[round(c / peak * (len(BARS) - 1))] for c in counts)
 
 
-def _render(docs: list[dict]) -> None:
+def _render(docs: list[dict], parameters: bool) -> None:
     from rich.table import Table
 
     if not docs:
@@ -74,7 +77,7 @@ def _render(docs: list[dict]) -> None:
     row("floats per Gaussian (C)", lambda d: str(d["floats_per_gaussian"]))
     row("float32 storage n*C*4", lambda d: human_bytes(d["float32_bytes"]))
     row("file size", lambda d: human_bytes(d["file_bytes"]))
-    for name in docs[0]["parameters"]:
+    for name in docs[0]["parameters"] if parameters else []:
         row(
             f"{name} min/median/max",
             lambda d, n=name: (
@@ -106,6 +109,24 @@ def _render(docs: list[dict]) -> None:
         lambda d: ", ".join(f"{e['name']}[{e['count']}]" for e in d["elements"]) or "-",
     )
     err.print(t)
+
+
+def _render_parameters(d: dict) -> None:
+    from rich.table import Table
+
+    t = Table(title=f"parameters of {Path(d['file']).name}", title_justify="left")
+    for col in ("", "min", "max", "median", "mean", "std", "NaN", "Inf", "histogram"):
+        if col == "histogram":
+            t.add_column(col, no_wrap=True, min_width=16)
+        else:
+            t.add_column(col, justify="left" if not col else "right", no_wrap=True)
+    for name, s in d["parameters"].items():
+        t.add_row(
+            name, *(_fmt(s[k]) for k in ("min", "max", "median", "mean", "std")),
+            str(s["nan"]), str(s["inf"]), _hist(s["histogram"]) if s["histogram"] else "-",
+        )  # fmt: skip
+    err.print(t)
+    err.print("opacity is after the sigmoid, scales after exp; f_rest pools every coefficient")
 
 
 def _nan_inf(d: dict) -> str:
