@@ -1,0 +1,190 @@
+"""The recurrent refinement loop (paper Sec. 3.2), shared by inference and training.
+
+Each step renders the current Gaussians at the source view, forms the residual
+``R = [I - I_hat ; phi(I) - phi(I_hat)]`` (3 + 64 channels), gathers it at every Gaussian's
+source pixel (the pixel its centre projected to before refinement, so the K Gaussians of a
+pixel share it; 0 for Gaussians outside the image) and applies one bounded update.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from phgs_cli.camera import Camera
+from phgs_cli.gaussians import GaussianSet
+from phgs_cli.pixels import source_pixels
+from phgs_cli.refine.model import DC, OPA, POS, ROT, SCL, RefinerModel
+
+
+@dataclass
+class Frame:
+    """The source camera frame and scene scale that normalise parameters."""
+
+    rot: torch.Tensor  # [3, 3] world-to-camera rotation
+    trans: torch.Tensor  # [3]
+    scale: torch.Tensor  # [] median camera depth
+
+    @staticmethod
+    def of(means: torch.Tensor, camera: Camera) -> Frame:
+        w2c = torch.as_tensor(np.asarray(camera.world_to_camera), dtype=means.dtype)
+        rot, trans = w2c[:3, :3], w2c[:3, 3]
+        depth = (means.detach() @ rot.T + trans)[:, 2]
+        front = depth[depth > 0]
+        scale = front.median() if front.numel() else depth.abs().median()
+        return Frame(rot, trans, scale.clamp_min(1e-6))
+
+
+def normalise(p: dict[str, torch.Tensor], frame: Frame) -> torch.Tensor:
+    """Gaussian tensors -> [M, 14] normalised parameters."""
+    cam = (p["means"] @ frame.rot.T + frame.trans) / frame.scale
+    q = p["quats"] / p["quats"].norm(dim=1, keepdim=True).clamp_min(1e-12)
+    return torch.cat(
+        [cam, p["opacity_logits"][:, None], p["log_scales"] - frame.scale.log(), q, p["sh_dc"]],
+        dim=1,
+    )
+
+
+def denormalise(g: torch.Tensor, frame: Frame) -> dict[str, torch.Tensor]:
+    """[M, 14] normalised parameters -> Gaussian tensors (means back in the world frame)."""
+    cam = g[:, POS] * frame.scale
+    return {
+        "means": (cam - frame.trans) @ frame.rot,
+        "opacity_logits": g[:, OPA].squeeze(1),
+        "log_scales": g[:, SCL] + frame.scale.log(),
+        "quats": g[:, ROT],
+        "sh_dc": g[:, DC],
+    }
+
+
+def pixel_index(means: np.ndarray, camera: Camera) -> tuple[torch.Tensor, torch.Tensor]:
+    """[M] flat source-pixel index and [M] bool inside-image mask."""
+    px = source_pixels(means, camera)
+    return torch.from_numpy(px.flat_index), torch.from_numpy(px.inside)
+
+
+def gather(fmap: torch.Tensor, idx: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
+    """[C, H, W] map -> [M, C] values at each Gaussian's pixel (0 outside the image)."""
+    flat = fmap.reshape(fmap.shape[0], -1)
+    return flat[:, idx].T * inside[:, None].to(fmap.dtype)
+
+
+Renderer = Callable[[dict[str, torch.Tensor]], torch.Tensor]  # params -> [H, W, 3] image
+
+
+def make_renderer(camera: Camera, sh_rest: torch.Tensor, eps2d: float = 0.3) -> Renderer:
+    """Render parameters at ``camera`` with the bundled rasterizer; SH rest is held fixed."""
+    from phgs_cli.raster import rasterize
+
+    def render(p: dict[str, torch.Tensor]) -> torch.Tensor:
+        sh = torch.cat([p["sh_dc"][:, None, :], sh_rest], dim=1)
+        out = rasterize(
+            p["means"], p["quats"], p["log_scales"], p["opacity_logits"], sh, camera, eps2d=eps2d
+        )
+        return out.image
+
+    return render
+
+
+def unroll(
+    model: RefinerModel,
+    params: dict[str, torch.Tensor],
+    image: torch.Tensor,
+    camera: Camera,
+    idx: torch.Tensor,
+    inside: torch.Tensor,
+    steps: int,
+    render: Renderer,
+    on_step: Callable[[int], None] | None = None,
+) -> list[tuple[dict[str, torch.Tensor], torch.Tensor]]:
+    """Run ``steps`` refinement steps.
+
+    Args:
+        params: ``means, quats, log_scales, opacity_logits, sh_dc`` tensors of the survivors.
+        image: [H, W, 3] source image at the camera's size.
+        idx, inside: from :func:`pixel_index`.
+        render: source-view renderer.
+        on_step: called with t after each step (progress display).
+
+    Returns:
+        For t = 1..steps: the parameters after step t and their source-view render.
+    """
+    frame = Frame.of(params["means"], camera)
+    g = normalise(params, frame)
+    img_chw = image.permute(2, 0, 1)[None]
+    feat_src = model.encoder(img_chw)[0]
+    z = gather(feat_src, idx, inside)
+    current = render(params)
+    out = []
+    for _ in range(steps):
+        feat_hat = model.encoder(current.permute(2, 0, 1)[None])[0]
+        resid = torch.cat([img_chw[0] - current.permute(2, 0, 1), feat_src - feat_hat], dim=0)
+        e = gather(resid, idx, inside)
+        g, z = model.step(g, z, e)
+        p = denormalise(g, frame)
+        current = render(p)
+        out.append((p, current))
+        if on_step is not None:
+            on_step(len(out))
+    return out
+
+
+def refine_gaussians(
+    gs: GaussianSet,
+    image: np.ndarray,
+    camera: Camera,
+    model: RefinerModel,
+    steps: int = 4,
+    eps2d: float = 0.3,
+    on_step: Callable[[int], None] | None = None,
+) -> tuple[GaussianSet, np.ndarray]:
+    """Refine a pruned set at inference (no autograd graph is kept).
+
+    Args:
+        gs: the survivors.
+        image: [H, W, 3] source image in [0, 1].
+        camera: source camera at the image's size.
+        model: a trained :class:`RefinerModel`.
+        steps: T.
+
+    Returns:
+        The refined set (same layout, extras and order; SH rest unchanged) and its final
+        [H, W, 3] source-view render.
+    """
+    from dataclasses import replace
+
+    idx, inside = pixel_index(gs.means, camera)
+    p = {
+        "means": torch.from_numpy(np.ascontiguousarray(gs.means, dtype=np.float32)),
+        "quats": torch.from_numpy(np.ascontiguousarray(gs.quats, dtype=np.float32)),
+        "log_scales": torch.from_numpy(np.ascontiguousarray(gs.log_scales, dtype=np.float32)),
+        "opacity_logits": torch.from_numpy(
+            np.ascontiguousarray(gs.opacity_logits, dtype=np.float32)
+        ),
+        "sh_dc": torch.from_numpy(np.ascontiguousarray(gs.sh_dc, dtype=np.float32)),
+    }
+    sh_rest = torch.from_numpy(np.ascontiguousarray(gs.sh_rest, dtype=np.float32))
+    render = make_renderer(camera, sh_rest, eps2d)
+    img = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))
+    model.eval()
+    with torch.no_grad():
+        if steps == 0:
+            return gs, render(p).numpy()
+        results = unroll(model, p, img, camera, idx, inside, steps, render, on_step)
+        final, last = results[-1]
+
+    def back(name, like):
+        return final[name].numpy().astype(like.dtype, copy=False)
+
+    out = replace(
+        gs,
+        means=back("means", gs.means),
+        quats=back("quats", gs.quats),
+        log_scales=back("log_scales", gs.log_scales),
+        opacity_logits=back("opacity_logits", gs.opacity_logits),
+        sh_dc=back("sh_dc", gs.sh_dc),
+    )
+    return out, last.numpy()

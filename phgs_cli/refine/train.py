@@ -1,0 +1,265 @@
+"""Training the refiner (paper Sec. 3.3 and 4.1) on folders of scenes.
+
+Per step and scene: a keep ratio from {0.25, 0.5, 0.75} (krMix), the IM sample at that ratio,
+T drawn from {1..4}; loss ``sum_t 0.9^(T-t) (L_src(t) + lambda_tgt L_tgt(t))`` with
+``L = MSE + 0.5 D-SSIM`` at the source view and at one random target view;
+``lambda_tgt`` 0 -> 0.1 -> 0.5 over thirds of training; Adam, batch of scenes.
+Checkpoints hold model, optimiser, step and RNG state so training resumes exactly.
+"""
+
+from __future__ import annotations
+
+import csv
+import random
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from phgs_cli.errors import PhgsError
+from phgs_cli.evaluate import load_source, load_targets, scenes_of
+from phgs_cli.ply import read_gaussians
+from phgs_cli.refine.losses import view_loss
+from phgs_cli.refine.model import RefinerConfig, RefinerModel
+from phgs_cli.refine.refine import make_renderer, pixel_index, unroll
+from phgs_cli.sampling import keep_count
+from phgs_cli.scores import ScoreContext, select
+
+KEEP_RATIOS = (0.25, 0.5, 0.75)
+GAMMA = 0.9
+
+
+@dataclass
+class TrainOptions:
+    steps: int = 2000
+    batch: int = 2
+    lr: float = 1e-4
+    max_steps_t: int = 4  # T drawn from {1..max_steps_t}
+    keep_ratios: tuple[float, ...] = KEEP_RATIOS
+    lambda_tgt: tuple[float, float, float] = (0.0, 0.1, 0.5)
+    seed: int = 0
+    checkpoint_every_s: float = 300.0
+    val_every: int = 0  # steps between validation runs (0 = never)
+    config: RefinerConfig = field(default_factory=RefinerConfig)
+
+
+@dataclass
+class Scene:
+    name: str
+    gs: object
+    image: torch.Tensor
+    camera: object
+    targets: list
+    eps2d: float
+
+
+def load_scenes(data: str | Path) -> list[Scene]:
+    """Every scene under ``data`` (a scene folder, a folder with manifest.json, or a manifest)."""
+    from phgs_cli.evaluate import default_eps2d
+
+    scenes = []
+    for d in scenes_of(data):
+        src = load_source(d)
+        gs = read_gaussians(Path(d) / "dense.ply")
+        views = load_targets(d)
+        targets = [(torch.from_numpy(v.image.astype(np.float32)), v.camera) for v in views]
+        img = torch.from_numpy(src.image.astype(np.float32))
+        scenes.append(Scene(Path(d).name, gs, img, src.camera, targets, default_eps2d(gs)))
+    if not scenes:
+        raise PhgsError("no scenes found", data)
+    return scenes
+
+
+def tensors(gs, dtype=torch.float32) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    def t(a):
+        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+
+    p = {
+        "means": t(gs.means),
+        "quats": t(gs.quats),
+        "log_scales": t(gs.log_scales),
+        "opacity_logits": t(gs.opacity_logits),
+        "sh_dc": t(gs.sh_dc),
+    }
+    return p, t(gs.sh_rest)
+
+
+def lambda_tgt(step: int, total: int, schedule) -> float:
+    third = min(2, 3 * step // max(total, 1))
+    return schedule[third]
+
+
+def scene_loss(
+    model: RefinerModel, scene: Scene, keep: float, steps_t: int, target_i: int,
+    lam: float, seed: int,
+) -> torch.Tensor:  # fmt: skip
+    """The unrolled, step-weighted loss of one scene at one keep ratio."""
+    gs = scene.gs
+    m = keep_count(len(gs), keep=keep)
+    ctx = ScoreContext(gs, scene.camera, scene.image.numpy())
+    kept = gs.subset(select("im", ctx, m, seed))
+    p, sh_rest = tensors(kept)
+    idx, inside = pixel_index(kept.means, scene.camera)
+    render_src = make_renderer(scene.camera, sh_rest, scene.eps2d)
+    tgt_img, tgt_cam = scene.targets[target_i]
+    render_tgt = make_renderer(tgt_cam, sh_rest, scene.eps2d)
+    outs = unroll(model, p, scene.image, scene.camera, idx, inside, steps_t, render_src)
+    loss = scene.image.new_zeros(())
+    for t, (params, src_render) in enumerate(outs, start=1):
+        term = view_loss(src_render, scene.image)
+        if lam > 0:
+            term = term + lam * view_loss(render_tgt(params), tgt_img)
+        loss = loss + GAMMA ** (steps_t - t) * term
+    return loss
+
+
+def save_checkpoint(path: Path, model, opt, step: int, rng: random.Random, opts: TrainOptions):
+    from phgs_cli.atomic import atomic_output
+
+    state = {
+        "model": model.state_dict(),
+        "optimizer": opt.state_dict(),
+        "step": step,
+        "rng": rng.getstate(),
+        "torch_rng": torch.get_rng_state(),
+        "config": model.cfg.to_dict(),
+        "options": {k: v for k, v in asdict(opts).items() if k != "config"},
+    }
+    with atomic_output(path) as fh:
+        torch.save(state, fh)
+
+
+def train(
+    data: str | Path,
+    out: str | Path,
+    opts: TrainOptions,
+    *,
+    checkpoint: str | Path | None = None,
+    resume: str | Path | None = None,
+    log_csv: str | Path | None = None,
+    val_data: str | Path | None = None,
+    vgg: str | Path | None = None,
+    on_step: Callable[[int, float], None] | None = None,
+) -> dict:
+    """Train a refiner and write its weights to ``out``.
+
+    Returns:
+        A summary: steps, wall time, final loss, validation curve.
+    """
+    from phgs_cli.refine.weights import save_refiner
+
+    torch.manual_seed(opts.seed)
+    rng = random.Random(opts.seed)
+    scenes = load_scenes(data)
+    val_scenes = load_scenes(val_data) if val_data else []
+    model = RefinerModel(opts.config)
+    if vgg is not None:
+        model.encoder.load_vgg_conv1(load_state(vgg))
+    opt = torch.optim.Adam(model.parameters(), lr=opts.lr)
+    start = 0
+    if resume is not None:
+        state = torch.load(str(resume), weights_only=False)
+        model.load_state_dict(state["model"], strict=True)
+        opt.load_state_dict(state["optimizer"])
+        start = int(state["step"])
+        rng.setstate(state["rng"])
+        torch.set_rng_state(state["torch_rng"])
+    ckpt = Path(checkpoint) if checkpoint else Path(out).with_suffix(".ckpt")
+    log = _open_log(log_csv, resume is not None)
+    t0 = time.perf_counter()
+    last_ckpt = t0
+    losses, curve = [], []
+    model.train()
+    for step in range(start, opts.steps):
+        lam = lambda_tgt(step, opts.steps, opts.lambda_tgt)
+        opt.zero_grad()
+        total = 0.0
+        for _ in range(opts.batch):
+            scene = rng.choice(scenes)
+            keep = rng.choice(opts.keep_ratios)
+            steps_t = rng.randint(1, opts.max_steps_t)
+            target_i = rng.randrange(len(scene.targets))
+            loss = scene_loss(model, scene, keep, steps_t, target_i, lam, rng.randrange(2**31))
+            (loss / opts.batch).backward()
+            total += float(loss.detach()) / opts.batch
+        opt.step()
+        losses.append(total)
+        if log is not None:
+            log[1].writerow([step + 1, f"{time.perf_counter() - t0:.1f}", f"{total:.6f}", lam])
+            log[0].flush()
+        if on_step is not None:
+            on_step(step + 1, total)
+        if opts.val_every and val_scenes and (step + 1) % opts.val_every == 0:
+            curve.append({"step": step + 1, **validate(model, val_scenes)})
+            model.train()
+        if time.perf_counter() - last_ckpt > opts.checkpoint_every_s:
+            save_checkpoint(ckpt, model, opt, step + 1, rng, opts)
+            last_ckpt = time.perf_counter()
+    save_checkpoint(ckpt, model, opt, opts.steps, rng, opts)
+    wall = time.perf_counter() - t0
+    info = {
+        "training_data": str(data),
+        "training_scenes": len(scenes),
+        "steps": opts.steps,
+        "batch": opts.batch,
+        "keep_ratios": list(opts.keep_ratios),
+        "train_seconds_this_run": round(wall, 1),
+    }
+    save_refiner(model, out, **info)
+    if log is not None:
+        log[0].close()
+    return {**info, "final_loss": losses[-1] if losses else None, "validation": curve}
+
+
+def validate(model: RefinerModel, scenes: list[Scene], keep: float = 0.5, steps_t: int = 4):
+    """Mean target-view PSNR at T=0 and T=steps_t over ``scenes`` (IM at ``keep``)."""
+    from phgs_cli.metrics import psnr
+
+    model.eval()
+    p0, p1 = [], []
+    with torch.no_grad():
+        for s in scenes:
+            m = keep_count(len(s.gs), keep=keep)
+            kept = s.gs.subset(select("im", ScoreContext(s.gs, s.camera, s.image.numpy()), m, 0))
+            p, sh_rest = tensors(kept)
+            idx, inside = pixel_index(kept.means, s.camera)
+            outs = unroll(model, p, s.image, s.camera, idx, inside, steps_t,
+                          make_renderer(s.camera, sh_rest, s.eps2d))  # fmt: skip
+            final = outs[-1][0]
+            for img, cam in s.targets:
+                r = make_renderer(cam, sh_rest, s.eps2d)
+                p0.append(psnr(r(p).numpy(), img.numpy()))
+                p1.append(psnr(r(final).numpy(), img.numpy()))
+    return {"psnr_t0": float(np.mean(p0)), f"psnr_t{steps_t}": float(np.mean(p1)),
+            "gain_db": float(np.mean(p1) - np.mean(p0))}  # fmt: skip
+
+
+def load_state(path: str | Path) -> dict[str, torch.Tensor]:
+    """A state dict from .safetensors or a torch file (for user-supplied VGG-16 weights)."""
+    p = Path(path)
+    if not p.is_file():
+        raise PhgsError("no such weights file", p)
+    if p.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        return load_file(str(p))
+    state = torch.load(str(p), map_location="cpu", weights_only=True)
+    return state.get("state_dict", state) if isinstance(state, dict) else state
+
+
+def _open_log(path, append: bool):
+    if path is None:
+        return None
+    p = Path(path)
+    new = not (append and p.exists())
+    fh = open(p, "w" if new else "a", newline="")  # noqa: SIM115 - closed at the end of train
+    w = csv.writer(fh)
+    if new:
+        w.writerow(["step", "seconds", "loss", "lambda_tgt"])
+    return fh, w
+
+
+__all__ = ["TrainOptions", "load_scenes", "train", "validate"]

@@ -1,0 +1,100 @@
+"""Refiner weights: safetensors with architecture and version in the metadata, checked at load."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from phgs_cli.errors import PhgsError
+from phgs_cli.refine.model import RefinerConfig, RefinerModel
+
+ARCHITECTURE = "phgs-recurrent-refiner"
+FORMAT_VERSION = "1"
+WEIGHTS_NAME = "refiner.safetensors"
+
+
+class WeightsError(PhgsError):
+    """A weights file is missing, unreadable, or for another architecture or version."""
+
+
+def default_weights_path() -> Path:
+    """The bundled weights: package data when installed, ``weights/`` in a source checkout."""
+    from importlib import resources
+
+    try:
+        p = Path(str(resources.files("phgs_cli.weights") / WEIGHTS_NAME))
+        if p.is_file():
+            return p
+    except ModuleNotFoundError:
+        pass
+    return Path(__file__).resolve().parents[2] / "weights" / WEIGHTS_NAME
+
+
+def save_refiner(model: RefinerModel, path: str | Path, **info) -> None:
+    """Write ``model`` with its config and ``info`` (training data, steps, ...) as metadata."""
+    from safetensors.torch import save_file
+
+    from phgs_cli.atomic import atomic_output
+
+    meta = {
+        "architecture": ARCHITECTURE,
+        "format_version": FORMAT_VERSION,
+        "config": json.dumps(model.cfg.to_dict()),
+        **{k: v if isinstance(v, str) else json.dumps(v) for k, v in info.items()},
+    }
+    state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.partial")
+    save_file(state, str(tmp), metadata=meta)
+    with atomic_output(path) as fh:
+        fh.write(tmp.read_bytes())
+    tmp.unlink()
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return dict(f.metadata() or {})
+    except FileNotFoundError:
+        raise WeightsError("no such weights file", path) from None
+    except Exception as exc:  # safetensors raises its own error types
+        raise WeightsError(f"not a safetensors weights file ({exc})", path) from None
+
+
+def load_refiner(path: str | Path | None = None) -> tuple[RefinerModel, dict[str, str]]:
+    """Load a refiner; the architecture, version and every tensor name must match exactly.
+
+    Raises:
+        WeightsError: missing file, another architecture or version, or mismatched tensors.
+    """
+    from safetensors.torch import load_file
+
+    path = Path(path) if path is not None else default_weights_path()
+    if not path.is_file():
+        raise WeightsError("no such weights file (the refiner is not bundled here)", path)
+    meta = read_metadata(path)
+    if meta.get("architecture") != ARCHITECTURE:
+        raise WeightsError(
+            f"weights are for {meta.get('architecture')!r}, expected {ARCHITECTURE!r}", path
+        )
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise WeightsError(
+            f"weights format version {meta.get('format_version')!r}, expected {FORMAT_VERSION!r}",
+            path,
+        )
+    try:
+        cfg = RefinerConfig(**json.loads(meta["config"]))
+    except (KeyError, TypeError, json.JSONDecodeError) as exc:
+        raise WeightsError(f"weights metadata has no valid config ({exc})", path) from None
+    model = RefinerModel(cfg)
+    try:
+        model.load_state_dict(load_file(str(path)), strict=True)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0]
+        raise WeightsError(f"weights do not fit the architecture: {first}", path) from None
+    model.eval()
+    for prm in model.parameters():
+        prm.requires_grad_(False)
+    return model, meta
