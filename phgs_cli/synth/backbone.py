@@ -25,13 +25,11 @@ import numpy as np
 
 from phgs_cli.camera import Camera
 from phgs_cli.gaussians import SH_C0, GaussianSet
-from phgs_cli.ply.header import PlyElement, PlyHeader, PlyProperty
+from phgs_cli.ply.sharp import sharp_header
 from phgs_cli.synth.noise import fbm
 from phgs_cli.synth.raycast import camera_rays, cast, shade
 
 SHARP_GRID = 768
-SHARP_VERSION = (1, 5, 0)
-SHARP_SRGB = 1
 
 
 @dataclass(frozen=True)
@@ -246,29 +244,6 @@ def simulate_flash3d(scene, camera: Camera, image: np.ndarray, rng: np.random.Ge
     return simulate_grid(scene, camera, image, rng, us, vs, grid, 1.0, style, sh_degree=1)
 
 
-def sharp_header(camera: Camera, n_gaussians: int, disparity: tuple[float, float]) -> PlyHeader:
-    """A SHARP-layout header: 14 float vertex properties and the 7 extra elements."""
-    names = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
-             "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
-    elements = [PlyElement("vertex", n_gaussians, [PlyProperty(nm, "float") for nm in names])]
-    f = camera.fx
-    extras = [
-        ("extrinsic", "float", "f4", np.eye(4).ravel()),
-        ("intrinsic", "float", "f4",
-         [f, 0, camera.width / 2, 0, f, camera.height / 2, 0, 0, 1]),
-        ("image_size", "uint", "u4", [camera.width, camera.height]),
-        ("frame", "int", "i4", [1, n_gaussians]),
-        ("disparity", "float", "f4", list(disparity)),
-        ("color_space", "uchar", "u1", [SHARP_SRGB]),
-        ("version", "uchar", "u1", list(SHARP_VERSION)),
-    ]
-    for name, ply_type, np_type, values in extras:
-        data = np.array([(v,) for v in values], dtype=[(name, "<" + np_type)])
-        elements.append(PlyElement(name, len(values), [PlyProperty(name, ply_type)], data))
-    layout = [("element", i) for i in range(len(elements))]
-    return PlyHeader("binary_little_endian", "1.0", elements, layout)
-
-
 def simulate_sharp(scene, camera: Camera, image: np.ndarray, rng: np.random.Generator,
                    style: BackboneStyle = BackboneStyle(), grid: int = SHARP_GRID) -> GaussianSet:
     """SHARP-like output: ``grid x grid x 2`` Gaussians over the image, SHARP file layout."""
@@ -277,6 +252,7 @@ def simulate_sharp(scene, camera: Camera, image: np.ndarray, rng: np.random.Gene
     gs = simulate_grid(scene, camera, image, rng, us, vs, shape, cell, style, sh_degree=0)
     disp = 1.0 / np.maximum(gs.means[:, 2].astype(np.float64), 1e-6)
     q = np.quantile(disp, [0.1, 0.9])
-    gs.header = sharp_header(camera, len(gs), (float(q[0]), float(q[1])))
+    gs.header = sharp_header(len(gs), camera.width, camera.height, camera.fx,
+                             disparity=(float(q[0]), float(q[1])))
     gs.layout = "sharp"
     return gs

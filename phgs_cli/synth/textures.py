@@ -38,7 +38,7 @@ class Texture:
     scale: float
     angle: float = 0.0
     seed: int = 0
-    grain: float = 0.06
+    grain: float = 0.14
     params: dict = field(default_factory=dict)
 
     def albedo(self, uv: np.ndarray) -> np.ndarray:
@@ -78,7 +78,9 @@ class Texture:
             raise ValueError(f"unknown texture kind {kind!r}")
         rgb = c0 + w[:, None] * (c1 - c0)
         if self.grain:
-            g = value_noise(u * 60.0, v * 60.0, self.seed + 1)
+            # Two grain scales (about 2 cm and 7 cm): real surfaces are never perfectly flat.
+            g = 0.6 * value_noise(u * 50.0, v * 50.0, self.seed + 1)
+            g += 0.4 * value_noise(u * 14.0, v * 14.0, self.seed + 2)
             rgb = rgb * (1.0 + self.grain * (g[:, None] - 0.5) * 2.0)
         return np.clip(rgb, 0.0, 1.0)
 
