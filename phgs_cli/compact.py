@@ -36,6 +36,9 @@ class CompactOptions:
     sh_degree: int | None = None
     drop_normals: bool = False
     drop_invalid: bool = False
+    weights: str | None = None  # refiner weights (default: the bundled ones)
+    check: bool = False  # render the source view of dense and compacted sets (imports torch)
+    eps2d: float | None = None  # rasterizer dilation (default: 0 for SHARP files, else 0.3)
 
 
 Stage = Callable[[str], None]
@@ -134,11 +137,6 @@ def compact_gaussians(
         raise UsageError(f"unknown score {options.score!r}; choose from {', '.join(score_names())}")
     if options.refine_steps < 0:
         raise UsageError("--refine-steps must be >= 0")
-    if options.refine_steps > 0:
-        raise UsageError(
-            "--refine-steps > 0 needs the bundled refiner, which this version does not ship yet; "
-            "use --refine-steps 0 (prune only)"
-        )
     timings: dict[str, float] = {}
     n = len(gs)
     m = keep_count(
@@ -158,6 +156,9 @@ def compact_gaussians(
     kept = select(options.score, ctx, m, options.seed)
     timings["score_and_sample"] = time.perf_counter() - t
     out = gs.subset(kept)
+    extra: dict = {}
+    if options.refine_steps > 0 or options.check:
+        out, extra = _refine_and_check(gs, out, image, camera, options, stage, timings)
     if options.sh_degree is not None:
         out = out.with_sh_degree(options.sh_degree)
     if options.drop_normals:
@@ -174,8 +175,48 @@ def compact_gaussians(
         "layers_before": _layer_counts(layers),
         "layers_after": _layer_counts(layers[kept]),
         "timings_s": timings,
+        **extra,
     }
     return out, report
+
+
+def _refine_and_check(gs, pruned, image, camera, options, stage, timings):
+    """Refine with the bundled refiner and measure the source view (imports torch)."""
+    from phgs_cli.evaluate import default_eps2d, render
+    from phgs_cli.metrics import psnr
+
+    eps2d = default_eps2d(gs) if options.eps2d is None else options.eps2d
+    extra: dict = {"eps2d": eps2d}
+    pruned_render = None
+    if options.refine_steps > 0:
+        from phgs_cli.refine import load_refiner, refine_gaussians
+
+        stage("refine")
+        t = time.perf_counter()
+        model, meta = load_refiner(options.weights)
+        timings["load_refiner"] = time.perf_counter() - t
+        t = time.perf_counter()
+        refined, _ = refine_gaussians(pruned, image, camera, model, options.refine_steps, eps2d)
+        timings["refine"] = time.perf_counter() - t
+        extra["refiner"] = {k: meta.get(k) for k in ("architecture", "format_version", "steps")}
+        if options.check:
+            pruned_render = render(pruned, camera, eps2d)
+        pruned = refined
+    if options.check:
+        stage("check")
+        t = time.perf_counter()
+        dense_render = render(gs, camera, eps2d)
+        out_render = render(pruned, camera, eps2d)
+        check = {
+            "psnr_dense_vs_source": psnr(dense_render, image, crop=0.0),
+            "psnr_output_vs_source": psnr(out_render, image, crop=0.0),
+            "psnr_output_vs_dense": psnr(out_render, dense_render, crop=0.0),
+        }
+        if pruned_render is not None:
+            check["psnr_pruned_vs_source"] = psnr(pruned_render, image, crop=0.0)
+        extra["source_view"] = check
+        timings["check"] = time.perf_counter() - t
+    return pruned, extra
 
 
 def _out_floats(gs: GaussianSet, options: CompactOptions) -> int:

@@ -38,3 +38,13 @@ from phgs_cli.cli import stats as _stats  # noqa: E402
 
 app.command("compact", no_args_is_help=True)(_compact.compact)
 app.command("stats", no_args_is_help=True)(_stats.stats)
+
+from phgs_cli.cli import train as _train  # noqa: E402
+
+app.command("train", no_args_is_help=True)(_train.train)
+
+from phgs_cli.cli import eval as _eval  # noqa: E402
+from phgs_cli.cli import synth as _synth  # noqa: E402
+
+app.command("synth", no_args_is_help=True)(_synth.synth)
+app.command("eval", no_args_is_help=True)(_eval.eval_cmd)

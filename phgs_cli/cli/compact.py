@@ -54,6 +54,22 @@ def compact(
             "--drop-invalid", help="Drop Gaussians with NaN/Inf instead of refusing the file."
         ),
     ] = False,
+    weights: Annotated[
+        Path | None,
+        typer.Option("--weights", help="Refiner weights (default: the bundled ones)."),
+    ] = None,
+    check: Annotated[
+        bool,
+        typer.Option(
+            "--check/--no-check",
+            help="Render the source view of the dense and compacted sets and report PSNR "
+            "(always on with refinement).",
+        ),
+    ] = False,
+    eps2d: Annotated[
+        float | None,
+        typer.Option("--eps2d", help="Rasterizer 2D dilation (default 0 for SHARP, else 0.3)."),
+    ] = None,
     report: Annotated[
         Path | None, typer.Option("--report", help="Also write the report as JSON here.")
     ] = None,
@@ -85,6 +101,9 @@ def compact(
         sh_degree=sh_degree,
         drop_normals=drop_normals,
         drop_invalid=drop_invalid,
+        weights=None if weights is None else str(weights),
+        check=check or refine_steps > 0,
+        eps2d=eps2d,
     )
     if manifest is None:
         if ply is None or image is None:
@@ -93,7 +112,8 @@ def compact(
             raise UsageError("give one of --keep R, --count M or --max-mb X")
         if report is not None:
             _check_report_path(report, force)
-        with stages(not (quiet or json_out), 4, "compact") as stage:
+        n_stages = 4 + (refine_steps > 0) + opts.check
+        with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(
                 ply, image, opts, camera_path=camera, output=output, force=force, stage=stage
             )
@@ -198,5 +218,15 @@ def _print_report(rep: dict) -> None:
         n1 = rep["layers_after"].get(layer, 0)
         t.add_row(f"layer {layer}", f"{n0:,}", f"{n1:,}", f"kept {n1 / n0:.1%}")
     err.print(t)
+    sv = rep.get("source_view")
+    if sv:
+        parts = [f"dense {sv['psnr_dense_vs_source']:.2f} dB"]
+        if "psnr_pruned_vs_source" in sv:
+            parts.append(f"pruned {sv['psnr_pruned_vs_source']:.2f} dB")
+        parts.append(f"output {sv['psnr_output_vs_source']:.2f} dB")
+        err.print(
+            "source-view PSNR vs the source image: " + ", ".join(parts)
+            + f"; output vs dense {sv['psnr_output_vs_dense']:.2f} dB"
+        )  # fmt: skip
     timings = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in rep["timings_s"].items())
     err.print(f"score {rep['score']}, seed {rep['seed']}, camera {rep['camera']}; {timings}")

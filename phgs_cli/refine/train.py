@@ -43,6 +43,7 @@ class TrainOptions:
     seed: int = 0
     checkpoint_every_s: float = 300.0
     val_every: int = 0  # steps between validation runs (0 = never)
+    run_steps: int | None = None  # stop this run after so many steps (resume later)
     config: RefinerConfig = field(default_factory=RefinerConfig)
 
 
@@ -173,7 +174,8 @@ def train(
     last_ckpt = t0
     losses, curve = [], []
     model.train()
-    for step in range(start, opts.steps):
+    stop = opts.steps if opts.run_steps is None else min(opts.steps, start + opts.run_steps)
+    for step in range(start, stop):
         lam = lambda_tgt(step, opts.steps, opts.lambda_tgt)
         opt.zero_grad()
         total = 0.0
@@ -198,12 +200,12 @@ def train(
         if time.perf_counter() - last_ckpt > opts.checkpoint_every_s:
             save_checkpoint(ckpt, model, opt, step + 1, rng, opts)
             last_ckpt = time.perf_counter()
-    save_checkpoint(ckpt, model, opt, opts.steps, rng, opts)
+    save_checkpoint(ckpt, model, opt, stop, rng, opts)
     wall = time.perf_counter() - t0
     info = {
         "training_data": str(data),
         "training_scenes": len(scenes),
-        "steps": opts.steps,
+        "steps": stop,
         "batch": opts.batch,
         "keep_ratios": list(opts.keep_ratios),
         "train_seconds_this_run": round(wall, 1),

@@ -1,0 +1,122 @@
+"""``phgs synth``: generate procedural benchmark scenes (ray-cast views + simulated backbone)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from phgs_cli.cli.console import err, print_json
+from phgs_cli.cli.options import ForceOpt, JsonOpt, QuietOpt
+from phgs_cli.errors import OutputError, UsageError
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--size {text!r}: expected HEIGHTxWIDTH, e.g. 256x384") from None
+    if h < 16 or w < 16:
+        raise UsageError(f"--size {text!r}: at least 16x16")
+    return h, w
+
+
+def synth(
+    out_dir: Annotated[
+        Path, typer.Argument(help="Folder for the scene folders and manifest.json.")
+    ],
+    scenes: Annotated[int, typer.Option("--scenes", "-n", help="Number of scenes.")] = 1,
+    seed: Annotated[
+        int | None,
+        typer.Option("--seed", help="First seed (default: the first seed of --split)."),
+    ] = None,
+    split: Annotated[
+        str | None,
+        typer.Option("--split", help="Take seeds from a fixed split: train, val or test."),
+    ] = None,
+    preset: Annotated[
+        str, typer.Option("--preset", help="Simulated backbone: flash3d or sharp.")
+    ] = "flash3d",
+    size: Annotated[str, typer.Option("--size", help="View size HEIGHTxWIDTH.")] = "256x384",
+    targets: Annotated[int, typer.Option("--targets", help="Target views per scene.")] = 4,
+    fit_steps: Annotated[
+        int | None,
+        typer.Option(
+            "--fit-steps",
+            help="Steps of the brief fit that makes the backbone behave like a trained one "
+            "(0: none, much faster, blurrier). Default 24.",
+        ),
+    ] = None,
+    force: ForceOpt = False,
+    json_out: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> int:
+    """Generate scenes: source.png, camera.json, dense.ply, targets/NN.png + NN.json each.
+
+    Example: phgs synth /data/phgs-test --split test --scenes 30
+    """
+    from phgs_cli.synth.generate import (
+        DEFAULT_FIT_STEPS,
+        PRESETS,
+        generate_scene,
+        scene_name,
+        write_manifest,
+    )
+    from phgs_cli.synth.splits import SPLITS, split_of
+
+    if preset not in PRESETS:
+        raise UsageError(f"--preset {preset!r}: expected one of {', '.join(PRESETS)}")
+    if scenes < 1:
+        raise UsageError("--scenes must be at least 1")
+    if targets < 1:
+        raise UsageError("--targets must be at least 1")
+    hw = _parse_size(size)
+    if split is not None and split not in SPLITS:
+        raise UsageError(f"--split {split!r}: expected one of {', '.join(SPLITS)}")
+    if seed is None:
+        seed = SPLITS[split].start if split else SPLITS["train"].start
+    if split is not None and (seed not in SPLITS[split] or seed + scenes - 1 not in SPLITS[split]):
+        r = SPLITS[split]
+        raise UsageError(
+            f"seeds {seed}..{seed + scenes - 1} leave split {split} ({r.start}..{r.stop - 1})"
+        )
+    seeds = list(range(seed, seed + scenes))
+    names = [scene_name(split_of(s), s) for s in seeds]
+    if not force:
+        existing = [n for n in names if (out_dir / n / "dense.ply").exists()]
+        if existing:
+            raise OutputError(
+                f"already holds {existing[0]} (and {len(existing) - 1} more); "
+                "use --force to overwrite",
+                out_dir,
+            )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    steps = DEFAULT_FIT_STEPS if fit_steps is None else fit_steps
+    metas = []
+    for i, (s, name) in enumerate(zip(seeds, names)):
+        meta = generate_scene(
+            out_dir / name, s, preset, hw, n_targets=targets, fit_steps=steps, force=True
+        )
+        metas.append({"scene": name, **meta})
+        if not quiet and not json_out:
+            fit = meta["fit"]
+            fit_txt = (
+                f", fit {fit['source_psnr_before']:.1f} -> {fit['source_psnr_after']:.1f} dB"
+                if fit
+                else ""
+            )
+            err.print(
+                f"[{i + 1}/{scenes}] {name}: {meta['gaussians']:,} Gaussians, "
+                f"{meta['timings_s']['total']:.1f} s{fit_txt}",
+                markup=False,
+            )
+    manifest = write_manifest(
+        out_dir, names, {"preset": preset, "size": list(hw), "split": split, "fit_steps": steps}
+    )
+    doc = {"out_dir": str(out_dir), "manifest": str(manifest), "scenes": metas}
+    if json_out:
+        print_json(doc)
+    elif not quiet:
+        err.print(f"wrote {scenes} scene(s) and {manifest}", markup=False)
+    return 0

@@ -1,0 +1,122 @@
+"""``phgs train``: train the recurrent refiner on folders of scenes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from phgs_cli.cli.console import err, print_json
+from phgs_cli.cli.options import ForceOpt, JsonOpt, QuietOpt, SeedOpt
+
+
+def train(
+    data: Annotated[
+        Path, typer.Argument(help="Scene folder, folder with manifest.json, or manifest.")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Weights to write (.safetensors).")],
+    steps: Annotated[int, typer.Option("--steps", help="Optimiser steps in all.")] = 2000,
+    batch: Annotated[int, typer.Option("--batch", help="Scenes per step.")] = 2,
+    run_steps: Annotated[
+        int | None,
+        typer.Option("--run-steps", help="Stop this run after N steps (continue with --resume)."),
+    ] = None,
+    lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-4,
+    keep: Annotated[
+        list[float] | None,
+        typer.Option(
+            "--keep", help="Keep ratios to draw from (repeat; default krMix 0.25 0.5 0.75)."
+        ),
+    ] = None,
+    resume: Annotated[
+        Path | None, typer.Option("--resume", help="Checkpoint to resume from.")
+    ] = None,
+    checkpoint: Annotated[
+        Path | None, typer.Option("--checkpoint", help="Checkpoint path (default OUT.ckpt).")
+    ] = None,
+    checkpoint_every: Annotated[
+        float, typer.Option("--checkpoint-every", help="Seconds between checkpoints.")
+    ] = 300.0,
+    log: Annotated[Path | None, typer.Option("--log", help="CSV log of the loss per step.")] = None,
+    val: Annotated[Path | None, typer.Option("--val", help="Validation scenes.")] = None,
+    val_every: Annotated[int, typer.Option("--val-every", help="Steps between validations.")] = 0,
+    vgg: Annotated[
+        Path | None,
+        typer.Option("--vgg", help="Initialise the encoder from VGG-16 weights (features.0/2)."),
+    ] = None,
+    no_hidden_state: Annotated[
+        bool, typer.Option("--no-hidden-state", help="Ablation: no hidden state Z.")
+    ] = False,
+    no_error: Annotated[
+        bool, typer.Option("--no-error", help="Ablation: no source-view error feature.")
+    ] = False,
+    seed: SeedOpt = 0,
+    json_out: JsonOpt = False,
+    quiet: QuietOpt = False,
+    force: ForceOpt = False,
+) -> int:
+    """Train the refiner (krMix, T from 1..4, MSE + 0.5 D-SSIM at source and target views).
+
+    Example: phgs train bench/train --out weights/refiner.safetensors --steps 2000 --log train.csv
+    """
+    from phgs_cli.errors import OutputError, UsageError
+    from phgs_cli.refine.model import RefinerConfig
+    from phgs_cli.refine.train import KEEP_RATIOS, TrainOptions
+    from phgs_cli.refine.train import train as run_train
+
+    if out.exists() and not force and resume is None:
+        raise OutputError("output exists (pass --force to overwrite)", out)
+    if not out.parent.is_dir():
+        raise OutputError(f"output folder {str(out.parent)!r} does not exist", out)
+    if steps < 1 or batch < 1:
+        raise UsageError("--steps and --batch must be at least 1")
+    ratios = tuple(keep) if keep else KEEP_RATIOS
+    if any(not 0 < r <= 1 for r in ratios):
+        raise UsageError("--keep ratios must be in (0, 1]")
+    cfg = RefinerConfig(use_hidden_state=not no_hidden_state, use_error=not no_error)
+    opts = TrainOptions(
+        steps=steps, batch=batch, lr=lr, keep_ratios=ratios, seed=seed,
+        checkpoint_every_s=checkpoint_every, val_every=val_every, config=cfg, run_steps=run_steps,
+    )  # fmt: skip
+    show = not (quiet or json_out) and err.is_terminal
+    if show:
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeRemainingColumn,
+        )
+
+        progress = Progress(
+            TextColumn("train"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("loss {task.fields[loss]:.4f}"), TimeRemainingColumn(), console=err,
+        )  # fmt: skip
+        task = progress.add_task("train", total=steps, loss=float("nan"))
+        progress.start()
+
+        def on_step(step: int, loss: float) -> None:
+            progress.update(task, completed=step, loss=loss)
+    elif not (quiet or json_out):
+        # Piped stderr (background runs): a log line every 10 steps instead of a bar.
+        def on_step(step: int, loss: float) -> None:
+            if step % 10 == 0 or step == steps:
+                err.print(f"train: step {step}/{steps} loss {loss:.4f}")
+    else:
+        on_step = None
+    try:
+        summary = run_train(
+            data, out, opts, checkpoint=checkpoint, resume=resume, log_csv=log,
+            val_data=val, vgg=vgg, on_step=on_step,
+        )  # fmt: skip
+    finally:
+        if show:
+            progress.stop()
+    if json_out:
+        print_json(summary)
+    elif not quiet:
+        err.print(f"wrote {out}: {summary['steps']} steps, final loss {summary['final_loss']:.4f}")
+        for v in summary["validation"]:
+            err.print(f"  step {v['step']}: validation gain {v['gain_db']:+.3f} dB")
+    return 0

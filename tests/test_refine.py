@@ -1,0 +1,176 @@
+"""The recurrent refiner: update rule, weights files, training and compact integration."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from phgs_cli.cli import main
+from phgs_cli.refine import RefinerConfig, RefinerModel, load_refiner, save_refiner
+from phgs_cli.refine.model import STEP_BOUNDS
+from phgs_cli.refine.refine import Frame, denormalise, normalise
+from phgs_cli.refine.weights import WeightsError
+
+
+def _params(n=50, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "means": torch.randn(n, 3, generator=g) + torch.tensor([0, 0, 4.0]),
+        "quats": torch.randn(n, 4, generator=g),
+        "log_scales": torch.randn(n, 3, generator=g) - 3,
+        "opacity_logits": torch.randn(n, generator=g),
+        "sh_dc": torch.randn(n, 3, generator=g),
+    }
+
+
+def test_normalise_round_trip_with_a_posed_camera():
+    from phgs_cli.camera import Camera
+
+    a = 0.3
+    w2c = np.eye(4)
+    w2c[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+    w2c[:3, 3] = [0.2, -0.1, 0.5]
+    cam = Camera(64, 48, 50, 50, 32, 24, w2c)
+    p = _params()
+    frame = Frame.of(p["means"], cam)
+    back = denormalise(normalise(p, frame), frame)
+    for k in ("means", "log_scales", "opacity_logits", "sh_dc"):
+        torch.testing.assert_close(back[k], p[k], rtol=1e-5, atol=1e-5)
+    q = p["quats"] / p["quats"].norm(dim=1, keepdim=True)
+    torch.testing.assert_close(back["quats"], q)
+    # Scene scale is the median camera depth: positions are metric-free.
+    cam_z = (p["means"] @ torch.tensor(w2c[:3, :3]).float().T + torch.tensor(w2c[:3, 3]).float())[
+        :, 2
+    ]
+    assert float(frame.scale) == pytest.approx(float(cam_z.median()), rel=1e-6)
+
+
+def test_each_step_is_bounded_by_L():
+    model = RefinerModel()
+    with torch.no_grad():
+        model.update.fc2.bias.fill_(100.0)  # tanh saturates: the update equals L exactly
+    g = torch.randn(10, 14)
+    z = torch.randn(10, 64)
+    e = torch.randn(10, 67)
+    g2, z2 = model.step(g, z, e)
+    torch.testing.assert_close(g2 - g, torch.tensor(STEP_BOUNDS).expand(10, 14))
+    assert STEP_BOUNDS[3] == 0.5 and STEP_BOUNDS[4:7] == [0.2] * 3
+    assert torch.allclose(z2 - z, torch.full((10, 64), 100.0))
+
+
+def test_untrained_refiner_changes_nothing():
+    model = RefinerModel()
+    g, z, e = torch.randn(7, 14), torch.randn(7, 64), torch.randn(7, 67)
+    g2, z2 = model.step(g, z, e)
+    torch.testing.assert_close(g2, g)
+    torch.testing.assert_close(z2, z)
+
+
+@pytest.mark.parametrize("flag", ["use_hidden_state", "use_error"])
+def test_ablations_ignore_their_input(flag):
+    torch.manual_seed(0)
+    model = RefinerModel(RefinerConfig(**{flag: False}))
+    torch.nn.init.normal_(model.update.fc2.weight)
+    g, z, e = torch.randn(5, 14), torch.randn(5, 64), torch.randn(5, 67)
+    other_z, other_e = (z * 3, e) if flag == "use_hidden_state" else (z, e * 3)
+    a, _ = model.step(g, z, e)
+    b, _ = model.step(g, other_z, other_e)
+    torch.testing.assert_close(a, b)
+
+
+def test_weights_round_trip_and_checks(tmp_path):
+    torch.manual_seed(1)
+    model = RefinerModel(RefinerConfig(hidden=32))
+    torch.nn.init.normal_(model.update.fc2.weight)
+    p = tmp_path / "w.safetensors"
+    save_refiner(model, p, steps=12, training_data="unit test")
+    back, meta = load_refiner(p)
+    assert back.cfg.hidden == 32 and meta["steps"] == "12"
+    for (k, a), (_, b) in zip(model.state_dict().items(), back.state_dict().items(), strict=True):
+        assert torch.equal(a, b), k
+    from safetensors.torch import load_file, save_file
+
+    state = load_file(str(p))
+    save_file(state, str(tmp_path / "other.safetensors"), metadata={"architecture": "resnet"})
+    with pytest.raises(WeightsError, match="weights are for 'resnet'"):
+        load_refiner(tmp_path / "other.safetensors")
+    del state["update.fc1.bias"]
+    meta = {"architecture": "phgs-recurrent-refiner", "format_version": "1",
+            "config": json.dumps(RefinerConfig(hidden=32).to_dict())}  # fmt: skip
+    save_file(state, str(tmp_path / "short.safetensors"), metadata=meta)
+    with pytest.raises(WeightsError, match="do not fit the architecture"):
+        load_refiner(tmp_path / "short.safetensors")
+    with pytest.raises(WeightsError, match="no such weights file"):
+        load_refiner(tmp_path / "missing.safetensors")
+
+
+def test_vgg_weights_load_into_the_encoder(tmp_path):
+    from safetensors.torch import save_file
+
+    from phgs_cli.refine.train import load_state
+
+    torch.manual_seed(2)
+    vgg = {
+        "features.0.weight": torch.randn(64, 3, 3, 3), "features.0.bias": torch.randn(64),
+        "features.2.weight": torch.randn(64, 64, 3, 3), "features.2.bias": torch.randn(64),
+        "features.5.weight": torch.randn(128, 64, 3, 3),  # later layers are ignored
+    }  # fmt: skip
+    save_file(vgg, str(tmp_path / "vgg16.safetensors"))
+    torch.save(vgg, tmp_path / "vgg16.pth")
+    for f in ("vgg16.safetensors", "vgg16.pth"):
+        model = RefinerModel()
+        model.encoder.load_vgg_conv1(load_state(tmp_path / f))
+        assert torch.equal(model.encoder.conv1.weight, vgg["features.0.weight"])
+        assert torch.equal(model.encoder.conv2.bias, vgg["features.2.bias"])
+    with pytest.raises(KeyError, match="features.2.weight"):
+        RefinerModel().encoder.load_vgg_conv1({"features.0.weight": vgg["features.0.weight"]})
+
+
+def test_training_resumes_where_it_stopped(example_dir, tmp_path):
+    from phgs_cli.refine.train import TrainOptions, train
+
+    opts = TrainOptions(steps=4, batch=1, lr=1e-3, checkpoint_every_s=1e9)
+    train(example_dir, tmp_path / "full.safetensors", opts, log_csv=tmp_path / "full.csv")
+    first = TrainOptions(steps=4, batch=1, lr=1e-3, checkpoint_every_s=1e9, run_steps=2)
+    train(example_dir, tmp_path / "a.safetensors", first, checkpoint=tmp_path / "a.ckpt")
+    assert torch.load(tmp_path / "a.ckpt", weights_only=False)["step"] == 2
+    train(example_dir, tmp_path / "b.safetensors", opts, resume=tmp_path / "a.ckpt")
+    full, meta = load_refiner(tmp_path / "full.safetensors")
+    resumed, _ = load_refiner(tmp_path / "b.safetensors")
+    assert meta["steps"] == "4"
+    assert torch.count_nonzero(full.update.fc2.bias) > 0
+    for (k, a), (_, b) in zip(full.state_dict().items(), resumed.state_dict().items(), strict=True):
+        # Parallel gradient sums may round differently between runs: near-equal, not equal.
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=k)
+    rows = (tmp_path / "full.csv").read_text().splitlines()
+    assert rows[0] == "step,seconds,loss,lambda_tgt" and len(rows) == 5
+    assert all(np.isfinite(float(r.split(",")[2])) for r in rows[1:])
+
+
+def test_compact_with_refinement_reports_the_source_view(example_dir, tmp_path, capsys):
+    torch.manual_seed(3)
+    model = RefinerModel()
+    torch.nn.init.normal_(model.update.fc2.weight, std=1e-3)
+    w = tmp_path / "w.safetensors"
+    save_refiner(model, w, steps=0)
+    out = tmp_path / "o.ply"
+    code = main([
+        "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
+        "--camera", str(example_dir / "camera.json"), "--keep", "0.5", "-T", "2",
+        "--weights", str(w), "-o", str(out), "--json",
+    ])  # fmt: skip
+    rep = json.loads(capsys.readouterr().out)
+    assert code == 0
+    sv = rep["source_view"]
+    assert {"psnr_dense_vs_source", "psnr_pruned_vs_source", "psnr_output_vs_source"} <= set(sv)
+    assert rep["refiner"]["architecture"] == "phgs-recurrent-refiner"
+    from phgs_cli.ply import read_gaussians
+
+    got = read_gaussians(out)
+    assert len(got) == rep["gaussians_after"]
+    # SH rest bands pass through unchanged; refined parameters moved.
+    dense = read_gaussians(example_dir / "dense.ply")
+    assert not np.array_equal(got.opacity_logits, dense.opacity_logits[: len(got)])
