@@ -3,8 +3,9 @@
 Files are generated on the fly: a Flash3D-size file (286,720 Gaussians, SH degree 1, the
 32-px padded 320x448 grid of a 256x384 image, K=2) and a SHARP-size file (1,179,648
 Gaussians, SHARP layout, 768x768x2 grid). Prints the median of several runs and the peak
-resident memory of the process, and runs splat-transform's ``--stats`` on the same file when
-``splat-transform`` is on PATH.
+resident memory of the process, and runs splat-transform's statistics (``--summary``, the
+successor of ``--stats``) on the same file when ``splat-transform`` is on PATH
+(``npm install -g @playcanvas/splat-transform``).
 
 Usage: python benchmarks/bench_io.py [--runs 5] [--keep-files DIR]
 """
@@ -105,9 +106,9 @@ def main() -> None:
             t, mem = bench(phgs + ["stats", "--quiet", str(f["ply"])], args.runs)
             print(f"{name:10} {'phgs stats':24} {t:9.3f} {mem:8.0f} {size:8.1f}")
             if splat:
-                t2, mem2 = bench([splat, str(f["ply"]), "--stats", "null"], args.runs)
+                t2, mem2 = bench([splat, str(f["ply"]), "--summary", "null"], args.runs)
                 print(
-                    f"{name:10} {'splat-transform --stats':24} {t2:9.3f} {mem2:8.0f} {size:8.1f}"
+                    f"{name:10} {'splat-transform --summary':24} {t2:9.3f} {mem2:8.0f} {size:8.1f}"
                     f"   (phgs {t2 / t:.2f}x faster)"
                 )
             cmd = phgs + [

@@ -115,6 +115,22 @@ def test_sharp_file_needs_no_camera_and_keeps_its_elements(tmp_path, capsys):
     ]
 
 
+def test_stats_shows_sharp_camera_and_grid(tmp_path, capsys):
+    n = 2 * 768 * 768
+    gs = random_gaussians(n, k=0, header=sharp_header(n, 1536, 1024, 1200.0))
+    p = tmp_path / "sharp.ply"
+    write_gaussians(gs, p)
+    code, out, _ = run(capsys, "stats", p, "--json")
+    d = json.loads(out)
+    assert code == 0 and d["layout_id"] == "sharp" and d["floats_per_gaussian"] == 14
+    cam = d["camera"]
+    assert (cam["width"], cam["height"], cam["fx"], cam["cx"], cam["cy"]) == (
+        1536, 1024, 1200.0, 768.0, 512.0,
+    )  # fmt: skip
+    assert d["grid"] == {"name": "sharp", "K": 2, "H": 768, "W": 768}
+    assert {e["name"]: e["count"] for e in d["elements"]}["intrinsic"] == 9
+
+
 def test_embedded_camera_is_scaled_to_the_image():
     h = sharp_header(10, 640, 480, 500.0)
     cam = camera_from_ply(h)
