@@ -1,0 +1,1 @@
+"""Bundled refiner weights (installed as package data ``phgs_cli.weights``)."""
