@@ -15,9 +15,22 @@ err = Console(stderr=True, highlight=False, width=_width)
 
 
 def print_json(doc) -> None:
-    """Exactly one JSON document on stdout."""
-    sys.stdout.write(json.dumps(doc, indent=2, default=_default) + "\n")
+    """Exactly one JSON document on stdout (NaN and infinities, e.g. the PSNR of identical
+    images, become null: strict JSON has no such numbers)."""
+    sys.stdout.write(json.dumps(_finite(doc), indent=2, default=_default) + "\n")
     sys.stdout.flush()
+
+
+def _finite(o):
+    import math
+
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    return o
 
 
 def _default(o):

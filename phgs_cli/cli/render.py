@@ -1,0 +1,129 @@
+"""``phgs render``: render Gaussian files to PNG, with depth, alpha and comparison sheets."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from phgs_cli.cli.console import err, print_json
+from phgs_cli.cli.options import ForceOpt, JsonOpt, QuietOpt
+
+
+def render(
+    ply: Annotated[Path, typer.Argument(help="Gaussian .ply to render.")],
+    camera: Annotated[
+        list[Path] | None,
+        typer.Option("--camera", "-c", help="Camera JSON (repeat for several views); "
+                     "default: the camera the .ply embeds."),
+    ] = None,
+    output: Annotated[
+        Path | None, typer.Option("--output", "-o", help="Output PNG (default IN.png).")
+    ] = None,
+    depth: Annotated[bool, typer.Option("--depth", help="Also write OUT.depth.png.")] = False,
+    alpha: Annotated[bool, typer.Option("--alpha", help="Also write OUT.alpha.png.")] = False,
+    eps2d: Annotated[
+        float | None, typer.Option("--eps2d", help="2D dilation (default 0 for SHARP, else 0.3).")
+    ] = None,
+    compare: Annotated[
+        Path | None,
+        typer.Option("--compare", help="Another .ply: write a sheet of both renders and their "
+                     "difference, with PSNR."),
+    ] = None,
+    background: Annotated[
+        str, typer.Option("--background", help="Background colour r,g,b in [0, 1].")
+    ] = "0,0,0",
+    json_out: JsonOpt = False,
+    quiet: QuietOpt = False,
+    force: ForceOpt = False,
+) -> int:  # fmt: skip
+    """Render IN.ply at its source camera (or the given ones) to PNG.
+
+    Example: phgs render dense.ply --compare dense.compact.ply -o sheet.png
+    """
+    import numpy as np
+
+    from phgs_cli.camera import camera_from_ply, load_camera
+    from phgs_cli.errors import CameraError, OutputError, UsageError
+    from phgs_cli.image import save_image
+    from phgs_cli.ply import read_gaussians
+
+    try:
+        bg = [float(x) for x in background.split(",")]
+        if len(bg) != 3:
+            raise ValueError
+    except ValueError:
+        raise UsageError(f"--background must be r,g,b, got {background!r}") from None
+    out = output or ply.with_suffix(".png")
+    gs = read_gaussians(ply)
+    other = read_gaussians(compare) if compare is not None else None
+    if camera:
+        cams = [(str(c), load_camera(c)) for c in camera]
+    else:
+        cam = camera_from_ply(gs.header, str(ply)) if gs.header is not None else None
+        if cam is None:
+            raise CameraError("the file embeds no camera: pass --camera CAM.json", ply)
+        cams = [("embedded", cam)]
+    names = [out] if len(cams) == 1 else [
+        out.with_name(f"{out.stem}_{i:02d}{out.suffix or '.png'}") for i in range(len(cams))
+    ]  # fmt: skip
+    planned = []
+    for n in names:
+        planned.append(n)
+        if depth:
+            planned.append(n.with_suffix(".depth.png"))
+        if alpha:
+            planned.append(n.with_suffix(".alpha.png"))
+    for p in planned:
+        if not p.parent.is_dir():
+            raise OutputError(f"output folder {str(p.parent)!r} does not exist", p)
+        if p.resolve() in (ply.resolve(), compare.resolve() if compare else None):
+            raise OutputError("output is an input file", p)
+        if p.exists() and not force:
+            raise OutputError("output exists (pass --force to overwrite)", p)
+
+    import torch
+
+    from phgs_cli.evaluate import default_eps2d
+    from phgs_cli.raster import rasterize_gaussians
+    from phgs_cli.render_views import colorize_depth, comparison_sheet
+
+    bg_t = torch.tensor(bg, dtype=torch.float32)
+    results = []
+    for (origin, cam), name in zip(cams, names, strict=True):
+        t = time.perf_counter()
+        e = default_eps2d(gs) if eps2d is None else eps2d
+        r = rasterize_gaussians(gs, cam, eps2d=e, background=bg_t)
+        img = np.clip(r.image.numpy(), 0, 1)
+        entry = {"camera": origin, "output": str(name), "width": cam.width, "height": cam.height,
+                 "gaussians": len(gs), "seconds": 0.0}  # fmt: skip
+        if other is not None:
+            ro = rasterize_gaussians(
+                other, cam, eps2d=default_eps2d(other) if eps2d is None else eps2d, background=bg_t
+            )
+            sheet, p = comparison_sheet(
+                img, np.clip(ro.image.numpy(), 0, 1),
+                f"{ply.name}: {len(gs):,} Gaussians", f"{compare.name}: {len(other):,} Gaussians",
+            )  # fmt: skip
+            save_image(name, sheet)
+            entry.update(compare=str(compare), compare_gaussians=len(other), psnr=p)
+        else:
+            save_image(name, img)
+        if depth:
+            save_image(
+                name.with_suffix(".depth.png"), colorize_depth(r.depth.numpy(), r.alpha.numpy())
+            )
+            entry["depth"] = str(name.with_suffix(".depth.png"))
+        if alpha:
+            save_image(name.with_suffix(".alpha.png"), np.repeat(r.alpha.numpy()[..., None], 3, 2))
+            entry["alpha"] = str(name.with_suffix(".alpha.png"))
+        entry["seconds"] = time.perf_counter() - t
+        results.append(entry)
+        if not (quiet or json_out):
+            extra = f", PSNR vs {compare.name} {entry['psnr']:.2f} dB" if other is not None else ""
+            err.print(f"wrote {name} ({cam.width}x{cam.height}, {entry['seconds']:.2f} s{extra})")
+    if json_out:
+        print_json(results[0] if len(results) == 1 else {"views": results})
+    return 0
