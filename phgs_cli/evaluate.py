@@ -74,7 +74,9 @@ def lpips_status() -> tuple[bool, str]:
     """Whether LPIPS can run offline here, and why not if it cannot."""
     if importlib.util.find_spec("lpips") is None:
         return False, "the lpips package is not installed"
-    hub = Path(os.environ.get("TORCH_HOME", Path.home() / ".cache" / "torch")) / "hub" / "checkpoints"
+    hub = (
+        Path(os.environ.get("TORCH_HOME", Path.home() / ".cache" / "torch")) / "hub" / "checkpoints"
+    )
     if not any(hub.glob("alexnet-*.pth")):
         return False, f"the AlexNet weights LPIPS needs are not in {hub} (no download attempted)"
     return True, "lpips (AlexNet)"
@@ -105,23 +107,32 @@ def default_eps2d(gs) -> float:
     return SHARP_EPS2D if getattr(gs, "layout", "inria") == "sharp" else DEFAULT_EPS2D
 
 
-def render(gs, camera: Camera, eps2d: float | None = None,
-           background=(0.0, 0.0, 0.0)) -> np.ndarray:
+def render(
+    gs, camera: Camera, eps2d: float | None = None, background=(0.0, 0.0, 0.0)
+) -> np.ndarray:
     """[H, W, 3] render of a GaussianSet at ``camera``, clipped to ``[0, 1]``."""
     import torch
 
     from phgs_cli.raster import rasterize_gaussians
 
     out = rasterize_gaussians(
-        gs, camera, eps2d=default_eps2d(gs) if eps2d is None else eps2d,
+        gs,
+        camera,
+        eps2d=default_eps2d(gs) if eps2d is None else eps2d,
         background=torch.tensor(background, dtype=torch.float32),
     )
     return np.clip(out.image.numpy().astype(np.float64), 0.0, 1.0)
 
 
-def evaluate_gaussians(gs, views: list[View], *, crop: float = DEFAULT_CROP,
-                       eps2d: float | None = None, with_lpips: bool | None = None,
-                       background=(0.0, 0.0, 0.0)) -> dict:
+def evaluate_gaussians(
+    gs,
+    views: list[View],
+    *,
+    crop: float = DEFAULT_CROP,
+    eps2d: float | None = None,
+    with_lpips: bool | None = None,
+    background=(0.0, 0.0, 0.0),
+) -> dict:
     """Metrics of one GaussianSet over views.
 
     Args:
@@ -161,8 +172,14 @@ def evaluate_gaussians(gs, views: list[View], *, crop: float = DEFAULT_CROP,
     }
 
 
-def evaluate(plys: list[str | Path], scene_dir: str | Path, *, crop: float = DEFAULT_CROP,
-             eps2d: float | None = None, background=(0.0, 0.0, 0.0)) -> dict:
+def evaluate(
+    plys: list[str | Path],
+    scene_dir: str | Path,
+    *,
+    crop: float = DEFAULT_CROP,
+    eps2d: float | None = None,
+    background=(0.0, 0.0, 0.0),
+) -> dict:
     """Evaluate .ply files against one scene folder's target views.
 
     Args:
@@ -187,8 +204,9 @@ def evaluate(plys: list[str | Path], scene_dir: str | Path, *, crop: float = DEF
     results = []
     for p in plys:
         gs = read_gaussians(p)
-        res = evaluate_gaussians(gs, views, crop=crop, eps2d=eps2d, with_lpips=available,
-                                 background=background)
+        res = evaluate_gaussians(
+            gs, views, crop=crop, eps2d=eps2d, with_lpips=available, background=background
+        )
         results.append({"ply": str(p), "file_bytes": os.path.getsize(p), **res})
     return {
         "scene": str(scene_dir),
@@ -212,7 +230,9 @@ def scenes_of(path: str | Path) -> list[Path]:
         if (p / "manifest.json").exists():
             p = p / "manifest.json"
         else:
-            raise PhgsError("neither a scene folder (no targets/) nor a folder with manifest.json", p)
+            raise PhgsError(
+                "neither a scene folder (no targets/) nor a folder with manifest.json", p
+            )
     try:
         doc = json.loads(p.read_text())
     except FileNotFoundError:
@@ -246,17 +266,19 @@ def evaluate_many(scene_or_manifest: str | Path, plys: list[str], **kw) -> dict:
     for k, name in enumerate(plys):
         rows = [s["results"][k] for s in per_scene]
         lp = [r["lpips"] for r in rows]
-        summary.append({
-            "ply": str(name),
-            "scenes": len(rows),
-            "gaussians": float(np.mean([r["gaussians"] for r in rows])),
-            "float32_bytes": float(np.mean([r["float32_bytes"] for r in rows])),
-            "file_bytes": float(np.mean([r["file_bytes"] for r in rows])),
-            "psnr": float(np.mean([r["psnr"] for r in rows])),
-            "ssim": float(np.mean([r["ssim"] for r in rows])),
-            "lpips": None if any(v is None for v in lp) else float(np.mean(lp)),
-            "render_s": float(np.sum([r["render_s"] for r in rows])),
-        })
+        summary.append(
+            {
+                "ply": str(name),
+                "scenes": len(rows),
+                "gaussians": float(np.mean([r["gaussians"] for r in rows])),
+                "float32_bytes": float(np.mean([r["float32_bytes"] for r in rows])),
+                "file_bytes": float(np.mean([r["file_bytes"] for r in rows])),
+                "psnr": float(np.mean([r["psnr"] for r in rows])),
+                "ssim": float(np.mean([r["ssim"] for r in rows])),
+                "lpips": None if any(v is None for v in lp) else float(np.mean(lp)),
+                "render_s": float(np.sum([r["render_s"] for r in rows])),
+            }
+        )
     return {
         "source": str(src),
         "crop": per_scene[0]["crop"],

@@ -75,8 +75,13 @@ def test_ssim_matches_scikit_image_if_present():
     a = RNG.uniform(size=(48, 64, 3))
     b = np.clip(a + RNG.normal(0, 0.1, size=a.shape), 0, 1)
     ref = metrics.structural_similarity(
-        a, b, channel_axis=2, gaussian_weights=True, sigma=1.5,
-        use_sample_covariance=False, data_range=1.0,
+        a,
+        b,
+        channel_axis=2,
+        gaussian_weights=True,
+        sigma=1.5,
+        use_sample_covariance=False,
+        data_range=1.0,
     )
     # scikit-image pads and crops instead of taking valid windows; agree closely, not exactly.
     assert ssim(a, b, crop=0.0) == pytest.approx(ref, abs=0.01)

@@ -1,4 +1,4 @@
-"""The procedural benchmark: exact ray casting, textures, cameras, splits, the simulated backbone."""
+"""The procedural benchmark: exact ray casting, textures, cameras, splits, simulated backbone."""
 
 import json
 import math
@@ -21,8 +21,13 @@ CAM = Camera(W, H, 30.0, 30.0, W / 2, H / 2)
 
 
 def _scene(*objects) -> Scene:
-    room = Box(center=np.array([0.0, 0.0, 1.0]), rotation=np.eye(3), textures=(0,),
-               half=np.array([50.0, 50.0, 2.0]), inside=True)  # back wall at z = 3
+    room = Box(
+        center=np.array([0.0, 0.0, 1.0]),
+        rotation=np.eye(3),
+        textures=(0,),
+        half=np.array([50.0, 50.0, 2.0]),
+        inside=True,
+    )  # back wall at z = 3
     light = Lighting(0.5, np.array([0.0, -1.0, 0.0]), 0.5, np.array([0.0, 1.0, 0.0]), 0.2)
     tex = [Texture("plaster", (0.5, 0.5, 0.5), (0.7, 0.6, 0.5), 0.3)]
     return Scene([room, *objects], tex, light)
@@ -42,8 +47,13 @@ def test_tilted_plane_depth():
     # A room rotated 30 degrees about y: the back wall is the plane n.p = 3 with
     # n = (sin 30, 0, cos 30). Along a ray (x, y, 1) t, depth t = 3 / (n.(x, y, 1)).
     rot = rotation_y(math.radians(30))
-    room = Box(center=rot @ np.array([0, 0, 1.0]), rotation=rot, textures=(0,),
-               half=np.array([50.0, 50.0, 2.0]), inside=True)
+    room = Box(
+        center=rot @ np.array([0, 0, 1.0]),
+        rotation=rot,
+        textures=(0,),
+        half=np.array([50.0, 50.0, 2.0]),
+        inside=True,
+    )
     scene = _scene()
     scene.primitives[0] = room
     depth = _depth(scene)
@@ -69,11 +79,16 @@ def test_sphere_depth_matches_quadratic():
 
 def test_rotated_box_and_cylinder_on_axis():
     # A cube turned 45 degrees shows its edge: nearest point at z = 3 - 0.5 * sqrt(2).
-    box = Box(center=np.array([0, 0, 2.5]), rotation=rotation_y(math.pi / 4), textures=(0,),
-              half=np.array([0.5, 0.5, 0.5]))
+    box = Box(
+        center=np.array([0, 0, 2.5]),
+        rotation=rotation_y(math.pi / 4),
+        textures=(0,),
+        half=np.array([0.5, 0.5, 0.5]),
+    )
     assert _depth(_scene(box))[H // 2, W // 2] == pytest.approx(2.5 - 0.5 * math.sqrt(2), abs=1e-12)
-    cyl = Cylinder(center=np.array([0, 0, 2.0]), rotation=np.eye(3), textures=(0,),
-                   radius=0.4, half_height=0.3)
+    cyl = Cylinder(
+        center=np.array([0, 0, 2.0]), rotation=np.eye(3), textures=(0,), radius=0.4, half_height=0.3
+    )
     assert _depth(_scene(cyl))[H // 2, W // 2] == pytest.approx(1.6, abs=1e-12)
     # Seen from above (camera pitched to look down the cylinder's axis), the cap is hit.
     down = np.eye(4)
@@ -166,13 +181,14 @@ def test_surfel_frames_and_quaternions():
     ray = np.array([[0.3, 0.1, 1.0], [0.0, 0.5, 1.0]])
     rot, cos = surfel_frames(n, ray)
     np.testing.assert_allclose(rot[:, :, 2], n)  # third axis is the normal
-    np.testing.assert_allclose(np.einsum("nij,nik->njk", rot, rot), np.eye(3)[None].repeat(2, 0),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        np.einsum("nij,nik->njk", rot, rot), np.eye(3)[None].repeat(2, 0), atol=1e-12
+    )
     d = ray / np.linalg.norm(ray, axis=1, keepdims=True)
     np.testing.assert_allclose(cos, np.abs((n * d).sum(1)))
     q = matrix_to_quat(rot)
     # Back to a matrix: R = I + 2w[v]x + 2[v]x^2 for a unit quaternion (w, v).
-    for qi, ri in zip(q, rot):
+    for qi, ri in zip(q, rot, strict=True):
         w, v = qi[0], qi[1:]
         vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
         np.testing.assert_allclose(np.eye(3) + 2 * w * vx + 2 * vx @ vx, ri, atol=1e-12)
@@ -219,7 +235,9 @@ def test_generation_is_deterministic(small_scene, tmp_path):
     out, _ = small_scene
     generate_scene(tmp_path, 20000, "flash3d", (48, 64))
     assert (tmp_path / "dense.ply").read_bytes() == (out / "dense.ply").read_bytes()
-    assert (tmp_path / "targets" / "03.png").read_bytes() == (out / "targets" / "03.png").read_bytes()
+    assert (tmp_path / "targets" / "03.png").read_bytes() == (
+        out / "targets" / "03.png"
+    ).read_bytes()
 
 
 def test_existing_scene_is_refused(small_scene):
@@ -242,8 +260,16 @@ def test_sharp_layout_round_trips(tmp_path):
     back = read_gaussians(tmp_path / "s.ply")
     assert back.layout == "sharp"
     names = [e.name for e in back.header.elements]
-    assert names == ["vertex", "extrinsic", "intrinsic", "image_size", "frame", "disparity",
-                     "color_space", "version"]
+    assert names == [
+        "vertex",
+        "extrinsic",
+        "intrinsic",
+        "image_size",
+        "frame",
+        "disparity",
+        "color_space",
+        "version",
+    ]
     intr = back.header.element("intrinsic").data["intrinsic"]
     np.testing.assert_allclose(intr, [cam.fx, 0, 16, 0, cam.fx, 12, 0, 0, 1], rtol=1e-6)
     assert list(back.header.element("frame").data["frame"]) == [1, 512]

@@ -94,11 +94,11 @@ def synth(
     out_dir.mkdir(parents=True, exist_ok=True)
     steps = DEFAULT_FIT_STEPS if fit_steps is None else fit_steps
     metas = []
-    for i, (s, name) in enumerate(zip(seeds, names)):
+    for i, (s, name) in enumerate(zip(seeds, names, strict=True)):
         meta = generate_scene(
             out_dir / name, s, preset, hw, n_targets=targets, fit_steps=steps, force=True
         )
-        metas.append({"scene": name, **meta})
+        metas.append({"name": name, **meta})
         if not quiet and not json_out:
             fit = meta["fit"]
             fit_txt = (

@@ -36,12 +36,12 @@ SHARP_GRID = 768
 class BackboneStyle:
     """Knobs of the simulation (defaults tuned against the realism checks)."""
 
-    depth_scale_sigma: float = 0.03  # global relative depth error
-    depth_field_amp: float = 0.03  # low-frequency relative error amplitude
+    depth_scale_sigma: float = 0.08  # global relative depth error
+    depth_field_amp: float = 0.08  # low-frequency relative error amplitude
     depth_field_cells: float = 90.0  # feature size of that field, in grid cells
     depth_edge_blur: float = 0.8  # grid cells; softens depth across object boundaries
-    scale_factor0: float = 0.6  # layer-0 sigma / pixel footprint
-    scale_factor1: float = 1.0  # layer-1 sigma / pixel footprint
+    scale_factor0: float = 0.85  # layer-0 sigma / pixel footprint
+    scale_factor1: float = 1.2  # layer-1 sigma / pixel footprint
     normal_thickness: float = 0.15  # sigma along the normal / tangential sigma
     rotation_noise: float = 0.08  # radians
     opacity0: tuple = (4.0, 1.0)  # logit mean, std, layer 0 inside the image
@@ -67,20 +67,48 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
         mm = m[s]
         if case == 0:
             t = np.sqrt(np.maximum(1.0 + tr[s], 1e-12)) * 2
-            q[s] = np.stack([0.25 * t, (mm[:, 2, 1] - mm[:, 1, 2]) / t,
-                             (mm[:, 0, 2] - mm[:, 2, 0]) / t, (mm[:, 1, 0] - mm[:, 0, 1]) / t], 1)
+            q[s] = np.stack(
+                [
+                    0.25 * t,
+                    (mm[:, 2, 1] - mm[:, 1, 2]) / t,
+                    (mm[:, 0, 2] - mm[:, 2, 0]) / t,
+                    (mm[:, 1, 0] - mm[:, 0, 1]) / t,
+                ],
+                1,
+            )
         elif case == 1:
             t = np.sqrt(np.maximum(1.0 + mm[:, 0, 0] - mm[:, 1, 1] - mm[:, 2, 2], 1e-12)) * 2
-            q[s] = np.stack([(mm[:, 2, 1] - mm[:, 1, 2]) / t, 0.25 * t,
-                             (mm[:, 0, 1] + mm[:, 1, 0]) / t, (mm[:, 0, 2] + mm[:, 2, 0]) / t], 1)
+            q[s] = np.stack(
+                [
+                    (mm[:, 2, 1] - mm[:, 1, 2]) / t,
+                    0.25 * t,
+                    (mm[:, 0, 1] + mm[:, 1, 0]) / t,
+                    (mm[:, 0, 2] + mm[:, 2, 0]) / t,
+                ],
+                1,
+            )
         elif case == 2:
             t = np.sqrt(np.maximum(1.0 + mm[:, 1, 1] - mm[:, 0, 0] - mm[:, 2, 2], 1e-12)) * 2
-            q[s] = np.stack([(mm[:, 0, 2] - mm[:, 2, 0]) / t, (mm[:, 0, 1] + mm[:, 1, 0]) / t,
-                             0.25 * t, (mm[:, 1, 2] + mm[:, 2, 1]) / t], 1)
+            q[s] = np.stack(
+                [
+                    (mm[:, 0, 2] - mm[:, 2, 0]) / t,
+                    (mm[:, 0, 1] + mm[:, 1, 0]) / t,
+                    0.25 * t,
+                    (mm[:, 1, 2] + mm[:, 2, 1]) / t,
+                ],
+                1,
+            )
         else:
             t = np.sqrt(np.maximum(1.0 + mm[:, 2, 2] - mm[:, 0, 0] - mm[:, 1, 1], 1e-12)) * 2
-            q[s] = np.stack([(mm[:, 1, 0] - mm[:, 0, 1]) / t, (mm[:, 0, 2] + mm[:, 2, 0]) / t,
-                             (mm[:, 1, 2] + mm[:, 2, 1]) / t, 0.25 * t], 1)
+            q[s] = np.stack(
+                [
+                    (mm[:, 1, 0] - mm[:, 0, 1]) / t,
+                    (mm[:, 0, 2] + mm[:, 2, 0]) / t,
+                    (mm[:, 1, 2] + mm[:, 2, 1]) / t,
+                    0.25 * t,
+                ],
+                1,
+            )
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
@@ -147,9 +175,18 @@ def _layer(rng, z, dirs, normal, colour, opacity, scale_factor, style, fx, sh_st
     }
 
 
-def simulate_grid(scene, camera: Camera, image: np.ndarray, rng: np.random.Generator,
-                  us: np.ndarray, vs: np.ndarray, grid: tuple[int, int], cell_px: float,
-                  style: BackboneStyle = BackboneStyle(), sh_degree: int = 1) -> GaussianSet:
+def simulate_grid(
+    scene,
+    camera: Camera,
+    image: np.ndarray,
+    rng: np.random.Generator,
+    us: np.ndarray,
+    vs: np.ndarray,
+    grid: tuple[int, int],
+    cell_px: float,
+    style: BackboneStyle = BackboneStyle(),
+    sh_degree: int = 1,
+) -> GaussianSet:
     """Two layers of Gaussians on a grid of rays through the source camera.
 
     Args:
@@ -175,8 +212,8 @@ def simulate_grid(scene, camera: Camera, image: np.ndarray, rng: np.random.Gener
 
     # Depth error: smooth in the image, softened across depth edges.
     log_err = rng.normal(0, style.depth_scale_sigma) + style.depth_field_amp * _smooth_field(
-        grid, style.depth_field_cells / cell_px,
-        seed)
+        grid, style.depth_field_cells / cell_px, seed
+    )
     log_z = np.log(z_true).reshape(gh, gw)
     if style.depth_edge_blur > 0:
         sigma = style.depth_edge_blur / cell_px
@@ -185,9 +222,17 @@ def simulate_grid(scene, camera: Camera, image: np.ndarray, rng: np.random.Gener
 
     # Colour of layer 0: the source pixel inside the image, a blurred guess outside it.
     inside = (us >= 0) & (us < w) & (vs >= 0) & (vs < h)
-    src = cv2.remap(image.astype(np.float32), (us - 0.5).reshape(gh, gw).astype(np.float32),
-                    (vs - 0.5).reshape(gh, gw).astype(np.float32), cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3).astype(np.float64)
+    src = (
+        cv2.remap(
+            image.astype(np.float32),
+            (us - 0.5).reshape(gh, gw).astype(np.float32),
+            (vs - 0.5).reshape(gh, gw).astype(np.float32),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        .reshape(-1, 3)
+        .astype(np.float64)
+    )
     colour0 = src
     opacity0 = rng.normal(*style.opacity0, len(us))
     if not inside.all():
@@ -208,14 +253,18 @@ def simulate_grid(scene, camera: Camera, image: np.ndarray, rng: np.random.Gener
         colour0,
     )
     colour1 = colour1 + rng.normal(0, 0.03, colour1.shape)
-    z1 = np.where(behind, np.where(behind, second.t, 1.0) * np.exp(log_err.ravel()),
-                  z0 * rng.uniform(1.03, 1.15, len(z0)))
-    opacity1 = np.where(behind, rng.normal(*style.opacity1, len(z0)),
-                        rng.normal(*style.opacity1_empty, len(z0)))
+    z1 = np.where(
+        behind,
+        np.where(behind, second.t, 1.0) * np.exp(log_err.ravel()),
+        z0 * rng.uniform(1.03, 1.15, len(z0)),
+    )
+    opacity1 = np.where(
+        behind, rng.normal(*style.opacity1, len(z0)), rng.normal(*style.opacity1_empty, len(z0))
+    )
     normal1 = np.where(behind[:, None], second.normal, first.normal)
 
     fx = camera.fx / cell_px
-    sh0, sh1 = (style.sh_noise if sh_degree else (0.0, 0.0))
+    sh0, sh1 = style.sh_noise if sh_degree else (0.0, 0.0)
     l0 = _layer(rng, z0, dirs, first.normal, colour0, opacity0, style.scale_factor0, style, fx, sh0)
     l1 = _layer(rng, z1, dirs, normal1, colour1, opacity1, style.scale_factor1, style, fx, sh1)
     params = {k: np.concatenate([l0[k], l1[k]]).astype(np.float32) for k in l0}
@@ -231,28 +280,43 @@ def flash3d_grid(camera: Camera, pad: int = 32) -> tuple[np.ndarray, np.ndarray,
     return (jj + 0.5 - pad).ravel(), (ii + 0.5 - pad).ravel(), (gh, gw)
 
 
-def sharp_grid(camera: Camera, n: int = SHARP_GRID) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+def sharp_grid(
+    camera: Camera, n: int = SHARP_GRID
+) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """Cell centres of SHARP's ``n x n`` grid stretched over the image."""
     jj, ii = np.meshgrid(np.arange(n, dtype=np.float64), np.arange(n, dtype=np.float64))
     return ((jj + 0.5) * camera.width / n).ravel(), ((ii + 0.5) * camera.height / n).ravel(), (n, n)
 
 
-def simulate_flash3d(scene, camera: Camera, image: np.ndarray, rng: np.random.Generator,
-                     pad: int = 32, style: BackboneStyle = BackboneStyle()) -> GaussianSet:
+def simulate_flash3d(
+    scene,
+    camera: Camera,
+    image: np.ndarray,
+    rng: np.random.Generator,
+    pad: int = 32,
+    style: BackboneStyle = BackboneStyle(),
+) -> GaussianSet:
     """Flash3D-like output: padded grid, K=2, SH degree 1, ``2 (H+2p)(W+2p)`` Gaussians."""
     us, vs, grid = flash3d_grid(camera, pad)
     return simulate_grid(scene, camera, image, rng, us, vs, grid, 1.0, style, sh_degree=1)
 
 
-def simulate_sharp(scene, camera: Camera, image: np.ndarray, rng: np.random.Generator,
-                   style: BackboneStyle = BackboneStyle(), grid: int = SHARP_GRID) -> GaussianSet:
+def simulate_sharp(
+    scene,
+    camera: Camera,
+    image: np.ndarray,
+    rng: np.random.Generator,
+    style: BackboneStyle = BackboneStyle(),
+    grid: int = SHARP_GRID,
+) -> GaussianSet:
     """SHARP-like output: ``grid x grid x 2`` Gaussians over the image, SHARP file layout."""
     us, vs, shape = sharp_grid(camera, grid)
     cell = float(np.sqrt(camera.width * camera.height) / grid)
     gs = simulate_grid(scene, camera, image, rng, us, vs, shape, cell, style, sh_degree=0)
     disp = 1.0 / np.maximum(gs.means[:, 2].astype(np.float64), 1e-6)
     q = np.quantile(disp, [0.1, 0.9])
-    gs.header = sharp_header(len(gs), camera.width, camera.height, camera.fx,
-                             disparity=(float(q[0]), float(q[1])))
+    gs.header = sharp_header(
+        len(gs), camera.width, camera.height, camera.fx, disparity=(float(q[0]), float(q[1]))
+    )
     gs.layout = "sharp"
     return gs

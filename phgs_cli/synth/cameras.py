@@ -62,19 +62,22 @@ def random_trajectory(rng: np.random.Generator) -> Trajectory:
 
 def camera_at(source: Camera, c2w: np.ndarray) -> Camera:
     """The source intrinsics at a camera-to-world pose [4, 4]."""
-    return Camera(source.width, source.height, source.fx, source.fy, source.cx, source.cy,
-                  np.linalg.inv(c2w))
+    return Camera(
+        source.width, source.height, source.fx, source.fy, source.cx, source.cy, np.linalg.inv(c2w)
+    )
 
 
-def sample_frames(rng: np.random.Generator, n: int, max_offset: int = 30,
-                  min_offset: int = 5) -> list[int]:
+def sample_frames(
+    rng: np.random.Generator, n: int, max_offset: int = 30, min_offset: int = 5
+) -> list[int]:
     """``n`` distinct frame offsets with ``min_offset <= |f| <= max_offset``, both directions."""
     choices = [f for f in range(-max_offset, max_offset + 1) if abs(f) >= min_offset]
     return sorted(int(f) for f in rng.choice(choices, size=n, replace=False))
 
 
-def target_cameras(rng: np.random.Generator, source: Camera, free_space, n: int,
-                   max_offset: int = 30) -> tuple[list[Camera], list[int], Trajectory]:
+def target_cameras(
+    rng: np.random.Generator, source: Camera, free_space, n: int, max_offset: int = 30
+) -> tuple[list[Camera], list[int], Trajectory]:
     """``n`` target cameras along one random trajectory, each at a free-space position.
 
     Args:

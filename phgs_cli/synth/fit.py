@@ -32,8 +32,14 @@ def view_schedule(n_views: int, steps: int) -> list[int]:
     return [0 if k % 2 == 0 else extra[(k // 2) % len(extra)] for k in range(steps)]
 
 
-def fit_gaussians(gs, views: list, steps: int = DEFAULT_STEPS, rng=None, eps2d: float = 0.3,
-                  lr: tuple[float, float, float] = (LR_COLOUR, LR_OPACITY, LR_SCALE)):
+def fit_gaussians(
+    gs,
+    views: list,
+    steps: int = DEFAULT_STEPS,
+    rng=None,
+    eps2d: float = 0.3,
+    lr: tuple[float, float, float] = (LR_COLOUR, LR_OPACITY, LR_SCALE),
+):
     """Fit colour (SH DC), opacity and scale of ``gs`` to views with the rasterizer's gradients.
 
     Args:
@@ -58,11 +64,13 @@ def fit_gaussians(gs, views: list, steps: int = DEFAULT_STEPS, rng=None, eps2d: 
     rest = p["sh"][:, 1:]
     op = p["opacity_logits"].clone().requires_grad_(True)
     ls = p["log_scales"].clone().requires_grad_(True)
-    opt = torch.optim.Adam([
-        {"params": [dc], "lr": lr[0]},
-        {"params": [op], "lr": lr[1]},
-        {"params": [ls], "lr": lr[2]},
-    ])
+    opt = torch.optim.Adam(
+        [
+            {"params": [dc], "lr": lr[0]},
+            {"params": [op], "lr": lr[1]},
+            {"params": [ls], "lr": lr[2]},
+        ]
+    )
     images = [torch.as_tensor(np.asarray(img), dtype=torch.float32) for _, img in views]
 
     def render(cam):
@@ -85,6 +93,10 @@ def fit_gaussians(gs, views: list, steps: int = DEFAULT_STEPS, rng=None, eps2d: 
         opacity_logits=op.detach().numpy().astype(np.float32),
         log_scales=ls.detach().numpy().astype(np.float32),
     )
-    info = {"steps": steps, "source_psnr_before": round(before, 3),
-            "source_psnr_after": round(after, 3), "seconds": round(time.perf_counter() - t0, 2)}
+    info = {
+        "steps": steps,
+        "source_psnr_before": round(before, 3),
+        "source_psnr_after": round(after, 3),
+        "seconds": round(time.perf_counter() - t0, 2),
+    }
     return fitted, info

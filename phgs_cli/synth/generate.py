@@ -34,6 +34,7 @@ PRESETS = ("flash3d", "sharp")
 DEFAULT_SIZE = (256, 384)  # (height, width), RealEstate10K as Flash3D evaluates it
 FLASH3D_PAD = 32
 GENERATOR_VERSION = 1
+DEFAULT_FIT_STEPS = 24
 
 
 def to_uint8(img: np.ndarray) -> np.ndarray:
@@ -64,7 +65,7 @@ def _streams(seed: int) -> dict[str, np.random.Generator]:
     # Independent streams: changing how many numbers one stage draws leaves the others alone.
     names = ("scene", "cameras", "backbone", "fit")
     kids = np.random.SeedSequence([seed, 0x50484753]).spawn(len(names))
-    return {n: np.random.default_rng(k) for n, k in zip(names, kids)}
+    return {n: np.random.default_rng(k) for n, k in zip(names, kids, strict=True)}
 
 
 def fit_view_frames(target_frames: list[int], n: int = 2) -> list[int]:
@@ -76,10 +77,18 @@ def fit_view_frames(target_frames: list[int], n: int = 2) -> list[int]:
     return out
 
 
-def generate_scene(out_dir: str | Path, seed: int, preset: str = "flash3d",
-                   size: tuple[int, int] = DEFAULT_SIZE, *, n_targets: int = 4,
-                   fit_steps: int = 0, supersample: int = 2,
-                   style: BackboneStyle | None = None, force: bool = False) -> dict:
+def generate_scene(
+    out_dir: str | Path,
+    seed: int,
+    preset: str = "flash3d",
+    size: tuple[int, int] = DEFAULT_SIZE,
+    *,
+    n_targets: int = 4,
+    fit_steps: int = DEFAULT_FIT_STEPS,
+    supersample: int = 2,
+    style: BackboneStyle | None = None,
+    force: bool = False,
+) -> dict:
     """Generate one scene folder.
 
     Args:
@@ -88,8 +97,8 @@ def generate_scene(out_dir: str | Path, seed: int, preset: str = "flash3d",
         preset: ``flash3d`` (padded grid, K=2, SH 1) or ``sharp`` (768x768x2, SHARP layout).
         size: ``(height, width)`` of the source and target views.
         n_targets: number of target views (at least 4 for the benchmark).
-        fit_steps: optimiser steps of the brief fit (0: none), see
-            :mod:`phgs_cli.synth.fit`.
+        fit_steps: optimiser steps of the brief fit (0: none, about 15x faster but the
+            backbone then renders blurrier than a trained one), see :mod:`phgs_cli.synth.fit`.
         supersample: rays per pixel along each axis for the ground-truth views.
         style: backbone simulation knobs.
         force: overwrite an existing scene.
@@ -127,8 +136,13 @@ def generate_scene(out_dir: str | Path, seed: int, preset: str = "flash3d",
     t = time.perf_counter()
     if preset == "flash3d":
         gs = simulate_flash3d(scene, src, src_img, rng["backbone"], FLASH3D_PAD, style)
-        grid = {"layers": 2, "height": h + 2 * FLASH3D_PAD, "width": w + 2 * FLASH3D_PAD,
-                "pad": FLASH3D_PAD, "order": "layer, row, column"}
+        grid = {
+            "layers": 2,
+            "height": h + 2 * FLASH3D_PAD,
+            "width": w + 2 * FLASH3D_PAD,
+            "pad": FLASH3D_PAD,
+            "order": "layer, row, column",
+        }
     else:
         gs = simulate_sharp(scene, src, src_img, rng["backbone"], style)
         grid = {"layers": 2, "height": 768, "width": 768, "pad": 0, "order": "layer, row, column"}
@@ -144,8 +158,9 @@ def generate_scene(out_dir: str | Path, seed: int, preset: str = "flash3d",
         for f in extra_frames:
             cam = camera_at(src, traj.pose(f))
             views.append((cam, quantise(render_view(scene, cam, supersample)[0])))
-        gs, fit_info = fit_gaussians(gs, views, steps=fit_steps, rng=rng["fit"],
-                                     eps2d=0.0 if preset == "sharp" else 0.3)
+        gs, fit_info = fit_gaussians(
+            gs, views, steps=fit_steps, rng=rng["fit"], eps2d=0.0 if preset == "sharp" else 0.3
+        )
         fit_info["extra_view_frames"] = extra_frames
         timings["fit"] = time.perf_counter() - t
 
@@ -153,7 +168,7 @@ def generate_scene(out_dir: str | Path, seed: int, preset: str = "flash3d",
     (out / "targets").mkdir(parents=True, exist_ok=True)
     write_png(out / "source.png", src_img)
     save_camera(src, out / "camera.json")
-    for i, (cam, img) in enumerate(zip(targets, tgt_imgs)):
+    for i, (cam, img) in enumerate(zip(targets, tgt_imgs, strict=True)):
         write_png(out / "targets" / f"{i:02d}.png", img)
         save_camera(cam, out / "targets" / f"{i:02d}.json")
     file_bytes = write_gaussians(gs, out / "dense.ply")
@@ -171,8 +186,10 @@ def generate_scene(out_dir: str | Path, seed: int, preset: str = "flash3d",
         "gaussians": len(gs),
         "file_bytes": file_bytes,
         "target_frames": frames,
-        "trajectory": {"velocity_m_per_frame": traj.velocity.tolist(),
-                       "turn_rad_per_frame": traj.turn.tolist()},
+        "trajectory": {
+            "velocity_m_per_frame": traj.velocity.tolist(),
+            "turn_rad_per_frame": traj.turn.tolist(),
+        },
         "scene": scene.info,
         "fit": fit_info,
         "timings_s": {k: round(v, 4) for k, v in timings.items()},
@@ -185,9 +202,17 @@ def scene_name(split: str | None, seed: int) -> str:
     return f"{split or 'scene'}_{seed:05d}"
 
 
-def generate_split(out_root: str | Path, split: str = "test", n: int = 30, *,
-                   preset: str = "flash3d", size: tuple[int, int] = DEFAULT_SIZE,
-                   start: int = 0, progress=None, **kwargs) -> list[dict]:
+def generate_split(
+    out_root: str | Path,
+    split: str = "test",
+    n: int = 30,
+    *,
+    preset: str = "flash3d",
+    size: tuple[int, int] = DEFAULT_SIZE,
+    start: int = 0,
+    progress=None,
+    **kwargs,
+) -> list[dict]:
     """Generate the first ``n`` scenes of a split under ``out_root`` and a ``manifest.json``.
 
     Args:
@@ -210,8 +235,11 @@ def generate_split(out_root: str | Path, split: str = "test", n: int = 30, *,
         metas.append(meta)
         if progress is not None:
             progress(i + 1, n, meta)
-    write_manifest(root, [scene_name(split, m["seed"]) for m in metas],
-                   {"split": split, "preset": preset, "size": list(size)})
+    write_manifest(
+        root,
+        [scene_name(split, m["seed"]) for m in metas],
+        {"split": split, "preset": preset, "size": list(size)},
+    )
     return metas
 
 

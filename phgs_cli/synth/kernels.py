@@ -148,8 +148,18 @@ def nearest_hit(kind, center, rot, size, radius, o, d, after, exclude):
                 miss2 = qx * qx + qy * qy + qz * qz - qd * qd / dd
                 if miss2 > radius[p] * radius[p] * (1 + 1e-9) + 1e-12:
                     continue
-            t = _entry(kind[p], center[p], rot[p], size[p], o[i, 0], o[i, 1], o[i, 2],
-                       d[i, 0], d[i, 1], d[i, 2])
+            t = _entry(
+                kind[p],
+                center[p],
+                rot[p],
+                size[p],
+                o[i, 0],
+                o[i, 1],
+                o[i, 2],
+                d[i, 0],
+                d[i, 1],
+                d[i, 2],
+            )
             if t > lo and t < best:
                 best, bp = t, p
         t_out[i], p_out[i] = best, bp

@@ -56,9 +56,12 @@ def _nearest_numba(scene, o, d, after, exclude) -> tuple[np.ndarray, np.ndarray]
     packed = _packed(scene)
     m = len(o)
     after = np.full(m, -np.inf) if after is None else np.ascontiguousarray(after, dtype=np.float64)
-    exclude = np.full(m, -1, np.int64) if exclude is None else np.ascontiguousarray(exclude, np.int64)
-    return kernels.nearest_hit(*packed, np.ascontiguousarray(o), np.ascontiguousarray(d),
-                               after, exclude)
+    exclude = (
+        np.full(m, -1, np.int64) if exclude is None else np.ascontiguousarray(exclude, np.int64)
+    )
+    return kernels.nearest_hit(
+        *packed, np.ascontiguousarray(o), np.ascontiguousarray(d), after, exclude
+    )
 
 
 def _packed(scene):
@@ -109,8 +112,14 @@ def _cast_chunk(scene, o, d, after, exclude, reference: bool = False) -> Hits:
     return Hits(t, prim, normal, albedo)
 
 
-def cast(scene, o: np.ndarray, d: np.ndarray, after: np.ndarray | None = None,
-         exclude: np.ndarray | None = None, reference: bool = False) -> Hits:
+def cast(
+    scene,
+    o: np.ndarray,
+    d: np.ndarray,
+    after: np.ndarray | None = None,
+    exclude: np.ndarray | None = None,
+    reference: bool = False,
+) -> Hits:
     """Intersect rays with the scene.
 
     Args:
@@ -126,13 +135,19 @@ def cast(scene, o: np.ndarray, d: np.ndarray, after: np.ndarray | None = None,
     parts = []
     for s in range(0, len(d), CHUNK):
         sl = slice(s, s + CHUNK)
-        parts.append(_cast_chunk(
-            scene, np.ascontiguousarray(o[sl]), d[sl],
-            None if after is None else after[sl], None if exclude is None else exclude[sl],
-            reference,
-        ))
-    return Hits(*(np.concatenate([getattr(h, f) for h in parts]) for f in
-                  ("t", "prim", "normal", "albedo")))
+        parts.append(
+            _cast_chunk(
+                scene,
+                np.ascontiguousarray(o[sl]),
+                d[sl],
+                None if after is None else after[sl],
+                None if exclude is None else exclude[sl],
+                reference,
+            )
+        )
+    return Hits(
+        *(np.concatenate([getattr(h, f) for h in parts]) for f in ("t", "prim", "normal", "albedo"))
+    )
 
 
 def shade(scene, hits: Hits, o: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -172,8 +187,9 @@ def camera_rays(camera: Camera, us: np.ndarray, vs: np.ndarray) -> tuple[np.ndar
     return origin, dirs_cam @ rot  # rows: R^T applied to each camera direction
 
 
-def render_view(scene, camera: Camera, supersample: int = 2,
-                with_depth: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+def render_view(
+    scene, camera: Camera, supersample: int = 2, with_depth: bool = False
+) -> tuple[np.ndarray, np.ndarray | None]:
     """Ray-cast a view exactly, box-filtering ``supersample^2`` rays per pixel.
 
     Returns:

@@ -13,7 +13,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from phgs_cli.synth.primitives import Box, Cylinder, Primitive, Sphere, rotation_x, rotation_y, rotation_z
+from phgs_cli.synth.primitives import (
+    Box,
+    Cylinder,
+    Primitive,
+    Sphere,
+    rotation_x,
+    rotation_y,
+    rotation_z,
+)
 from phgs_cli.synth.textures import Texture, random_texture
 
 
@@ -97,9 +105,13 @@ def random_scene(rng: np.random.Generator) -> Scene:
     accent = b.tex("wall") if rng.uniform() < 0.5 else wall_tex
     floor_tex, ceil_tex = b.tex("floor"), b.tex("ceiling")
     # Box faces: 0/1 = -x/+x walls, 2/3 = ceiling (-y) / floor (+y), 4/5 = back/front walls.
-    b.add(Box, [(x0 + x1) / 2, (y_floor + y_ceil) / 2, (z0 + z1) / 2],
-          half=np.array([(x1 - x0) / 2, height / 2, (z1 - z0) / 2]), inside=True,
-          textures=(wall_tex, accent, ceil_tex, floor_tex, wall_tex, accent))
+    b.add(
+        Box,
+        [(x0 + x1) / 2, (y_floor + y_ceil) / 2, (z0 + z1) / 2],
+        half=np.array([(x1 - x0) / 2, height / 2, (z1 - z0) / 2]),
+        inside=True,
+        textures=(wall_tex, accent, ceil_tex, floor_tex, wall_tex, accent),
+    )
 
     def in_view(p_room: np.ndarray, margin: float = 0.0) -> bool:
         p = rot @ p_room
@@ -144,10 +156,18 @@ def random_scene(rng: np.random.Generator) -> Scene:
         x, z = spot
         face_yaw = 0.0 if abs(z - (z1 - np.hypot(sx, sz) / 2 - 0.02)) < 1e-6 else np.pi / 2
         t_main = b.tex("furniture")
-        t_front = b.tex("furniture", ("text", "stripes", "wood", "checker")) if rng.uniform() < 0.5 else t_main
-        b.add(Box, [x, y_floor - sy / 2, z], yaw=face_yaw + rng.normal(0, 0.03),
-              half=np.array([sx / 2, sy / 2, sz / 2]),
-              textures=(t_main, t_main, t_main, t_main, t_front, t_front))
+        t_front = (
+            b.tex("furniture", ("text", "stripes", "wood", "checker"))
+            if rng.uniform() < 0.5
+            else t_main
+        )
+        b.add(
+            Box,
+            [x, y_floor - sy / 2, z],
+            yaw=face_yaw + rng.normal(0, 0.03),
+            half=np.array([sx / 2, sy / 2, sz / 2]),
+            textures=(t_main, t_main, t_main, t_main, t_front, t_front),
+        )
         tops.append((x, z, y_floor - sy, min(sx, sz) / 2))
 
     # Free-standing tables (a top on four legs) and boxes.
@@ -161,20 +181,35 @@ def random_scene(rng: np.random.Generator) -> Scene:
         t_top = b.tex("furniture")
         if rng.uniform() < 0.55:  # table
             th, ht = rng.uniform(0.03, 0.07), rng.uniform(0.45, 0.85)
-            b.add(Box, [x, y_floor - ht + th / 2, z], yaw=yaw_t,
-                  half=np.array([sx / 2, th / 2, sz / 2]), textures=(t_top,))
+            b.add(
+                Box,
+                [x, y_floor - ht + th / 2, z],
+                yaw=yaw_t,
+                half=np.array([sx / 2, th / 2, sz / 2]),
+                textures=(t_top,),
+            )
             leg_tex, lw = b.tex("furniture", ("wood", "plaster")), rng.uniform(0.025, 0.05)
             ry = rotation_y(yaw_t)
             for ex in (-1, 1):
                 for ez in (-1, 1):
                     off = ry @ np.array([ex * (sx / 2 - lw), 0.0, ez * (sz / 2 - lw)])
-                    b.add(Box, [x + off[0], y_floor - (ht - th) / 2, z + off[2]], yaw=yaw_t,
-                          half=np.array([lw / 2, (ht - th) / 2, lw / 2]), textures=(leg_tex,))
+                    b.add(
+                        Box,
+                        [x + off[0], y_floor - (ht - th) / 2, z + off[2]],
+                        yaw=yaw_t,
+                        half=np.array([lw / 2, (ht - th) / 2, lw / 2]),
+                        textures=(leg_tex,),
+                    )
             tops.append((x, z, y_floor - ht, min(sx, sz) / 2))
         else:
             sy = rng.uniform(0.3, 1.0)
-            b.add(Box, [x, y_floor - sy / 2, z], yaw=yaw_t,
-                  half=np.array([sx / 2, sy / 2, sz / 2]), textures=(t_top,))
+            b.add(
+                Box,
+                [x, y_floor - sy / 2, z],
+                yaw=yaw_t,
+                half=np.array([sx / 2, sy / 2, sz / 2]),
+                textures=(t_top,),
+            )
             tops.append((x, z, y_floor - sy, min(sx, sz) / 2))
 
     # Cylinders: columns and bins on the floor, vases and lamps on furniture.
@@ -185,15 +220,25 @@ def random_scene(rng: np.random.Generator) -> Scene:
             x, z, y_top, rad = tops[rng.integers(len(tops))]
             r = min(r, rad * 0.8)
             h = rng.uniform(0.1, 0.5)
-            b.add(Cylinder, [x, y_top - h / 2, z], radius=r, half_height=h / 2,
-                  textures=(tex[0], tex[1], tex[1]))
+            b.add(
+                Cylinder,
+                [x, y_top - h / 2, z],
+                radius=r,
+                half_height=h / 2,
+                textures=(tex[0], tex[1], tex[1]),
+            )
         else:
             spot = free_spot(r)
             if spot is None:
                 continue
             h = rng.uniform(0.3, height * 0.9)
-            b.add(Cylinder, [spot[0], y_floor - h / 2, spot[1]], radius=r, half_height=h / 2,
-                  textures=(tex[0], tex[1], tex[1]))
+            b.add(
+                Cylinder,
+                [spot[0], y_floor - h / 2, spot[1]],
+                radius=r,
+                half_height=h / 2,
+                textures=(tex[0], tex[1], tex[1]),
+            )
 
     # Spheres: balls on the floor or on furniture, a pendant lamp.
     for _ in range(rng.integers(0, 3)):
@@ -221,20 +266,30 @@ def random_scene(rng: np.random.Generator) -> Scene:
         else:
             iw, ih, y_mid = rng.uniform(0.3, 1.1), rng.uniform(0.3, 0.9), None
         y_bottom = {"door": y_floor, "window": y_floor - rng.uniform(0.8, 1.0)}.get(
-            kind, y_floor - rng.uniform(1.0, 1.5))
+            kind, y_floor - rng.uniform(1.0, 1.5)
+        )
         y_mid = y_bottom - ih / 2
         if y_mid - ih / 2 < y_ceil + 0.05:
             continue
         th = rng.uniform(0.015, 0.05)
         wall = rng.integers(0, 3)
-        tex = b.tex("inset", ("plaster", "wood") if kind == "door" else
-                    ("gradient", "plaster") if kind == "window" else None)
+        tex = b.tex(
+            "inset",
+            ("plaster", "wood")
+            if kind == "door"
+            else ("gradient", "plaster")
+            if kind == "window"
+            else None,
+        )
         if wall == 0:
             x = rng.uniform(x0 + iw / 2 + 0.1, x1 - iw / 2 - 0.1)
             center, yaw_i = [x, y_mid, z1 - th / 2], 0.0
         else:
             x = x0 + th / 2 if wall == 1 else x1 - th / 2
-            center, yaw_i = [x, y_mid, rng.uniform(max(z0 + iw / 2 + 0.1, 0.5), z1 - iw / 2 - 0.1)], np.pi / 2
+            center, yaw_i = (
+                [x, y_mid, rng.uniform(max(z0 + iw / 2 + 0.1, 0.5), z1 - iw / 2 - 0.1)],
+                np.pi / 2,
+            )
         if not in_view(np.asarray(center, dtype=np.float64), 0.3):
             continue
         b.add(Box, center, yaw=yaw_i, half=np.array([iw / 2, ih / 2, th / 2]), textures=(tex,))
@@ -242,12 +297,21 @@ def random_scene(rng: np.random.Generator) -> Scene:
         rw, rd = rng.uniform(1.0, 2.5), rng.uniform(0.8, 2.0)
         x = rng.uniform(x0 + rw / 2, x1 - rw / 2)
         z = rng.uniform(max(z0 + rd / 2, 1.2), max(z1 - rd / 2, 1.3))
-        b.add(Box, [x, y_floor - 0.006, z], yaw=rng.uniform(-0.3, 0.3),
-              half=np.array([rw / 2, 0.006, rd / 2]),
-              textures=(b.tex("inset", ("stripes", "checker", "plaster", "tiles")),))
+        b.add(
+            Box,
+            [x, y_floor - 0.006, z],
+            yaw=rng.uniform(-0.3, 0.3),
+            half=np.array([rw / 2, 0.006, rd / 2]),
+            textures=(b.tex("inset", ("stripes", "checker", "plaster", "tiles")),),
+        )
 
-    light_room = np.array([rng.uniform(x0 + 0.5, x1 - 0.5), y_ceil + rng.uniform(0.5, 0.9),
-                           rng.uniform(0.5, max(z1 - 0.5, 0.6))])
+    light_room = np.array(
+        [
+            rng.uniform(x0 + 0.5, x1 - 0.5),
+            y_ceil + rng.uniform(0.5, 0.9),
+            rng.uniform(0.5, max(z1 - 0.5, 0.6)),
+        ]
+    )
     d_room = np.array([rng.uniform(-1, 1), rng.uniform(0.3, 1.0), rng.uniform(-1, 1)])
     d_room /= np.linalg.norm(d_room)
     warm = rng.uniform(-0.08, 0.08)
@@ -259,6 +323,14 @@ def random_scene(rng: np.random.Generator) -> Scene:
         direction_power=float(rng.uniform(0.1, 0.35)),
         tint=(1.0 + warm, 1.0, 1.0 - warm),
     )
-    info = {"width": width, "depth": depth, "height": height, "camera_height": cam_h,
-            "yaw": yaw, "pitch": pitch, "roll": roll, "primitives": len(b.prims)}
+    info = {
+        "width": width,
+        "depth": depth,
+        "height": height,
+        "camera_height": cam_h,
+        "yaw": yaw,
+        "pitch": pitch,
+        "roll": roll,
+        "primitives": len(b.prims),
+    }
     return Scene(b.prims, b.textures, lighting, room_to_camera=rot, info=info)

@@ -122,8 +122,11 @@ def _contrast(rng: np.random.Generator, c: tuple, amount: float) -> tuple:
     """A second colour near ``c``: darker or lighter by ``amount`` with a small hue shift."""
     h, s, v = colorsys.rgb_to_hsv(*c)
     dv = amount if v < 0.5 else -amount
-    return _hsv(h + rng.uniform(-0.06, 0.06), np.clip(s + rng.uniform(-0.2, 0.2), 0, 1),
-                float(np.clip(v + dv, 0.02, 1.0)))
+    return _hsv(
+        h + rng.uniform(-0.06, 0.06),
+        np.clip(s + rng.uniform(-0.2, 0.2), 0, 1),
+        float(np.clip(v + dv, 0.02, 1.0)),
+    )
 
 
 def random_texture(rng: np.random.Generator, role: str, kinds: tuple | None = None) -> Texture:
@@ -141,26 +144,62 @@ def random_texture(rng: np.random.Generator, role: str, kinds: tuple | None = No
     seed = int(rng.integers(0, 2**31 - 1))
     angle = float(rng.choice([0.0, np.pi / 2, rng.uniform(0, np.pi)]))
     if kind == "plaster":
-        return Texture(kind, c0, _contrast(rng, c0, rng.uniform(0.08, 0.35)),
-                       float(rng.uniform(0.08, 0.8)), angle, seed)
+        return Texture(
+            kind,
+            c0,
+            _contrast(rng, c0, rng.uniform(0.08, 0.35)),
+            float(rng.uniform(0.08, 0.8)),
+            angle,
+            seed,
+        )
     if kind == "stripes":
-        return Texture(kind, c0, _contrast(rng, c0, rng.uniform(0.2, 0.5)),
-                       float(rng.uniform(0.04, 0.3)), angle, seed,
-                       params={"duty": float(rng.uniform(0.2, 0.6))})
+        return Texture(
+            kind,
+            c0,
+            _contrast(rng, c0, rng.uniform(0.2, 0.5)),
+            float(rng.uniform(0.04, 0.3)),
+            angle,
+            seed,
+            params={"duty": float(rng.uniform(0.2, 0.6))},
+        )
     if kind == "checker":
-        return Texture(kind, c0, _contrast(rng, c0, rng.uniform(0.3, 0.6)),
-                       float(rng.uniform(0.06, 0.35)), angle, seed)
+        return Texture(
+            kind,
+            c0,
+            _contrast(rng, c0, rng.uniform(0.3, 0.6)),
+            float(rng.uniform(0.06, 0.35)),
+            angle,
+            seed,
+        )
     if kind == "tiles":
-        return Texture(kind, c0, _contrast(rng, c0, rng.uniform(0.2, 0.5)),
-                       float(rng.uniform(0.15, 0.5)), 0.0, seed,
-                       params={"grout": float(rng.uniform(0.03, 0.1))})
+        return Texture(
+            kind,
+            c0,
+            _contrast(rng, c0, rng.uniform(0.2, 0.5)),
+            float(rng.uniform(0.15, 0.5)),
+            0.0,
+            seed,
+            params={"grout": float(rng.uniform(0.03, 0.1))},
+        )
     if kind == "gradient":
-        return Texture(kind, c0, _contrast(rng, c0, rng.uniform(0.2, 0.5)),
-                       float(rng.uniform(0.8, 4.0)), angle, seed)
+        return Texture(
+            kind,
+            c0,
+            _contrast(rng, c0, rng.uniform(0.2, 0.5)),
+            float(rng.uniform(0.8, 4.0)),
+            angle,
+            seed,
+        )
     if kind == "wood":
         base = random_colour(rng, "floor")
-        return Texture(kind, base, _contrast(rng, base, rng.uniform(0.1, 0.3)),
-                       float(rng.uniform(0.03, 0.12)), angle, seed)
+        return Texture(
+            kind,
+            base,
+            _contrast(rng, base, rng.uniform(0.1, 0.3)),
+            float(rng.uniform(0.03, 0.12)),
+            angle,
+            seed,
+        )
     # text: dark ink on a light page or light ink on a dark board
     paper = _hsv(rng.uniform(0, 1), rng.uniform(0, 0.2), rng.uniform(0.75, 0.97))
     ink = _hsv(rng.uniform(0, 1), rng.uniform(0, 0.8), rng.uniform(0.02, 0.3))
