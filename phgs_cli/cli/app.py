@@ -52,9 +52,3 @@ app.command("eval", no_args_is_help=True)(_eval.eval_cmd)
 from phgs_cli.cli import render as _render  # noqa: E402
 
 app.command("render", no_args_is_help=True)(_render.render)
-
-from phgs_cli.cli import eval as _eval  # noqa: E402
-from phgs_cli.cli import synth as _synth  # noqa: E402
-
-app.command("synth", no_args_is_help=True)(_synth.synth)
-app.command("eval", no_args_is_help=True)(_eval.eval_cmd)
