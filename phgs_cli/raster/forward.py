@@ -15,7 +15,8 @@ import numpy as np
 from numba import njit, prange
 
 from phgs_cli.raster import _consts as K
-from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP, SMAX
+from phgs_cli.raster._fastmath import exp_neg
+from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EX, EY, MX, MY, OP
 from phgs_cli.raster.tiles import _row_span
 
 TILE = K.TILE
@@ -25,6 +26,7 @@ F_ZERO = np.float32(0.0)
 F_AMIN = np.float32(K.ALPHA_MIN)
 F_AMAX = np.float32(K.ALPHA_MAX)
 F_TMIN = np.float32(K.T_MIN)
+F_FAR = np.float32(1e6)
 
 
 @njit(cache=True, inline="always")
@@ -44,21 +46,52 @@ def row_cols(mx, my, ca, cb, cc, smax, yc, x0, tw):
     return c0, c1
 
 
-@njit(parallel=True, cache=True, fastmath=True)
-def raster_forward(proj, offsets, ids, width, height, color, trans, depth, last, pair_w):
-    """Composite every tile.
+@njit(cache=True, inline="always", fastmath=True)
+def _composite_lanes(lo, n_lanes, pxc, iy, dy, mx, ca, cb, cc, op, r, gr, bl, z, kk,
+                     tp, cr, cg, cb_, cd, lk):  # fmt: skip
+    """Composite one Gaussian into lanes [lo, lo + n_lanes) of one tile row; returns sum(w).
 
-    Args:
-        proj: [N, 16] float32 packed projection; offsets, ids: the tile lists (``tiles``).
-        color: [H, W, 3] float32 out, premultiplied colour (no background).
-        trans: [H, W] float32 out, final transmittance.
-        depth: [H, W] float32 out, ``sum(w z)``.
-        last: [H, W] int32 out, tile-list position of each pixel's last contributor (-1: none).
-        pair_w: [pairs] float32 out (zero-filled), blending-weight sum of each tile pair.
+    Branch-free so that LLVM vectorises it: every lane is evaluated and the gsplat tests
+    (sigma >= 0, alpha >= 1/255, pixel still running, next T > 1e-4) select the update. A
+    pixel that stops stores its transmittance negated, which marks it done. (Row views would
+    cost reference-count updates per row, hence the 2D indexing.)
+    """
+    wsum = F_ZERO
+    ccdy2 = cc * dy * dy
+    # Unsigned indices: numba then emits no negative-index wraparound, which would block
+    # LLVM's vectoriser.
+    for ix in range(np.uint64(lo), np.uint64(lo + n_lanes)):
+        dx = pxc[ix] - mx
+        sigma = F_HALF * (ca * dx * dx + ccdy2) + cb * dx * dy
+        alpha = min(F_AMAX, op * exp_neg(-sigma))
+        tcur = tp[iy, ix]
+        nt = tcur * (F_ONE - alpha)
+        valid = (tcur > F_ZERO) & (sigma >= F_ZERO) & (alpha >= F_AMIN)
+        use = valid & (nt > F_TMIN)
+        stop = valid & (nt <= F_TMIN)
+        w = alpha * tcur if use else F_ZERO
+        cr[iy, ix] += w * r
+        cg[iy, ix] += w * gr
+        cb_[iy, ix] += w * bl
+        cd[iy, ix] += w * z
+        lv = lk[iy, ix]
+        tp[iy, ix] = nt if use else (-tcur if stop else tcur)
+        lk[iy, ix] = kk if use else lv
+        wsum += w
+    return wsum
+
+
+@njit(cache=True, fastmath=True)
+def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans, depth, last,
+                   pair_w):  # fmt: skip
+    """Composite tiles ``first, first + step, ...``.
+
+    The tile loop lives in a plain (non-parallel) function: numba's parfor lowering keeps LLVM
+    from vectorising the lane loop, so the parallel driver only hands out tile strides.
     """
     tiles_x = (width + TILE - 1) // TILE
     n_tiles = offsets.shape[0] - 1
-    for t in prange(n_tiles):
+    for t in range(first, n_tiles, step):
         ty = t // tiles_x
         tx = t - ty * tiles_x
         x0 = tx * TILE
@@ -67,17 +100,27 @@ def raster_forward(proj, offsets, ids, width, height, color, trans, depth, last,
         th = min(TILE, height - y0)
         start = offsets[t]
         end = offsets[t + 1]
-        tp_ = np.ones(TILE * TILE, np.float32)
-        cr = np.zeros(TILE * TILE, np.float32)
-        cg = np.zeros(TILE * TILE, np.float32)
-        cb_ = np.zeros(TILE * TILE, np.float32)
-        cd = np.zeros(TILE * TILE, np.float32)
-        lk = np.full(TILE * TILE, -1, np.int32)
-        done = np.zeros(TILE * TILE, np.bool_)
-        active = tw * th
+        tp = np.ones((TILE, TILE), np.float32)
+        cr = np.zeros((TILE, TILE), np.float32)
+        cg = np.zeros((TILE, TILE), np.float32)
+        cb_ = np.zeros((TILE, TILE), np.float32)
+        cd = np.zeros((TILE, TILE), np.float32)
+        lk = np.full((TILE, TILE), -1, np.int32)
+        # Columns past the image edge sit far away, so no Gaussian ever reaches them.
+        pxc = np.empty(TILE, np.float32)
+        for ix in range(TILE):
+            pxc[ix] = np.float32(x0 + ix) + F_HALF if ix < tw else F_FAR
+        if th < TILE:
+            tp[th:] = -F_ONE  # rows past the image edge count as done
         for k in range(start, end):
-            if active == 0:
-                break
+            # Stop the tile once every pixel has terminated (checked now and then: cheap).
+            if (k - start) % 32 == 31:
+                running = False
+                for iy in range(th):
+                    for ix in range(tw):
+                        running |= tp[iy, ix] > F_ZERO
+                if not running:
+                    break
             g = ids[k]
             mx = proj[g, MX]
             my = proj[g, MY]
@@ -89,54 +132,54 @@ def raster_forward(proj, offsets, ids, width, height, color, trans, depth, last,
             gr = proj[g, CG]
             bl = proj[g, CBL]
             z = proj[g, DZ]
-            smax = np.float64(proj[g, SMAX])
+            ex = np.float64(proj[g, EX])
             r0, r1 = tile_rows(np.float64(my), np.float64(proj[g, EY]), y0, th)
-            wsum = F_ZERO
+            c0 = max(0, int(math.ceil(mx - ex - 0.5)) - x0)
+            c1 = min(TILE - 1, int(math.floor(mx + ex - 0.5)) - x0)
+            # One 8-lane vector covers most footprints; otherwise the whole 16-pixel row.
+            lo = 0
+            n_lanes = TILE
+            if c1 - c0 < 8:
+                lo = min(c0, TILE - 8)
+                n_lanes = 8
             kk = np.int32(k - start)
+            wsum = F_ZERO
             for iy in range(r0, r1 + 1):
-                c0, c1 = row_cols(
-                    np.float64(mx), np.float64(my), np.float64(ca), np.float64(cb),
-                    np.float64(cc), smax, y0 + iy + 0.5, x0, tw,
-                )  # fmt: skip
                 dy = np.float32(y0 + iy) + F_HALF - my
-                base = iy * TILE
-                for ix in range(c0, c1 + 1):
-                    p = base + ix
-                    if done[p]:
-                        continue
-                    dx = np.float32(x0 + ix) + F_HALF - mx
-                    sigma = F_HALF * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
-                    if sigma < F_ZERO:
-                        continue
-                    alpha = min(F_AMAX, op * np.exp(-sigma))
-                    if alpha < F_AMIN:
-                        continue
-                    tcur = tp_[p]
-                    nt = tcur * (F_ONE - alpha)
-                    if nt <= F_TMIN:
-                        done[p] = True
-                        active -= 1
-                        continue
-                    w = alpha * tcur
-                    cr[p] += w * r
-                    cg[p] += w * gr
-                    cb_[p] += w * bl
-                    cd[p] += w * z
-                    tp_[p] = nt
-                    lk[p] = kk
-                    wsum += w
+                wsum += _composite_lanes(
+                    lo, n_lanes, pxc, iy, dy, mx, ca, cb, cc, op, r, gr, bl, z, kk,
+                    tp, cr, cg, cb_, cd, lk,
+                )  # fmt: skip
             pair_w[k] = wsum
         for iy in range(th):
             for ix in range(tw):
-                p = iy * TILE + ix
                 yy = y0 + iy
                 xx = x0 + ix
-                color[yy, xx, 0] = cr[p]
-                color[yy, xx, 1] = cg[p]
-                color[yy, xx, 2] = cb_[p]
-                depth[yy, xx] = cd[p]
-                trans[yy, xx] = tp_[p]
-                last[yy, xx] = lk[p]
+                color[yy, xx, 0] = cr[iy, ix]
+                color[yy, xx, 1] = cg[iy, ix]
+                color[yy, xx, 2] = cb_[iy, ix]
+                depth[yy, xx] = cd[iy, ix]
+                trans[yy, xx] = abs(tp[iy, ix])
+                last[yy, xx] = lk[iy, ix]
+
+
+@njit(parallel=True, cache=True)
+def raster_forward(proj, offsets, ids, width, height, color, trans, depth, last, pair_w):
+    """Composite every tile.
+
+    Args:
+        proj: [N, 16] float32 packed projection; offsets, ids: the tile lists (``tiles``).
+        color: [H, W, 3] float32 out, premultiplied colour (no background).
+        trans: [H, W] float32 out, final transmittance.
+        depth: [H, W] float32 out, ``sum(w z)``.
+        last: [H, W] int32 out, tile-list position of each pixel's last contributor (-1: none).
+        pair_w: [pairs] float32 out (zero-filled), blending-weight sum of each tile pair.
+    """
+    # Interleaved strides balance busy and empty image regions across threads.
+    n_chunks = 64
+    for c in prange(n_chunks):
+        _forward_tiles(c, n_chunks, proj, offsets, ids, width, height, color, trans, depth, last,
+                       pair_w)  # fmt: skip
 
 
 @njit(cache=True)

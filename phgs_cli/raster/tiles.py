@@ -107,6 +107,19 @@ def _count_pairs(proj, radii, order, width, height, tiles_x, tiles_y, counts):
         counts[k] = n
 
 
+@njit(parallel=True, cache=True)
+def _fill_pairs(proj, radii, order, width, height, tiles_x, tiles_y, starts, tile_of_pair):
+    for k in prange(order.shape[0]):
+        g = order[k]
+        j = starts[k]
+        r0, r1 = _tile_rows(proj, g, radii, height, tiles_y)
+        for ty in range(r0, r1):
+            c0, c1 = _tile_cols(proj, g, radii, ty, width, tiles_x)
+            for tx in range(c0, c1):
+                tile_of_pair[j] = ty * tiles_x + tx
+                j += 1
+
+
 @njit(cache=True)
 def bin_gaussians(proj, radii, width, height):
     """Per-tile, front-to-back Gaussian lists.
@@ -137,32 +150,28 @@ def bin_gaussians(proj, radii, width, height):
             j += 1
     order = vis[_radix_argsort_f32(depth)]
 
+    # Pairs in depth order (Gaussian-major), filled in parallel ...
     per_g = np.empty(nvis, np.int64)
     _count_pairs(proj, radii, order, width, height, tiles_x, tiles_y, per_g)
-    tile_count = np.zeros(n_tiles + 1, np.int64)
+    starts = np.empty(nvis + 1, np.int64)
+    starts[0] = 0
     for k in range(nvis):
-        if per_g[k] == 0:
-            continue
-        g = order[k]
-        r0, r1 = _tile_rows(proj, g, radii, height, tiles_y)
-        for ty in range(r0, r1):
-            c0, c1 = _tile_cols(proj, g, radii, ty, width, tiles_x)
-            for tx in range(c0, c1):
-                tile_count[ty * tiles_x + tx + 1] += 1
+        starts[k + 1] = starts[k] + per_g[k]
+    n_pairs = starts[nvis]
+    tile_of_pair = np.empty(n_pairs, np.int32)
+    _fill_pairs(proj, radii, order, width, height, tiles_x, tiles_y, starts, tile_of_pair)
+    # ... then a stable counting sort by tile keeps each tile's list front to back.
+    offsets = np.zeros(n_tiles + 1, np.int64)
+    for j in range(n_pairs):
+        offsets[tile_of_pair[j] + 1] += 1
     for t in range(n_tiles):
-        tile_count[t + 1] += tile_count[t]
-    offsets = tile_count.copy()
-    cursor = tile_count[:n_tiles].copy()
-    ids = np.empty(offsets[n_tiles], np.int32)
+        offsets[t + 1] += offsets[t]
+    cursor = offsets[:n_tiles].copy()
+    ids = np.empty(n_pairs, np.int32)
     for k in range(nvis):
-        if per_g[k] == 0:
-            continue
         g = order[k]
-        r0, r1 = _tile_rows(proj, g, radii, height, tiles_y)
-        for ty in range(r0, r1):
-            c0, c1 = _tile_cols(proj, g, radii, ty, width, tiles_x)
-            for tx in range(c0, c1):
-                t = ty * tiles_x + tx
-                ids[cursor[t]] = g
-                cursor[t] += 1
+        for j in range(starts[k], starts[k + 1]):
+            t = tile_of_pair[j]
+            ids[cursor[t]] = g
+            cursor[t] += 1
     return offsets, ids
