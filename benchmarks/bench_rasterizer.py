@@ -102,9 +102,7 @@ def fwd_bwd(scene, cam, backend="numba", **kw):
 def count_pairs(scene, cam, **kw):
     from phgs_cli.raster.function import Settings, _f32, forward_numpy, sh_degree_of
 
-    s = Settings.make(
-        cam, sh_degree_of(scene["sh"], None), kw.get("eps2d", 0.3), 0.01, 1e10
-    )
+    s = Settings.make(cam, sh_degree_of(scene["sh"], None), kw.get("eps2d", 0.3), 0.01, 1e10)
     f = forward_numpy(*(_f32(scene[k]) for k in scene), s)
     return int(f["ids"].shape[0])
 
@@ -165,8 +163,10 @@ def main():
         fwd_bwd(small, cam_s)
         ts_fast, _ = timed(lambda: fwd_bwd(small, cam_s), args.runs)
         ts_ref, _ = timed(lambda: fwd_bwd(small, cam_s, backend="torch"), 1)
-        print(f"  1/8-area scene ({small['means'].shape[0]:,} G, 160x112) forward+backward: "
-              f"fast {ts_fast * 1e3:.1f} ms, reference {ts_ref:.2f} s -> {ts_ref / ts_fast:.0f}x")
+        print(
+            f"  1/8-area scene ({small['means'].shape[0]:,} G, 160x112) forward+backward: "
+            f"fast {ts_fast * 1e3:.1f} ms, reference {ts_ref:.2f} s -> {ts_ref / ts_fast:.0f}x"
+        )
 
     if not args.skip_sharp:
         res = subprocess.run(
@@ -175,8 +175,10 @@ def main():
         )  # fmt: skip
         r = json.loads(res.stdout.strip().splitlines()[-1])
         print("\nSHARP size: 1,179,648 Gaussians, 768x768, SH 0, eps2d 0")
-        print(f"  forward {r['forward_s'] * 1e3:8.1f} ms  (target < 1000)   tile pairs "
-              f"{r['pairs']:,}, {r['pairs'] / r['forward_s'] / 1e6:.1f} M pairs/s")
+        print(
+            f"  forward {r['forward_s'] * 1e3:8.1f} ms  (target < 1000)   tile pairs "
+            f"{r['pairs']:,}, {r['pairs'] / r['forward_s'] / 1e6:.1f} M pairs/s"
+        )
         print(f"  peak RSS of the process {r['peak_rss_mib']:.0f} MiB  (target < 2048)")
 
 

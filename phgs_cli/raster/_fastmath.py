@@ -44,8 +44,11 @@ def _bits_to_f32(typingctx, x):
 
 @njit(cache=True, inline="always", fastmath=True)
 def exp_neg(x):
-    """``exp(x)`` for float32 ``x``, clamped to [-60, 0]: below that alpha < 1/255 anyway, and the clamp keeps products
-    such as ``opacity * exp`` out of the slow denormal range."""
+    """``exp(x)`` for float32 ``x`` clamped to [-60, 0].
+
+    Below -60 alpha < 1/255 anyway; the clamp keeps products such as ``opacity * exp`` out of
+    the slow denormal range.
+    """
     x = min(max(x, _LO), _HI)
     n = np.floor(x * _LOG2E + _HALF)
     r = x - n * _LN2_HI - n * _LN2_LO

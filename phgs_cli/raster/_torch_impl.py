@@ -172,7 +172,8 @@ def rasterize_torch(
         for tx in range(tiles_x):
             x0, y0 = tx * K.TILE, ty * K.TILE
             x1, y1 = min(x0 + K.TILE, w), min(y0 + K.TILE, h)
-            sel = (t_min[:, 0] <= tx) & (t_max[:, 0] > tx) & (t_min[:, 1] <= ty) & (t_max[:, 1] > ty)
+            sel = (t_min[:, 0] <= tx) & (t_max[:, 0] > tx)
+            sel &= (t_min[:, 1] <= ty) & (t_max[:, 1] > ty)
             ids = torch.nonzero(sel).flatten()
             if len(ids) == 0:
                 acc_row.append(acc[y0:y1, x0:x1])

@@ -1,10 +1,10 @@
 """Per-tile front-to-back compositing (numba), gsplat's rasterize_to_pixels forward.
 
-Each tile walks its depth-sorted Gaussian list once and, for each Gaussian, visits only the
-pixels where ``sigma <= log(255 o)`` (row by row, the span solved from the conic), instead of
-testing every pixel of the tile against every Gaussian: the per-pixel arithmetic, thresholds and
-order are gsplat's, the pixels skipped are exactly those it would skip for ``alpha < 1/255``.
-A tile stops as soon as all of its pixels have terminated.
+Each tile walks its depth-sorted Gaussian list once; for each Gaussian it visits only the rows
+and the 8- or 16-pixel window of columns that its ellipse ``sigma <= log(255 o)`` reaches
+(outside it alpha < 1/255, so gsplat would skip those pixels too), evaluating the window as one
+branch-free vector. The per-pixel arithmetic, thresholds and order are gsplat's. A tile stops
+once all of its pixels have terminated.
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from numba import njit, prange
 from phgs_cli.raster import _consts as K
 from phgs_cli.raster._fastmath import exp_neg
 from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EX, EY, MX, MY, OP
-from phgs_cli.raster.tiles import _row_span
 
 TILE = K.TILE
 F_HALF = np.float32(0.5)
@@ -35,15 +34,6 @@ def tile_rows(my, ey, y0, th):
     r0 = max(0, int(math.ceil(my - ey - 0.5)) - y0)
     r1 = min(th - 1, int(math.floor(my + ey - 0.5)) - y0)
     return r0, r1
-
-
-@njit(cache=True, inline="always")
-def row_cols(mx, my, ca, cb, cc, smax, yc, x0, tw):
-    """Tile-local columns [c0, c1] of pixel centres inside the ellipse on the line y = yc."""
-    lo, hi = _row_span(mx, my, ca, cb, cc, smax, yc)
-    c0 = max(0, int(math.ceil(lo - 0.5 - 1e-3)) - x0)
-    c1 = min(tw - 1, int(math.floor(hi - 0.5 + 1e-3)) - x0)
-    return c0, c1
 
 
 @njit(cache=True, inline="always", fastmath=True)

@@ -153,5 +153,6 @@ def sh_degree_of(sh: torch.Tensor, sh_degree) -> int:
     if sh_degree is None:
         return have
     if not 0 <= sh_degree <= have:
-        raise ValueError(f"sh_degree={sh_degree} needs {(sh_degree + 1) ** 2} coefficients, got {k}")
+        need = (sh_degree + 1) ** 2
+        raise ValueError(f"sh_degree={sh_degree} needs {need} coefficients per channel, got {k}")
     return int(sh_degree)

@@ -13,7 +13,8 @@ from phgs_cli.raster import _consts as K
 
 C0, C1 = K.SH_C0, K.SH_C1
 C2XY, C2ZZ, C2K, C2XX = K.SH_C2_XY, K.SH_C2_ZZ, K.SH_C2_K, K.SH_C2_XX
-C3A, C3B, C3C1, C3C0, C3D1, C3D0 = K.SH_C3_A, K.SH_C3_B, K.SH_C3_C1, K.SH_C3_C0, K.SH_C3_D1, K.SH_C3_D0
+C3A, C3B, C3C1, C3C0 = K.SH_C3_A, K.SH_C3_B, K.SH_C3_C1, K.SH_C3_C0
+C3D1, C3D0 = K.SH_C3_D1, K.SH_C3_D0
 
 
 @njit(cache=True, inline="always")

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit, prange
 
 from phgs_cli.raster._consts import TILE
-from phgs_cli.raster.project import CA, CB, CC, EX, EY, MX, MY, SMAX
+from phgs_cli.raster.project import CA, CB, CC, EY, MX, MY, SMAX
 
 
 @njit(cache=True)
