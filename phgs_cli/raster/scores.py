@@ -1,0 +1,222 @@
+"""Render-based importance scores at one (source) view, for ``phgs compact --score``.
+
+All three render the set with the bundled rasterizer at ``camera`` and return float64 [N]:
+
+- :func:`contribution_score`: the blending-weight sum ``sum_pixels alpha * T`` of each Gaussian.
+- :func:`lightgaussian_score`: LightGaussian's global significance restricted to this view,
+  ``hits * opacity * (V / V_ref) ** 0.1`` with ``hits`` the pixels the Gaussian is composited
+  into and ``V`` the product of its scales, ``V_ref`` chosen as their code does (the volume at
+  position ``0.9 N`` of the volumes sorted in descending order).
+- :func:`pup_score`: PUP 3D-GS's sensitivity, the log-determinant of the per-Gaussian Fisher
+  approximation ``sum_(pixels, channels) g g^T`` over the 6 parameters mean and log-scale, with
+  ``g`` the gradient of the rendered pixel value (through the 2D mean and conic; the SH
+  view-direction term is left out). From one view the image sees a Gaussian only through its
+  5 2D parameters, so this 6x6 matrix has rank <= 5 and its determinant is 0: the score is the
+  log pseudo-determinant, the sum of the logs of its 5 largest eigenvalues (PUP sums over many
+  views, where the 6th is not 0). Unlike the other two it is a log and can be negative;
+  Gaussians that reach no pixel get ``5 log(1e-30)``, the lowest possible value.
+
+Scores of culled Gaussians are 0 (the floor above for ``pup``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from numba import njit, prange
+
+from phgs_cli.raster import _consts as K
+from phgs_cli.raster.forward import reduce_pairs, tile_rows
+from phgs_cli.raster.function import Settings, forward_numpy
+from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, EX, EY, MX, MY, OP
+
+TILE = K.TILE
+_PUP_FLOOR = 1e-30
+
+
+def _forward(gs, camera, eps2d, near, far):
+    sh = np.concatenate([gs.sh_dc[:, None, :], gs.sh_rest], axis=1)
+    params = [
+        np.ascontiguousarray(a, dtype=np.float32)
+        for a in (gs.means, gs.quats, gs.log_scales, gs.opacity_logits, sh)
+    ]
+    s = Settings.make(camera, gs.sh_degree, eps2d, near, far)
+    return forward_numpy(*params, s), s
+
+
+def contribution_score(gs, camera, *, eps2d=0.3, near=0.01, far=1e10) -> np.ndarray:
+    """[N] float64 sum over the pixels of ``camera`` of each Gaussian's blending weight."""
+    fwd, _ = _forward(gs, camera, eps2d, near, far)
+    return fwd["weight_sum"].astype(np.float64)
+
+
+@njit(cache=True, inline="always")
+def _window(proj, g, x0, y0, th):
+    """Rows [r0, r1] and columns [c0, c1] (tile-local) of a Gaussian's ellipse in a tile."""
+    mx = np.float64(proj[g, MX])
+    ex = np.float64(proj[g, EX])
+    r0, r1 = tile_rows(np.float64(proj[g, MY]), np.float64(proj[g, EY]), y0, th)
+    c0 = max(0, int(math.ceil(mx - ex - 0.5)) - x0)
+    c1 = min(TILE - 1, int(math.floor(mx + ex - 0.5)) - x0)
+    return r0, r1, c0, c1
+
+
+@njit(parallel=True, cache=True)
+def _pair_hits(proj, offsets, ids, width, height, last, out):
+    """Pixels each tile pair was composited into: before the pixel's last contributor and
+    passing gsplat's sigma and alpha tests (the forward composited exactly those)."""
+    tiles_x = (width + TILE - 1) // TILE
+    for t in prange(offsets.shape[0] - 1):
+        ty = t // tiles_x
+        x0 = (t - ty * tiles_x) * TILE
+        y0 = ty * TILE
+        tw = min(TILE, width - x0)
+        th = min(TILE, height - y0)
+        for k in range(offsets[t], offsets[t + 1]):
+            g = ids[k]
+            kk = k - offsets[t]
+            r0, r1, c0, c1 = _window(proj, g, x0, y0, th)
+            n = 0
+            for iy in range(r0, r1 + 1):
+                dy = np.float32(y0 + iy) + np.float32(0.5) - proj[g, MY]
+                for ix in range(c0, min(c1, tw - 1) + 1):
+                    if last[y0 + iy, x0 + ix] < kk:
+                        continue
+                    dx = np.float32(x0 + ix) + np.float32(0.5) - proj[g, MX]
+                    sigma = (
+                        np.float32(0.5) * (proj[g, CA] * dx * dx + proj[g, CC] * dy * dy)
+                        + proj[g, CB] * dx * dy
+                    )
+                    alpha = min(np.float32(K.ALPHA_MAX), proj[g, OP] * np.exp(-sigma))
+                    if sigma >= 0 and alpha >= np.float32(K.ALPHA_MIN):
+                        n += 1
+            out[k] = n
+
+
+def lightgaussian_score(gs, camera, *, v_pow=0.1, eps2d=0.3, near=0.01, far=1e10) -> np.ndarray:
+    """[N] float64 ``hits * opacity * (V / V_ref) ** v_pow`` at this view (see module doc)."""
+    fwd, s = _forward(gs, camera, eps2d, near, far)
+    hits_pair = np.zeros(fwd["ids"].shape[0], np.float32)
+    _pair_hits(fwd["proj"], fwd["offsets"], fwd["ids"], s.width, s.height, fwd["last"], hits_pair)
+    hits = reduce_pairs(fwd["ids"], hits_pair, len(gs))[:, 0]
+    vol = np.exp(gs.log_scales.astype(np.float64).sum(axis=1))
+    ref = np.sort(vol)[::-1][int(len(vol) * 0.9)] if len(vol) else 1.0
+    return hits * gs.opacities * np.power(vol / ref, v_pow)
+
+
+@njit(parallel=True, cache=True)
+def _pair_fisher(proj, offsets, ids, width, height, trans, last, out):
+    """Per tile pair, ``sum_(pixels, channels) (dI/dalpha * dalpha/dsigma)^2 q q^T`` with
+    ``q = dsigma/d(mx, my, conic a, b, c)``, as 15 upper-triangle entries (black background).
+    """
+    tiles_x = (width + TILE - 1) // TILE
+    for t in prange(offsets.shape[0] - 1):
+        ty = t // tiles_x
+        x0 = (t - ty * tiles_x) * TILE
+        y0 = ty * TILE
+        tw = min(TILE, width - x0)
+        th = min(TILE, height - y0)
+        start = offsets[t]
+        if offsets[t + 1] == start:
+            continue
+        tcur = np.ones((TILE, TILE), np.float64)
+        buf = np.zeros((TILE, TILE, 3), np.float64)
+        kmax = -1
+        for iy in range(th):
+            for ix in range(tw):
+                tcur[iy, ix] = trans[y0 + iy, x0 + ix]
+                kmax = max(kmax, last[y0 + iy, x0 + ix])
+        q = np.empty(5)
+        for kk in range(kmax, -1, -1):
+            k = start + kk
+            g = ids[k]
+            r0, r1, c0, c1 = _window(proj, g, x0, y0, th)
+            ca, cb, cc, op = proj[g, CA], proj[g, CB], proj[g, CC], proj[g, OP]
+            col = (proj[g, CR], proj[g, CG], proj[g, CBL])
+            for iy in range(r0, r1 + 1):
+                dy = np.float32(y0 + iy) + np.float32(0.5) - proj[g, MY]
+                for ix in range(c0, min(c1, tw - 1) + 1):
+                    if last[y0 + iy, x0 + ix] < kk:
+                        continue
+                    dx = np.float32(x0 + ix) + np.float32(0.5) - proj[g, MX]
+                    sigma = np.float32(0.5) * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
+                    vis = np.exp(-sigma)
+                    alpha = min(np.float32(K.ALPHA_MAX), op * vis)
+                    if sigma < 0 or alpha < np.float32(K.ALPHA_MIN):
+                        continue
+                    ra = 1.0 / (1.0 - alpha)
+                    tp = tcur[iy, ix] * ra
+                    tcur[iy, ix] = tp
+                    s2 = 0.0
+                    for c in range(3):
+                        d = col[c] * tp - buf[iy, ix, c] * ra
+                        s2 += d * d
+                        buf[iy, ix, c] += col[c] * alpha * tp
+                    if op * vis > K.ALPHA_MAX:
+                        continue
+                    s2 *= (op * vis) ** 2
+                    q[0] = -(ca * dx + cb * dy)
+                    q[1] = -(cb * dx + cc * dy)
+                    q[2] = 0.5 * dx * dx
+                    q[3] = dx * dy
+                    q[4] = 0.5 * dy * dy
+                    j = 0
+                    for a in range(5):
+                        for b in range(a, 5):
+                            out[k, j] += s2 * q[a] * q[b]
+                            j += 1
+
+
+def _param_jacobian(gs, camera, eps2d, near, far) -> np.ndarray:
+    """[N, 5, 6] d(mx, my, conic a, b, c)/d(mean, log-scale) by central differences (float64)."""
+    from phgs_cli.raster._torch_impl import project
+
+    base = {
+        "means": torch.tensor(gs.means, dtype=torch.float64),
+        "quats": torch.tensor(gs.quats, dtype=torch.float64),
+        "log_scales": torch.tensor(gs.log_scales, dtype=torch.float64),
+        "opacity_logits": torch.tensor(gs.opacity_logits, dtype=torch.float64),
+    }
+
+    def outputs(p):
+        o = project(**p, camera=camera, eps2d=eps2d, near=near, far=far)
+        return torch.cat([o["means2d"], o["conics"]], dim=1)
+
+    jac = np.zeros((len(gs), 5, 6))
+    with torch.no_grad():
+        for col, (name, axis) in enumerate([("means", a) for a in range(3)]
+                                           + [("log_scales", a) for a in range(3)]):  # fmt: skip
+            step = 1e-6 * (1.0 + base[name][:, axis].abs()) if name == "means" else 1e-6
+            hi, lo = dict(base), dict(base)
+            hi[name] = base[name].clone()
+            lo[name] = base[name].clone()
+            hi[name][:, axis] += step
+            lo[name][:, axis] -= step
+            d = (outputs(hi) - outputs(lo)) / (2 * (step if name != "means" else step[:, None]))
+            jac[:, :, col] = d.numpy()
+    return jac
+
+
+def pup_score(gs, camera, *, eps2d=0.3, near=0.01, far=1e10) -> np.ndarray:
+    """[N] float64 log pseudo-determinant of the Fisher over mean and log-scale (module doc)."""
+    fwd, s = _forward(gs, camera, eps2d, near, far)
+    pair = np.zeros((fwd["ids"].shape[0], 15), np.float64)
+    _pair_fisher(
+        fwd["proj"], fwd["offsets"], fwd["ids"], s.width, s.height, fwd["trans"], fwd["last"],
+        pair,
+    )  # fmt: skip
+    upper = reduce_pairs(fwd["ids"], pair, len(gs))
+    m5 = np.zeros((len(gs), 5, 5))
+    iu = np.triu_indices(5)
+    m5[:, iu[0], iu[1]] = upper
+    m5[:, iu[1], iu[0]] = upper
+    visible = fwd["radii"][:, 0] > 0
+    score = np.full(len(gs), 5 * math.log(_PUP_FLOOR))
+    if visible.any():
+        jac = _param_jacobian(gs.subset(visible), camera, eps2d, near, far)
+        fisher = np.einsum("nai,nab,nbj->nij", jac, m5[visible], jac)
+        top5 = np.linalg.eigvalsh(fisher)[:, 1:]  # ascending: drop the (near-)zero one
+        score[visible] = np.log(np.maximum(top5, _PUP_FLOOR)).sum(axis=1)
+    return score
