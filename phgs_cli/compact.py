@@ -182,9 +182,14 @@ def compact_gaussians(
 
 def _refine_and_check(gs, pruned, image, camera, options, stage, timings):
     """Refine with the bundled refiner and measure the source view (imports torch)."""
+    t = time.perf_counter()
     from phgs_cli.evaluate import default_eps2d, render
     from phgs_cli.metrics import psnr
 
+    if options.refine_steps > 0:
+        import phgs_cli.refine  # noqa: F401 - torch and the compiled kernels, timed on their own
+    import phgs_cli.raster  # noqa: F401
+    timings["import_torch_and_kernels"] = time.perf_counter() - t
     eps2d = default_eps2d(gs) if options.eps2d is None else options.eps2d
     extra: dict = {"eps2d": eps2d}
     pruned_render = None
