@@ -15,7 +15,7 @@ from phgs_cli.raster import gaussian_tensors, rasterize
 from phgs_cli.raster.scores import contribution_score, lightgaussian_score, pup_score
 
 
-def one_gaussian(logit=0.0, log_scale=math.log(0.05)) -> GaussianSet:
+def one_gaussian(logit=0.0, log_scale=-2.995732) -> GaussianSet:  # log(0.05)
     f32 = np.float32
     return GaussianSet(
         means=np.array([[0.0, 0.0, 2.0]], f32),

@@ -60,7 +60,8 @@ def forward_numpy(means, quats, log_scales, logits, sh, s: Settings):
     Returns:
         dict of numpy arrays: ``color`` [H, W, 3] (premultiplied), ``trans`` [H, W],
         ``depth`` [H, W] (sum of w z), ``last`` [H, W], ``radii`` [N, 2], ``weight_sum`` [N],
-        ``proj``, ``offsets``, ``ids`` (kept for the backward).
+        and for the backward ``order`` (visible Gaussians front to back), ``proj`` (their
+        packed rows in that order), ``offsets``, ``ids`` (tile lists into ``proj``).
     """
     n = means.shape[0]
     proj = np.empty((n, PROJ_COLS), np.float32)
@@ -69,7 +70,7 @@ def forward_numpy(means, quats, log_scales, logits, sh, s: Settings):
         means, quats, log_scales, logits, sh, s.degree, s.view, s.campos, s.intr,
         s.eps2d, s.near, s.far, proj, radii,
     )  # fmt: skip
-    offsets, ids = bin_gaussians(proj, radii, s.width, s.height)
+    order, proj_s, offsets, ids = bin_gaussians(proj, radii, s.width, s.height)
     h, w = s.height, s.width
     color = np.empty((h, w, 3), np.float32)
     trans = np.empty((h, w), np.float32)
@@ -78,13 +79,15 @@ def forward_numpy(means, quats, log_scales, logits, sh, s: Settings):
     pair_w = np.zeros(ids.shape[0], np.float32)
     old = numba.set_parallel_chunksize(_TILE_CHUNK)
     try:
-        raster_forward(proj, offsets, ids, w, h, color, trans, depth, last, pair_w)
+        raster_forward(proj_s, offsets, ids, w, h, color, trans, depth, last, pair_w)
     finally:
         numba.set_parallel_chunksize(old)
-    weight_sum = reduce_pairs(ids, pair_w, n)[:, 0]
+    weight_sum = np.zeros(n, np.float64)
+    weight_sum[order] = reduce_pairs(ids, pair_w, len(order))[:, 0]
     return {
         "color": color, "trans": trans, "depth": depth, "last": last, "radii": radii,
-        "weight_sum": weight_sum, "proj": proj, "offsets": offsets, "ids": ids,
+        "weight_sum": weight_sum, "proj": proj_s, "order": order, "offsets": offsets,
+        "ids": ids,
     }  # fmt: skip
 
 
@@ -102,7 +105,8 @@ def backward_numpy(params, fwd, v_color, v_alpha, v_depth, s: Settings):
         )  # fmt: skip
     finally:
         numba.set_parallel_chunksize(old)
-    vg = reduce_pairs(ids, pair_grad, n)
+    vg = np.zeros((n, N_GRAD), np.float64)
+    vg[fwd["order"]] = reduce_pairs(ids, pair_grad, len(fwd["order"]))
     out = [np.zeros(a.shape, np.float64) for a in params]
     project_backward(
         means, quats, log_scales, logits, sh, s.degree, s.view, s.campos, s.intr, s.eps2d,

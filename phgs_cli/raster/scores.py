@@ -100,7 +100,8 @@ def lightgaussian_score(gs, camera, *, v_pow=0.1, eps2d=0.3, near=0.01, far=1e10
     fwd, s = _forward(gs, camera, eps2d, near, far)
     hits_pair = np.zeros(fwd["ids"].shape[0], np.float32)
     _pair_hits(fwd["proj"], fwd["offsets"], fwd["ids"], s.width, s.height, fwd["last"], hits_pair)
-    hits = reduce_pairs(fwd["ids"], hits_pair, len(gs))[:, 0]
+    hits = np.zeros(len(gs))
+    hits[fwd["order"]] = reduce_pairs(fwd["ids"], hits_pair, len(fwd["order"]))[:, 0]
     vol = np.exp(gs.log_scales.astype(np.float64).sum(axis=1))
     ref = np.sort(vol)[::-1][int(len(vol) * 0.9)] if len(vol) else 1.0
     return hits * gs.opacities * np.power(vol / ref, v_pow)
@@ -207,7 +208,8 @@ def pup_score(gs, camera, *, eps2d=0.3, near=0.01, far=1e10) -> np.ndarray:
         fwd["proj"], fwd["offsets"], fwd["ids"], s.width, s.height, fwd["trans"], fwd["last"],
         pair,
     )  # fmt: skip
-    upper = reduce_pairs(fwd["ids"], pair, len(gs))
+    upper = np.zeros((len(gs), 15))
+    upper[fwd["order"]] = reduce_pairs(fwd["ids"], pair, len(fwd["order"]))
     m5 = np.zeros((len(gs), 5, 5))
     iu = np.triu_indices(5)
     m5[:, iu[0], iu[1]] = upper

@@ -18,25 +18,26 @@ import numpy as np
 from numba import njit, prange
 
 from phgs_cli.raster._consts import TILE
-from phgs_cli.raster.project import CA, CB, CC, EY, MX, MY, SMAX
+from phgs_cli.raster.project import CA, CB, CC, DZ, EX, EY, MX, MY, SMAX
 
 
 @njit(cache=True)
 def _radix_argsort_f32(keys):
-    """Stable argsort of non-negative float32 ``keys`` [M] (two 16-bit LSD passes)."""
+    """Stable argsort of non-negative float32 ``keys`` [M] (three 11-bit LSD passes, whose
+    2048 buckets stay in L1; the top pass covers the remaining 10 bits)."""
     m = keys.shape[0]
     bits = keys.view(np.uint32)
     idx = np.arange(m).astype(np.int32)
     tmp = np.empty(m, np.int32)
-    for shift in (0, 16):
-        count = np.zeros(65537, np.int64)
+    for shift in (0, 11, 22):
+        count = np.zeros(2049, np.int64)
         for i in range(m):
-            count[((bits[idx[i]] >> shift) & 0xFFFF) + 1] += 1
-        for d in range(65536):
+            count[((bits[idx[i]] >> shift) & 0x7FF) + 1] += 1
+        for d in range(2048):
             count[d + 1] += count[d]
         for i in range(m):
             j = idx[i]
-            d = (bits[j] >> shift) & 0xFFFF
+            d = (bits[j] >> shift) & 0x7FF
             tmp[count[d]] = j
             count[d] += 1
         idx, tmp = tmp, idx
@@ -58,18 +59,11 @@ def _row_span(mx, my, ca, cb, cc, smax, yc):
 
 
 @njit(cache=True, inline="always")
-def _tile_cols(proj, g, radii, ty, width, tiles_x):
-    """Tile columns [t0, t1) of tile row ``ty`` that Gaussian ``g`` reaches."""
-    mx, my = np.float64(proj[g, MX]), np.float64(proj[g, MY])
+def _band_x_range(proj, g, mx, my, smax, ylo, yhi):
+    """x range of the ellipse over the rows y in [ylo, yhi]: its extreme-x points lie at
+    dy = +-yx and the span ends are concave/convex in y, so the band's extremes are at the
+    clamped dy."""
     ca, cb, cc = np.float64(proj[g, CA]), np.float64(proj[g, CB]), np.float64(proj[g, CC])
-    smax, ey = np.float64(proj[g, SMAX]), np.float64(proj[g, EY])
-    # Pixel-centre rows of this tile row that the ellipse reaches.
-    ylo = max(ty * TILE + 0.5, float(math.ceil(my - ey - 0.5)) + 0.5)
-    yhi = min(ty * TILE + TILE - 0.5, float(math.floor(my + ey - 0.5)) + 0.5)
-    if ylo > yhi:
-        return 0, 0
-    # The ellipse's x range over the band: its extreme-x points lie at dy = +-yx, and the
-    # span ends are concave/convex in y, so the band's extreme is at the clamped dy.
     cov_xy = -cb / (ca * cc - cb * cb)
     cov_xx = cc / (ca * cc - cb * cb)
     yx = math.sqrt(2.0 * smax / cov_xx) * cov_xy
@@ -77,6 +71,26 @@ def _tile_cols(proj, g, radii, ty, width, tiles_x):
     y_for_lo = min(max(my - yx, ylo), yhi)
     lo = _row_span(mx, my, ca, cb, cc, smax, y_for_lo)[0]
     hi = _row_span(mx, my, ca, cb, cc, smax, y_for_hi)[1]
+    return lo, hi
+
+
+@njit(cache=True, inline="always")
+def _tile_cols(proj, g, radii, ty, width, tiles_x):
+    """Tile columns [t0, t1) of tile row ``ty`` that Gaussian ``g`` reaches."""
+    mx, my = np.float64(proj[g, MX]), np.float64(proj[g, MY])
+    smax, ey = np.float64(proj[g, SMAX]), np.float64(proj[g, EY])
+    # Pixel-centre rows of this tile row that the ellipse reaches.
+    ylo = max(ty * TILE + 0.5, float(math.ceil(my - ey - 0.5)) + 0.5)
+    yhi = min(ty * TILE + TILE - 0.5, float(math.floor(my + ey - 0.5)) + 0.5)
+    if ylo > yhi:
+        return 0, 0
+    if ylo <= my - ey + 0.5 and yhi >= my + ey - 0.5:
+        # The band holds all of the ellipse's rows (the common case of a small Gaussian):
+        # its x range is the bounding box's.
+        ex = np.float64(proj[g, EX])
+        lo, hi = mx - ex, mx + ex
+    else:
+        lo, hi = _band_x_range(proj, g, mx, my, smax, ylo, yhi)
     # Columns whose pixel centre lies in [lo, hi], also bounded by gsplat's radius rectangle.
     j0 = max(float(math.ceil(lo - 0.5 - 1e-3)), float(math.floor(mx - radii[g, 0])), 0.0)
     j1 = min(float(math.floor(hi - 0.5 + 1e-3)), math.ceil(mx + radii[g, 0]) - 1.0, width - 1.0)
@@ -108,7 +122,7 @@ def _count_pairs(proj, radii, order, width, height, tiles_x, tiles_y, counts):
 
 
 @njit(parallel=True, cache=True)
-def _fill_pairs(proj, radii, order, width, height, tiles_x, tiles_y, starts, tile_of_pair):
+def _fill_pairs(proj, radii, order, width, height, tiles_x, tiles_y, starts, tile_of, gid_of):
     for k in prange(order.shape[0]):
         g = order[k]
         j = starts[k]
@@ -116,62 +130,88 @@ def _fill_pairs(proj, radii, order, width, height, tiles_x, tiles_y, starts, til
         for ty in range(r0, r1):
             c0, c1 = _tile_cols(proj, g, radii, ty, width, tiles_x)
             for tx in range(c0, c1):
-                tile_of_pair[j] = ty * tiles_x + tx
+                tile_of[j] = ty * tiles_x + tx
+                gid_of[j] = g
                 j += 1
 
 
-@njit(cache=True)
+_SCATTER_CHUNKS = 16
+
+
+@njit(parallel=True, cache=True)
+def _stable_tile_sort(tile_of, gid_of, n_tiles):
+    """Stable counting sort of the pairs by tile, in parallel over contiguous chunks.
+
+    Each chunk counts its pairs per tile; chunk c of tile t then writes after the tile's pairs
+    from chunks before c, which keeps the input (depth) order within every tile.
+    """
+    n_pairs = tile_of.shape[0]
+    nc = _SCATTER_CHUNKS
+    size = (n_pairs + nc - 1) // nc
+    counts = np.zeros((nc, n_tiles), np.int64)
+    for c in prange(nc):
+        for j in range(c * size, min(n_pairs, (c + 1) * size)):
+            counts[c, tile_of[j]] += 1
+    offsets = np.zeros(n_tiles + 1, np.int64)
+    base = np.empty((nc, n_tiles), np.int64)
+    acc = 0
+    for t in range(n_tiles):
+        offsets[t] = acc
+        for c in range(nc):
+            base[c, t] = acc
+            acc += counts[c, t]
+    offsets[n_tiles] = acc
+    ids = np.empty(n_pairs, np.int32)
+    for c in prange(nc):
+        cur = base[c].copy()
+        for j in range(c * size, min(n_pairs, (c + 1) * size)):
+            t = tile_of[j]
+            ids[cur[t]] = gid_of[j]
+            cur[t] += 1
+    return offsets, ids
+
+
+@njit(parallel=True, cache=True)
+def _gather_rows(proj, radii, order, proj_s, radii_s):
+    for k in prange(order.shape[0]):
+        g = order[k]
+        for j in range(proj.shape[1]):
+            proj_s[k, j] = proj[g, j]
+        radii_s[k, 0] = radii[g, 0]
+        radii_s[k, 1] = radii[g, 1]
+
+
 def bin_gaussians(proj, radii, width, height):
     """Per-tile, front-to-back Gaussian lists.
+
+    The visible Gaussians' rows are first gathered into depth order: the binning and the tile
+    kernels then read memory nearly in sequence instead of jumping across all N rows.
 
     Args:
         proj: [N, 16] float32 packed projection (``project.project_forward``).
         radii: [N, 2] int32; 0 marks culled Gaussians.
 
     Returns:
-        ``(offsets [n_tiles + 1] int64, ids [pairs] int32)``: tile ``t`` (row-major) draws
-        ``ids[offsets[t]:offsets[t + 1]]`` in that order.
+        ``(order [M] int32, proj_s [M, 16], offsets [n_tiles + 1] int64, ids [pairs] int32)``:
+        ``order`` lists the visible Gaussians front to back and ``proj_s = proj[order]``; tile
+        ``t`` (row-major) draws rows ``ids[offsets[t]:offsets[t + 1]]`` of ``proj_s``.
     """
     tiles_x = (width + TILE - 1) // TILE
     tiles_y = (height + TILE - 1) // TILE
-    n_tiles = tiles_x * tiles_y
-    n = radii.shape[0]
-    nvis = 0
-    for i in range(n):
-        if radii[i, 0] > 0:
-            nvis += 1
-    vis = np.empty(nvis, np.int32)
-    depth = np.empty(nvis, np.float32)
-    j = 0
-    for i in range(n):
-        if radii[i, 0] > 0:
-            vis[j] = i
-            depth[j] = proj[i, 9]
-            j += 1
-    order = vis[_radix_argsort_f32(depth)]
-
+    vis = np.flatnonzero(radii[:, 0] > 0).astype(np.int32)
+    order = vis[_radix_argsort_f32(np.ascontiguousarray(proj[vis, DZ]))]
+    proj_s = np.empty((len(order), proj.shape[1]), proj.dtype)
+    radii_s = np.empty((len(order), 2), radii.dtype)
+    _gather_rows(proj, radii, order, proj_s, radii_s)
+    seq = np.arange(len(order), dtype=np.int32)
     # Pairs in depth order (Gaussian-major), filled in parallel ...
-    per_g = np.empty(nvis, np.int64)
-    _count_pairs(proj, radii, order, width, height, tiles_x, tiles_y, per_g)
-    starts = np.empty(nvis + 1, np.int64)
-    starts[0] = 0
-    for k in range(nvis):
-        starts[k + 1] = starts[k] + per_g[k]
-    n_pairs = starts[nvis]
-    tile_of_pair = np.empty(n_pairs, np.int32)
-    _fill_pairs(proj, radii, order, width, height, tiles_x, tiles_y, starts, tile_of_pair)
-    # ... then a stable counting sort by tile keeps each tile's list front to back.
-    offsets = np.zeros(n_tiles + 1, np.int64)
-    for j in range(n_pairs):
-        offsets[tile_of_pair[j] + 1] += 1
-    for t in range(n_tiles):
-        offsets[t + 1] += offsets[t]
-    cursor = offsets[:n_tiles].copy()
-    ids = np.empty(n_pairs, np.int32)
-    for k in range(nvis):
-        g = order[k]
-        for j in range(starts[k], starts[k + 1]):
-            t = tile_of_pair[j]
-            ids[cursor[t]] = g
-            cursor[t] += 1
-    return offsets, ids
+    per_g = np.empty(len(order), np.int64)
+    _count_pairs(proj_s, radii_s, seq, width, height, tiles_x, tiles_y, per_g)
+    starts = np.zeros(len(order) + 1, np.int64)
+    np.cumsum(per_g, out=starts[1:])
+    tile_of = np.empty(starts[-1], np.int32)
+    gid_of = np.empty(starts[-1], np.int32)
+    _fill_pairs(proj_s, radii_s, seq, width, height, tiles_x, tiles_y, starts, tile_of, gid_of)
+    # ... then a stable sort by tile keeps each tile's list front to back.
+    offsets, ids = _stable_tile_sort(tile_of, gid_of, tiles_x * tiles_y)
+    return order, proj_s, offsets, ids
