@@ -273,3 +273,26 @@ def test_sharp_layout_round_trips(tmp_path):
     intr = back.header.element("intrinsic").data["intrinsic"]
     np.testing.assert_allclose(intr, [cam.fx, 0, 16, 0, cam.fx, 12, 0, 0, 1], rtol=1e-6)
     assert list(back.header.element("frame").data["frame"]) == [1, 512]
+
+
+def test_brief_fit_sharpens_the_source_view_and_never_sees_targets(small_scene):
+    from phgs_cli.synth.fit import view_schedule
+
+    _, meta = small_scene
+    fit = meta["fit"]
+    assert fit["source_psnr_after"] > fit["source_psnr_before"] + 2.0
+    assert not set(fit["extra_view_frames"]) & set(meta["target_frames"])
+    sched = view_schedule(3, 9)
+    assert sched.count(0) == 6 and set(sched) == {0, 1, 2}
+
+
+def test_layer1_duplicates_walls_when_nothing_is_behind(small_scene):
+    # Where a wall is the first hit, layer 1 is a slightly deeper copy with moderate opacity,
+    # not a faint far one: pruning then leaves a surface behind instead of a hole.
+    out, _ = small_scene
+    gs = read_gaussians(out / "dense.ply")
+    n0 = len(gs) // 2
+    ratio = gs.means[n0:, 2] / gs.means[:n0, 2]
+    near = (ratio > 1.0) & (ratio < 1.05)
+    assert near.mean() > 0.3
+    assert np.median(gs.opacities[n0:][near]) > 0.2

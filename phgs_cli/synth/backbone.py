@@ -2,15 +2,19 @@
 
 What a trained backbone's output looks like, and what this simulation reproduces:
 
-- Layer 0 sits on the visible surface, along the pixel's ray, at a depth with a spatially
-  smooth relative error (a global scale error plus a low-frequency field, softened across depth
-  edges the way a CNN's depth map is), coloured from the source pixel, mostly opaque.
+- Layer 0 sits on the visible surface, along the pixel's ray, at a depth with a realistic
+  relative error (a global scale error, a low-frequency field of several per cent, softened
+  across depth edges the way a CNN's depth map is, and a little per-pixel noise), coloured from
+  the source pixel, mostly opaque.
 - Layer 1 sits on the surface hidden behind (the scene ray-cast past the first hit) with a
   degraded, low-frequency colour and opacities spread over the whole range; where nothing is
-  behind (the first hit is a wall), it is pushed a little further back and made nearly
-  transparent.
-- Scales come from the pixel footprint at the Gaussian's depth, stretched on surfaces seen at a
-  grazing angle and thin along the normal; rotations follow the surface normal with noise.
+  behind (the first hit is a wall), it is a plausible duplicate of the surface slightly behind
+  it (0.5-4 % deeper, same colour, moderate opacity), as a trained backbone's second layer is.
+- Scales come from the pixel footprint at the Gaussian's depth (sigma 1.6-2x the footprint:
+  a trained backbone's Gaussians overlap several pixels, which is why pruning half of them
+  degrades gracefully), stretched on surfaces seen at a grazing angle and thin along the
+  normal; rotations follow the surface normal with noise. The brief fit
+  (:mod:`phgs_cli.synth.fit`) then sharpens colours and opacities against that overlap.
 - SH degree 1 coefficients carry a small view-dependent noise.
 
 The output is in the source camera's frame, layer-major ``(k, h, w)`` order.
@@ -36,18 +40,20 @@ SHARP_GRID = 768
 class BackboneStyle:
     """Knobs of the simulation (defaults tuned against the realism checks)."""
 
-    depth_scale_sigma: float = 0.08  # global relative depth error
-    depth_field_amp: float = 0.08  # low-frequency relative error amplitude
-    depth_field_cells: float = 90.0  # feature size of that field, in grid cells
+    depth_scale_sigma: float = 0.1  # global relative depth error
+    depth_field_amp: float = 0.35  # low-frequency relative error amplitude
+    depth_field_cells: float = 60.0  # feature size of that field, in grid cells
+    depth_jitter: float = 0.015  # per-Gaussian relative depth noise (a CNN's depth is noisy)
     depth_edge_blur: float = 0.8  # grid cells; softens depth across object boundaries
-    scale_factor0: float = 0.85  # layer-0 sigma / pixel footprint
-    scale_factor1: float = 1.2  # layer-1 sigma / pixel footprint
+    scale_factor0: float = 1.6  # layer-0 sigma / pixel footprint (trained backbones overlap)
+    scale_factor1: float = 2.0  # layer-1 sigma / pixel footprint
     normal_thickness: float = 0.15  # sigma along the normal / tangential sigma
     rotation_noise: float = 0.08  # radians
     opacity0: tuple = (4.0, 1.0)  # logit mean, std, layer 0 inside the image
     opacity0_pad: tuple = (2.0, 1.2)  # layer 0 in the padded border
     opacity1: tuple = (-0.3, 1.6)  # layer 1 with a hidden surface behind
-    opacity1_empty: tuple = (-3.5, 0.8)  # layer 1 pushed back where nothing is behind
+    opacity1_empty: tuple = (-0.5, 1.2)  # layer 1 duplicating the surface where nothing is behind
+    empty_offset: tuple = (1.005, 1.04)  # its depth / layer 0's depth
     colour1_blur: float = 4.0  # grid cells
     colour1_mix: float = 0.6  # share of the hidden surface's colour in layer 1's
     sh_noise: tuple = (0.02, 0.04)  # std of degree-1 SH coefficients per layer
@@ -218,7 +224,7 @@ def simulate_grid(
     if style.depth_edge_blur > 0:
         sigma = style.depth_edge_blur / cell_px
         log_z = cv2.GaussianBlur(log_z, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
-    z0 = np.exp(log_z + log_err).ravel()
+    z0 = np.exp(log_z + log_err).ravel() * np.exp(rng.normal(0, style.depth_jitter, len(us)))
 
     # Colour of layer 0: the source pixel inside the image, a blurred guess outside it.
     inside = (us >= 0) & (us < w) & (vs >= 0) & (vs < h)
@@ -256,7 +262,7 @@ def simulate_grid(
     z1 = np.where(
         behind,
         np.where(behind, second.t, 1.0) * np.exp(log_err.ravel()),
-        z0 * rng.uniform(1.03, 1.15, len(z0)),
+        z0 * rng.uniform(*style.empty_offset, len(z0)),
     )
     opacity1 = np.where(
         behind, rng.normal(*style.opacity1, len(z0)), rng.normal(*style.opacity1_empty, len(z0))

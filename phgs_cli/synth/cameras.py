@@ -54,7 +54,7 @@ class Trajectory:
 
 def random_trajectory(rng: np.random.Generator) -> Trajectory:
     forward = rng.uniform(0.006, 0.02) * (1 if rng.uniform() < 0.8 else -1)
-    vel = np.array([rng.normal(0, 0.008), rng.normal(0, 0.0025), forward])
+    vel = np.array([rng.normal(0, 0.012), rng.normal(0, 0.004), forward])
     turn = np.array([rng.normal(0, 0.0008), rng.normal(0, 0.0025), rng.normal(0, 0.0003)])
     accel = rng.normal(0, 0.0002, size=3)
     return Trajectory(vel, turn, accel)

@@ -19,17 +19,17 @@ import numpy as np
 from phgs_cli.metrics import psnr
 
 DEFAULT_STEPS = 24
-LR_COLOUR = 0.04  # SH DC units (colour = 0.282 * dc)
-LR_OPACITY = 0.08  # logit units
-LR_SCALE = 0.01  # log units
+LR_COLOUR = 0.1  # SH DC units (colour = 0.282 * dc)
+LR_OPACITY = 0.15  # logit units
+LR_SCALE = 0.03  # log units
 
 
 def view_schedule(n_views: int, steps: int) -> list[int]:
-    """Which view each step fits: the source every other step, the extra views in between."""
+    """Which view each step fits: the source two steps in three, the extra views in between."""
     if n_views == 1:
         return [0] * steps
     extra = list(range(1, n_views))
-    return [0 if k % 2 == 0 else extra[(k // 2) % len(extra)] for k in range(steps)]
+    return [0 if k % 3 != 2 else extra[(k // 3) % len(extra)] for k in range(steps)]
 
 
 def fit_gaussians(
@@ -71,6 +71,8 @@ def fit_gaussians(
             {"params": [ls], "lr": lr[2]},
         ]
     )
+    # Linear decay to a tenth: large early steps sharpen, small late ones settle.
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 1.0 - 0.9 * k / max(steps, 1))
     images = [torch.as_tensor(np.asarray(img), dtype=torch.float32) for _, img in views]
 
     def render(cam):
@@ -85,6 +87,7 @@ def fit_gaussians(
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        sched.step()
     with torch.no_grad():
         after = psnr(render(views[0][0]).clamp(0, 1).numpy(), views[0][1])
     fitted = replace(

@@ -38,7 +38,7 @@ class Texture:
     scale: float
     angle: float = 0.0
     seed: int = 0
-    grain: float = 0.14
+    grain: float = 0.25
     params: dict = field(default_factory=dict)
 
     def albedo(self, uv: np.ndarray) -> np.ndarray:
@@ -133,7 +133,7 @@ def random_texture(rng: np.random.Generator, role: str, kinds: tuple | None = No
     """A random texture for a surface ``role`` (wall, floor, ceiling, furniture, accent, inset)."""
     if kinds is None:
         kinds = {
-            "wall": ("plaster", "plaster", "stripes", "gradient", "plaster"),
+            "wall": ("plaster", "stripes", "gradient", "plaster", "tiles", "checker"),
             "ceiling": ("plaster", "gradient"),
             "floor": ("wood", "tiles", "checker", "plaster", "wood"),
             "furniture": ("plaster", "wood", "stripes", "checker", "gradient", "text", "tiles"),
@@ -147,8 +147,8 @@ def random_texture(rng: np.random.Generator, role: str, kinds: tuple | None = No
         return Texture(
             kind,
             c0,
-            _contrast(rng, c0, rng.uniform(0.08, 0.35)),
-            float(rng.uniform(0.08, 0.8)),
+            _contrast(rng, c0, rng.uniform(0.25, 0.55)),
+            float(rng.uniform(0.03, 0.3)),
             angle,
             seed,
         )
