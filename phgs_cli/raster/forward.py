@@ -37,36 +37,35 @@ def tile_rows(my, ey, y0, th):
 
 
 @njit(cache=True, inline="always", fastmath=True)
-def _composite_lanes(lo, n_lanes, pxc, iy, dy, mx, ca, cb, cc, op, r, gr, bl, z, kk,
-                     tp, cr, cg, cb_, cd, lk):  # fmt: skip
-    """Composite one Gaussian into lanes [lo, lo + n_lanes) of one tile row; returns sum(w).
+def _composite_span(p0, p1, pxc, pyc, mx, my, ca, cb, cc, op, r, gr, bl, z, kk,
+                    tp, cr, cg, cb_, cd, lk):  # fmt: skip
+    """Composite one Gaussian into the tile's flat pixels [p0, p1) (whole rows); sum(w).
 
-    Branch-free so that LLVM vectorises it: every lane is evaluated and the gsplat tests
-    (sigma >= 0, alpha >= 1/255, pixel still running, next T > 1e-4) select the update. A
-    pixel that stops stores its transmittance negated, which marks it done. (Row views would
-    cost reference-count updates per row, hence the 2D indexing.)
+    Branch-free so that LLVM vectorises it: every pixel of the rows is evaluated and the
+    gsplat tests (sigma >= 0, alpha >= 1/255, pixel still running, next T > 1e-4) select the
+    update. One long loop over whole rows vectorises far better than a short loop per row. A
+    pixel that stops stores its transmittance negated, which marks it done. Unsigned indices:
+    numba then emits no negative-index wraparound, which would block the vectoriser.
     """
     wsum = F_ZERO
-    ccdy2 = cc * dy * dy
-    # Unsigned indices: numba then emits no negative-index wraparound, which would block
-    # LLVM's vectoriser.
-    for ix in range(np.uint64(lo), np.uint64(lo + n_lanes)):
-        dx = pxc[ix] - mx
-        sigma = F_HALF * (ca * dx * dx + ccdy2) + cb * dx * dy
+    for p in range(np.uint64(p0), np.uint64(p1)):
+        dx = pxc[p] - mx
+        dy = pyc[p] - my
+        sigma = F_HALF * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
         alpha = min(F_AMAX, op * exp_neg(-sigma))
-        tcur = tp[iy, ix]
+        tcur = tp[p]
         nt = tcur * (F_ONE - alpha)
         valid = (tcur > F_ZERO) & (sigma >= F_ZERO) & (alpha >= F_AMIN)
         use = valid & (nt > F_TMIN)
         stop = valid & (nt <= F_TMIN)
         w = alpha * tcur if use else F_ZERO
-        cr[iy, ix] += w * r
-        cg[iy, ix] += w * gr
-        cb_[iy, ix] += w * bl
-        cd[iy, ix] += w * z
-        lv = lk[iy, ix]
-        tp[iy, ix] = nt if use else (-tcur if stop else tcur)
-        lk[iy, ix] = kk if use else lv
+        cr[p] += w * r
+        cg[p] += w * gr
+        cb_[p] += w * bl
+        cd[p] += w * z
+        lv = lk[p]
+        tp[p] = nt if use else (-tcur if stop else tcur)
+        lk[p] = kk if use else lv
         wsum += w
     return wsum
 
@@ -77,10 +76,13 @@ def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans,
     """Composite tiles ``first, first + step, ...``.
 
     The tile loop lives in a plain (non-parallel) function: numba's parfor lowering keeps LLVM
-    from vectorising the lane loop, so the parallel driver only hands out tile strides.
+    from vectorising the pixel loop, so the parallel driver only hands out tile strides.
     """
     tiles_x = (width + TILE - 1) // TILE
     n_tiles = offsets.shape[0] - 1
+    npx = TILE * TILE
+    pxc = np.empty(npx, np.float32)
+    pyc = np.empty(npx, np.float32)
     for t in range(first, n_tiles, step):
         ty = t // tiles_x
         tx = t - ty * tiles_x
@@ -90,67 +92,50 @@ def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans,
         th = min(TILE, height - y0)
         start = offsets[t]
         end = offsets[t + 1]
-        tp = np.ones((TILE, TILE), np.float32)
-        cr = np.zeros((TILE, TILE), np.float32)
-        cg = np.zeros((TILE, TILE), np.float32)
-        cb_ = np.zeros((TILE, TILE), np.float32)
-        cd = np.zeros((TILE, TILE), np.float32)
-        lk = np.full((TILE, TILE), -1, np.int32)
-        # Columns past the image edge sit far away, so no Gaussian ever reaches them.
-        pxc = np.empty(TILE, np.float32)
-        for ix in range(TILE):
-            pxc[ix] = np.float32(x0 + ix) + F_HALF if ix < tw else F_FAR
-        if th < TILE:
-            tp[th:] = -F_ONE  # rows past the image edge count as done
+        tp = np.ones(npx, np.float32)
+        cr = np.zeros(npx, np.float32)
+        cg = np.zeros(npx, np.float32)
+        cb_ = np.zeros(npx, np.float32)
+        cd = np.zeros(npx, np.float32)
+        lk = np.full(npx, -1, np.int32)
+        # Pixels past the image edge sit far away, so no Gaussian ever reaches them.
+        for iy in range(TILE):
+            for ix in range(TILE):
+                p = iy * TILE + ix
+                inside = ix < tw and iy < th
+                pxc[p] = np.float32(x0 + ix) + F_HALF if inside else F_FAR
+                pyc[p] = np.float32(y0 + iy) + F_HALF if inside else F_FAR
+                if not inside:
+                    tp[p] = -F_ONE  # counts as done
         for k in range(start, end):
             # Stop the tile once every pixel has terminated (checked now and then: cheap).
             if (k - start) % 32 == 31:
                 running = False
-                for iy in range(th):
-                    for ix in range(tw):
-                        running |= tp[iy, ix] > F_ZERO
+                for p in range(npx):
+                    running |= tp[p] > F_ZERO
                 if not running:
                     break
             g = ids[k]
-            mx = proj[g, MX]
             my = proj[g, MY]
-            ca = proj[g, CA]
-            cb = proj[g, CB]
-            cc = proj[g, CC]
-            op = proj[g, OP]
-            r = proj[g, CR]
-            gr = proj[g, CG]
-            bl = proj[g, CBL]
-            z = proj[g, DZ]
-            ex = np.float64(proj[g, EX])
             r0, r1 = tile_rows(np.float64(my), np.float64(proj[g, EY]), y0, th)
-            c0 = max(0, int(math.ceil(mx - ex - 0.5)) - x0)
-            c1 = min(TILE - 1, int(math.floor(mx + ex - 0.5)) - x0)
-            # One 8-lane vector covers most footprints; otherwise the whole 16-pixel row.
-            lo = 0
-            n_lanes = TILE
-            if c1 - c0 < 8:
-                lo = min(c0, TILE - 8)
-                n_lanes = 8
-            kk = np.int32(k - start)
-            wsum = F_ZERO
-            for iy in range(r0, r1 + 1):
-                dy = np.float32(y0 + iy) + F_HALF - my
-                wsum += _composite_lanes(
-                    lo, n_lanes, pxc, iy, dy, mx, ca, cb, cc, op, r, gr, bl, z, kk,
-                    tp, cr, cg, cb_, cd, lk,
-                )  # fmt: skip
-            pair_w[k] = wsum
+            if r1 < r0:
+                continue
+            pair_w[k] = _composite_span(
+                r0 * TILE, (r1 + 1) * TILE, pxc, pyc, proj[g, MX], my, proj[g, CA],
+                proj[g, CB], proj[g, CC], proj[g, OP], proj[g, CR], proj[g, CG], proj[g, CBL],
+                proj[g, DZ], np.int32(k - start), tp, cr, cg, cb_, cd, lk,
+            )  # fmt: skip
         for iy in range(th):
             for ix in range(tw):
+                p = iy * TILE + ix
                 yy = y0 + iy
                 xx = x0 + ix
-                color[yy, xx, 0] = cr[iy, ix]
-                color[yy, xx, 1] = cg[iy, ix]
-                color[yy, xx, 2] = cb_[iy, ix]
-                depth[yy, xx] = cd[iy, ix]
-                trans[yy, xx] = abs(tp[iy, ix])
-                last[yy, xx] = lk[iy, ix]
+                color[yy, xx, 0] = cr[p]
+                color[yy, xx, 1] = cg[p]
+                color[yy, xx, 2] = cb_[p]
+                depth[yy, xx] = cd[p]
+                trans[yy, xx] = abs(tp[p])
+                last[yy, xx] = lk[p]
 
 
 @njit(parallel=True, cache=True)
