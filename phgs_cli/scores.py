@@ -154,7 +154,10 @@ def _render_score(name: str, ctx: ScoreContext) -> np.ndarray:
     from phgs_cli.raster import scores as render_scores  # noqa: PLC0415 - imports torch
 
     fn = getattr(render_scores, f"{name}_score")
-    return np.asarray(fn(ctx.gaussians, ctx.camera), dtype=np.float64)
+    w = np.asarray(fn(ctx.gaussians, ctx.camera), dtype=np.float64)
+    # PUP's score is a log-determinant, negative for most Gaussians; its ranking is what the
+    # method defines, so shift it to start at 0 for weighted sampling.
+    return w - w.min() if w.size and w.min() < 0 else w
 
 
 def select(name: str, ctx: ScoreContext, m: int, seed: int = 0) -> np.ndarray:

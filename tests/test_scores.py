@@ -106,3 +106,21 @@ def test_im_score_formula_and_random_matches_per_layer_counts():
     np.testing.assert_array_equal(
         np.bincount(layers[kept_im], minlength=2), np.bincount(layers[kept_rm], minlength=2)
     )
+
+
+@pytest.mark.parametrize(
+    "name", ["im", "opacity", "edge", "entropy", "random", "contribution", "lightgaussian", "pup"]
+)
+def test_every_criterion_keeps_exactly_m_distinct_gaussians(example_dir, name):
+    from phgs_cli.camera import load_camera
+    from phgs_cli.image import load_image
+    from phgs_cli.ply import read_gaussians
+    from phgs_cli.scores import score_names
+
+    assert name in score_names()
+    gs = read_gaussians(example_dir / "dense.ply")
+    cam = load_camera(example_dir / "camera.json")
+    ctx = ScoreContext(gs, cam, load_image(example_dir / "source.png"))
+    kept = select(name, ctx, 1000, seed=0)
+    assert len(kept) == 1000 and len(np.unique(kept)) == 1000
+    np.testing.assert_array_equal(kept, select(name, ctx, 1000, seed=0))
