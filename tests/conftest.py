@@ -12,6 +12,13 @@ EXAMPLE = ROOT / "examples" / "room"
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+# The 14 properties every Gaussian file has (DESIGN.md: SHARP's layout, INRIA's without
+# normals and f_rest), written out here rather than taken from the library under test.
+BASE_PROPS = [
+    "x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
+    "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3",
+]  # fmt: skip
+
 
 def random_gaussians(n: int, k: int = 3, seed: int = 0, normals: bool = False, header=None):
     from phgs_cli.gaussians import GaussianSet

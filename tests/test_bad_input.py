@@ -8,25 +8,11 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import BASE_PROPS
 
 from phgs_cli.cli import main
 
-PROPS = [
-    "x",
-    "y",
-    "z",
-    "f_dc_0",
-    "f_dc_1",
-    "f_dc_2",
-    "opacity",
-    "scale_0",
-    "scale_1",
-    "scale_2",
-    "rot_0",
-    "rot_1",
-    "rot_2",
-    "rot_3",
-]
+PROPS = BASE_PROPS
 
 
 def ply_bytes(n_header: int, n_body: int, props=PROPS, values=None) -> bytes:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import BASE_PROPS as BASE
 from conftest import random_gaussians
 from plyfile import PlyData
 
@@ -29,24 +30,6 @@ def _hand_file(path, props, rows, fmt="binary_little_endian", extra_header="", t
         body = arr.tobytes()
     path.write_bytes(head + body)
     return head + body
-
-
-BASE = [
-    "x",
-    "y",
-    "z",
-    "f_dc_0",
-    "f_dc_1",
-    "f_dc_2",
-    "opacity",
-    "scale_0",
-    "scale_1",
-    "scale_2",
-    "rot_0",
-    "rot_1",
-    "rot_2",
-    "rot_3",
-]
 
 
 @pytest.mark.parametrize("degree", [0, 1, 2, 3])
