@@ -101,23 +101,50 @@ def mean_of(rows: list[dict], key: str, field: str):
     return (float(np.mean(vals)), len(vals)) if vals else (None, 0)
 
 
-def _mean_drop(dense: list[float], rows: list[dict], r: str) -> float:
-    pruned = [row["uniform_random"][r] for row in rows]
-    return float(np.mean(np.asarray(dense) - np.asarray(pruned)))
-
-
-def summarise(rows: list[dict]) -> dict:
+def realism(rows: list[dict]) -> dict:
     dense_t = [r["dense"]["psnr"] for r in rows]
+    src = [r["source_psnr"] for r in rows]
+    drops = {
+        r: np.asarray(dense_t) - np.asarray([row["uniform_random"][r] for row in rows])
+        for r in ("0.5", "0.25")
+    }
+    return {
+        "scenes": len(rows),
+        "source_psnr_dense": float(np.mean(src)),
+        "source_psnr_min": float(np.min(src)),
+        "target_psnr_dense": float(np.mean(dense_t)),
+        "target_psnr_range": [float(np.min(dense_t)), float(np.max(dense_t))],
+        "random_drop_r0.5": float(drops["0.5"].mean()),
+        "random_drop_r0.25": float(drops["0.25"].mean()),
+        "random_drop_range_r0.5": [float(drops["0.5"].min()), float(drops["0.5"].max())],
+        "random_drop_range_r0.25": [float(drops["0.25"].min()), float(drops["0.25"].max())],
+    }
+
+
+def scene_meta(d: Path) -> dict:
+    p = d / "meta.json"
+    return json.loads(p.read_text()) if p.exists() else {}
+
+
+def summarise(rows: list[dict], metas: list[dict] | None = None) -> dict:
+    dense_t = [r["dense"]["psnr"] for r in rows]
+    metas = metas or []
+    sizes = sorted({tuple(m["size"]) for m in metas if "size" in m})
+    gen = [m["timings_s"]["total"] for m in metas if "timings_s" in m]
+    fit = [m["timings_s"]["fit"] for m in metas if "fit" in m.get("timings_s", {})]
     summary = {
         "scenes": len(rows),
-        "realism": {
-            "source_psnr_dense": float(np.mean([r["source_psnr"] for r in rows])),
-            "target_psnr_dense": float(np.mean(dense_t)),
-            "random_drop_r0.5": _mean_drop(dense_t, rows, "0.5"),
-            "random_drop_r0.25": _mean_drop(dense_t, rows, "0.25"),
-            "source_psnr_min": float(np.min([r["source_psnr"] for r in rows])),
-            "target_psnr_range": [float(np.min(dense_t)), float(np.max(dense_t))],
+        "size": [list(s) for s in sizes],
+        "generator_version": sorted({m.get("generator_version") for m in metas}),
+        "fit_steps": sorted({(m.get("fit") or {}).get("steps", 0) for m in metas}),
+        "generation_s": {
+            "mean": float(np.mean(gen)) if gen else None,
+            "max": float(np.max(gen)) if gen else None,
+            "fit_mean": float(np.mean(fit)) if fit else None,
         },
+        "realism": realism(rows),
+        # The 12 scenes (seeds 20000-20011) the generator was first checked on.
+        "realism_first12": realism(rows[:12]),
         "dense": {
             "psnr": float(np.mean(dense_t)),
             "ssim": float(np.mean([r["dense"]["ssim"] for r in rows])),
@@ -145,7 +172,16 @@ def summarise(rows: list[dict]) -> dict:
 
 def markdown(summary: dict) -> str:
     re_ = summary["realism"]
-    out = [f"# Procedural benchmark, test split ({summary['scenes']} scenes), T = 0", ""]
+    size = ", ".join(f"{h}x{w}" for h, w in summary.get("size") or []) or "unknown"
+    out = [
+        f"# Procedural benchmark, test split ({summary['scenes']} scenes, {size}), T = 0",
+        "",
+        f"Generator version {summary.get('generator_version')}, brief fit steps "
+        f"{summary.get('fit_steps')}, views {size} (height x width).",
+        "",
+    ]
+    if summary.get("notes"):
+        out += [summary["notes"], ""]
     out += [
         "## Realism of the simulated backbone",
         "",
@@ -154,14 +190,26 @@ def markdown(summary: dict) -> str:
         f"| dense at the source view, PSNR | {re_['source_psnr_dense']:.2f} dB "
         f"(min {re_['source_psnr_min']:.2f}) | >= 30 dB |",
         f"| random pruning r=0.5, PSNR lost at targets | {re_['random_drop_r0.5']:.2f} dB "
-        "| >= 0.7 dB |",
+        f"(range {re_['random_drop_range_r0.5'][0]:.2f}-{re_['random_drop_range_r0.5'][1]:.2f}) "
+        "| >= 0.7 dB (Flash3D: 1.18) |",
         f"| random pruning r=0.25, PSNR lost at targets | {re_['random_drop_r0.25']:.2f} dB "
-        "| >= 1.5 dB |",
+        f"(range {re_['random_drop_range_r0.25'][0]:.2f}-"
+        f"{re_['random_drop_range_r0.25'][1]:.2f}) | >= 1.5 dB (SHARP: 3.6) |",
         f"| dense at the target views, PSNR | {re_['target_psnr_dense']:.2f} dB "
         f"(range {re_['target_psnr_range'][0]:.2f}-{re_['target_psnr_range'][1]:.2f}) "
         "| ~20-27 dB |",
         "",
     ]
+    f12 = summary.get("realism_first12")
+    if f12 and f12["scenes"] < summary["scenes"]:
+        out += [
+            f"First {f12['scenes']} scenes (seeds 20000-20011): source "
+            f"{f12['source_psnr_dense']:.2f}"
+            f" dB (min {f12['source_psnr_min']:.2f}), targets {f12['target_psnr_dense']:.2f} dB, "
+            f"random-pruning loss {f12['random_drop_r0.5']:.2f} dB at r=0.5 and "
+            f"{f12['random_drop_r0.25']:.2f} dB at r=0.25.",
+            "",
+        ]
     d = summary["dense"]
     out += [
         "## Table 3: post-hoc pruning at r = 0.5, T = 0",
@@ -199,6 +247,20 @@ def markdown(summary: dict) -> str:
         f"Dense: {d['psnr']:.2f} dB. PSNR/SSIM at 4 target views per scene, 5% border crop.",
         "",
     ]
+    g, sec = summary.get("generation_s") or {}, summary.get("seconds") or {}
+    out += ["## Timings (2 shared CPU cores, load ~3 from other jobs: upper bounds)", ""]
+    if g.get("mean") is not None:
+        out.append(
+            f"- generation with the fit, per scene: mean {g['mean']:.1f} s, max {g['max']:.1f} s "
+            f"(fit alone: mean {g['fit_mean']:.1f} s)"
+        )
+    if sec:
+        out.append(
+            f"- this benchmark's evaluation (all methods, all ratios): {sec['evaluate']:.0f} s"
+        )
+    for k, v in (summary.get("timings") or {}).items():
+        out.append(f"- {k}: {v}")
+    out.append("")
     return "\n".join(out)
 
 
@@ -272,6 +334,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     ap.add_argument("--fit-steps", type=int, default=DEFAULT_FIT_STEPS)
     ap.add_argument("--preset", default="flash3d")
+    ap.add_argument("--timings", type=Path, help="JSON {label: text} of extra timings to report")
+    ap.add_argument("--notes", help="a paragraph for the results file (e.g. a reduced size)")
+    ap.add_argument("--stem", help="results file stem (default synth_<preset>_test<n>)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     dirs = ensure_scenes(args.scenes, args.n, args.fit_steps, args.preset)
@@ -284,10 +349,14 @@ def main(argv=None) -> int:
             f"evaluated {d.name} ({i + 1}/{len(dirs)}) in {time.perf_counter() - t:.1f} s: "
             f"dense {rows[-1]['dense']['psnr']:.2f} dB"
         )
-    summary = summarise(rows)
+    summary = summarise(rows, [scene_meta(d) for d in dirs])
+    if args.timings:
+        summary["timings"] = json.loads(args.timings.read_text())
+    if args.notes:
+        summary["notes"] = args.notes
     summary["seconds"] = {"generate": t_gen, "evaluate": time.perf_counter() - t0 - t_gen}
     args.out.mkdir(parents=True, exist_ok=True)
-    stem = f"synth_{args.preset}_test{args.n}"
+    stem = args.stem or f"synth_{args.preset}_test{args.n}"
     (args.out / f"{stem}.json").write_text(
         json.dumps({"summary": summary, "scenes": rows}, indent=2)
     )
