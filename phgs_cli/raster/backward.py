@@ -9,15 +9,13 @@ run in parallel without atomics.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit, prange
 
 from phgs_cli.raster import _consts as K
 from phgs_cli.raster._fastmath import exp_neg
 from phgs_cli.raster.forward import F_AMAX, F_AMIN, F_FAR, F_HALF, F_ONE, F_ZERO, tile_rows
-from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EX, EY, MX, MY, OP
+from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP
 
 TILE = K.TILE
 # Per-pair gradient columns, matching project.project_backward's ``vg``.
@@ -25,12 +23,12 @@ N_GRAD = 10
 
 
 @njit(cache=True, inline="always", fastmath=True)
-def _backward_lanes(lo, n_lanes, pxc, iy, dy, mx, ca, cb, cc, op, r, gr, bl, z, kk,
-                    tcur, tfin, br, bg, bb, bd, vr, vg, vb, vd, va, lk, acc):  # fmt: skip
-    """One Gaussian's back-to-front step over lanes [lo, lo + n_lanes) of one tile row.
+def _backward_span(p0, p1, pxc, pyc, mx, my, ca, cb, cc, op, r, gr, bl, z, kk,
+                   tcur, tfin, br, bg, bb, bd, vr, vg, vb, vd, va, lk, acc):  # fmt: skip
+    """One Gaussian's back-to-front step over the tile's flat pixels [p0, p1) (whole rows).
 
-    Branch-free like the forward (invalid lanes contribute zeros and leave the state alone);
-    adds this row's gradients into ``acc`` [10].
+    Branch-free like the forward (invalid pixels contribute zeros and leave the state alone);
+    adds the gradients into ``acc`` [10].
     """
     g_mx = F_ZERO
     g_my = F_ZERO
@@ -42,61 +40,61 @@ def _backward_lanes(lo, n_lanes, pxc, iy, dy, mx, ca, cb, cc, op, r, gr, bl, z, 
     g_g = F_ZERO
     g_b = F_ZERO
     g_z = F_ZERO
-    ccdy2 = cc * dy * dy
-    for ix in range(np.uint64(lo), np.uint64(lo + n_lanes)):
-        dx = pxc[ix] - mx
-        sigma = F_HALF * (ca * dx * dx + ccdy2) + cb * dx * dy
+    for p in range(np.uint64(p0), np.uint64(p1)):
+        dx = pxc[p] - mx
+        dy = pyc[p] - my
+        sigma = F_HALF * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
         vis = exp_neg(-sigma)
         ov = op * vis
         alpha = min(F_AMAX, ov)
-        ok = (lk[iy, ix] >= kk) & (sigma >= F_ZERO) & (alpha >= F_AMIN)
+        ok = (lk[p] >= kk) & (sigma >= F_ZERO) & (alpha >= F_AMIN)
         a_ok = alpha if ok else F_ZERO
         ra = F_ONE / (F_ONE - a_ok)
-        t_old = tcur[iy, ix]
-        tp = t_old * ra
+        tp = tcur[p] * ra
         fac = a_ok * tp
-        pr = vr[iy, ix]
-        pg = vg[iy, ix]
-        pb = vb[iy, ix]
-        pd = vd[iy, ix]
+        pr = vr[p]
+        pg = vg[p]
+        pb = vb[p]
+        pd = vd[p]
         g_r += fac * pr
         g_g += fac * pg
         g_b += fac * pb
         g_z += fac * pd
-        b_r = br[iy, ix]
-        b_g = bg[iy, ix]
-        b_b = bb[iy, ix]
-        b_d = bd[iy, ix]
+        b_r = br[p]
+        b_g = bg[p]
+        b_b = bb[p]
+        b_d = bd[p]
         v_a = (
             (r * tp - b_r * ra) * pr
             + (gr * tp - b_g * ra) * pg
             + (bl * tp - b_b * ra) * pb
             + (z * tp - b_d * ra) * pd
-            + tfin[iy, ix] * ra * va[iy, ix]
+            + tfin[p] * ra * va[p]
         )
-        tcur[iy, ix] = tp
-        br[iy, ix] = b_r + r * fac
-        bg[iy, ix] = b_g + gr * fac
-        bb[iy, ix] = b_b + bl * fac
-        bd[iy, ix] = b_d + z * fac
+        tcur[p] = tp
+        br[p] = b_r + r * fac
+        bg[p] = b_g + gr * fac
+        bb[p] = b_b + bl * fac
+        bd[p] = b_d + z * fac
         # Past the 0.999 clamp alpha no longer depends on sigma or opacity.
-        v_s = -ov * v_a if (ok & (ov <= F_AMAX)) else F_ZERO
+        live = ok & (ov <= F_AMAX)
+        v_s = -ov * v_a if live else F_ZERO
         g_ca += F_HALF * v_s * dx * dx
         g_cb += v_s * dx * dy
         g_cc += F_HALF * v_s * dy * dy
         g_mx -= v_s * (ca * dx + cb * dy)
         g_my -= v_s * (cb * dx + cc * dy)
-        g_op += vis * v_a if (ok & (ov <= F_AMAX)) else F_ZERO
-    acc[0] += g_mx
-    acc[1] += g_my
-    acc[2] += g_ca
-    acc[3] += g_cb
-    acc[4] += g_cc
-    acc[5] += g_op
-    acc[6] += g_r
-    acc[7] += g_g
-    acc[8] += g_b
-    acc[9] += g_z
+        g_op += vis * v_a if live else F_ZERO
+    acc[0] = g_mx
+    acc[1] = g_my
+    acc[2] = g_ca
+    acc[3] = g_cb
+    acc[4] = g_cc
+    acc[5] = g_op
+    acc[6] = g_r
+    acc[7] = g_g
+    acc[8] = g_b
+    acc[9] = g_z
 
 
 @njit(cache=True, fastmath=True)
@@ -105,9 +103,10 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
     """Back-propagate tiles ``first, first + step, ...`` (a plain function, as the forward's)."""
     tiles_x = (width + TILE - 1) // TILE
     n_tiles = offsets.shape[0] - 1
-    n = TILE
+    n = TILE * TILE
     acc = np.zeros(N_GRAD, np.float32)
-    pxc = np.empty(TILE, np.float32)
+    pxc = np.empty(n, np.float32)
+    pyc = np.empty(n, np.float32)
     for t in range(first, n_tiles, step):
         ty = t // tiles_x
         tx = t - ty * tiles_x
@@ -118,64 +117,52 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
         start = offsets[t]
         if offsets[t + 1] == start:
             continue
-        tcur = np.ones((n, n), np.float32)
-        tfin = np.ones((n, n), np.float32)
-        br = np.zeros((n, n), np.float32)
-        bg = np.zeros((n, n), np.float32)
-        bb = np.zeros((n, n), np.float32)
-        bd = np.zeros((n, n), np.float32)
-        vr = np.zeros((n, n), np.float32)
-        vg = np.zeros((n, n), np.float32)
-        vb = np.zeros((n, n), np.float32)
-        vd = np.zeros((n, n), np.float32)
-        va = np.zeros((n, n), np.float32)
-        lk = np.full((n, n), -1, np.int32)
-        for ix in range(TILE):
-            pxc[ix] = np.float32(x0 + ix) + F_HALF if ix < tw else F_FAR
+        tcur = np.ones(n, np.float32)
+        tfin = np.ones(n, np.float32)
+        br = np.zeros(n, np.float32)
+        bg = np.zeros(n, np.float32)
+        bb = np.zeros(n, np.float32)
+        bd = np.zeros(n, np.float32)
+        vr = np.zeros(n, np.float32)
+        vg = np.zeros(n, np.float32)
+        vb = np.zeros(n, np.float32)
+        vd = np.zeros(n, np.float32)
+        va = np.zeros(n, np.float32)
+        lk = np.full(n, -1, np.int32)
         kmax = -1
-        for iy in range(th):
-            for ix in range(tw):
-                yy = y0 + iy
-                xx = x0 + ix
-                tcur[iy, ix] = trans[yy, xx]
-                tfin[iy, ix] = trans[yy, xx]
-                vr[iy, ix] = v_color[yy, xx, 0]
-                vg[iy, ix] = v_color[yy, xx, 1]
-                vb[iy, ix] = v_color[yy, xx, 2]
-                vd[iy, ix] = v_depth[yy, xx]
-                va[iy, ix] = v_alpha[yy, xx]
-                lk[iy, ix] = last[yy, xx]
-                kmax = max(kmax, last[yy, xx])
+        for iy in range(TILE):
+            for ix in range(TILE):
+                p = iy * TILE + ix
+                if ix < tw and iy < th:
+                    yy = y0 + iy
+                    xx = x0 + ix
+                    pxc[p] = np.float32(xx) + F_HALF
+                    pyc[p] = np.float32(yy) + F_HALF
+                    tcur[p] = trans[yy, xx]
+                    tfin[p] = trans[yy, xx]
+                    vr[p] = v_color[yy, xx, 0]
+                    vg[p] = v_color[yy, xx, 1]
+                    vb[p] = v_color[yy, xx, 2]
+                    vd[p] = v_depth[yy, xx]
+                    va[p] = v_alpha[yy, xx]
+                    lk[p] = last[yy, xx]
+                    kmax = max(kmax, last[yy, xx])
+                else:
+                    pxc[p] = F_FAR  # never reached; lk = -1 keeps them out as well
+                    pyc[p] = F_FAR
         for kk in range(kmax, -1, -1):
             k = start + kk
             g = ids[k]
-            mx = proj[g, MX]
             my = proj[g, MY]
-            ca = proj[g, CA]
-            cb = proj[g, CB]
-            cc = proj[g, CC]
-            op = proj[g, OP]
-            r = proj[g, CR]
-            gr = proj[g, CG]
-            bl = proj[g, CBL]
-            z = proj[g, DZ]
-            ex = np.float64(proj[g, EX])
             r0, r1 = tile_rows(np.float64(my), np.float64(proj[g, EY]), y0, th)
-            c0 = max(0, int(math.ceil(mx - ex - 0.5)) - x0)
-            c1 = min(TILE - 1, int(math.floor(mx + ex - 0.5)) - x0)
-            lo = 0
-            n_lanes = TILE
-            if c1 - c0 < 8:
-                lo = min(c0, TILE - 8)
-                n_lanes = 8
-            acc[:] = F_ZERO
-            k32 = np.int32(kk)
-            for iy in range(r0, r1 + 1):
-                dy = np.float32(y0 + iy) + F_HALF - my
-                _backward_lanes(
-                    lo, n_lanes, pxc, np.uint64(iy), dy, mx, ca, cb, cc, op, r, gr, bl, z, k32,
-                    tcur, tfin, br, bg, bb, bd, vr, vg, vb, vd, va, lk, acc,
-                )  # fmt: skip
+            if r1 < r0:
+                continue
+            _backward_span(
+                r0 * TILE, (r1 + 1) * TILE, pxc, pyc, proj[g, MX], my, proj[g, CA],
+                proj[g, CB], proj[g, CC], proj[g, OP], proj[g, CR], proj[g, CG], proj[g, CBL],
+                proj[g, DZ], np.int32(kk), tcur, tfin, br, bg, bb, bd, vr, vg, vb, vd, va, lk,
+                acc,
+            )  # fmt: skip
             for j in range(N_GRAD):
                 pair_grad[k, j] = acc[j]
 

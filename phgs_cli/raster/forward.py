@@ -16,7 +16,7 @@ from numba import njit, prange
 
 from phgs_cli.raster import _consts as K
 from phgs_cli.raster._fastmath import exp_neg
-from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EX, EY, MX, MY, OP
+from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP
 
 TILE = K.TILE
 F_HALF = np.float32(0.5)
