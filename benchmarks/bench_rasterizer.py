@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -73,13 +74,24 @@ def backbone_scene(grid_h, grid_w, width, height, degree, seed=0, k=2):
     return t, cam
 
 
-def timed(fn, runs):
-    times = []
+MINIMA: dict[str, float] = {}
+CPU: dict[str, float] = {}
+
+
+def timed(fn, runs, key=None):
+    """Median wall time of ``runs`` calls. With ``key``, also keep the minimum (MINIMA) and
+    the median CPU time of all threads (CPU): on a shared machine these show what the code
+    costs when it gets the cores."""
+    times, cpu = [], []
     out = None
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    if key:
+        MINIMA[key] = min(times)
+        CPU[key] = statistics.median(cpu)
     return statistics.median(times), out
 
 
@@ -111,10 +123,11 @@ def sharp_child(runs):
     """Runs in a fresh process: SHARP-size forward time and this process's peak RSS."""
     scene, cam = backbone_scene(768, 768, 768, 768, degree=0, seed=1)
     fwd(scene, cam, eps2d=0.0)  # load the cached kernels, first-touch the buffers
-    t, _ = timed(lambda: fwd(scene, cam, eps2d=0.0), runs)
+    t, _ = timed(lambda: fwd(scene, cam, eps2d=0.0), runs, "s")
     pairs = count_pairs(scene, cam, eps2d=0.0)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB on Linux
-    print(json.dumps({"forward_s": t, "pairs": pairs, "peak_rss_mib": rss}))
+    print(json.dumps({"forward_s": t, "min_s": MINIMA["s"], "cpu_s": CPU["s"], "pairs": pairs,
+                      "peak_rss_mib": rss}))  # fmt: skip
 
 
 def main():
@@ -128,7 +141,10 @@ def main():
         sharp_child(max(3, args.runs // 2))
         return
 
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} torch threads")
+    import numba
+
+    print(f"torch {torch.__version__}, numba {numba.__version__}, {numba.get_num_threads()} "
+          f"threads; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")  # fmt: skip
     # Fresh process: import + one tiny render, i.e. the start cost with the on-disk JIT cache.
     code = (
         "import time; t=time.perf_counter(); import torch; from phgs_cli.raster import rasterize;"
@@ -138,24 +154,35 @@ def main():
     )
     t_start = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                                    check=True).stdout)  # fmt: skip
-    print(f"fresh process, import + first render (JIT cache on disk): {t_start:.2f} s")
+    code_torch = "import time; t=time.perf_counter(); import torch; print(time.perf_counter()-t)"
+    t_torch = float(subprocess.run([sys.executable, "-c", code_torch], capture_output=True,
+                                   text=True, check=True).stdout)  # fmt: skip
+    print(
+        f"fresh process, import + first render (JIT cache on disk): {t_start:.2f} s, "
+        f"of which 'import torch' alone takes {t_torch:.2f} s"
+    )
 
     scene, cam = backbone_scene(224, 320, 448, 320, degree=1)
     n = scene["means"].shape[0]
     fwd(scene, cam)
     fwd_bwd(scene, cam)  # warm-up
-    t_f, out = timed(lambda: fwd(scene, cam), args.runs)
-    t_fb, _ = timed(lambda: fwd_bwd(scene, cam), max(3, args.runs - 2))
+    t_f, out = timed(lambda: fwd(scene, cam), args.runs, "f")
+    t_fb, _ = timed(lambda: fwd_bwd(scene, cam), max(3, args.runs - 2), "fb")
     pairs = count_pairs(scene, cam)
     print(f"\nFlash3D half size: {n:,} Gaussians, {cam.width}x{cam.height}, SH 1")
     print(f"  visible {(out.radii[:, 0] > 0).sum().item():,}, tile pairs {pairs:,}, "
           f"mean alpha {out.alpha.mean():.3f}")  # fmt: skip
-    print(f"  forward          {t_f * 1e3:8.1f} ms  (target < 150)   "
-          f"{pairs / t_f / 1e6:.1f} M pairs/s")  # fmt: skip
-    print(f"  forward+backward {t_fb * 1e3:8.1f} ms  (target < 600)")
+    print(
+        f"  forward          {t_f * 1e3:8.1f} ms median, {MINIMA['f'] * 1e3:.1f} min, "
+        f"{CPU['f'] * 1e3:.0f} ms CPU  (target < 150)   {pairs / t_f / 1e6:.2f} M pairs/s"
+    )
+    print(f"  forward+backward {t_fb * 1e3:8.1f} ms median, {MINIMA['fb'] * 1e3:.1f} min, "
+          f"{CPU['fb'] * 1e3:.0f} ms CPU  (target < 600)")  # fmt: skip
 
     if not args.skip_reference:
         t_ref, ref = timed(lambda: fwd(scene, cam, backend="torch"), 1)
+        # Both run float32 here; the rare pixel where the two exp implementations fall on
+        # either side of the 1/255 alpha threshold differs by up to alpha * T * colour.
         err = (ref.image - out.image).abs().max().item()
         print(f"  torch reference forward {t_ref:8.2f} s   -> fast path {t_ref / t_f:5.0f}x faster"
               f"   (max |image diff| {err:.1e})")  # fmt: skip
@@ -175,10 +202,9 @@ def main():
         )  # fmt: skip
         r = json.loads(res.stdout.strip().splitlines()[-1])
         print("\nSHARP size: 1,179,648 Gaussians, 768x768, SH 0, eps2d 0")
-        print(
-            f"  forward {r['forward_s'] * 1e3:8.1f} ms  (target < 1000)   tile pairs "
-            f"{r['pairs']:,}, {r['pairs'] / r['forward_s'] / 1e6:.1f} M pairs/s"
-        )
+        print(f"  forward {r['forward_s'] * 1e3:8.1f} ms median, {r['min_s'] * 1e3:.1f} min, "
+              f"{r['cpu_s'] * 1e3:.0f} ms CPU  (target < 1000)   tile pairs {r['pairs']:,}, "
+              f"{r['pairs'] / r['forward_s'] / 1e6:.2f} M pairs/s")  # fmt: skip
         print(f"  peak RSS of the process {r['peak_rss_mib']:.0f} MiB  (target < 2048)")
 
 
