@@ -24,26 +24,29 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import torch
 from numba import njit, prange
 
 from phgs_cli.raster import _consts as K
+from phgs_cli.raster.backward import N_GRAD
 from phgs_cli.raster.forward import reduce_pairs, tile_rows
 from phgs_cli.raster.function import Settings, forward_numpy
-from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, EX, EY, MX, MY, OP
+from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, EX, EY, MX, MY, OP, project_backward
 
 TILE = K.TILE
 _PUP_FLOOR = 1e-30
 
 
-def _forward(gs, camera, eps2d, near, far):
+def _params(gs):
     sh = np.concatenate([gs.sh_dc[:, None, :], gs.sh_rest], axis=1)
-    params = [
+    return [
         np.ascontiguousarray(a, dtype=np.float32)
         for a in (gs.means, gs.quats, gs.log_scales, gs.opacity_logits, sh)
     ]
+
+
+def _forward(gs, camera, eps2d, near, far):
     s = Settings.make(camera, gs.sh_degree, eps2d, near, far)
-    return forward_numpy(*params, s), s
+    return forward_numpy(*_params(gs), s), s
 
 
 def contribution_score(gs, camera, *, eps2d=0.3, near=0.01, far=1e10) -> np.ndarray:
@@ -170,33 +173,21 @@ def _pair_fisher(proj, offsets, ids, width, height, trans, last, out):
                             j += 1
 
 
-def _param_jacobian(gs, camera, eps2d, near, far) -> np.ndarray:
-    """[N, 5, 6] d(mx, my, conic a, b, c)/d(mean, log-scale) by central differences (float64)."""
-    from phgs_cli.raster._torch_impl import project
-
-    base = {
-        "means": torch.tensor(gs.means, dtype=torch.float64),
-        "quats": torch.tensor(gs.quats, dtype=torch.float64),
-        "log_scales": torch.tensor(gs.log_scales, dtype=torch.float64),
-        "opacity_logits": torch.tensor(gs.opacity_logits, dtype=torch.float64),
-    }
-
-    def outputs(p):
-        o = project(**p, camera=camera, eps2d=eps2d, near=near, far=far)
-        return torch.cat([o["means2d"], o["conics"]], dim=1)
-
-    jac = np.zeros((len(gs), 5, 6))
-    with torch.no_grad():
-        for col, (name, axis) in enumerate([("means", a) for a in range(3)]
-                                           + [("log_scales", a) for a in range(3)]):  # fmt: skip
-            step = 1e-6 * (1.0 + base[name][:, axis].abs()) if name == "means" else 1e-6
-            hi, lo = dict(base), dict(base)
-            hi[name] = base[name].clone()
-            lo[name] = base[name].clone()
-            hi[name][:, axis] += step
-            lo[name][:, axis] -= step
-            d = (outputs(hi) - outputs(lo)) / (2 * (step if name != "means" else step[:, None]))
-            jac[:, :, col] = d.numpy()
+def _param_jacobian(params, fwd, settings) -> np.ndarray:
+    """[N, 5, 6] d(mx, my, conic a, b, c)/d(mean, log-scale), exactly: row j is the projection
+    backward applied to a unit gradient on quantity j."""
+    n = params[0].shape[0]
+    jac = np.zeros((n, 5, 6))
+    for j in range(5):
+        vg = np.zeros((n, N_GRAD), np.float64)
+        vg[:, j] = 1.0
+        out = [np.zeros(a.shape, np.float64) for a in params]
+        project_backward(
+            *params, settings.degree, settings.view, settings.campos, settings.intr,
+            settings.eps2d, fwd["radii"], vg, *out,
+        )  # fmt: skip
+        jac[:, j, :3] = out[0]
+        jac[:, j, 3:] = out[2]
     return jac
 
 
@@ -217,8 +208,8 @@ def pup_score(gs, camera, *, eps2d=0.3, near=0.01, far=1e10) -> np.ndarray:
     visible = fwd["radii"][:, 0] > 0
     score = np.full(len(gs), 5 * math.log(_PUP_FLOOR))
     if visible.any():
-        jac = _param_jacobian(gs.subset(visible), camera, eps2d, near, far)
-        fisher = np.einsum("nai,nab,nbj->nij", jac, m5[visible], jac)
+        jac = _param_jacobian(_params(gs), fwd, s)[visible]
+        fisher = np.matmul(np.matmul(jac.transpose(0, 2, 1), m5[visible]), jac)
         top5 = np.linalg.eigvalsh(fisher)[:, 1:]  # ascending: drop the (near-)zero one
         score[visible] = np.log(np.maximum(top5, _PUP_FLOOR)).sum(axis=1)
     return score
