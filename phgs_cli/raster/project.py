@@ -89,6 +89,11 @@ def _clip_limits(intr):
     )
 
 
+# Per-Gaussian loops run as chunks of a plain function under a thin parallel driver: numba's
+# parfor analysis of these long bodies would cost many seconds of first compile.
+_CHUNKS = 64
+
+
 @njit(parallel=True, cache=True)
 def project_forward(
     means, quats, log_scales, logits, sh, degree, view, campos, intr, eps2d, near, far, proj, radii
@@ -105,10 +110,23 @@ def project_forward(
     Culled Gaussians get radii (0, 0); their ``proj`` rows are left untouched.
     """
     n = means.shape[0]
+    size = (n + _CHUNKS - 1) // _CHUNKS
+    for c in prange(_CHUNKS):
+        _project_forward_range(
+            c * size, min(n, (c + 1) * size), means, quats, log_scales, logits, sh, degree,
+            view, campos, intr, eps2d, near, far, proj, radii,
+        )  # fmt: skip
+
+
+@njit(cache=True)
+def _project_forward_range(
+    lo, hi, means, quats, log_scales, logits, sh, degree, view, campos, intr, eps2d, near, far,
+    proj, radii,
+):  # fmt: skip
     fx, fy, cx, cy, w, h = intr[0], intr[1], intr[2], intr[3], intr[4], intr[5]
     lxn, lxp, lyn, lyp = _clip_limits(intr)
     nb = (degree + 1) * (degree + 1)
-    for i in prange(n):
+    for i in range(lo, hi):
         radii[i, 0] = 0
         radii[i, 1] = 0
         px, py, pz = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
@@ -191,10 +209,24 @@ def project_backward(
         v_*: float64 outputs, zero-filled, shaped as the parameters.
     """
     n = means.shape[0]
+    size = (n + _CHUNKS - 1) // _CHUNKS
+    for c in prange(_CHUNKS):
+        _project_backward_range(
+            c * size, min(n, (c + 1) * size), means, quats, log_scales, logits, sh, degree,
+            view, campos, intr, eps2d, radii, vg, v_means, v_quats, v_log_scales, v_logits,
+            v_sh,
+        )  # fmt: skip
+
+
+@njit(cache=True)
+def _project_backward_range(
+    lo, hi, means, quats, log_scales, logits, sh, degree, view, campos, intr, eps2d, radii, vg,
+    v_means, v_quats, v_log_scales, v_logits, v_sh,
+):  # fmt: skip
     fx, fy = intr[0], intr[1]
     lxn, lxp, lyn, lyp = _clip_limits(intr)
     nb = (degree + 1) * (degree + 1)
-    for i in prange(n):
+    for i in range(lo, hi):
         if radii[i, 0] == 0:
             continue
         g_mx, g_my, g_ca, g_cb, g_cc = vg[i, 0], vg[i, 1], vg[i, 2], vg[i, 3], vg[i, 4]
