@@ -346,3 +346,18 @@ def test_rasterize_gaussians_from_gaussian_set():
 def test_library_import_stays_torch_free():
     code = "import sys, phgs_cli, phgs_cli.gaussians; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("n", [0, 1])
+def test_empty_and_fully_culled_scenes_render_background(n):
+    cam = Camera(20, 18, 20.0, 20.0, 10.0, 9.0)
+    means = torch.tensor([[0.0, 0.0, -1.0]])[:n].requires_grad_(True)  # behind the camera
+    kw = dict(quats=torch.tensor([[1.0, 0, 0, 0]])[:n], log_scales=torch.zeros(n, 3),
+              opacity_logits=torch.zeros(n), sh=torch.zeros(n, 1, 3), camera=cam,
+              background=torch.tensor([0.2, 0.4, 0.6]))  # fmt: skip
+    for backend in ("numba", "torch"):
+        out = rasterize(means, backend=backend, **kw)
+        assert torch.allclose(out.image, torch.tensor([0.2, 0.4, 0.6]).expand(18, 20, 3))
+        assert (out.alpha == 0).all() and (out.depth == 0).all()
+    rasterize(means, **kw).image.sum().backward()
+    assert means.grad.shape == (n, 3) and (means.grad == 0).all()
