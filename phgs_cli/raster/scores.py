@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from phgs_cli.raster import _consts as K
 from phgs_cli.raster.backward import N_GRAD
@@ -66,12 +66,14 @@ def _window(proj, g, x0, y0, th):
     return r0, r1, c0, c1
 
 
-@njit(parallel=True, cache=True)
+# Scores run once per compaction: the pair kernels stay serial, which keeps their first
+# compile short (numba's parallel lowering of these bodies costs seconds).
+@njit(cache=True)
 def _pair_hits(proj, offsets, ids, width, height, last, out):
     """Pixels each tile pair was composited into: before the pixel's last contributor and
     passing gsplat's sigma and alpha tests (the forward composited exactly those)."""
     tiles_x = (width + TILE - 1) // TILE
-    for t in prange(offsets.shape[0] - 1):
+    for t in range(offsets.shape[0] - 1):
         ty = t // tiles_x
         x0 = (t - ty * tiles_x) * TILE
         y0 = ty * TILE
@@ -110,13 +112,13 @@ def lightgaussian_score(gs, camera, *, v_pow=0.1, eps2d=0.3, near=0.01, far=1e10
     return hits * gs.opacities * np.power(vol / ref, v_pow)
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True)
 def _pair_fisher(proj, offsets, ids, width, height, trans, last, out):
     """Per tile pair, ``sum_(pixels, channels) (dI/dalpha * dalpha/dsigma)^2 q q^T`` with
     ``q = dsigma/d(mx, my, conic a, b, c)``, as 15 upper-triangle entries (black background).
     """
     tiles_x = (width + TILE - 1) // TILE
-    for t in prange(offsets.shape[0] - 1):
+    for t in range(offsets.shape[0] - 1):
         ty = t // tiles_x
         x0 = (t - ty * tiles_x) * TILE
         y0 = ty * TILE
