@@ -30,7 +30,9 @@ class RenderOutput:
             blending weights and ``z_i`` camera-frame depths (gsplat's "ED" mode): the mean
             depth of what was drawn, not pulled towards 0 where alpha is small.
         radii: [N, 2] int32 per-axis pixel radii, ``ceil(3.33 sqrt(cov2d_ii))``; 0 = culled
-            (behind the near plane, beyond far, outside the image, opacity < 1/255).
+            (behind the near plane, beyond far, outside the image, opacity < 1/255). gsplat
+            1.5.3 reports the opacity-tightened ``ceil(min(3.33, sqrt(2 ln(255 o))) ...)``
+            instead; the images are the same (pixels between the two have alpha < 1/255).
         weight_sum: [N] sum over pixels of each Gaussian's blending weight ``alpha * T``
             (not differentiable).
     """
