@@ -16,7 +16,7 @@ import torch
 
 from phgs_cli.raster._consts import DEPTH_ALPHA_EPS
 
-__all__ = ["RenderOutput", "rasterize", "rasterize_gaussians"]
+__all__ = ["RenderOutput", "gaussian_tensors", "rasterize", "rasterize_gaussians"]
 
 
 @dataclass
