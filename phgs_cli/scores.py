@@ -155,9 +155,22 @@ def _render_score(name: str, ctx: ScoreContext) -> np.ndarray:
 
     fn = getattr(render_scores, f"{name}_score")
     w = np.asarray(fn(ctx.gaussians, ctx.camera), dtype=np.float64)
-    # PUP's score is a log-determinant, negative for most Gaussians; its ranking is what the
-    # method defines, so shift it to start at 0 for weighted sampling.
-    return w - w.min() if w.size and w.min() < 0 else w
+    return w if not w.size or w.min() >= 0 else rank_weights(w)
+
+
+def rank_weights(score: np.ndarray) -> np.ndarray:
+    """Weights for a signed score whose ranking is what the method defines (PUP's log-det).
+
+    Each item weighs its rank over N, so sampling favours high scores whatever their scale;
+    items at the minimum (PUP's floor: Gaussians that reach no pixel) weigh 0. A plain shift
+    by the minimum would not do: the floor (-345) is so far below every visible Gaussian's
+    score that all visible weights would come out nearly equal.
+    """
+    order = np.argsort(score, kind="stable")
+    w = np.empty(len(score))
+    w[order] = np.arange(1, len(score) + 1) / len(score)
+    w[score == score.min()] = 0.0
+    return w
 
 
 def select(name: str, ctx: ScoreContext, m: int, seed: int = 0) -> np.ndarray:

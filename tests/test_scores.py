@@ -124,3 +124,13 @@ def test_every_criterion_keeps_exactly_m_distinct_gaussians(example_dir, name):
     kept = select(name, ctx, 1000, seed=0)
     assert len(kept) == 1000 and len(np.unique(kept)) == 1000
     np.testing.assert_array_equal(kept, select(name, ctx, 1000, seed=0))
+
+
+def test_rank_weights_keep_order_and_zero_the_floor():
+    from phgs_cli.scores import rank_weights
+
+    s = np.array([-345.0, -20.0, -345.0, -5.0, -19.0])
+    w = rank_weights(s)
+    assert w[0] == w[2] == 0.0
+    # Order among the rest follows the score: -20 < -19 < -5.
+    assert w[1] < w[4] < w[3] and w[3] == 1.0
