@@ -247,8 +247,10 @@ def markdown(summary: dict) -> str:
         f"Dense: {d['psnr']:.2f} dB. PSNR/SSIM at 4 target views per scene, 5% border crop.",
         "",
     ]
+    if summary.get("findings"):
+        out += ["## Findings", "", summary["findings"], ""]
     g, sec = summary.get("generation_s") or {}, summary.get("seconds") or {}
-    out += ["## Timings (2 shared CPU cores, load ~3 from other jobs: upper bounds)", ""]
+    out += ["## Timings (2 CPU cores shared with other jobs: wall times are upper bounds)", ""]
     if g.get("mean") is not None:
         out.append(
             f"- generation with the fit, per scene: mean {g['mean']:.1f} s, max {g['max']:.1f} s "
