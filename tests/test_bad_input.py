@@ -192,7 +192,7 @@ IMAGE_CAMERA_OUTPUT = [
         "camera",
         b'{"width": 100, "height": 100, "fx": 90, "fy": 90, "cx": 50, "cy": 50}',
         1,
-        "{f}: image is 128x96 but the camera is 100x100: aspect ratios differ (1.3333 vs 1.0000)",
+        "{f}: image is 96x64 but the camera is 100x100: aspect ratios differ (1.5000 vs 1.0000)",
     ),
 ]
 

@@ -215,7 +215,8 @@ def test_stats_json_counts_and_side_by_side(example_dir, tmp_path, capsys):
     code, out, err = run(capsys, "stats", p, example_dir / "dense.ply")
     assert code == 0 and out == "" and "dense.ply" in err and "s.ply" in err
     code, out, _ = run(capsys, "stats", p, example_dir / "dense.ply", "--json")
-    assert [f["gaussians"] for f in json.loads(out)["files"]] == [200, 24576]
+    n_example = len(read_gaussians(example_dir / "dense.ply"))
+    assert [f["gaussians"] for f in json.loads(out)["files"]] == [200, n_example]
 
 
 @pytest.mark.parametrize(

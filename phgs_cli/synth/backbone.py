@@ -264,6 +264,9 @@ def simulate_grid(
         np.where(behind, second.t, 1.0) * np.exp(log_err.ravel()),
         z0 * rng.uniform(*style.empty_offset, len(z0)),
     )
+    # Layer 0's per-Gaussian jitter can carry it past a surface just behind it (a poster on a
+    # wall); a backbone's second layer is behind its first, so keep the order.
+    z1 = np.maximum(z1, z0 * 1.005)
     opacity1 = np.where(
         behind, rng.normal(*style.opacity1, len(z0)), rng.normal(*style.opacity1_empty, len(z0))
     )

@@ -33,7 +33,7 @@ from phgs_cli.synth.splits import split_of, split_seeds
 PRESETS = ("flash3d", "sharp")
 DEFAULT_SIZE = (256, 384)  # (height, width), RealEstate10K as Flash3D evaluates it
 FLASH3D_PAD = 32
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 DEFAULT_FIT_STEPS = 24
 
 
