@@ -6,7 +6,6 @@ The CLI renders the same dict as a table or prints it as JSON, so both always ag
 from __future__ import annotations
 
 import os
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -123,25 +122,18 @@ def file_stats(path: str | Path) -> dict:
     header = read_ply(path)
     gs = gaussians_from_ply(header, path)
     layout_id, layout = describe_layout(gs)
+    means, scales, dc, rots = gs.means.T, gs.scales.T, gs.sh_dc.T, gs.quats.T
     opac = gs.opacities
-    scales = gs.scales
     params = {
-        "x": gs.means[:, 0],
-        "y": gs.means[:, 1],
-        "z": gs.means[:, 2],
+        "x": means[0], "y": means[1], "z": means[2],
         "opacity": opac,
-        "scale_0": scales[:, 0],
-        "scale_1": scales[:, 1],
-        "scale_2": scales[:, 2],
-        "f_dc_0": gs.sh_dc[:, 0],
-        "f_dc_1": gs.sh_dc[:, 1],
-        "f_dc_2": gs.sh_dc[:, 2],
-    }
+        "scale_0": scales[0], "scale_1": scales[1], "scale_2": scales[2],
+        "f_dc_0": dc[0], "f_dc_1": dc[1], "f_dc_2": dc[2],
+        "rot_0": rots[0], "rot_1": rots[1], "rot_2": rots[2], "rot_3": rots[3],
+    }  # fmt: skip
     if gs.sh_rest.shape[1]:
         params["f_rest"] = gs.sh_rest.reshape(-1)
-    # NumPy releases the GIL in these reductions, so two threads use both cores.
-    with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
-        summaries = dict(zip(params, pool.map(summarise, params.values()), strict=True))
+    summaries = {k: summarise(v) for k, v in params.items()}
     finite_op = opac if summaries["opacity"]["nan"] == 0 else opac[np.isfinite(opac)]
     edges = np.linspace(0.0, 1.0, HIST_BINS + 1)
     counts = np.bincount(
