@@ -52,6 +52,14 @@ def grid_scene(h, w, k, pad, cam: Camera, sh_k: int, seed=0) -> GaussianSet:
     )
 
 
+def file_table(root: Path) -> dict[str, dict]:
+    return {
+        "flash3d": {"ply": root / "flash3d.ply", "image": root / "flash3d.png",
+                    "camera": root / "flash3d.json"},
+        "sharp": {"ply": root / "sharp.ply", "image": root / "sharp.png", "camera": None},
+    }  # fmt: skip
+
+
 def make_files(root: Path) -> dict[str, dict]:
     rng = np.random.default_rng(0)
     out = {}
@@ -95,11 +103,20 @@ def bench(cmd: list[str], runs: int) -> tuple[float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--make", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.make:
+        make_files(Path(args.make))
+        return
+    base = bench([sys.executable, "-c", "import numpy"], args.runs)[0]
+    print(f"machine speed reference: python -c 'import numpy' takes {base:.3f} s")
     phgs = [sys.executable, "-m", "phgs_cli"]
     splat = shutil.which("splat-transform")
     with tempfile.TemporaryDirectory() as tmp:
-        files = make_files(Path(tmp))
+        # Generate in a child: a forked child's peak RSS counts the parent's pages, so the
+        # parent stays small to keep the measured peaks honest.
+        subprocess.run([sys.executable, __file__, "--make", tmp], check=True)
+        files = file_table(Path(tmp))
         print(f"{'file':10} {'command':24} {'median s':>9} {'peak MB':>8} {'file MB':>8}")
         for name, f in files.items():
             size = f["ply"].stat().st_size / 1e6
