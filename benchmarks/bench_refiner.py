@@ -216,6 +216,13 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=30)
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "refiner")
     ap.add_argument("--no-runtime", action="store_true")
+    ap.add_argument(
+        "--runtime-scene",
+        type=Path,
+        default=None,
+        help="Scene whose dense.ply times compact -T 4 (default: the first scene); use a "
+        "256x384 Flash3D-preset scene for the Flash3D-size figure (286,720 Gaussians).",
+    )
     args = ap.parse_args(argv)
     model, meta = load_refiner(args.weights)
     dirs = scenes_of(args.scenes)[: args.n]
@@ -229,7 +236,9 @@ def main(argv=None) -> int:
     rt = (
         None
         if args.no_runtime
-        else runtime(dirs[0], args.weights or Path("weights/refiner.safetensors"))
+        else runtime(
+            args.runtime_scene or dirs[0], args.weights or Path("weights/refiner.safetensors")
+        )
     )
     meta = {"weights": str(weights), "steps": meta.get("steps")}
     md = markdown(s, rt, meta)
