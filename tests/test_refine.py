@@ -174,3 +174,24 @@ def test_compact_with_refinement_reports_the_source_view(example_dir, tmp_path, 
     # SH rest bands pass through unchanged; refined parameters moved.
     dense = read_gaussians(example_dir / "dense.ply")
     assert not np.array_equal(got.opacity_logits, dense.opacity_logits[: len(got)])
+
+
+def test_bundled_weights_load_and_refine_the_example(example_dir):
+    from phgs_cli.camera import load_camera
+    from phgs_cli.image import load_image
+    from phgs_cli.ply import read_gaussians
+    from phgs_cli.refine import default_weights_path, refine_gaussians
+
+    path = default_weights_path()
+    if not path.is_file():
+        pytest.skip("no bundled weights")
+    model, meta = load_refiner()
+    assert meta["architecture"] == "phgs-recurrent-refiner" and int(meta["steps"]) > 0
+    gs = read_gaussians(example_dir / "dense.ply").subset(np.arange(0, 40960, 2))
+    cam = load_camera(example_dir / "camera.json")
+    out, render = refine_gaussians(gs, load_image(example_dir / "source.png"), cam, model, 2)
+    assert render.shape == (cam.height, cam.width, 3) and np.isfinite(render).all()
+    # Bounded updates: at most 2 steps of 0.5 on the opacity logit, 0.2 on log-scales.
+    assert np.abs(out.opacity_logits - gs.opacity_logits).max() <= 1.0 + 1e-5
+    assert np.abs(out.log_scales - gs.log_scales).max() <= 0.4 + 1e-5
+    np.testing.assert_array_equal(out.sh_rest, gs.sh_rest)
