@@ -132,6 +132,16 @@ def unroll(
     return out
 
 
+def refinable_tensors(gs: GaussianSet) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    """The refined parameters of ``gs`` as float32 tensors, and its fixed [N, K, 3] SH rest."""
+
+    def t(a):
+        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+
+    names = ("means", "quats", "log_scales", "opacity_logits", "sh_dc")
+    return {k: t(getattr(gs, k)) for k in names}, t(gs.sh_rest)
+
+
 def refine_gaussians(
     gs: GaussianSet,
     image: np.ndarray,
@@ -157,16 +167,7 @@ def refine_gaussians(
     from dataclasses import replace
 
     idx, inside = pixel_index(gs.means, camera)
-    p = {
-        "means": torch.from_numpy(np.ascontiguousarray(gs.means, dtype=np.float32)),
-        "quats": torch.from_numpy(np.ascontiguousarray(gs.quats, dtype=np.float32)),
-        "log_scales": torch.from_numpy(np.ascontiguousarray(gs.log_scales, dtype=np.float32)),
-        "opacity_logits": torch.from_numpy(
-            np.ascontiguousarray(gs.opacity_logits, dtype=np.float32)
-        ),
-        "sh_dc": torch.from_numpy(np.ascontiguousarray(gs.sh_dc, dtype=np.float32)),
-    }
-    sh_rest = torch.from_numpy(np.ascontiguousarray(gs.sh_rest, dtype=np.float32))
+    p, sh_rest = refinable_tensors(gs)
     render = make_renderer(camera, sh_rest, eps2d)
     img = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))
     model.eval()

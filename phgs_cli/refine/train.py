@@ -25,6 +25,7 @@ from phgs_cli.ply import read_gaussians
 from phgs_cli.refine.losses import view_loss
 from phgs_cli.refine.model import RefinerConfig, RefinerModel
 from phgs_cli.refine.refine import make_renderer, pixel_index, unroll
+from phgs_cli.refine.refine import refinable_tensors as tensors
 from phgs_cli.sampling import keep_count
 from phgs_cli.scores import ScoreContext, select
 
@@ -72,20 +73,6 @@ def load_scenes(data: str | Path) -> list[Scene]:
     if not scenes:
         raise PhgsError("no scenes found", data)
     return scenes
-
-
-def tensors(gs, dtype=torch.float32) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-    def t(a):
-        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
-
-    p = {
-        "means": t(gs.means),
-        "quats": t(gs.quats),
-        "log_scales": t(gs.log_scales),
-        "opacity_logits": t(gs.opacity_logits),
-        "sh_dc": t(gs.sh_dc),
-    }
-    return p, t(gs.sh_rest)
 
 
 def lambda_tgt(step: int, total: int, schedule) -> float:
