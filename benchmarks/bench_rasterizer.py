@@ -24,6 +24,7 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -135,6 +136,11 @@ def main():
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--skip-reference", action="store_true")
     ap.add_argument("--skip-sharp", action="store_true")
+    ap.add_argument(
+        "--cold-compile",
+        action="store_true",
+        help="also time the first JIT compile (forward + backward) with an empty numba cache",
+    )
     ap.add_argument("--sharp-child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.sharp_child:
@@ -161,6 +167,22 @@ def main():
         f"fresh process, import + first render (JIT cache on disk): {t_start:.2f} s, "
         f"of which 'import torch' alone takes {t_torch:.2f} s"
     )
+
+    if args.cold_compile:
+        # The same start with an empty cache: what the first `phgs` run after install pays.
+        code_cold = (
+            "import time; t=time.perf_counter(); import torch; from phgs_cli.raster import "
+            "rasterize; from phgs_cli.camera import Camera; c=Camera(16,16,10.,10.,8.,8.);"
+            "z=torch.zeros; m=torch.tensor([[0.,0.,2.]], requires_grad=True);"
+            "rasterize(m, torch.tensor([[1.,0,0,0]]), z(1,3)-3, z(1), z(1,1,3), c).image.sum()"
+            ".backward(); print(time.perf_counter()-t)"
+        )
+        with tempfile.TemporaryDirectory() as cache:
+            env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+            t_cold = float(subprocess.run([sys.executable, "-c", code_cold], capture_output=True,
+                                          text=True, check=True, env=env).stdout)  # fmt: skip
+        print(f"first process after install, empty JIT cache (forward + backward compile): "
+              f"{t_cold:.1f} s  (target < 60)")  # fmt: skip
 
     scene, cam = backbone_scene(224, 320, 448, 320, degree=1)
     n = scene["means"].shape[0]
