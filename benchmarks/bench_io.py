@@ -84,14 +84,14 @@ def make_files(root: Path) -> dict[str, dict]:
 
 
 def timed(cmd: list[str]) -> tuple[float, float]:
-    """Wall seconds and peak RSS (MB) of one process."""
+    """Wall seconds and peak RSS (MB, 10^6 bytes like the file sizes) of one process."""
     t = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t
     if os.waitstatus_to_exitcode(status) != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr.read().decode()}")
-    return wall, usage.ru_maxrss / 1024.0
+    return wall, usage.ru_maxrss * 1024 / 1e6  # ru_maxrss is in KiB on Linux
 
 
 def bench(cmd: list[str], runs: int) -> tuple[float, float]:
@@ -120,7 +120,7 @@ def main() -> None:
         print(f"{'file':10} {'command':24} {'median s':>9} {'peak MB':>8} {'file MB':>8}")
         for name, f in files.items():
             size = f["ply"].stat().st_size / 1e6
-            t, mem = bench(phgs + ["stats", "--quiet", str(f["ply"])], args.runs)
+            t, mem = bench(phgs + ["stats", "--json", str(f["ply"])], args.runs)
             print(f"{name:10} {'phgs stats':24} {t:9.3f} {mem:8.0f} {size:8.1f}")
             if splat:
                 t2, mem2 = bench([splat, str(f["ply"]), "--summary", "null"], args.runs)

@@ -81,11 +81,16 @@ class Camera:
             ``u`` [N], ``v`` [N] image coordinates and camera depth ``z`` [N]. Points at
             ``z <= 0`` get NaN coordinates.
         """
-        p = self.to_camera_frame(points)
-        z = p[:, 2]
+        w2c = np.asarray(self.world_to_camera, dtype=np.float64)
+        if np.array_equal(w2c, np.eye(4)):
+            # Column by column: the returned depth must not keep an [N, 3] float64 copy alive.
+            x, y, z = (points[:, i].astype(np.float64) for i in range(3))
+        else:
+            p = self.to_camera_frame(points)
+            x, y, z = p[:, 0], p[:, 1], p[:, 2].copy()
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = np.where(z > 0, 1.0 / z, np.nan)
-        return self.fx * p[:, 0] * inv + self.cx, self.fy * p[:, 1] * inv + self.cy, z
+        return self.fx * x * inv + self.cx, self.fy * y * inv + self.cy, z
 
 
 def camera_from_dict(d: dict, path: str | None = None) -> Camera:

@@ -149,12 +149,19 @@ def compact_gaussians(
     stage("score")
     t = time.perf_counter()
     ctx = ScoreContext(gs, camera, image)
-    _ = ctx.pixels
+    ctx.pixels  # noqa: B018 - computed here so its time is reported on its own
     timings["pixels"] = time.perf_counter() - t
     stage("sample")
     t = time.perf_counter()
     kept = select(options.score, ctx, m, options.seed)
     timings["score_and_sample"] = time.perf_counter() - t
+    layers = ctx.pixels.layer
+    layer_report = {
+        "inside_image": int(ctx.pixels.inside.sum()),
+        "layers_before": _layer_counts(layers),
+        "layers_after": _layer_counts(layers[kept]),
+    }
+    del ctx, layers  # the per-Gaussian lookups are done with: free them before the copy
     out = gs.subset(kept)
     extra: dict = {}
     if options.refine_steps > 0 or options.check:
@@ -163,7 +170,6 @@ def compact_gaussians(
         out = out.with_sh_degree(options.sh_degree)
     if options.drop_normals:
         out = out.without_normals()
-    layers = ctx.pixels.layer
     report = {
         "score": options.score,
         "seed": options.seed,
@@ -171,9 +177,7 @@ def compact_gaussians(
         "gaussians_before": n,
         "gaussians_after": len(out),
         "keep_ratio": len(out) / n,
-        "inside_image": int(ctx.pixels.inside.sum()),
-        "layers_before": _layer_counts(layers),
-        "layers_after": _layer_counts(layers[kept]),
+        **layer_report,
         "timings_s": timings,
         **extra,
     }
@@ -189,6 +193,7 @@ def _refine_and_check(gs, pruned, image, camera, options, stage, timings):
     if options.refine_steps > 0:
         import phgs_cli.refine  # noqa: F401 - torch and the compiled kernels, timed on their own
     import phgs_cli.raster  # noqa: F401
+
     timings["import_torch_and_kernels"] = time.perf_counter() - t
     eps2d = default_eps2d(gs) if options.eps2d is None else options.eps2d
     extra: dict = {"eps2d": eps2d}

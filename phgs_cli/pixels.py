@@ -21,10 +21,10 @@ class SourcePixels:
     """Per-Gaussian source-pixel lookup.
 
     Attributes:
-        col, row: [N] int64 pixel coordinates (may lie outside the image).
+        col, row: [N] int32 pixel coordinates (may lie outside the image).
         depth: [N] camera depth.
         inside: [N] bool, the centre projects into the image in front of the camera.
-        layer: [N] int64 rank by depth among Gaussians of the same pixel (0 = front);
+        layer: [N] int32 rank by depth among Gaussians of the same pixel (0 = front);
             Gaussians behind the camera are all layer 0.
         width: image width, for ``flat_index``.
     """
@@ -39,42 +39,56 @@ class SourcePixels:
     @property
     def flat_index(self) -> np.ndarray:
         """[N] row-major pixel index into the image, 0 where not ``inside``."""
-        return np.where(self.inside, self.row * self.width + self.col, 0)
+        # int32: an image has far fewer than 2^31 pixels.
+        idx = np.where(self.inside, self.row, 0)
+        idx *= self.width
+        idx += np.where(self.inside, self.col, 0)
+        return idx
 
 
 def source_pixels(means: np.ndarray, camera: Camera) -> SourcePixels:
     """Project [N, 3] centres into ``camera`` and rank them by depth per pixel."""
     u, v, z = camera.project(means)
     front = z > 0
-    # Behind-camera Gaussians get a sentinel pixel so they form one group of their own.
-    big = np.iinfo(np.int64).max // 4
-    with np.errstate(invalid="ignore"):
-        col = np.where(front, np.floor(np.nan_to_num(u, nan=0.0, posinf=big, neginf=-big)), 0)
-        row = np.where(front, np.floor(np.nan_to_num(v, nan=0.0, posinf=big, neginf=-big)), 0)
-    col = np.clip(col, -big, big).astype(np.int64)
-    row = np.clip(row, -big, big).astype(np.int64)
+    col = _pixel_coord(u, front)
+    del u
+    row = _pixel_coord(v, front)
+    del v
     inside = front & (col >= 0) & (col < camera.width) & (row >= 0) & (row < camera.height)
     layer = _depth_ranks(col, row, np.where(front, z, 0.0), front)
     return SourcePixels(col, row, z, inside, layer, camera.width)
 
 
+# Pixel coordinates are clipped to +-2^30: far outside any image, and int32 holds them
+# (int32 rather than int64 keeps a SHARP-size file's lookup 10 MB smaller).
+_LIMIT = 2**30
+
+
+def _pixel_coord(x: np.ndarray, front: np.ndarray) -> np.ndarray:
+    """[N] int32 floor of the coordinates; 0 behind the camera or where not a number."""
+    c = np.floor(x)
+    np.clip(c, -_LIMIT, _LIMIT, out=c)
+    c[~front | np.isnan(c)] = 0
+    return c.astype(np.int32)
+
+
 def _depth_ranks(col, row, z, front) -> np.ndarray:
     n = len(col)
-    # Group key: (front, row, col); order by depth inside a group. lexsort keys: last is primary.
     order = np.lexsort((z, col, row, ~front))
     c, r, f = col[order], row[order], front[order]
     new_group = np.ones(n, dtype=bool)
     new_group[1:] = (c[1:] != c[:-1]) | (r[1:] != r[:-1]) | (f[1:] != f[:-1])
-    starts = np.flatnonzero(new_group)
-    group_start = np.repeat(starts, np.diff(np.append(starts, n)))
-    ranks_sorted = np.arange(n) - group_start
+    del c, r
+    starts = np.flatnonzero(new_group).astype(np.int32)
+    del new_group
+    ranks_sorted = np.arange(n, dtype=np.int32)
+    ranks_sorted -= np.repeat(starts, np.diff(np.append(starts, n)))
     ranks_sorted[~f] = 0
-    layer = np.empty(n, dtype=np.int64)
+    layer = np.empty(n, dtype=np.int32)
     layer[order] = ranks_sorted
     return layer
 
 
-# Pixel grids of known backbones: (padding in pixels, fixed grid size or None for image size).
 KNOWN_GRIDS = {
     "flash3d": (32, None),
     "pixel-aligned": (0, None),
@@ -101,4 +115,4 @@ def grid_layers(n: int, camera: Camera) -> np.ndarray | None:
     if shape is None:
         return None
     _, k, h, w = shape
-    return np.repeat(np.arange(k, dtype=np.int64), h * w)
+    return np.repeat(np.arange(k, dtype=np.int32), h * w)

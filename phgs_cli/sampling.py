@@ -38,21 +38,29 @@ def weighted_sample(weights: np.ndarray, m: int, seed: int = 0) -> np.ndarray:
     if np.any(~np.isfinite(w)) or np.any(w < 0):
         raise ValueError("weights must be finite and non-negative")
     rng = np.random.default_rng(seed)
-    # 1 - random() lies in (0, 1], so log never sees 0.
-    u = 1.0 - rng.random(n)
+    # keys = log(u) / w with u = 1 - random() in (0, 1], so log never sees 0. Computed in
+    # place in one buffer: a SHARP-size file would otherwise hold six [N] float64 temporaries.
+    keys = rng.random(n)
+    np.subtract(1.0, keys, out=keys)
+    np.log(keys, out=keys)
     positive = w > 0
-    with np.errstate(divide="ignore"):
-        keys = np.where(positive, np.log(u) / np.where(positive, w, 1.0), -np.inf)
     n_pos = int(positive.sum())
+    if n_pos == n:
+        keys /= w
+    else:
+        np.divide(keys, w, out=keys, where=positive)
+        keys[~positive] = -np.inf
     if m <= n_pos:
         if m == n:
             return np.arange(n, dtype=np.int64)
-        chosen = np.argpartition(-keys, m - 1)[:m] if m else np.empty(0, dtype=np.int64)
+        np.negative(keys, out=keys)
+        chosen = np.argpartition(keys, m - 1)[:m] if m else np.empty(0, dtype=np.int64)
     else:
         zeros = np.flatnonzero(~positive)
         fill = rng.permutation(zeros)[: m - n_pos]
         chosen = np.concatenate([np.flatnonzero(positive), fill])
-    return np.sort(chosen).astype(np.int64)
+    chosen.sort()
+    return chosen.astype(np.int64, copy=False)
 
 
 def stratified_uniform_sample(groups: np.ndarray, per_group: dict[int, int], seed: int = 0):

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from phgs_cli.camera import Camera
-from phgs_cli.gaussians import GaussianSet, sigmoid
+from phgs_cli.gaussians import GaussianSet
 from phgs_cli.image import grayscale
 from phgs_cli.pixels import SourcePixels, source_pixels
 from phgs_cli.sampling import stratified_uniform_sample, weighted_sample
@@ -47,7 +47,9 @@ class ScoreContext:
     def gather(self, pixel_map: np.ndarray) -> np.ndarray:
         """[H, W] map -> [N] value at each Gaussian's source pixel (0 outside the image)."""
         px = self.pixels
-        return np.where(px.inside, pixel_map.reshape(-1)[px.flat_index], 0.0)
+        out = pixel_map.reshape(-1)[px.flat_index].astype(np.float64, copy=False)
+        out[~px.inside] = 0.0
+        return out
 
 
 ScoreFn = Callable[[ScoreContext], np.ndarray]
@@ -111,12 +113,24 @@ def _box_sum(a: np.ndarray, r: int) -> np.ndarray:
 
 @register_score("im", "the paper's importance: 2 * Laplacian edge + 1 * opacity")
 def im_score(ctx: ScoreContext) -> np.ndarray:
-    return LAMBDA_EDGE * edge_score(ctx) + LAMBDA_OPACITY * opacity_score(ctx)
+    # In place (same values as the plain expression): [N] float64 temporaries add up at
+    # SHARP size.
+    s = edge_score(ctx)
+    s *= LAMBDA_EDGE
+    o = opacity_score(ctx)
+    o *= LAMBDA_OPACITY
+    s += o
+    return s
 
 
 @register_score("opacity", "opacity after the sigmoid")
 def opacity_score(ctx: ScoreContext) -> np.ndarray:
-    return sigmoid(ctx.gaussians.opacity_logits.astype(np.float64))
+    # sigmoid(x) = 1 / (1 + exp(-x)), in one float64 buffer.
+    y = np.negative(ctx.gaussians.opacity_logits, dtype=np.float64)
+    with np.errstate(over="ignore"):
+        np.exp(y, out=y)
+    y += 1.0
+    return np.reciprocal(y, out=y)
 
 
 @register_score("edge", "Laplacian edge response at the source pixel")

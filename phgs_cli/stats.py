@@ -15,6 +15,7 @@ from phgs_cli.errors import CameraError
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.pixels import grid_shape
 from phgs_cli.ply import gaussians_from_ply, read_ply
+from phgs_cli.ply.gaussian_io import as_matrix
 from phgs_cli.ply.properties import NORMALS
 
 LOW_OPACITY = 1.0 / 255.0
@@ -32,84 +33,128 @@ def describe_layout(gs: GaussianSet) -> tuple[str, str]:
     return "inria", f"INRIA SH degree {gs.sh_degree}{normals}"
 
 
-BUCKETS = 4096
 SPARK_BINS = 16
-
-
-def _bucketed(v: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """Bucket index per value and cumulative counts over ``BUCKETS + 1`` equal buckets."""
-    with np.errstate(over="ignore"):
-        span = v.dtype.type(hi) - v.dtype.type(lo)
-    if hi <= lo or not np.isfinite(span):
-        return None  # a constant column, or a range that overflows the bucket arithmetic
-    scale = v.dtype.type(BUCKETS / (float(hi) - float(lo)))
-    # Values equal to hi land in bucket BUCKETS, a bucket of their own; that is still exact.
-    idx = ((v - lo) * scale).astype(np.int32)
-    return idx, np.cumsum(np.bincount(idx, minlength=BUCKETS + 1))
-
-
-def kth_smallest(v: np.ndarray, ks, lo: float, hi: float, buckets=None) -> list[float]:
-    """Exact order statistics of finite 1-D ``v`` (values in ``[lo, hi]``) in O(N).
-
-    Bucketing is monotone, so the k-th value lies in the bucket whose cumulative count first
-    exceeds k; only that bucket is partitioned. Several times faster than ``np.partition``
-    on the whole array for the usual spread of Gaussian parameters.
-    """
-    if hi <= lo:
-        return [float(lo)] * len(ks)
-    buckets = buckets if buckets is not None else _bucketed(v, lo, hi)
-    if buckets is None:
-        part = np.partition(v, list(ks))
-        return [float(part[k]) for k in ks]
-    idx, cum = buckets
-    out = []
-    for k in ks:
-        b = int(np.searchsorted(cum, k, side="right"))
-        below = int(cum[b - 1]) if b else 0
-        sub = v[idx == b]
-        out.append(float(np.partition(sub, k - below)[k - below]))
-    return out
 
 
 def summarise(values: np.ndarray) -> dict:
     """min/max/mean/median/std over the finite values, NaN and Inf counts, and a
     ``SPARK_BINS``-bin histogram between min and max."""
-    v = np.ravel(values)
-    total = v.sum(dtype=np.float64)
+    return _summarise_owned(np.array(values, copy=True).reshape(-1))
+
+
+def _summarise_owned(v: np.ndarray) -> dict:
+    """:func:`summarise` of a contiguous 1-D array that it sorts in place.
+
+    One in-place sort (SIMD-accelerated in numpy) gives min, max, the exact median and the
+    histogram (binary searches of the bin edges), cheaper than a selection plus a binning pass.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = float(v.sum())
     if np.isfinite(total):
-        # A float64 sum of float32 values is finite only if every value is.
+        # A sum is finite only if every value is (a huge finite sum that overflows just takes
+        # the slow path below).
         f, n_nan, n_inf = v, 0, 0
     else:
         finite = np.isfinite(v)
         n_nan = int(np.isnan(v).sum())
         n_inf = int(v.size - finite.sum() - n_nan)
         f = v[finite]
-        total = f.sum(dtype=np.float64)
+        total = float(f.sum(dtype=np.float64))
     if f.size == 0:
         return {"min": None, "max": None, "mean": None, "median": None, "std": None,
                 "nan": n_nan, "inf": n_inf, "histogram": []}  # fmt: skip
-    lo, hi = f.min(), f.max()
     n = f.size
     mean = total / n
-    buckets = _bucketed(f, lo, hi)
-    a, b = kth_smallest(f, ((n - 1) // 2, n // 2), lo, hi, buckets)
-    if buckets is None:
-        hist = np.histogram(f.astype(np.float64), bins=SPARK_BINS)[0] if hi > lo else np.array([n])
-    else:
-        edges = np.linspace(0, BUCKETS + 1, SPARK_BINS + 1).astype(np.int64)
-        cum = np.concatenate([[0], buckets[1]])
-        hist = np.diff(cum[edges])
-    d = f.astype(np.float64) - mean if buckets is None else f - f.dtype.type(mean)
+    with np.errstate(over="ignore", invalid="ignore"):
+        d = f - f.dtype.type(mean)
+        var = float(np.dot(d, d)) / n
+        if not np.isfinite(var):
+            d64 = f.astype(np.float64) - mean
+            var = float(np.dot(d64, d64)) / n
+    del d
+    f.sort()
+    lo, hi = f[0], f[-1]
     return {
         "min": float(lo),
         "max": float(hi),
         "mean": float(mean),
-        "median": (a + b) / 2,
-        "std": float(np.sqrt(np.dot(d.astype(np.float64), d) / n)),
+        "median": (float(f[(n - 1) // 2]) + float(f[n // 2])) / 2,
+        "std": float(np.sqrt(var)),
         "nan": n_nan,
         "inf": n_inf,
-        "histogram": hist.tolist(),
+        "histogram": _histogram_sorted(f),
     }
+
+
+def _histogram_sorted(f: np.ndarray) -> list[int]:
+    """``SPARK_BINS`` equal bins over ``[f[0], f[-1]]`` of sorted ``f``, as np.histogram."""
+    lo, hi = float(f[0]), float(f[-1])
+    if not hi > lo:
+        return [f.size] + [0] * (SPARK_BINS - 1)
+    edges = np.linspace(lo, hi, SPARK_BINS + 1)[1:-1]
+    if f.dtype == np.float32:
+        # float32 edges keep the search on f itself; only values within one float32 step of
+        # an edge can land in the neighbouring bin.
+        edges = edges.astype(np.float32)
+    cuts = np.searchsorted(f, edges, side="left")
+    return np.diff(np.concatenate([[0], cuts, [f.size]])).tolist()
+
+
+# Parameters as summarised: name, GaussianSet column, activation.
+_PARAMS = (
+    [(a, "means", i, None) for i, a in enumerate("xyz")]
+    + [("opacity", "opacity_logits", None, "sigmoid")]
+    + [(f"scale_{i}", "log_scales", i, "exp") for i in range(3)]
+    + [(f"f_dc_{i}", "sh_dc", i, None) for i in range(3)]
+    + [(f"rot_{i}", "quats", i, None) for i in range(4)]
+)
+_CHUNK = 16384
+
+
+def _param_block(gs: GaussianSet, vertex=None) -> tuple[list[np.ndarray], np.ndarray, bool]:
+    """Every summarised value in contiguous rows, and whether all raw values are finite.
+
+    Returns the parameters of ``_PARAMS``, activated, 14 rows ``[N]``; the ``f_rest`` values,
+    one row per channel and band in file order, ``[3K, N]``; and the finiteness flag.
+    Columns of a .ply body are strided views into its records, so each per-column pass would
+    stream the whole file through memory; transposing chunks of records (each stays in cache)
+    costs about one pass in all.
+    """
+    k = gs.sh_rest.shape[1]
+    n = len(gs)
+    wanted = [name for name, *_ in _PARAMS] + [f"f_rest_{i}" for i in range(3 * k)]
+    mat = as_matrix(vertex.data) if vertex is not None and vertex.data is not None else None
+    names = [p.name for p in vertex.properties] if mat is not None else []
+    rows = [names.index(w) for w in wanted] if mat is not None and len(mat) == n else None
+    if rows is not None and rows[len(_PARAMS) :] == list(range(rows[-1] - 3 * k + 1, rows[-1] + 1)):
+        full = np.empty((mat.shape[1], n), dtype=mat.dtype.newbyteorder("="))
+        for s in range(0, n, _CHUNK):
+            full[:, s : s + _CHUNK] = mat[s : s + _CHUNK].T
+        params = [full[r] for r in rows[: len(_PARAMS)]]  # row views: no second copy
+        rest = full[rows[len(_PARAMS)] : rows[-1] + 1] if k else full[:0]
+    else:
+        cols = [getattr(gs, attr)[:, i] if i is not None else getattr(gs, attr)
+                for _, attr, i, _ in _PARAMS]  # fmt: skip
+        dtype = np.result_type(*[c.dtype for c in cols], gs.sh_rest.dtype)
+        params = np.empty((len(cols), n), dtype=dtype)
+        for s in range(0, n, _CHUNK):
+            e = min(n, s + _CHUNK)
+            for r, c in enumerate(cols):
+                params[r, s:e] = c[s:e]
+        rest = np.ascontiguousarray(gs.sh_rest.transpose(2, 1, 0).reshape(3 * k, n), dtype=dtype)
+        params = list(params)
+    with np.errstate(over="ignore", invalid="ignore"):
+        finite = bool(np.isfinite([p.sum() for p in params]).all() and np.isfinite(rest.sum()))
+        for r, (_, _, _, act) in enumerate(_PARAMS):
+            if act == "sigmoid":
+                row = params[r]
+                np.negative(row, out=row)
+                np.exp(row, out=row)
+                row += 1
+                np.reciprocal(row, out=row)
+            elif act == "exp":
+                np.exp(params[r], out=params[r])
+    return params, rest, finite
 
 
 def file_stats(path: str | Path) -> dict:
@@ -122,18 +167,12 @@ def file_stats(path: str | Path) -> dict:
     header = read_ply(path)
     gs = gaussians_from_ply(header, path)
     layout_id, layout = describe_layout(gs)
-    means, scales, dc, rots = gs.means.T, gs.scales.T, gs.sh_dc.T, gs.quats.T
-    opac = gs.opacities
-    params = {
-        "x": means[0], "y": means[1], "z": means[2],
-        "opacity": opac,
-        "scale_0": scales[0], "scale_1": scales[1], "scale_2": scales[2],
-        "f_dc_0": dc[0], "f_dc_1": dc[1], "f_dc_2": dc[2],
-        "rot_0": rots[0], "rot_1": rots[1], "rot_2": rots[2], "rot_3": rots[3],
-    }  # fmt: skip
-    if gs.sh_rest.shape[1]:
-        params["f_rest"] = gs.sh_rest.reshape(-1)
-    summaries = {k: summarise(v) for k, v in params.items()}
+    params, rest, raw_finite = _param_block(gs, header.element("vertex"))
+    opac = params[3].copy()
+    summaries = {name: _summarise_owned(params[r]) for r, (name, *_) in enumerate(_PARAMS)}
+    if rest.size:
+        summaries["f_rest"] = _summarise_owned(rest.reshape(-1))
+    del params, rest
     finite_op = opac if summaries["opacity"]["nan"] == 0 else opac[np.isfinite(opac)]
     edges = np.linspace(0.0, 1.0, HIST_BINS + 1)
     counts = np.bincount(
@@ -160,7 +199,7 @@ def file_stats(path: str | Path) -> dict:
         "floats_per_gaussian": gs.stored_floats,
         "float32_bytes": gs.float32_bytes(),
         "parameters": summaries,
-        "invalid_gaussians": int(gs.invalid_mask().sum()),
+        "invalid_gaussians": 0 if raw_finite else int(gs.invalid_mask().sum()),
         "opacity_histogram": {"edges": edges.tolist(), "counts": counts.tolist()},
         "low_opacity_share": float((finite_op < LOW_OPACITY).mean()) if finite_op.size else 0.0,
         # Per-axis ranges over finite values (a Gaussian with one bad axis still counts).

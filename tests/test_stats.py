@@ -42,3 +42,61 @@ def test_summary_counts_nan_and_inf_and_ignores_them():
     assert s["mean"] == pytest.approx(7.0 / 3.0)
     empty = summarise(np.float32([np.nan]))
     assert empty["median"] is None and empty["nan"] == 1
+
+
+@pytest.mark.parametrize("fmt", ["binary_little_endian", "binary_big_endian", "ascii"])
+def test_file_stats_match_numpy_on_the_set(tmp_path, fmt):
+    from conftest import random_gaussians
+
+    from phgs_cli.gaussians import sigmoid
+    from phgs_cli.ply import read_ply, write_gaussians
+    from phgs_cli.stats import _param_block, file_stats
+
+    gs = random_gaussians(3001, k=3, seed=4, normals=True)
+    path = tmp_path / "g.ply"
+    write_gaussians(gs, path, format=fmt)
+    doc = file_stats(path)["parameters"]
+    refs = {
+        "x": gs.means[:, 0],
+        "opacity": sigmoid(gs.opacity_logits.astype(np.float64)),
+        "scale_2": np.exp(gs.log_scales[:, 2].astype(np.float64)),
+        "f_dc_1": gs.sh_dc[:, 1],
+        "rot_3": gs.quats[:, 3],
+        "f_rest": gs.sh_rest.reshape(-1),
+    }
+    for name, ref in refs.items():
+        s = doc[name]
+        assert s["median"] == pytest.approx(np.median(ref), rel=1e-6), name
+        assert s["mean"] == pytest.approx(ref.mean(), rel=1e-5, abs=1e-7), name
+        assert (s["min"], s["max"]) == pytest.approx((ref.min(), ref.max()), rel=1e-6), name
+        assert s["std"] == pytest.approx(ref.std(), rel=1e-5), name
+        hist = np.histogram(ref, bins=len(s["histogram"]))[0]
+        assert np.abs(np.array(s["histogram"]) - hist).sum() <= 2, name
+
+    # The record-matrix fast path and the per-column path build the same block.
+    header = read_ply(path)
+    fast = _param_block(gs, header.element("vertex"))
+    slow = _param_block(gs, None)
+    np.testing.assert_array_equal(np.stack(fast[0]), np.stack(slow[0]))
+    np.testing.assert_array_equal(fast[1], slow[1])
+    assert fast[2] and slow[2]
+
+
+def test_file_stats_count_invalid_gaussians(tmp_path):
+    from conftest import random_gaussians
+
+    from phgs_cli.ply import write_gaussians
+    from phgs_cli.stats import file_stats
+
+    gs = random_gaussians(500, k=0, seed=5)
+    gs.log_scales[7, 1] = np.inf
+    gs.quats[9, 0] = np.nan
+    gs.quats[7, 2] = np.nan  # a second bad value in an already bad row
+    write_gaussians(gs, tmp_path / "bad.ply")
+    doc = file_stats(tmp_path / "bad.ply")
+    assert doc["invalid_gaussians"] == 2
+    assert doc["parameters"]["rot_0"]["nan"] == 1
+    assert doc["parameters"]["scale_1"]["inf"] == 1
+    assert doc["parameters"]["scale_1"]["max"] == pytest.approx(
+        np.exp(np.delete(gs.log_scales[:, 1], 7)).max(), rel=1e-6
+    )

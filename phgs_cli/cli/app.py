@@ -1,13 +1,47 @@
-"""The ``phgs`` Typer app. Each command lives in its own module and is registered below."""
+"""The ``phgs`` Typer app. Each command lives in its own module, imported only when run."""
 
 from __future__ import annotations
 
+import importlib
+
 import typer
+from typer.core import TyperGroup
+from typer.models import CommandInfo
 
 from phgs_cli import __version__
 
+# Registration list: command name -> (module, function). One module per command.
+COMMANDS = {
+    "compact": ("phgs_cli.cli.compact", "compact"),
+    "stats": ("phgs_cli.cli.stats", "stats"),
+    "render": ("phgs_cli.cli.render", "render"),
+    "eval": ("phgs_cli.cli.eval", "eval_cmd"),
+    "synth": ("phgs_cli.cli.synth", "synth"),
+    "train": ("phgs_cli.cli.train", "train"),
+}
+
+
+class LazyGroup(TyperGroup):
+    """Builds a command from its module on first use, so ``phgs stats`` does not pay for
+    importing the option tables (and their libraries) of every other command."""
+
+    def list_commands(self, ctx) -> list[str]:
+        return list(COMMANDS)
+
+    def get_command(self, ctx, cmd_name: str):
+        if cmd_name not in self.commands and cmd_name in COMMANDS:
+            module, attr = COMMANDS[cmd_name]
+            callback = getattr(importlib.import_module(module), attr)
+            info = CommandInfo(name=cmd_name, callback=callback, no_args_is_help=True)
+            self.commands[cmd_name] = typer.main.get_command_from_info(
+                info, pretty_exceptions_short=True, rich_markup_mode=app.rich_markup_mode
+            )
+        return self.commands.get(cmd_name)
+
+
 app = typer.Typer(
     name="phgs",
+    cls=LazyGroup,
     help="Compact the dense 3D Gaussian Splatting scenes of single-view feed-forward models.",
     no_args_is_help=True,
     add_completion=False,
@@ -30,25 +64,3 @@ def _root(
     ),
 ) -> None:
     """phgs: prune and refine feed-forward Gaussian scenes (PhGS)."""
-
-
-# Registration list: one line per command module (import is cheap: no torch at import time).
-from phgs_cli.cli import compact as _compact  # noqa: E402
-from phgs_cli.cli import stats as _stats  # noqa: E402
-
-app.command("compact", no_args_is_help=True)(_compact.compact)
-app.command("stats", no_args_is_help=True)(_stats.stats)
-
-from phgs_cli.cli import train as _train  # noqa: E402
-
-app.command("train", no_args_is_help=True)(_train.train)
-
-from phgs_cli.cli import eval as _eval  # noqa: E402
-from phgs_cli.cli import synth as _synth  # noqa: E402
-
-app.command("synth", no_args_is_help=True)(_synth.synth)
-app.command("eval", no_args_is_help=True)(_eval.eval_cmd)
-
-from phgs_cli.cli import render as _render  # noqa: E402
-
-app.command("render", no_args_is_help=True)(_render.render)

@@ -7,11 +7,24 @@ import json
 import os
 import sys
 
-from rich.console import Console
 
-# Piped stderr (logs, CI) gets a wide layout instead of rich's 80-column default.
-_width = None if sys.stderr.isatty() else int(os.environ.get("COLUMNS", "120"))
-err = Console(stderr=True, highlight=False, width=_width)
+class _Stderr:
+    """rich's stderr Console, created on first use: importing rich costs about as much as
+    ``phgs stats --json`` spends on a whole file, and --json/--quiet runs never need it."""
+
+    _console = None
+
+    def __getattr__(self, name):
+        if _Stderr._console is None:
+            from rich.console import Console
+
+            # Piped stderr (logs, CI) gets a wide layout instead of rich's 80-column default.
+            width = None if sys.stderr.isatty() else int(os.environ.get("COLUMNS", "120"))
+            _Stderr._console = Console(stderr=True, highlight=False, width=width)
+        return getattr(_Stderr._console, name)
+
+
+err = _Stderr()
 
 
 def print_json(doc) -> None:

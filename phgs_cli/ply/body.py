@@ -138,24 +138,27 @@ def write_body(header: PlyHeader, out) -> None:
         return
     order = FORMATS[header.format]
     for el in header.elements:
-        if el.has_lists:
-            for row in range(el.count):
-                for p in el.properties:
-                    v = el.data[p.name][row]
-                    if p.is_list:
-                        arr = np.asarray(v)
-                        out.write(
-                            np.array(len(arr), order + PLY_TYPES[p.list_count_type]).tobytes()
-                        )
-                        out.write(arr.astype(order + PLY_TYPES[p.type]).tobytes())
-                    else:
-                        out.write(np.array(v, order + PLY_TYPES[p.type]).tobytes())
-            continue
-        dt = el.dtype(order)
-        data = el.data
-        if data.dtype != dt:
-            data = data.astype(dt)
-        out.write(np.ascontiguousarray(data).tobytes())
+        write_element(el, out, order)
+
+
+def write_element(el: PlyElement, out, order: str) -> None:
+    """Write one element's ``data`` to ``out`` in binary byte ``order`` (``<`` or ``>``)."""
+    if el.has_lists:
+        for row in range(el.count):
+            for p in el.properties:
+                v = el.data[p.name][row]
+                if p.is_list:
+                    arr = np.asarray(v)
+                    out.write(np.array(len(arr), order + PLY_TYPES[p.list_count_type]).tobytes())
+                    out.write(arr.astype(order + PLY_TYPES[p.type]).tobytes())
+                else:
+                    out.write(np.array(v, order + PLY_TYPES[p.type]).tobytes())
+        return
+    dt = el.dtype(order)
+    data = el.data
+    if data.dtype != dt:
+        data = data.astype(dt)
+    out.write(np.ascontiguousarray(data))
 
 
 def _fmt(type_code: str) -> str:

@@ -12,8 +12,8 @@ from phgs_cli.atomic import atomic_output
 from phgs_cli.errors import PlyError
 from phgs_cli.gaussians import SH_REST_COUNTS, GaussianSet
 from phgs_cli.ply import properties as P
-from phgs_cli.ply.body import read_body, write_body
-from phgs_cli.ply.header import PlyElement, PlyHeader, PlyProperty, parse_header
+from phgs_cli.ply.body import read_body, write_body, write_element
+from phgs_cli.ply.header import FORMATS, PlyElement, PlyHeader, PlyProperty, parse_header
 
 VERTEX = "vertex"
 
@@ -47,7 +47,7 @@ def _column(data, name: str) -> np.ndarray:
     return col.astype(col.dtype.newbyteorder("=")) if col.dtype.byteorder == ">" else col
 
 
-def _as_matrix(data: np.ndarray) -> np.ndarray | None:
+def as_matrix(data: np.ndarray) -> np.ndarray | None:
     """[N, P] native view of a structured array whose fields all share one type, else None.
 
     Gathering columns from this view is about twice as fast as stacking the fields.
@@ -87,7 +87,7 @@ def gaussians_from_ply(header: PlyHeader, path: str = "") -> GaussianSet:
     k = n_rest // 3
     data = vertex.data
 
-    matrix = _as_matrix(data)
+    matrix = as_matrix(data)
 
     def stack(cols) -> np.ndarray:
         if matrix is not None:
@@ -99,9 +99,9 @@ def gaussians_from_ply(header: PlyHeader, path: str = "") -> GaussianSet:
 
     n = vertex.count
     if k:
-        # Channel-major on disk: [N, 3, K] -> [N, K, 3].
+        # Channel-major on disk: [N, 3, K] -> [N, K, 3], a view when the bands are adjacent
+        # (consumers that need contiguous memory copy; stats and subsets never do).
         sh_rest = stack([f"f_rest_{i}" for i in range(3 * k)]).reshape(n, 3, k).transpose(0, 2, 1)
-        sh_rest = np.ascontiguousarray(sh_rest)
     else:
         sh_rest = np.zeros((n, 0, 3), dtype=_column(data, "f_dc_0").dtype)
     extra = {nm: _column(data, nm) for nm in names if not P.is_gaussian_property(nm)}
@@ -109,7 +109,7 @@ def gaussians_from_ply(header: PlyHeader, path: str = "") -> GaussianSet:
         means=stack(P.MEANS),
         quats=stack(P.ROTS),
         log_scales=stack(P.SCALES),
-        opacity_logits=np.ascontiguousarray(_column(data, P.OPACITY)),
+        opacity_logits=_column(data, P.OPACITY),
         sh_dc=stack(P.SH_DC),
         sh_rest=sh_rest,
         extra=extra,
@@ -141,12 +141,13 @@ def _vertex_values(gs: GaussianSet, name: str) -> np.ndarray:
     return gs.extra[name]
 
 
-def to_ply_header(gs: GaussianSet) -> PlyHeader:
+def to_ply_header(gs: GaussianSet, *, fill: bool = True) -> PlyHeader:
     """The header (with data) that writes ``gs`` in its source file's layout.
 
     Properties keep the source's order and types; ``f_rest`` bands that ``gs`` no longer has
     and extras it dropped (``--drop-normals``) are left out; counts follow ``len(gs)``.
     A set with no source header gets the INRIA layout, binary little-endian float32.
+    With ``fill=False`` the vertex element's ``data`` stays None (see :func:`vertex_rows`).
     """
     k = gs.sh_rest.shape[1]
     if gs.header is None:
@@ -174,12 +175,17 @@ def to_ply_header(gs: GaussianSet) -> PlyHeader:
         keep += [PlyProperty(n, "float") for n in gs.extra if n not in present]
         vertex.properties = keep
         vertex.count = len(gs)
-    data = np.empty(len(gs), dtype=vertex.dtype("="))
-    for p in vertex.properties:
-        data[p.name] = _vertex_values(gs, p.name)
-    vertex.data = data
+    vertex.data = vertex_rows(gs, vertex, 0, len(gs), "=") if fill else None
     _update_counts(header, len(gs))
     return header
+
+
+def vertex_rows(gs: GaussianSet, vertex: PlyElement, start: int, stop: int, order: str):
+    """Records ``start:stop`` of the vertex element of :func:`to_ply_header` for ``gs``."""
+    data = np.empty(stop - start, dtype=vertex.dtype(order))
+    for p in vertex.properties:
+        data[p.name] = _vertex_values(gs, p.name)[start:stop]
+    return data
 
 
 def _update_counts(header: PlyHeader, n: int) -> None:
@@ -204,10 +210,25 @@ def write_gaussians(gs: GaussianSet, path: str | Path, *, format: str | None = N
     Returns:
         The number of bytes written.
     """
-    header = to_ply_header(gs)
-    if format is not None:
-        header.format = format
+    fmt = format or (gs.header.format if gs.header is not None else "binary_little_endian")
+    header = to_ply_header(gs, fill=fmt == "ascii")
+    header.format = fmt
     with atomic_output(path) as fh:
         fh.write(header.to_bytes())
-        write_body(header, fh)
+        if fmt == "ascii":
+            write_body(header, fh)
+        else:
+            # Records are built and written a chunk at a time: the output is never held
+            # in memory twice (compacting stays within a few times the input's size).
+            order = FORMATS[fmt]
+            for el in header.elements:
+                if el.name != VERTEX:
+                    write_element(el, fh, order)
+                    continue
+                for start in range(0, el.count, WRITE_CHUNK):
+                    stop = min(el.count, start + WRITE_CHUNK)
+                    fh.write(vertex_rows(gs, el, start, stop, order))
     return os.path.getsize(path)
+
+
+WRITE_CHUNK = 16384
