@@ -157,6 +157,45 @@ def _param_block(gs: GaussianSet, vertex=None) -> tuple[list[np.ndarray], np.nda
     return params, rest, finite
 
 
+def _map_threads(fn, items: list) -> list:
+    """``[fn(x) for x in items]`` on up to 4 threads, largest items first.
+
+    numpy's sorts and reductions release the GIL, so the rows of a large file are
+    summarised on every core.
+    """
+    import threading
+
+    out = [None] * len(items)
+    order = sorted(range(len(items)), key=lambda i: -items[i].size)
+    lock = threading.Lock()
+    errors: list[BaseException] = []
+
+    def work() -> None:
+        while True:
+            with lock:
+                if not order or errors:
+                    return
+                i = order.pop(0)
+            try:
+                out[i] = fn(items[i])
+            except BaseException as exc:  # re-raised in the caller's thread
+                errors.append(exc)
+                return
+
+    n = min(4, os.cpu_count() or 1, len(items))
+    if n <= 1 or sum(x.size for x in items) < 1_000_000:
+        return [fn(x) for x in items]
+    threads = [threading.Thread(target=work) for _ in range(n - 1)]
+    for t in threads:
+        t.start()
+    work()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+    return out
+
+
 def file_stats(path: str | Path) -> dict:
     """Everything ``phgs stats`` shows about one Gaussian file.
 
@@ -169,9 +208,12 @@ def file_stats(path: str | Path) -> dict:
     layout_id, layout = describe_layout(gs)
     params, rest, raw_finite = _param_block(gs, header.element("vertex"))
     opac = params[3].copy()
-    summaries = {name: _summarise_owned(params[r]) for r, (name, *_) in enumerate(_PARAMS)}
+    names = [name for name, *_ in _PARAMS]
+    rows = list(params)
     if rest.size:
-        summaries["f_rest"] = _summarise_owned(rest.reshape(-1))
+        names.append("f_rest")
+        rows.append(rest.reshape(-1))
+    summaries = dict(zip(names, _map_threads(_summarise_owned, rows), strict=True))
     del params, rest
     finite_op = opac if summaries["opacity"]["nan"] == 0 else opac[np.isfinite(opac)]
     edges = np.linspace(0.0, 1.0, HIST_BINS + 1)
