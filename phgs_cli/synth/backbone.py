@@ -22,6 +22,7 @@ The output is in the source camera's frame, layer-major ``(k, h, w)`` order.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -161,13 +162,20 @@ def _smooth_field(shape: tuple[int, int], cells: float, seed: int) -> np.ndarray
     return (fbm(jj.ravel() / cells, ii.ravel() / cells, seed, octaves=3).reshape(h, w) - 0.5) * 2
 
 
-def _layer(rng, z, dirs, normal, colour, opacity, scale_factor, style, fx, sh_std):
-    """Gaussian parameters for one layer of M cells."""
-    m = len(z)
+def _layer_noise(rng, m, style, sh_std):
+    """The random draws of one layer, in the order :func:`_layer` uses them."""
+    rot = rng.normal(0, style.rotation_noise, (m, 3))
+    foot = rng.normal(0, 0.08, m)
+    return rot, foot, rng.normal(0, sh_std, (m, 3, 3))
+
+
+def _layer(noise, z, dirs, normal, colour, opacity, scale_factor, style, fx):
+    """Gaussian parameters for one layer of M cells, given its :func:`_layer_noise`."""
+    rot_noise, foot_noise, sh_rest = noise
     means = dirs * z[:, None]
     frames, cos = surfel_frames(normal, dirs)
-    frames = _axis_angle_matrices(rng.normal(0, style.rotation_noise, (m, 3))) @ frames
-    foot = z / fx * scale_factor * np.exp(rng.normal(0, 0.08, m))
+    frames = _axis_angle_matrices(rot_noise) @ frames
+    foot = z / fx * scale_factor * np.exp(foot_noise)
     # Grazing surfaces spread a pixel's footprint along the in-plane axis facing the ray.
     s1 = foot / np.maximum(cos, 0.3)
     scales = np.stack([s1, foot, foot * style.normal_thickness], axis=1)
@@ -177,7 +185,7 @@ def _layer(rng, z, dirs, normal, colour, opacity, scale_factor, style, fx, sh_st
         "log_scales": np.log(scales),
         "opacity_logits": opacity,
         "sh_dc": (np.clip(colour, 0, 1) - 0.5) / SH_C0,
-        "sh_rest": rng.normal(0, sh_std, (m, 3, 3)),
+        "sh_rest": sh_rest,
     }
 
 
@@ -274,9 +282,26 @@ def simulate_grid(
 
     fx = camera.fx / cell_px
     sh0, sh1 = style.sh_noise if sh_degree else (0.0, 0.0)
-    l0 = _layer(rng, z0, dirs, first.normal, colour0, opacity0, style.scale_factor0, style, fx, sh0)
-    l1 = _layer(rng, z1, dirs, normal1, colour1, opacity1, style.scale_factor1, style, fx, sh1)
-    params = {k: np.concatenate([l0[k], l1[k]]).astype(np.float32) for k in l0}
+    # Draw both layers' noise in order, then build the layers concurrently (numpy releases
+    # the GIL): the same numbers as building them one after the other.
+    noise0 = _layer_noise(rng, len(z0), style, sh0)
+    noise1 = _layer_noise(rng, len(z1), style, sh1)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        job1 = pool.submit(
+            _layer, noise1, z1, dirs, normal1, colour1, opacity1, style.scale_factor1, style, fx
+        )
+        l0 = _layer(
+            noise0, z0, dirs, first.normal, colour0, opacity0, style.scale_factor0, style, fx
+        )
+        l1 = job1.result()
+    params = {}
+    for k in l0:
+        a, b = l0[k], l1[k]
+        # the float32 cast of the concatenation, without the float64 concatenation
+        out = np.empty((len(a) + len(b), *a.shape[1:]), dtype=np.float32)
+        out[: len(a)] = a
+        out[len(a) :] = b
+        params[k] = out
     if not sh_degree:
         params["sh_rest"] = params["sh_rest"][:, :0]
     return GaussianSet(**params)

@@ -15,7 +15,9 @@ Everything is a deterministic function of the seed, preset, size and options.
 from __future__ import annotations
 
 import json
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -26,7 +28,7 @@ from phgs_cli.errors import OutputError
 from phgs_cli.ply import write_gaussians
 from phgs_cli.synth.backbone import BackboneStyle, simulate_flash3d, simulate_sharp
 from phgs_cli.synth.cameras import camera_at, source_camera, target_cameras
-from phgs_cli.synth.raycast import render_view
+from phgs_cli.synth.raycast import prepare, render_view
 from phgs_cli.synth.scene import random_scene
 from phgs_cli.synth.splits import split_of, split_seeds
 
@@ -35,6 +37,15 @@ DEFAULT_SIZE = (256, 384)  # (height, width), RealEstate10K as Flash3D evaluates
 FLASH3D_PAD = 32
 GENERATOR_VERSION = 3
 DEFAULT_FIT_STEPS = 24
+
+
+def _workers() -> int:
+    """Threads for a scene's independent views: the cores this process may use, 2 to 4."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(2, min(4, n))
 
 
 def to_uint8(img: np.ndarray) -> np.ndarray:
@@ -128,14 +139,7 @@ def generate_scene(
     targets, frames, traj = target_cameras(rng["cameras"], src, scene.free_space, n_targets)
     timings["layout"] = time.perf_counter() - t0
 
-    t = time.perf_counter()
-    src_img = quantise(render_view(scene, src, supersample)[0])
-    tgt_imgs = [quantise(render_view(scene, cam, supersample)[0]) for cam in targets]
-    timings["raycast_views"] = time.perf_counter() - t
-
-    t = time.perf_counter()
     if preset == "flash3d":
-        gs = simulate_flash3d(scene, src, src_img, rng["backbone"], FLASH3D_PAD, style)
         grid = {
             "layers": 2,
             "height": h + 2 * FLASH3D_PAD,
@@ -144,20 +148,67 @@ def generate_scene(
             "order": "layer, row, column",
         }
     else:
-        gs = simulate_sharp(scene, src, src_img, rng["backbone"], style)
         grid = {"layers": 2, "height": 768, "width": 768, "pad": 0, "order": "layer, row, column"}
-    timings["backbone"] = time.perf_counter() - t
+
+    def source_and_backbone():
+        # The backbone needs only the source view, so it runs while the targets are cast.
+        t = time.perf_counter()
+        img = quantise(render_view(scene, src, supersample)[0])
+        t_src = time.perf_counter() - t
+        t = time.perf_counter()
+        write_png(out / "source.png", img)
+        save_camera(src, out / "camera.json")
+        t_write = time.perf_counter() - t
+        t = time.perf_counter()
+        if preset == "flash3d":
+            gs = simulate_flash3d(scene, src, img, rng["backbone"], FLASH3D_PAD, style)
+        else:
+            gs = simulate_sharp(scene, src, img, rng["backbone"], style)
+        return img, gs, t_src, time.perf_counter() - t, t_write
+
+    def target_view(i, cam):
+        t = time.perf_counter()
+        img = quantise(render_view(scene, cam, supersample)[0])
+        dt = time.perf_counter() - t
+        t = time.perf_counter()
+        write_png(out / "targets" / f"{i:02d}.png", img)
+        save_camera(cam, out / "targets" / f"{i:02d}.json")
+        return dt, time.perf_counter() - t
+
+    def extra_view(cam):
+        t = time.perf_counter()
+        return quantise(render_view(scene, cam, supersample)[0]), time.perf_counter() - t
+
+    extra_frames = fit_view_frames(frames) if fit_steps > 0 else []
+    extra_cams = [camera_at(src, traj.pose(f)) for f in extra_frames]
+
+    # Independent work in threads (the kernels and numpy release the GIL); every view and the
+    # backbone compute exactly what they compute one after the other.
+    t = time.perf_counter()
+    prepare(scene)
+    (out / "targets").mkdir(parents=True, exist_ok=True)
+    with ThreadPoolExecutor(max_workers=_workers()) as pool:
+        first = pool.submit(source_and_backbone)
+        tgt = [pool.submit(target_view, i, cam) for i, cam in enumerate(targets)]
+        extra = [pool.submit(extra_view, cam) for cam in extra_cams]
+        src_img, gs, t_src, t_backbone, t_write_source = first.result()
+        tgt_done = [f.result() for f in tgt]
+        extra_done = [f.result() for f in extra]
+    # Stage times: views and backbone overlap, so these are busy times per stage and the
+    # stages' sum exceeds the elapsed ``views_and_backbone``.
+    timings["raycast_views"] = t_src + sum(dt for dt, _ in tgt_done)
+    timings["backbone"] = t_backbone
+    timings["views_and_backbone"] = time.perf_counter() - t
+    t_write_views = t_write_source + sum(dt for _, dt in tgt_done)
 
     fit_info = None
     if fit_steps > 0:
         from phgs_cli.synth.fit import fit_gaussians
 
         t = time.perf_counter()
-        extra_frames = fit_view_frames(frames)
         views = [(src, src_img)]
-        for f in extra_frames:
-            cam = camera_at(src, traj.pose(f))
-            views.append((cam, quantise(render_view(scene, cam, supersample)[0])))
+        views += [(cam, img) for cam, (img, _) in zip(extra_cams, extra_done, strict=True)]
+        timings["raycast_fit_views"] = sum(dt for _, dt in extra_done)
         gs, fit_info = fit_gaussians(
             gs, views, steps=fit_steps, rng=rng["fit"], eps2d=0.0 if preset == "sharp" else 0.3
         )
@@ -165,14 +216,9 @@ def generate_scene(
         timings["fit"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    (out / "targets").mkdir(parents=True, exist_ok=True)
-    write_png(out / "source.png", src_img)
-    save_camera(src, out / "camera.json")
-    for i, (cam, img) in enumerate(zip(targets, tgt_imgs, strict=True)):
-        write_png(out / "targets" / f"{i:02d}.png", img)
-        save_camera(cam, out / "targets" / f"{i:02d}.json")
     file_bytes = write_gaussians(gs, out / "dense.ply")
-    timings["write"] = time.perf_counter() - t
+    # The images and cameras were written as their views finished (their time counts here).
+    timings["write"] = time.perf_counter() - t + t_write_views
     timings["total"] = time.perf_counter() - t0
 
     meta = {

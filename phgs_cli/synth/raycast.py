@@ -64,6 +64,21 @@ def _nearest_numba(scene, o, d, after, exclude) -> tuple[np.ndarray, np.ndarray]
     )
 
 
+def prepare(scene) -> None:
+    """Pack the scene for the kernels now (before threads share it)."""
+    _packed(scene)
+    _texture_lut(scene)
+
+
+def _texture_lut(scene):
+    lut = scene.__dict__.get("_texture_lut")
+    if lut is None:
+        lut_off = np.cumsum([0] + [len(p.textures) for p in scene.primitives])
+        flat = np.concatenate([np.asarray(p.textures) for p in scene.primitives])
+        lut = scene.__dict__["_texture_lut"] = (lut_off, flat, np.diff(lut_off))
+    return lut
+
+
 def _packed(scene):
     packed = scene.__dict__.get("_packed")
     if packed is None:
@@ -97,18 +112,25 @@ def _cast_chunk(scene, o, d, after, exclude, reference: bool = False) -> Hits:
         normal, face, uv = kernels.surface_info(*_packed(scene), o, d, t, prim)
     albedo = np.zeros((m, 3))
     # One texture per (primitive, face): gather the rays of each and evaluate once.
-    tex_id = np.full(m, -1, np.int64)
-    hit = prim >= 0
-    lut_off = np.cumsum([0] + [len(p.textures) for p in scene.primitives])
-    lut = np.concatenate([np.asarray(p.textures) for p in scene.primitives])
-    nface = np.diff(lut_off)
-    tex_id[hit] = lut[lut_off[prim[hit]] + np.minimum(face[hit], nface[prim[hit]] - 1)]
-    order = np.argsort(tex_id, kind="stable")
-    bounds = np.searchsorted(tex_id[order], np.arange(len(scene.textures) + 1))
+    lut_off, lut, nface = _texture_lut(scene)
+    if reference:
+        tex_id = np.full(m, -1, np.int64)
+        hit = prim >= 0
+        tex_id[hit] = lut[lut_off[prim[hit]] + np.minimum(face[hit], nface[prim[hit]] - 1)]
+        order = np.argsort(tex_id, kind="stable")
+        bounds = np.searchsorted(tex_id[order], np.arange(len(scene.textures) + 1))
+        for k in range(len(scene.textures)):
+            sel = order[bounds[k] : bounds[k + 1]]
+            if len(sel):
+                albedo[sel] = scene.textures[k].albedo(uv[sel])
+        return Hits(t, prim, normal, albedo)
+    order, bounds, uv_sorted = kernels.group_by_texture(
+        prim, face, uv, lut_off, lut, nface, len(scene.textures)
+    )
     for k in range(len(scene.textures)):
-        sel = order[bounds[k] : bounds[k + 1]]
-        if len(sel):
-            albedo[sel] = scene.textures[k].albedo(uv[sel])
+        lo, hi = bounds[k], bounds[k + 1]
+        if hi > lo:
+            kernels.scatter_rows(albedo, order, scene.textures[k].albedo(uv_sorted[lo:hi]), lo)
     return Hits(t, prim, normal, albedo)
 
 
@@ -145,13 +167,15 @@ def cast(
                 reference,
             )
         )
+    if len(parts) == 1:
+        return parts[0]
     return Hits(
         *(np.concatenate([getattr(h, f) for h in parts]) for f in ("t", "prim", "normal", "albedo"))
     )
 
 
-def shade(scene, hits: Hits, o: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """[M, 3] Lambertian radiance in ``[0, 1]``: ambient plus a point and a directional light."""
+def shade_numpy(scene, hits: Hits, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Reference twin of :func:`shade`."""
     o = np.broadcast_to(np.asarray(o, dtype=np.float64), d.shape)
     pts = o + np.where(hits.valid, hits.t, 0.0)[:, None] * d
     light = scene.lighting
@@ -165,6 +189,45 @@ def shade(scene, hits: Hits, o: np.ndarray, d: np.ndarray) -> np.ndarray:
     rgb = hits.albedo * irr[:, None] * np.asarray(light.tint)
     rgb = np.where(hits.valid[:, None], rgb, np.asarray(scene.background))
     return np.clip(rgb, 0.0, 1.0)
+
+
+def shade(
+    scene, hits: Hits, o: np.ndarray, d: np.ndarray, out: np.ndarray | None = None
+) -> np.ndarray:
+    """[M, 3] Lambertian radiance in ``[0, 1]``: ambient plus a point and a directional light.
+
+    With ``out`` [M, 3], the radiance is added to it (and ``out`` returned). The elementwise
+    work runs in kernels; the two dot products stay numpy's (einsum and BLAS round
+    differently from a plain loop), so the result is bit-identical to :func:`shade_numpy`.
+    """
+    d = np.ascontiguousarray(d, dtype=np.float64)
+    o = np.ascontiguousarray(np.broadcast_to(np.asarray(o, dtype=np.float64), d.shape))
+    light = scene.lighting
+    prim = np.ascontiguousarray(hits.prim)
+    to_l = kernels.light_vectors(
+        o, d, np.ascontiguousarray(hits.t, np.float64), prim, np.asarray(light.point, np.float64)
+    )
+    dist2 = np.einsum("ij,ij->i", to_l, to_l)
+    kernels.normalise_rows(to_l, dist2)
+    dot_p = np.einsum("ij,ij->i", hits.normal, to_l)
+    dot_d = hits.normal @ (-light.direction)
+    accumulate = out is not None
+    if out is None:
+        out = np.empty(d.shape)
+    return kernels.shade_rows(
+        np.ascontiguousarray(hits.albedo, np.float64),
+        prim,
+        dot_p,
+        dot_d,
+        dist2,
+        float(light.ambient),
+        float(light.point_power),
+        float(light.direction_power),
+        np.asarray(light.tint, np.float64),
+        np.asarray(scene.background, np.float64),
+        out,
+        accumulate,
+    )
 
 
 def camera_rays(camera: Camera, us: np.ndarray, vs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -203,7 +266,7 @@ def render_view(
     for oy in offs:
         for ox in offs:
             o, d = camera_rays(camera, (jj + ox).ravel(), (ii + oy).ravel())
-            img += shade(scene, cast(scene, o, d), o, d)
+            shade(scene, cast(scene, o, d), o, d, out=img)
     img /= s * s
     depth = None
     if with_depth:
