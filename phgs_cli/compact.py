@@ -197,7 +197,7 @@ def _refine_and_check(gs, pruned, image, camera, options, stage, timings):
     timings["import_torch_and_kernels"] = time.perf_counter() - t
     eps2d = default_eps2d(gs) if options.eps2d is None else options.eps2d
     extra: dict = {"eps2d": eps2d}
-    pruned_render = None
+    pruned_render = out_render = None
     if options.refine_steps > 0:
         from phgs_cli.refine import load_refiner, refine_gaussians
 
@@ -206,17 +206,23 @@ def _refine_and_check(gs, pruned, image, camera, options, stage, timings):
         model, meta = load_refiner(options.weights)
         timings["load_refiner"] = time.perf_counter() - t
         t = time.perf_counter()
-        refined, _ = refine_gaussians(pruned, image, camera, model, options.refine_steps, eps2d)
+        renders: dict = {}
+        refined, _ = refine_gaussians(
+            pruned, image, camera, model, options.refine_steps, eps2d, renders=renders
+        )
         timings["refine"] = time.perf_counter() - t
         extra["refiner"] = {k: meta.get(k) for k in ("architecture", "format_version", "steps")}
-        if options.check:
-            pruned_render = render(pruned, camera, eps2d)
+        # The refiner rendered the pruned and the refined set at the source view already;
+        # clipped as evaluate.render clips.
+        pruned_render = np.clip(renders["initial"].astype(np.float64), 0.0, 1.0)
+        out_render = np.clip(renders["final"].astype(np.float64), 0.0, 1.0)
         pruned = refined
     if options.check:
         stage("check")
         t = time.perf_counter()
         dense_render = render(gs, camera, eps2d)
-        out_render = render(pruned, camera, eps2d)
+        if out_render is None:
+            out_render = render(pruned, camera, eps2d)
         check = {
             "psnr_dense_vs_source": psnr(dense_render, image, crop=0.0),
             "psnr_output_vs_source": psnr(out_render, image, crop=0.0),

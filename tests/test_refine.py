@@ -195,3 +195,36 @@ def test_bundled_weights_load_and_refine_the_example(example_dir):
     assert np.abs(out.opacity_logits - gs.opacity_logits).max() <= 1.0 + 1e-5
     assert np.abs(out.log_scales - gs.log_scales).max() <= 0.4 + 1e-5
     np.testing.assert_array_equal(out.sh_rest, gs.sh_rest)
+
+
+def test_update_mlp_equals_the_concatenated_formula():
+    torch.manual_seed(0)
+    cfg = RefinerConfig(hidden=32)
+    mlp = RefinerModel(cfg).update
+    torch.nn.init.normal_(mlp.fc2.weight, std=0.1)
+    local = torch.randn(500, cfg.local_dim)
+    ctx = local.mean(dim=0, keepdim=True).expand_as(local)
+    ref = mlp.fc2(torch.relu(mlp.fc1(torch.cat([local, ctx], dim=1))))
+    torch.testing.assert_close(mlp(local), ref, rtol=1e-5, atol=1e-5)
+
+
+def test_refine_hands_back_the_renders_it_made(example_dir):
+    from phgs_cli.camera import load_camera
+    from phgs_cli.evaluate import render
+    from phgs_cli.image import load_image
+    from phgs_cli.ply import read_gaussians
+    from phgs_cli.refine import refine_gaussians
+
+    torch.manual_seed(1)
+    model = RefinerModel(RefinerConfig(hidden=16))
+    torch.nn.init.normal_(model.update.fc2.weight, std=0.1)
+    gs = read_gaussians(example_dir / "dense.ply").subset(np.arange(0, 40960, 3))
+    cam = load_camera(example_dir / "camera.json")
+    renders: dict = {}
+    out, last = refine_gaussians(
+        gs, load_image(example_dir / "source.png"), cam, model, 2, 0.3, renders=renders
+    )
+    # The same pictures a separate render of the input and of the output gives.
+    np.testing.assert_allclose(np.clip(renders["initial"], 0, 1), render(gs, cam, 0.3), atol=1e-6)
+    np.testing.assert_allclose(np.clip(renders["final"], 0, 1), render(out, cam, 0.3), atol=1e-6)
+    np.testing.assert_array_equal(renders["final"], last)

@@ -82,8 +82,13 @@ class UpdateMLP(nn.Module):
         nn.init.zeros_(self.fc2.bias)
 
     def forward(self, local: torch.Tensor) -> torch.Tensor:
-        ctx = local.mean(dim=0, keepdim=True).expand_as(local)
-        return self.fc2(torch.relu(self.fc1(torch.cat([local, ctx], dim=1))))
+        # fc1([local, ctx]) with ctx the same row for every Gaussian: its half of the product
+        # is one vector, folded into the bias (same function, 40% fewer multiply-adds).
+        d = local.shape[1]
+        w = self.fc1.weight
+        ctx = local.mean(dim=0, keepdim=True)
+        bias = self.fc1.bias + ctx @ w[:, d:].T
+        return self.fc2(torch.relu(torch.addmm(bias, local, w[:, :d].T)))
 
 
 class RefinerModel(nn.Module):

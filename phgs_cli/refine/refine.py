@@ -150,6 +150,7 @@ def refine_gaussians(
     steps: int = 4,
     eps2d: float = 0.3,
     on_step: Callable[[int], None] | None = None,
+    renders: dict | None = None,
 ) -> tuple[GaussianSet, np.ndarray]:
     """Refine a pruned set at inference (no autograd graph is kept).
 
@@ -159,6 +160,8 @@ def refine_gaussians(
         camera: source camera at the image's size.
         model: a trained :class:`RefinerModel`.
         steps: T.
+        renders: if given, receives the source-view renders it made anyway, [H, W, 3]
+            numpy: ``"initial"`` (the set as given) and ``"final"``.
 
     Returns:
         The refined set (same layout, extras and order; SH rest unchanged) and its final
@@ -168,14 +171,27 @@ def refine_gaussians(
 
     idx, inside = pixel_index(gs.means, camera)
     p, sh_rest = refinable_tensors(gs)
-    render = make_renderer(camera, sh_rest, eps2d)
+    base = make_renderer(camera, sh_rest, eps2d)
+    first: list[torch.Tensor] = []
+
+    def render(q: dict[str, torch.Tensor]) -> torch.Tensor:
+        out = base(q)
+        if not first:
+            first.append(out)
+        return out
+
     img = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))
     model.eval()
     with torch.no_grad():
         if steps == 0:
-            return gs, render(p).numpy()
+            last = render(p).numpy()
+            if renders is not None:
+                renders.update(initial=last, final=last)
+            return gs, last
         results = unroll(model, p, img, camera, idx, inside, steps, render, on_step)
         final, last = results[-1]
+    if renders is not None:
+        renders.update(initial=first[0].numpy(), final=last.numpy())
 
     def back(name, like):
         return final[name].numpy().astype(like.dtype, copy=False)
