@@ -139,7 +139,7 @@ def runtime(scene: Path, weights: Path, runs: int = 3) -> dict:
             proc = subprocess.Popen(cmd)
             _, status, usage = os.wait4(proc.pid, 0)
             walls.append(time.perf_counter() - t)
-            rss.append(usage.ru_maxrss / 1024)
+            rss.append(usage.ru_maxrss * 1024 / 1e6)  # KiB -> MB (10^6 bytes)
             assert os.waitstatus_to_exitcode(status) == 0
         small = read_gaussians(out)
         dense = read_gaussians(ply)
@@ -223,9 +223,14 @@ def main(argv=None) -> int:
         help="Scene whose dense.ply times compact -T 4 (default: the first scene); use a "
         "256x384 Flash3D-preset scene for the Flash3D-size figure (286,720 Gaussians).",
     )
+    ap.add_argument("--runtime-only", action="store_true", help="only the runtime figures")
     args = ap.parse_args(argv)
     model, meta = load_refiner(args.weights)
     dirs = scenes_of(args.scenes)[: args.n]
+    if args.runtime_only:
+        weights = args.weights or Path("weights/refiner.safetensors")
+        print(json.dumps(runtime(args.runtime_scene or dirs[0], weights), indent=2))
+        return 0
     rows = []
     for i, d in enumerate(dirs):
         t = time.perf_counter()
