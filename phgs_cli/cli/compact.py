@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from phgs_cli.cli.console import err, human_bytes, print_json, stages
+from phgs_cli.cli.console import err, human_bytes, print_json, return_freed_memory, stages
 from phgs_cli.cli.options import CameraOpt, ForceOpt, JsonOpt, QuietOpt, SeedOpt
 from phgs_cli.errors import PhgsError, UsageError
 
@@ -90,6 +90,8 @@ def compact(
     """
     from phgs_cli.compact import CompactOptions, compact_file
     from phgs_cli.manifest import read_manifest
+
+    return_freed_memory()
 
     opts = CompactOptions(
         keep=keep,
