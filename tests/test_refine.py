@@ -228,3 +228,27 @@ def test_refine_hands_back_the_renders_it_made(example_dir):
     np.testing.assert_allclose(np.clip(renders["initial"], 0, 1), render(gs, cam, 0.3), atol=1e-6)
     np.testing.assert_allclose(np.clip(renders["final"], 0, 1), render(out, cam, 0.3), atol=1e-6)
     np.testing.assert_array_equal(renders["final"], last)
+
+
+def test_chunked_inference_step_equals_the_training_step():
+    torch.manual_seed(2)
+    model = RefinerModel(RefinerConfig(hidden=32))
+    torch.nn.init.normal_(model.update.fc2.weight, std=0.3)
+    m, f = 20_000, model.cfg.feat_dim  # more than one chunk
+    g, z, e = torch.randn(m, 14), torch.randn(m, f), torch.randn(m, 3 + f)
+    g_ref, z_ref = model.step(g, z, e)  # grad enabled: the one-block path
+    with torch.no_grad():
+        g_new, z_new = model.step(g, z, e)
+    torch.testing.assert_close(g_new, g_ref.detach(), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(z_new, z_ref.detach(), rtol=1e-5, atol=1e-5)
+
+
+def test_gather_reads_each_gaussians_pixel_and_zeroes_outside():
+    from phgs_cli.refine.refine import gather
+
+    fmap = torch.arange(2 * 3 * 4, dtype=torch.float32).reshape(2, 3, 4)
+    idx = torch.tensor([0, 5, 11, 5], dtype=torch.int32)
+    inside = torch.tensor([True, True, True, False])
+    out = gather(fmap, idx, inside)
+    # Pixel 5 is row 1, column 1: channel 0 holds 5, channel 1 holds 12 + 5.
+    assert out.tolist() == [[0.0, 12.0], [5.0, 17.0], [11.0, 23.0], [0.0, 0.0]]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 
@@ -39,5 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         code = rv if isinstance(rv, int) else 0
     if argv is None:
-        sys.exit(code)
+        # A real process: skip the interpreter's teardown, which takes 0.3-0.7 s once torch
+        # and numba are loaded. Every output file is closed and renamed by now.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     return code

@@ -81,12 +81,15 @@ class UpdateMLP(nn.Module):
         nn.init.zeros_(self.fc2.weight)
         nn.init.zeros_(self.fc2.bias)
 
-    def forward(self, local: torch.Tensor) -> torch.Tensor:
+    def forward(self, local: torch.Tensor, ctx: torch.Tensor | None = None) -> torch.Tensor:
+        """[M, D] local features (and the [1, D] mean over all Gaussians, default: of
+        ``local``) -> [M, 14 + F] raw updates."""
         # fc1([local, ctx]) with ctx the same row for every Gaussian: its half of the product
         # is one vector, folded into the bias (same function, 40% fewer multiply-adds).
         d = local.shape[1]
         w = self.fc1.weight
-        ctx = local.mean(dim=0, keepdim=True)
+        if ctx is None:
+            ctx = local.mean(dim=0, keepdim=True)
         bias = self.fc1.bias + ctx @ w[:, d:].T
         return self.fc2(torch.relu(torch.addmm(bias, local, w[:, :d].T)))
 
@@ -118,6 +121,23 @@ class RefinerModel(nn.Module):
             z = torch.zeros_like(z)
         if not self.cfg.use_error:
             e = torch.zeros_like(e)
+        if not torch.is_grad_enabled():
+            return self._step_chunked(g, z, e)
         out = self.update(torch.cat([g, z, e], dim=1))
         dg, dz = out[:, :PARAM_DIM], out[:, PARAM_DIM:]
         return g + self.bounds * torch.tanh(dg), z + dz
+
+    def _step_chunked(self, g, z, e, chunk: int = 8192):
+        """:meth:`step` at inference, a cache-sized block of Gaussians at a time.
+
+        The same arithmetic on row blocks: no [M, 145] concatenation or [M, 128] hidden
+        layer is ever allocated, which on 2 cores halves the time of a Flash3D-size step.
+        """
+        ctx = torch.cat([g.mean(0), z.mean(0), e.mean(0)])[None]
+        g_new, z_new = torch.empty_like(g), torch.empty_like(z)
+        for s in range(0, g.shape[0], chunk):
+            sl = slice(s, s + chunk)
+            out = self.update(torch.cat([g[sl], z[sl], e[sl]], dim=1), ctx)
+            torch.addcmul(g[sl], self.bounds, torch.tanh(out[:, :PARAM_DIM]), out=g_new[sl])
+            torch.add(z[sl], out[:, PARAM_DIM:], out=z_new[sl])
+        return g_new, z_new

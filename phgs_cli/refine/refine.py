@@ -68,8 +68,9 @@ def pixel_index(means: np.ndarray, camera: Camera) -> tuple[torch.Tensor, torch.
 
 def gather(fmap: torch.Tensor, idx: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
     """[C, H, W] map -> [M, C] values at each Gaussian's pixel (0 outside the image)."""
-    flat = fmap.reshape(fmap.shape[0], -1)
-    return flat[:, idx].T * inside[:, None].to(fmap.dtype)
+    # Rows of a pixel-major copy: each Gaussian reads one contiguous run of C values.
+    rows = fmap.reshape(fmap.shape[0], -1).T.contiguous()
+    return rows.index_select(0, idx).masked_fill_(~inside[:, None], 0.0)
 
 
 Renderer = Callable[[dict[str, torch.Tensor]], torch.Tensor]  # params -> [H, W, 3] image
