@@ -91,7 +91,10 @@ def compact(
     from phgs_cli.compact import CompactOptions, compact_file
     from phgs_cli.manifest import read_manifest
 
-    return_freed_memory()
+    if refine_steps == 0 and not check:
+        # Pruning only: numpy-sized temporaries, where peak memory is the figure that counts.
+        # torch's allocations would pay page faults for every returned block.
+        return_freed_memory()
 
     opts = CompactOptions(
         keep=keep,
