@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _installed import byte_compile  # noqa: E402 - benchmarks/ is on sys.path
 
 from phgs_cli.camera import Camera, save_camera
 from phgs_cli.gaussians import GaussianSet
@@ -109,6 +110,7 @@ def main() -> None:
         make_files(Path(args.make))
         return
     base = bench([sys.executable, "-c", "import numpy"], args.runs)[0]
+    byte_compile()
     print(f"machine speed reference: python -c 'import numpy' takes {base:.3f} s")
     phgs = [sys.executable, "-m", "phgs_cli"]
     splat = shutil.which("splat-transform")

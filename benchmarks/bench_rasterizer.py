@@ -29,6 +29,7 @@ import time
 
 import numpy as np
 import torch
+from _installed import byte_compile  # noqa: E402 - benchmarks/ is on sys.path
 
 from phgs_cli.camera import Camera
 
@@ -149,6 +150,7 @@ def main():
 
     import numba
 
+    byte_compile()
     print(f"torch {torch.__version__}, numba {numba.__version__}, {numba.get_num_threads()} "
           f"threads; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")  # fmt: skip
     # Fresh process: import + one tiny render, i.e. the start cost with the on-disk JIT cache.

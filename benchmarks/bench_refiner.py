@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _installed import byte_compile  # noqa: E402 - benchmarks/ is on sys.path
 
 from phgs_cli.evaluate import (
     default_eps2d,
@@ -225,6 +226,7 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--runtime-only", action="store_true", help="only the runtime figures")
     args = ap.parse_args(argv)
+    byte_compile()
     model, meta = load_refiner(args.weights)
     dirs = scenes_of(args.scenes)[: args.n]
     if args.runtime_only:
