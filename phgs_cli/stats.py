@@ -161,7 +161,8 @@ def _map_threads(fn, items: list) -> list:
     """``[fn(x) for x in items]`` on up to 4 threads, largest items first.
 
     numpy's sorts and reductions release the GIL, so the rows of a large file are
-    summarised on every core.
+    summarised on every core. Plain threads rather than ``concurrent.futures``, whose import
+    alone costs ~10 ms of the start-up this command is timed on.
     """
     import threading
 
