@@ -271,3 +271,24 @@ def test_debug_shows_traceback(tmp_path):
 
     with pytest.raises(PlyError):
         main(["--debug", "stats", str(p)])
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--init", "{tmp}/none.safetensors"], "{tmp}/none.safetensors: no such weights file"),
+        (
+            ["--init", "{tmp}/none.safetensors", "--resume", "{tmp}/x.ckpt"],
+            "--init and --resume exclude each other (a checkpoint holds the weights)",
+        ),
+        (["--steps", "0"], "--steps and --batch must be at least 1"),
+        (["--keep", "1.5"], "--keep ratios must be in (0, 1]"),
+    ],
+)
+def test_train_bad_options(example_dir, tmp_path, capsys, extra, message):
+    out = tmp_path / "w.safetensors"
+    args = [a.format(tmp=tmp_path) for a in extra]
+    got, stdout, err = run(capsys, "train", example_dir, "--out", out, *args)
+    assert got != 0 and stdout == ""
+    assert err.strip().endswith(message.format(tmp=tmp_path)) and err.count("\n") == 1
+    assert not out.exists()

@@ -252,3 +252,31 @@ def test_gather_reads_each_gaussians_pixel_and_zeroes_outside():
     out = gather(fmap, idx, inside)
     # Pixel 5 is row 1, column 1: channel 0 holds 5, channel 1 holds 12 + 5.
     assert out.tolist() == [[0.0, 12.0], [5.0, 17.0], [11.0, 23.0], [0.0, 0.0]]
+
+
+def test_training_from_init_weights_starts_where_they_are(example_dir, tmp_path):
+    from phgs_cli.refine.train import TrainOptions, train
+    from phgs_cli.refine.weights import WeightsError
+
+    model = RefinerModel()
+    torch.nn.init.normal_(model.update.fc2.weight, std=1e-3)
+    save_refiner(model, tmp_path / "init.safetensors", steps=7)
+    # lr = 0: the optimiser moves nothing, so the output is exactly the weights it started from.
+    frozen = TrainOptions(steps=1, batch=1, lr=0.0, checkpoint_every_s=1e9)
+    train(example_dir, tmp_path / "a.safetensors", frozen, init=tmp_path / "init.safetensors")
+    again, meta = load_refiner(tmp_path / "a.safetensors")
+    for (k, a), (_, b) in zip(model.state_dict().items(), again.state_dict().items(), strict=True):
+        assert torch.equal(a, b), k
+    assert meta["initialised_from"] == str(tmp_path / "init.safetensors")
+    assert meta["initial_steps"] == "7"
+    # An ablation switch applies on top of the architecture read from the file.
+    opts = TrainOptions(steps=1, batch=1, lr=1e-3, checkpoint_every_s=1e9)
+    opts.config = RefinerConfig(use_error=False)
+    train(example_dir, tmp_path / "b.safetensors", opts, init=tmp_path / "init.safetensors")
+    tuned, _ = load_refiner(tmp_path / "b.safetensors")
+    assert not tuned.cfg.use_error and tuned.cfg.use_hidden_state
+    assert not torch.equal(tuned.update.fc2.weight, model.update.fc2.weight)
+    opts.config = RefinerConfig(hidden=32)
+    with pytest.raises(WeightsError, match="hidden 128, training asks for 64 / 32"):
+        train(example_dir, tmp_path / "c.safetensors", opts, init=tmp_path / "init.safetensors")
+    assert not (tmp_path / "c.safetensors").exists()

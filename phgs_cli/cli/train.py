@@ -41,6 +41,10 @@ def train(
     log: Annotated[Path | None, typer.Option("--log", help="CSV log of the loss per step.")] = None,
     val: Annotated[Path | None, typer.Option("--val", help="Validation scenes.")] = None,
     val_every: Annotated[int, typer.Option("--val-every", help="Steps between validations.")] = 0,
+    init: Annotated[
+        Path | None,
+        typer.Option("--init", help="Start from trained weights (fine-tune), fresh optimiser."),
+    ] = None,
     vgg: Annotated[
         Path | None,
         typer.Option("--vgg", help="Initialise the encoder from VGG-16 weights (features.0/2)."),
@@ -69,6 +73,8 @@ def train(
         raise OutputError("output exists (pass --force to overwrite)", out)
     if not out.parent.is_dir():
         raise OutputError(f"output folder {str(out.parent)!r} does not exist", out)
+    if init is not None and resume is not None:
+        raise UsageError("--init and --resume exclude each other (a checkpoint holds the weights)")
     if steps < 1 or batch < 1:
         raise UsageError("--steps and --batch must be at least 1")
     ratios = tuple(keep) if keep else KEEP_RATIOS
@@ -108,7 +114,7 @@ def train(
     try:
         summary = run_train(
             data, out, opts, checkpoint=checkpoint, resume=resume, log_csv=log,
-            val_data=val, vgg=vgg, on_step=on_step,
+            val_data=val, vgg=vgg, init=init, on_step=on_step,
         )  # fmt: skip
     finally:
         if show:

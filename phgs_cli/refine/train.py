@@ -130,9 +130,14 @@ def train(
     log_csv: str | Path | None = None,
     val_data: str | Path | None = None,
     vgg: str | Path | None = None,
+    init: str | Path | None = None,
     on_step: Callable[[int, float], None] | None = None,
 ) -> dict:
     """Train a refiner and write its weights to ``out``.
+
+    ``init`` starts from trained weights (fine-tuning, e.g. the bundled refiner on a user's own
+    backbone outputs) with a fresh optimiser; the ablation switches of ``opts.config`` apply on
+    top of the architecture read from the file. ``resume`` continues a checkpoint exactly.
 
     Returns:
         A summary: steps, wall time, final loss, validation curve.
@@ -141,9 +146,13 @@ def train(
 
     torch.manual_seed(opts.seed)
     rng = random.Random(opts.seed)
+    init_meta: dict[str, str] = {}
+    if init is not None and resume is None:
+        model, init_meta = _init_model(init, opts.config)
+    else:
+        model = RefinerModel(opts.config)
     scenes = load_scenes(data)
     val_scenes = load_scenes(val_data) if val_data else []
-    model = RefinerModel(opts.config)
     if vgg is not None:
         model.encoder.load_vgg_conv1(load_state(vgg))
     opt = torch.optim.Adam(model.parameters(), lr=opts.lr)
@@ -197,6 +206,9 @@ def train(
         "keep_ratios": list(opts.keep_ratios),
         "train_seconds_this_run": round(wall, 1),
     }
+    if init is not None:
+        info["initialised_from"] = str(init)
+        info["initial_steps"] = init_meta.get("steps", "unknown")
     save_refiner(model, out, **info)
     if log is not None:
         log[0].close()
@@ -224,6 +236,26 @@ def validate(model: RefinerModel, scenes: list[Scene], keep: float = 0.5, steps_
                 p1.append(psnr(r(final).numpy(), img.numpy()))
     return {"psnr_t0": float(np.mean(p0)), f"psnr_t{steps_t}": float(np.mean(p1)),
             "gain_db": float(np.mean(p1) - np.mean(p0))}  # fmt: skip
+
+
+def _init_model(path: str | Path, cfg: RefinerConfig) -> tuple[RefinerModel, dict[str, str]]:
+    """A trainable copy of the refiner in ``path`` with ``cfg``'s ablation switches."""
+    from dataclasses import replace
+
+    from phgs_cli.refine.weights import WeightsError, load_refiner
+
+    loaded, meta = load_refiner(path)
+    if (loaded.cfg.feat_dim, loaded.cfg.hidden) != (cfg.feat_dim, cfg.hidden):
+        raise WeightsError(
+            f"weights have feat_dim {loaded.cfg.feat_dim} / hidden {loaded.cfg.hidden}, "
+            f"training asks for {cfg.feat_dim} / {cfg.hidden}",
+            path,
+        )
+    model = RefinerModel(
+        replace(loaded.cfg, use_hidden_state=cfg.use_hidden_state, use_error=cfg.use_error)
+    )
+    model.load_state_dict(loaded.state_dict(), strict=True)
+    return model, meta
 
 
 def load_state(path: str | Path) -> dict[str, torch.Tensor]:

@@ -71,9 +71,11 @@ def load_refiner(path: str | Path | None = None) -> tuple[RefinerModel, dict[str
     """
     from safetensors.torch import load_file
 
-    path = Path(path) if path is not None else default_weights_path()
+    bundled = path is None
+    path = default_weights_path() if bundled else Path(path)
     if not path.is_file():
-        raise WeightsError("no such weights file (the refiner is not bundled here)", path)
+        why = " (the refiner is not bundled here)" if bundled else ""
+        raise WeightsError(f"no such weights file{why}", path)
     meta = read_metadata(path)
     if meta.get("architecture") != ARCHITECTURE:
         raise WeightsError(
