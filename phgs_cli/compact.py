@@ -7,7 +7,6 @@ is the in-memory core for library users who already hold a :class:`GaussianSet`.
 from __future__ import annotations
 
 import os
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -236,25 +235,6 @@ def _refine_and_check(gs, pruned, image, camera, options, stage, timings):
     return pruned, extra
 
 
-def _preload_torch(refine: bool) -> None:
-    """Import torch and the kernels on a thread while the file is read, scored and sampled.
-
-    That work is numpy calls that mostly release the GIL, so much of the second-long import
-    overlaps it. The later imports in :func:`_refine_and_check` wait on Python's module locks
-    for whatever is left, and raise there if the import failed here.
-    """
-
-    def run() -> None:
-        try:
-            if refine:
-                import phgs_cli.refine  # noqa: F401
-            import phgs_cli.raster  # noqa: F401
-        except Exception:  # noqa: BLE001, S110 - re-raised by the import on the main thread
-            pass
-
-    threading.Thread(target=run, name="phgs-preload-torch", daemon=True).start()
-
-
 def _out_floats(gs: GaussianSet, options: CompactOptions) -> int:
     if options.sh_degree is None:
         return gs.stored_floats
@@ -291,8 +271,6 @@ def compact_file(
         raise UsageError(f"--sh-degree must be 0, 1, 2 or 3, got {options.sh_degree}")
     # Ratio errors are usage errors: report them before reading a large file.
     keep_count(10**9, keep=options.keep, count=options.count, max_mb=options.max_mb)
-    if options.refine_steps > 0 or options.check:
-        _preload_torch(options.refine_steps > 0)
     stage("read")
     t = time.perf_counter()
     gs = read_gaussians(ply_path)
