@@ -24,7 +24,8 @@ def test_view_loss_is_mse_plus_half_dssim_and_has_gradients():
     a = torch.tensor(rng.random((24, 24, 3)), requires_grad=True)
     b = torch.tensor(rng.random((24, 24, 3)))
     loss = view_loss(a, b)
-    expected = float(((a - b) ** 2).mean()) + 0.5 * (1 - float(ssim(a, b)))
+    with torch.no_grad():
+        expected = float(((a - b) ** 2).mean()) + 0.5 * (1 - float(ssim(a, b)))
     assert float(loss) == pytest.approx(expected)
     loss.backward()
     assert torch.isfinite(a.grad).all() and a.grad.abs().sum() > 0
