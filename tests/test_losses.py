@@ -26,6 +26,6 @@ def test_view_loss_is_mse_plus_half_dssim_and_has_gradients():
     loss = view_loss(a, b)
     with torch.no_grad():
         expected = float(((a - b) ** 2).mean()) + 0.5 * (1 - float(ssim(a, b)))
-    assert float(loss) == pytest.approx(expected)
+    assert float(loss.detach()) == pytest.approx(expected)
     loss.backward()
     assert torch.isfinite(a.grad).all() and a.grad.abs().sum() > 0
