@@ -42,6 +42,10 @@ def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+def all_ratios(model_ratios: dict) -> list[float]:
+    return sorted({r for rs in model_ratios.values() for r in rs})
+
+
 def evaluate_scene(d: Path, models: dict, model_ratios: dict, all_steps: bool) -> dict:
     gs = read_gaussians(d / "dense.ply")
     src = load_source(d)
@@ -49,8 +53,7 @@ def evaluate_scene(d: Path, models: dict, model_ratios: dict, all_steps: bool) -
     eps2d = default_eps2d(gs)
     row = {"scene": d.name, "dense": evaluate_gaussians(gs, views, with_lpips=False)["psnr"]}
     ctx = ScoreContext(gs, src.camera, src.image)
-    ratios = sorted({r for rs in model_ratios.values() for r in rs})
-    for r in ratios:
+    for r in all_ratios(model_ratios):
         kept = gs.subset(select("im", ctx, keep_count(len(gs), keep=r), 0))
         row[f"T0@{r}"] = evaluate_gaussians(kept, views, with_lpips=False)["psnr"]
         for name, model in models.items():
@@ -78,7 +81,7 @@ def markdown(rows: list[dict], model_ratios: dict, meta: dict, all_steps: bool) 
         "|---|---|---|---|---|---|" + ("---|" * 3 if all_steps else ""),
     ]
     names = list(model_ratios)
-    ratios = sorted({r for rs in model_ratios.values() for r in rs})
+    ratios = all_ratios(model_ratios)
     for name in names:
         for r in model_ratios[name]:
             t0 = np.mean([row[f"T0@{r}"] for row in rows])
@@ -91,7 +94,7 @@ def markdown(rows: list[dict], model_ratios: dict, meta: dict, all_steps: bool) 
     ref = names[0]
     lines += [
         "",
-        f"Paired difference to `{ref}` at T=4 (mean over scenes +- standard error):",
+        f"Paired difference to `{ref}` at T={STEPS} (mean over scenes +- standard error):",
         "",
         "| model | " + " | ".join(f"r={r}" for r in ratios) + " |",
         "|---|" + "---|" * len(ratios),

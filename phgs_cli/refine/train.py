@@ -239,7 +239,7 @@ def validate(model: RefinerModel, scenes: list[Scene], keep: float = 0.5, steps_
 
 
 def _init_model(path: str | Path, cfg: RefinerConfig) -> tuple[RefinerModel, dict[str, str]]:
-    """A trainable copy of the refiner in ``path`` with ``cfg``'s ablation switches."""
+    """The refiner in ``path``, made trainable, with ``cfg``'s ablation switches."""
     from dataclasses import replace
 
     from phgs_cli.refine.weights import WeightsError, load_refiner
@@ -251,11 +251,10 @@ def _init_model(path: str | Path, cfg: RefinerConfig) -> tuple[RefinerModel, dic
             f"training asks for {cfg.feat_dim} / {cfg.hidden}",
             path,
         )
-    model = RefinerModel(
-        replace(loaded.cfg, use_hidden_state=cfg.use_hidden_state, use_error=cfg.use_error)
-    )
-    model.load_state_dict(loaded.state_dict(), strict=True)
-    return model, meta
+    # The switches only zero inputs in RefinerModel.step, so the loaded model is reused.
+    loaded.cfg = replace(loaded.cfg, use_hidden_state=cfg.use_hidden_state, use_error=cfg.use_error)
+    loaded.requires_grad_(True)  # load_refiner freezes it for inference
+    return loaded, meta
 
 
 def load_state(path: str | Path) -> dict[str, torch.Tensor]:
