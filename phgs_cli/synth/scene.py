@@ -124,15 +124,22 @@ def random_scene(rng: np.random.Generator) -> Scene:
 
     def free_spot(radius: float, tries: int = 40, wall: bool = False):
         for _ in range(tries):
+            # An object too large for the room along a wall has no spot there: try again
+            # (another wall, or give up) rather than draw from an empty interval.
             if wall:  # against the far wall or a side wall
                 side = rng.integers(0, 3)
                 if side == 0:
+                    if x1 - x0 < 2 * radius:
+                        continue
                     x, z = rng.uniform(x0 + radius, x1 - radius), z1 - radius - 0.02
-                elif side == 1:
-                    x, z = x0 + radius + 0.02, rng.uniform(z0 + 1.5, z1 - radius)
                 else:
-                    x, z = x1 - radius - 0.02, rng.uniform(z0 + 1.5, z1 - radius)
+                    if z1 - radius < z0 + 1.5:
+                        continue
+                    x = x0 + radius + 0.02 if side == 1 else x1 - radius - 0.02
+                    z = rng.uniform(z0 + 1.5, z1 - radius)
             else:
+                if x1 - x0 < 2 * radius + 0.1 or z1 - 0.95 < 2 * radius:
+                    return None
                 x = rng.uniform(x0 + radius + 0.05, x1 - radius - 0.05)
                 z = rng.uniform(0.9 + radius, z1 - radius - 0.05)
             if np.hypot(x, z) < radius + 1.0:  # keep clear of the camera and its motion
