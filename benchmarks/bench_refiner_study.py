@@ -8,6 +8,11 @@ per-scene PSNR difference at T = 4 and its standard error over scenes, so a diff
 told from scene-to-scene noise. Per-scene rows are appended to ``OUT.jsonl`` as they finish and
 a rerun skips the scenes already there (long runs resume).
 
+``--baseline NAME=RESULTS.json`` takes a model's per-scene figures from an earlier run instead
+of refining again (a ``bench_refiner.py`` or an all-steps study JSON); the baseline becomes the
+first model, and every scene's dense and T = 0 PSNR must equal the stored ones (the scenes and
+the pruning are deterministic), so a difference is never between different scenes.
+
 Usage::
 
     python benchmarks/bench_refiner_study.py --scenes DIR --n 30 \\
@@ -44,6 +49,46 @@ def log(msg: str) -> None:
 
 def all_ratios(model_ratios: dict) -> list[float]:
     return sorted({r for rs in model_ratios.values() for r in rs})
+
+
+def baseline_rows(spec: str) -> tuple[str, dict, dict[str, dict]]:
+    """``NAME=RESULTS.json[:MODEL]`` -> name, meta, per-scene rows holding ``NAME@r`` (T=1..4).
+
+    Reads ``bench_refiner.py`` results (keys ``im@r@Tt``) or a study run made with
+    ``--all-steps`` (keys ``MODEL@r``; the first model unless ``:MODEL`` names one).
+    """
+    name, _, rest = spec.partition("=")
+    path, _, which = rest.partition(":")
+    doc = json.loads(Path(path).read_text())
+    src = which or next(iter(doc["meta"]))
+    steps = doc["meta"].get("steps") or doc["meta"].get(src, {}).get("steps", "?")
+    rows = {}
+    for sc in doc["scenes"]:
+        dense = sc["dense"]["psnr"] if isinstance(sc["dense"], dict) else sc["dense"]
+        row = {"scene": sc["scene"], "dense": dense}
+        for key, val in sc.items():
+            if key.startswith("im@") and key.endswith("@T0"):
+                r = float(key.split("@")[1])
+                row[f"T0@{r}"] = val["psnr"]
+                row[f"{name}@{r}"] = [sc[f"im@{r}@T{t}"]["psnr"] for t in range(1, STEPS + 1)]
+            elif key.startswith("T0@"):
+                r = float(key[3:])
+                if len(sc.get(f"{src}@{r}", [])) != STEPS:
+                    raise SystemExit(f"{path}: needs {src}@{r} after each of T=1..{STEPS}")
+                row[key] = val
+                row[f"{name}@{r}"] = sc[f"{src}@{r}"]
+        rows[sc["scene"]] = row
+    return name, {"path": path, "steps": steps}, rows
+
+
+def check_baseline(row: dict, base: dict, tol: float = 1e-6) -> None:
+    """Refuse to pair a scene whose dense or T = 0 PSNR differs from the baseline's."""
+    for key in ("dense", *(k for k in row if k.startswith("T0@"))):
+        if key not in base or abs(row[key] - base[key]) > tol:
+            raise SystemExit(
+                f"{row['scene']}: {key} is {row[key]:.6f} here but "
+                f"{base.get(key, float('nan')):.6f} in the baseline: not the same scenes"
+            )
 
 
 def evaluate_scene(d: Path, models: dict, model_ratios: dict, all_steps: bool) -> dict:
@@ -120,35 +165,55 @@ def main(argv=None) -> int:
     ap.add_argument("--model", action="append", required=True, help="NAME=WEIGHTS[@R1,R2] (repeat)")
     ap.add_argument("--ratios", type=float, nargs="+", default=[0.25, 0.5, 0.75])
     ap.add_argument("--all-steps", action="store_true", help="also T = 1..3 (slower)")
+    ap.add_argument("--baseline", help="NAME=RESULTS.json[:MODEL]: a stored run, compared first")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "study")
     args = ap.parse_args(argv)
     models, meta, model_ratios = {}, {}, {}
+    base_name, base = None, {}
+    if args.baseline:
+        base_name, meta[base_name], base = baseline_rows(args.baseline)
     for spec in args.model:
         name, _, rest = spec.partition("=")
         path, _, rs = rest.partition("@")
         model_ratios[name] = [float(r) for r in rs.split(",")] if rs else list(args.ratios)
         models[name], m = load_refiner(path)
         meta[name] = {"path": path, "steps": m.get("steps"), "config": m.get("config")}
+    if base_name:
+        # compared at the ratios the stored run and the models here have in common
+        stored = {float(k[3:]) for row in base.values() for k in row if k.startswith("T0@")}
+        model_ratios = {base_name: sorted(stored & set(all_ratios(model_ratios))), **model_ratios}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     partial = args.out.with_suffix(".jsonl")
     done = {}
     if partial.exists():
         for line in partial.read_text().splitlines():
             row = json.loads(line)
-            if all(f"{k}@{r}" in row for k, rs in model_ratios.items() for r in rs):
+            if all(
+                f"{k}@{r}" in row for k, rs in model_ratios.items() if k != base_name for r in rs
+            ):
                 done[row["scene"]] = row
     rows = []
     with open(partial, "a") as fh:
         dirs = scenes_of(args.scenes)[: args.n]
         for i, d in enumerate(dirs):
+            if base_name and d.name not in base:
+                raise SystemExit(f"{d.name}: not in the baseline {args.baseline}")
             if d.name in done:
                 rows.append(done[d.name])
-                continue
-            t = time.perf_counter()
-            rows.append(evaluate_scene(d, models, model_ratios, args.all_steps))
-            fh.write(json.dumps(rows[-1]) + "\n")
-            fh.flush()
-            log(f"[{i + 1}/{len(dirs)}] {d.name} in {time.perf_counter() - t:.1f} s")
+            else:
+                t = time.perf_counter()
+                fresh = {k: v for k, v in model_ratios.items() if k != base_name}
+                rows.append(evaluate_scene(d, models, fresh, args.all_steps))
+                fh.write(json.dumps(rows[-1]) + "\n")
+                fh.flush()
+                log(f"[{i + 1}/{len(dirs)}] {d.name} in {time.perf_counter() - t:.1f} s")
+            if base_name:
+                check_baseline(rows[-1], base[d.name])
+                stored = {
+                    k: v if args.all_steps or not k.startswith(f"{base_name}@") else v[-1:]
+                    for k, v in base[d.name].items()
+                }
+                rows[-1] = {**stored, **rows[-1]}
     md = markdown(rows, model_ratios, meta, args.all_steps)
     print(md)
     args.out.with_suffix(".md").write_text(md)
