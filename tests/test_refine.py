@@ -150,6 +150,53 @@ def test_training_resumes_where_it_stopped(example_dir, tmp_path):
     assert all(np.isfinite(float(r.split(",")[2])) for r in rows[1:])
 
 
+def test_ctrl_c_saves_the_last_finished_step_and_resumes_exactly(
+    example_dir, tmp_path, monkeypatch
+):
+    import phgs_cli.refine.train as T
+
+    opts = T.TrainOptions(steps=4, batch=1, lr=1e-3, checkpoint_every_s=1e9)
+    T.train(example_dir, tmp_path / "full.safetensors", opts)
+    real, calls = T.scene_loss, []
+
+    def interrupted_in_step_3(*args):
+        calls.append(1)
+        if len(calls) == 3:  # batch 1: the third call is step 3, before its optimiser step
+            raise KeyboardInterrupt
+        return real(*args)
+
+    monkeypatch.setattr(T, "scene_loss", interrupted_in_step_3)
+    with pytest.raises(T.TrainingInterrupted) as stop:
+        T.train(example_dir, tmp_path / "a.safetensors", opts, checkpoint=tmp_path / "a.ckpt")
+    assert stop.value.step == 2 and stop.value.checkpoint == tmp_path / "a.ckpt"
+    assert torch.load(tmp_path / "a.ckpt", weights_only=False)["step"] == 2
+    assert not (tmp_path / "a.safetensors").exists()
+    monkeypatch.setattr(T, "scene_loss", real)
+    T.train(example_dir, tmp_path / "b.safetensors", opts, resume=tmp_path / "a.ckpt")
+    full, _ = load_refiner(tmp_path / "full.safetensors")
+    resumed, _ = load_refiner(tmp_path / "b.safetensors")
+    for (k, a), (_, b) in zip(full.state_dict().items(), resumed.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=k)
+
+
+def test_ctrl_c_in_phgs_train_says_where_to_resume(example_dir, tmp_path, monkeypatch, capsys):
+    import phgs_cli.refine.train as T
+
+    def interrupt(*args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(T, "scene_loss", interrupt)
+    out = tmp_path / "w.safetensors"
+    code = main(["train", str(example_dir), "--out", str(out), "--steps", "3", "--quiet"])
+    ckpt = tmp_path / "w.ckpt"
+    assert code == 130 and not out.exists()
+    assert torch.load(ckpt, weights_only=False)["step"] == 0
+    assert capsys.readouterr().err == (
+        f"phgs: interrupted after step 0 of 3; checkpoint written to {ckpt} "
+        f"(continue with --resume {ckpt})\n"
+    )
+
+
 def test_compact_with_refinement_reports_the_source_view(example_dir, tmp_path, capsys):
     torch.manual_seed(3)
     model = RefinerModel()

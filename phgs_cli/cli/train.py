@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -66,7 +67,7 @@ def train(
     """
     from phgs_cli.errors import OutputError, UsageError
     from phgs_cli.refine.model import RefinerConfig
-    from phgs_cli.refine.train import KEEP_RATIOS, TrainOptions
+    from phgs_cli.refine.train import KEEP_RATIOS, TrainingInterrupted, TrainOptions
     from phgs_cli.refine.train import train as run_train
 
     if out.exists() and not force and resume is None:
@@ -116,6 +117,14 @@ def train(
             data, out, opts, checkpoint=checkpoint, resume=resume, log_csv=log,
             val_data=val, vgg=vgg, init=init, on_step=on_step,
         )  # fmt: skip
+    except TrainingInterrupted as stop:
+        if show:
+            progress.stop()
+        sys.stderr.write(
+            f"phgs: interrupted after step {stop.step} of {steps}; checkpoint written to "
+            f"{stop.checkpoint} (continue with --resume {stop.checkpoint})\n"
+        )
+        raise typer.Exit(130) from None
     finally:
         if show:
             progress.stop()

@@ -104,15 +104,24 @@ def scene_loss(
     return loss
 
 
-def save_checkpoint(path: Path, model, opt, step: int, rng: random.Random, opts: TrainOptions):
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during training, after the checkpoint of the last finished step was written."""
+
+    def __init__(self, step: int, checkpoint: Path):
+        super().__init__(step, checkpoint)
+        self.step, self.checkpoint = step, checkpoint
+
+
+def save_checkpoint(path: Path, model, opt, step: int, rngs: tuple, opts: TrainOptions):
+    """Write model, optimiser, ``step`` and ``rngs`` (Python and torch RNG states) atomically."""
     from phgs_cli.atomic import atomic_output
 
     state = {
         "model": model.state_dict(),
         "optimizer": opt.state_dict(),
         "step": step,
-        "rng": rng.getstate(),
-        "torch_rng": torch.get_rng_state(),
+        "rng": rngs[0],
+        "torch_rng": rngs[1],
         "config": model.cfg.to_dict(),
         "options": {k: v for k, v in asdict(opts).items() if k != "config"},
     }
@@ -171,32 +180,32 @@ def train(
     losses, curve = [], []
     model.train()
     stop = opts.steps if opts.run_steps is None else min(opts.steps, start + opts.run_steps)
-    for step in range(start, stop):
-        lam = lambda_tgt(step, opts.steps, opts.lambda_tgt)
-        opt.zero_grad()
-        total = 0.0
-        for _ in range(opts.batch):
-            scene = rng.choice(scenes)
-            keep = rng.choice(opts.keep_ratios)
-            steps_t = rng.randint(1, opts.max_steps_t)
-            target_i = rng.randrange(len(scene.targets))
-            loss = scene_loss(model, scene, keep, steps_t, target_i, lam, rng.randrange(2**31))
-            (loss / opts.batch).backward()
-            total += float(loss.detach()) / opts.batch
-        opt.step()
-        losses.append(total)
+    # The last finished step and the RNG states it left: what Ctrl-C saves, so that resuming
+    # repeats the interrupted step exactly (its half-done gradients are dropped).
+    done = (start, rng.getstate(), torch.get_rng_state())
+    try:
+        for step in range(start, stop):
+            total = _train_step(model, opt, scenes, rng, opts, step)
+            done = (step + 1, rng.getstate(), torch.get_rng_state())
+            losses.append(total)
+            if log is not None:
+                row = [step + 1, f"{time.perf_counter() - t0:.1f}", f"{total:.6f}"]
+                log[1].writerow([*row, lambda_tgt(step, opts.steps, opts.lambda_tgt)])
+                log[0].flush()
+            if on_step is not None:
+                on_step(step + 1, total)
+            if opts.val_every and val_scenes and (step + 1) % opts.val_every == 0:
+                curve.append({"step": step + 1, **validate(model, val_scenes)})
+                model.train()
+            if time.perf_counter() - last_ckpt > opts.checkpoint_every_s:
+                save_checkpoint(ckpt, model, opt, done[0], done[1:], opts)
+                last_ckpt = time.perf_counter()
+    except KeyboardInterrupt:
+        save_checkpoint(ckpt, model, opt, done[0], done[1:], opts)
         if log is not None:
-            log[1].writerow([step + 1, f"{time.perf_counter() - t0:.1f}", f"{total:.6f}", lam])
-            log[0].flush()
-        if on_step is not None:
-            on_step(step + 1, total)
-        if opts.val_every and val_scenes and (step + 1) % opts.val_every == 0:
-            curve.append({"step": step + 1, **validate(model, val_scenes)})
-            model.train()
-        if time.perf_counter() - last_ckpt > opts.checkpoint_every_s:
-            save_checkpoint(ckpt, model, opt, step + 1, rng, opts)
-            last_ckpt = time.perf_counter()
-    save_checkpoint(ckpt, model, opt, stop, rng, opts)
+            log[0].close()
+        raise TrainingInterrupted(done[0], ckpt) from None
+    save_checkpoint(ckpt, model, opt, stop, done[1:], opts)
     wall = time.perf_counter() - t0
     info = {
         "training_data": str(data),
@@ -213,6 +222,23 @@ def train(
     if log is not None:
         log[0].close()
     return {**info, "final_loss": losses[-1] if losses else None, "validation": curve}
+
+
+def _train_step(model, opt, scenes, rng, opts: TrainOptions, step: int) -> float:
+    """One optimiser step over ``opts.batch`` random draws; returns the mean loss."""
+    lam = lambda_tgt(step, opts.steps, opts.lambda_tgt)
+    opt.zero_grad()
+    total = 0.0
+    for _ in range(opts.batch):
+        scene = rng.choice(scenes)
+        keep = rng.choice(opts.keep_ratios)
+        steps_t = rng.randint(1, opts.max_steps_t)
+        target_i = rng.randrange(len(scene.targets))
+        loss = scene_loss(model, scene, keep, steps_t, target_i, lam, rng.randrange(2**31))
+        (loss / opts.batch).backward()
+        total += float(loss.detach()) / opts.batch
+    opt.step()
+    return total
 
 
 def validate(model: RefinerModel, scenes: list[Scene], keep: float = 0.5, steps_t: int = 4):
