@@ -171,6 +171,18 @@ def test_ctrl_c_saves_the_last_finished_step_and_resumes_exactly(
     assert stop.value.step == 2 and stop.value.checkpoint == tmp_path / "a.ckpt"
     assert torch.load(tmp_path / "a.ckpt", weights_only=False)["step"] == 2
     assert not (tmp_path / "a.safetensors").exists()
+    # Resuming with --steps at the checkpoint's step trains nothing and writes its weights.
+    T.train(
+        example_dir,
+        tmp_path / "a.safetensors",
+        T.TrainOptions(steps=2),
+        resume=stop.value.checkpoint,
+    )
+    saved = torch.load(tmp_path / "a.ckpt", weights_only=False)["model"]
+    at_2, meta = load_refiner(tmp_path / "a.safetensors")
+    assert meta["steps"] == "2"
+    for k, v in at_2.state_dict().items():
+        torch.testing.assert_close(v, saved[k], rtol=0, atol=0, msg=k)
     monkeypatch.setattr(T, "scene_loss", real)
     T.train(example_dir, tmp_path / "b.safetensors", opts, resume=tmp_path / "a.ckpt")
     full, _ = load_refiner(tmp_path / "full.safetensors")
