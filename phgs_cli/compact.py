@@ -6,6 +6,7 @@ is the in-memory core for library users who already hold a :class:`GaussianSet`.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from collections.abc import Callable
@@ -212,6 +213,9 @@ def _refine_and_check(gs, pruned, image, camera, options, stage, timings):
         )
         timings["refine"] = time.perf_counter() - t
         extra["refiner"] = {k: meta.get(k) for k in ("architecture", "format_version", "steps")}
+        warning = _outside_trained_ratios(len(pruned) / len(gs), meta)
+        if warning:
+            extra["warnings"] = [warning]
         # The refiner rendered the pruned and the refined set at the source view already;
         # clipped as evaluate.render clips.
         pruned_render = np.clip(renders["initial"].astype(np.float64), 0.0, 1.0)
@@ -233,6 +237,25 @@ def _refine_and_check(gs, pruned, image, camera, options, stage, timings):
         extra["source_view"] = check
         timings["check"] = time.perf_counter() - t
     return pruned, extra
+
+
+def _outside_trained_ratios(ratio: float, meta: dict[str, str]) -> str | None:
+    """A warning when refining above the keep ratios the weights were trained at.
+
+    The bundled refiner, trained at 0.25-0.75, lowers PSNR at r = 0.9 (-0.14 dB at T=4 on the
+    test scenes), so a ratio more than 0.05 above the highest trained one is flagged.
+    """
+    try:
+        trained = [float(r) for r in json.loads(meta.get("keep_ratios", "[]"))]
+    except (TypeError, ValueError):
+        return None
+    if not trained or ratio <= max(trained) + 0.05:
+        return None
+    return (
+        f"keep ratio {ratio:.2f} is above the ratios the refiner was trained at "
+        f"({min(trained):g}-{max(trained):g}): refinement may lower quality there "
+        "(-T 0 prunes only)"
+    )
 
 
 def _out_floats(gs: GaussianSet, options: CompactOptions) -> int:

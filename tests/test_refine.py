@@ -235,6 +235,27 @@ def test_compact_with_refinement_reports_the_source_view(example_dir, tmp_path, 
     assert not np.array_equal(got.opacity_logits, dense.opacity_logits[: len(got)])
 
 
+@pytest.mark.parametrize("keep, warned", [(0.8, False), (0.81, True), (0.9, True)])
+def test_compact_warns_when_refining_above_the_trained_ratios(
+    example_dir, tmp_path, capsys, keep, warned
+):
+    w = tmp_path / "w.safetensors"
+    save_refiner(RefinerModel(), w, steps=0, keep_ratios=[0.25, 0.5, 0.75])
+    code = main([
+        "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
+        "--camera", str(example_dir / "camera.json"), "--keep", str(keep), "-T", "1",
+        "--weights", str(w), "-o", str(tmp_path / "o.ply"), "--json",
+    ])  # fmt: skip
+    cap = capsys.readouterr()
+    assert code == 0
+    text = (
+        f"keep ratio {keep:.2f} is above the ratios the refiner was trained at (0.25-0.75): "
+        "refinement may lower quality there (-T 0 prunes only)"
+    )
+    assert json.loads(cap.out).get("warnings") == ([text] if warned else None)
+    assert cap.err == (f"phgs: warning: {text}\n" if warned else "")
+
+
 def test_bundled_weights_load_and_refine_the_example(example_dir):
     from phgs_cli.camera import load_camera
     from phgs_cli.image import load_image

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -128,6 +129,9 @@ def compact(
             print_json(rep)
         elif not quiet:
             _print_report(rep)
+        if not quiet:
+            for w in rep.get("warnings", []):
+                sys.stderr.write(f"phgs: warning: {w}\n")  # one line, never wrapped
         return 0
 
     if ply is not None or image is not None:
