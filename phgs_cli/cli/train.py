@@ -113,21 +113,20 @@ def train(
     else:
         on_step = None
     try:
-        summary = run_train(
-            data, out, opts, checkpoint=checkpoint, resume=resume, log_csv=log,
-            val_data=val, vgg=vgg, init=init, on_step=on_step,
-        )  # fmt: skip
+        try:
+            summary = run_train(
+                data, out, opts, checkpoint=checkpoint, resume=resume, log_csv=log,
+                val_data=val, vgg=vgg, init=init, on_step=on_step,
+            )  # fmt: skip
+        finally:
+            if show:
+                progress.stop()
     except TrainingInterrupted as stop:
-        if show:
-            progress.stop()
         sys.stderr.write(
             f"phgs: interrupted after step {stop.step} of {steps}; checkpoint written to "
             f"{stop.checkpoint} (continue with --resume {stop.checkpoint})\n"
         )
         raise typer.Exit(130) from None
-    finally:
-        if show:
-            progress.stop()
     if json_out:
         print_json(summary)
     elif not quiet:
