@@ -33,7 +33,7 @@ class CompactOptions:
     max_mb: float | None = None
     score: str = "im"
     seed: int = 0
-    refine_steps: int = 0
+    refine_steps: int | None = None  # None: the weights' default for the keep ratio
     sh_degree: int | None = None
     drop_normals: bool = False
     drop_invalid: bool = False
@@ -136,7 +136,7 @@ def compact_gaussians(
     """
     if options.score not in score_names():
         raise UsageError(f"unknown score {options.score!r}; choose from {', '.join(score_names())}")
-    if options.refine_steps < 0:
+    if options.refine_steps is not None and options.refine_steps < 0:
         raise UsageError("--refine-steps must be >= 0")
     timings: dict[str, float] = {}
     n = len(gs)
@@ -164,9 +164,14 @@ def compact_gaussians(
     }
     del ctx, layers  # the per-Gaussian lookups are done with: free them before the copy
     out = gs.subset(kept)
+    steps = (
+        default_refine_steps(m / n, options.weights)
+        if options.refine_steps is None
+        else options.refine_steps
+    )
     extra: dict = {}
-    if options.refine_steps > 0 or options.check:
-        out, extra = _refine_and_check(gs, out, image, camera, options, stage, timings)
+    if steps > 0 or options.check:
+        out, extra = _refine_and_check(gs, out, image, camera, options, steps, stage, timings)
     if options.sh_degree is not None:
         out = out.with_sh_degree(options.sh_degree)
     if options.drop_normals:
@@ -174,7 +179,8 @@ def compact_gaussians(
     report = {
         "score": options.score,
         "seed": options.seed,
-        "refine_steps": options.refine_steps,
+        "refine_steps": steps,
+        "refine_steps_default": options.refine_steps is None,
         "gaussians_before": n,
         "gaussians_after": len(out),
         "keep_ratio": len(out) / n,
@@ -185,21 +191,47 @@ def compact_gaussians(
     return out, report
 
 
-def _refine_and_check(gs, pruned, image, camera, options, stage, timings):
-    """Refine with the bundled refiner and measure the source view (imports torch)."""
+def default_refine_steps(ratio: float, weights: str | Path | None = None) -> int:
+    """T when none is asked: the weights' ``default_steps`` at this keep ratio.
+
+    0 (prune only) where refining measured no better than pruning alone, for weights that
+    record no default, and when no weights are given and none are bundled. Reads only the
+    file's metadata (no torch).
+
+    Raises:
+        WeightsError: ``weights`` names a file that is missing or not safetensors.
+    """
+    from phgs_cli.refine.weights import (
+        WeightsError,
+        default_steps_for,
+        read_metadata,
+        resolve_weights_path,
+    )
+
+    try:
+        path = resolve_weights_path(weights)
+    except WeightsError:
+        if weights is not None:
+            raise
+        return 0
+    return default_steps_for(ratio, read_metadata(path), path)
+
+
+def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings):
+    """Refine ``steps`` times with the refiner and measure the source view (imports torch)."""
     t = time.perf_counter()
     from phgs_cli.evaluate import default_eps2d, render
     from phgs_cli.metrics import psnr
 
-    if options.refine_steps > 0:
-        import phgs_cli.refine  # noqa: F401 - torch and the compiled kernels, timed on their own
+    if steps > 0:
+        import phgs_cli.refine.refine  # noqa: F401 - torch and the compiled kernels, timed on their own
     import phgs_cli.raster  # noqa: F401
 
     timings["import_torch_and_kernels"] = time.perf_counter() - t
     eps2d = default_eps2d(gs) if options.eps2d is None else options.eps2d
     extra: dict = {"eps2d": eps2d}
     pruned_render = out_render = None
-    if options.refine_steps > 0:
+    if steps > 0:
         from phgs_cli.refine import load_refiner, refine_gaussians
 
         stage("refine")
@@ -208,9 +240,7 @@ def _refine_and_check(gs, pruned, image, camera, options, stage, timings):
         timings["load_refiner"] = time.perf_counter() - t
         t = time.perf_counter()
         renders: dict = {}
-        refined, _ = refine_gaussians(
-            pruned, image, camera, model, options.refine_steps, eps2d, renders=renders
-        )
+        refined, _ = refine_gaussians(pruned, image, camera, model, steps, eps2d, renders=renders)
         timings["refine"] = time.perf_counter() - t
         extra["refiner"] = {k: meta.get(k) for k in ("architecture", "format_version", "steps")}
         warning = _outside_trained_ratios(len(pruned) / len(gs), meta)
@@ -221,7 +251,7 @@ def _refine_and_check(gs, pruned, image, camera, options, stage, timings):
         pruned_render = np.clip(renders["initial"].astype(np.float64), 0.0, 1.0)
         out_render = np.clip(renders["final"].astype(np.float64), 0.0, 1.0)
         pruned = refined
-    if options.check:
+    if options.check or steps > 0:
         stage("check")
         t = time.perf_counter()
         dense_render = render(gs, camera, eps2d)

@@ -37,6 +37,8 @@ def test_compact_example_keeps_exact_count_and_layout(example_dir, tmp_path, cap
         example_dir / "camera.json",
         "--keep",
         "0.25",
+        "-T",
+        "0",
         "-o",
         out,
         "--report",
@@ -224,20 +226,14 @@ def test_stats_json_counts_and_side_by_side(example_dir, tmp_path, capsys):
     [
         ["--help"],
         ["stats", "{ply}"],
-        [
-            "compact",
-            "{ply}",
-            "--image",
-            "{img}",
-            "--camera",
-            "{cam}",
-            "--keep",
-            "0.5",
-            "-o",
-            "{out}",
-        ],
+        ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}", "--keep", "0.5", "-T", "0",
+         "-o", "{out}"],
+        # Above the ratios where the bundled weights' default refines: pruning only, decided
+        # from the weights' metadata alone.
+        ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}", "--keep", "0.75",
+         "-o", "{out}"],
     ],
-)
+)  # fmt: skip
 def test_torch_is_not_imported(example_dir, tmp_path, args):
     fill = {
         "ply": example_dir / "dense.ply",

@@ -360,3 +360,105 @@ def test_training_from_init_weights_starts_where_they_are(example_dir, tmp_path)
     with pytest.raises(WeightsError, match="hidden 128, training asks for 64 / 32"):
         train(example_dir, tmp_path / "c.safetensors", opts, init=tmp_path / "init.safetensors")
     assert not (tmp_path / "c.safetensors").exists()
+
+
+@pytest.mark.parametrize(
+    "raw, ratio, steps",
+    [
+        (None, 0.25, 0),  # weights that record no default: prune only
+        ("[[0.5, 4]]", 0.25, 4),
+        ("[[0.5, 4]]", 0.5, 4),
+        ("[[0.5, 4]]", 0.51, 0),
+        ("[[0.3, 4], [0.6, 2]]", 0.3, 4),
+        ("[[0.3, 4], [0.6, 2]]", 0.45, 2),
+        ("[[0.3, 4], [0.6, 2]]", 0.9, 0),
+        ("[]", 0.25, 0),
+    ],
+)
+def test_default_steps_follow_the_metadata_table(raw, ratio, steps):
+    from phgs_cli.refine.weights import default_steps_for
+
+    meta = {} if raw is None else {"default_steps": raw}
+    assert default_steps_for(ratio, meta) == steps
+
+
+@pytest.mark.parametrize("raw", ["4", "[4]", "[[0.5]]", '[["a", 4]]', "not json"])
+def test_malformed_default_steps_are_refused(raw):
+    from phgs_cli.refine.weights import default_steps_for
+
+    with pytest.raises(WeightsError, match=r"^w\.st: weights metadata default_steps is not "):
+        default_steps_for(0.5, {"default_steps": raw}, "w.st")
+
+
+def _noisy_weights(path, **info):
+    torch.manual_seed(5)
+    model = RefinerModel()
+    torch.nn.init.normal_(model.update.fc2.weight, std=1e-3)
+    save_refiner(model, path, steps=0, **info)
+
+
+def test_compact_without_T_uses_the_weights_default(example_dir, tmp_path, capsys):
+    w = tmp_path / "w.safetensors"
+    _noisy_weights(w, default_steps=[[0.5, 2]])
+    base = [
+        "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
+        "--camera", str(example_dir / "camera.json"), "--weights", str(w), "--json",
+    ]  # fmt: skip
+
+    def run(*extra):
+        out = tmp_path / f"o{len(list(tmp_path.iterdir()))}.ply"
+        assert main([*base, *extra, "-o", str(out)]) == 0
+        return json.loads(capsys.readouterr().out), out.read_bytes()
+
+    rep, auto = run("--keep", "0.5")
+    assert (rep["refine_steps"], rep["refine_steps_default"]) == (2, True)
+    assert "source_view" in rep
+    explicit_rep, explicit = run("--keep", "0.5", "-T", "2")
+    assert auto == explicit and explicit_rep["refine_steps_default"] is False
+    assert run("--keep", "0.5", "-T", "0")[1] != auto
+    rep, auto = run("--keep", "0.75")
+    assert (rep["refine_steps"], rep["refine_steps_default"]) == (0, True)
+    assert auto == run("--keep", "0.75", "-T", "0")[1]
+
+
+def test_compact_says_how_many_steps_it_refined(example_dir, tmp_path, capsys):
+    w = tmp_path / "w.safetensors"
+    _noisy_weights(w, default_steps=[[0.5, 1]])
+    code = main([
+        "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
+        "--camera", str(example_dir / "camera.json"), "--weights", str(w), "--keep", "0.5",
+        "-o", str(tmp_path / "o.ply"),
+    ])  # fmt: skip
+    assert code == 0
+    assert "refined 1 steps (the weights' default at r = 0.50; -T N sets it)" in (
+        " ".join(capsys.readouterr().err.split())
+    )
+
+
+def test_compact_refuses_weights_with_a_malformed_default(example_dir, tmp_path, capsys):
+    w = tmp_path / "w.safetensors"
+    _noisy_weights(w, default_steps="[[0.5]]")
+    out = tmp_path / "o.ply"
+    code = main([
+        "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
+        "--camera", str(example_dir / "camera.json"), "--weights", str(w), "--keep", "0.5",
+        "-o", str(out),
+    ])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 1 and not out.exists()
+    assert err.startswith(f"phgs: {w}: weights metadata default_steps is not [[ratio, T], ...]")
+    assert err.count("\n") == 1
+
+
+def test_bundled_default_refines_only_within_the_trained_ratios():
+    from phgs_cli.refine.weights import default_steps_for, default_weights_path, read_metadata
+
+    path = default_weights_path()
+    if not path.is_file():
+        pytest.skip("no bundled weights")
+    meta = read_metadata(path)
+    trained = json.loads(meta["keep_ratios"])
+    # README: the default refines at r = 0.25 (where it gains most) and never above the
+    # ratios the weights were trained at.
+    assert default_steps_for(0.25, meta, path) > 0
+    assert default_steps_for(max(trained) + 0.06, meta, path) == 0

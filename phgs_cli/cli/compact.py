@@ -41,8 +41,14 @@ def compact(
     ] = "im",
     seed: SeedOpt = 0,
     refine_steps: Annotated[
-        int, typer.Option("--refine-steps", "-T", help="Refinement steps (0 = prune only).")
-    ] = 0,
+        int | None,
+        typer.Option(
+            "--refine-steps",
+            "-T",
+            help="Refinement steps (0 = prune only). Default: the weights' measured default "
+            "for the keep ratio (bundled: 4 at r <= 0.5, else 0).",
+        ),
+    ] = None,
     sh_degree: Annotated[
         int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")
     ] = None,
@@ -89,10 +95,13 @@ def compact(
 
     Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25
     """
-    from phgs_cli.compact import CompactOptions, compact_file
+    from phgs_cli.compact import CompactOptions, compact_file, default_refine_steps
     from phgs_cli.manifest import read_manifest
 
-    if refine_steps == 0 and not check:
+    planned = refine_steps
+    if planned is None and keep is not None and manifest is None:
+        planned = default_refine_steps(keep, weights)
+    if planned == 0 and not check:
         # Pruning only: numpy-sized temporaries, where peak memory is the figure that counts.
         # torch's allocations would pay page faults for every returned block.
         return_freed_memory()
@@ -108,7 +117,7 @@ def compact(
         drop_normals=drop_normals,
         drop_invalid=drop_invalid,
         weights=None if weights is None else str(weights),
-        check=check or refine_steps > 0,
+        check=check,
         eps2d=eps2d,
     )
     if manifest is None:
@@ -118,7 +127,8 @@ def compact(
             raise UsageError("give one of --keep R, --count M or --max-mb X")
         if report is not None:
             _check_report_path(report, force)
-        n_stages = 4 + (refine_steps > 0) + opts.check
+        refines = planned is None or planned > 0
+        n_stages = 4 + 2 * refines if refines else 4 + opts.check
         with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(
                 ply, image, opts, camera_path=camera, output=output, force=force, stage=stage
@@ -237,5 +247,9 @@ def _print_report(rep: dict) -> None:
             "source-view PSNR vs the source image: " + ", ".join(parts)
             + f"; output vs dense {sv['psnr_output_vs_dense']:.2f} dB"
         )  # fmt: skip
+    steps = rep["refine_steps"]
+    how = f"refined {steps} steps" if steps else "pruned only"
+    if rep["refine_steps_default"]:
+        how += f" (the weights' default at r = {rep['keep_ratio']:.2f}; -T N sets it)"
     timings = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in rep["timings_s"].items())
-    err.print(f"score {rep['score']}, seed {rep['seed']}, camera {rep['camera']}; {timings}")
+    err.print(f"score {rep['score']}, seed {rep['seed']}, camera {rep['camera']}, {how}; {timings}")

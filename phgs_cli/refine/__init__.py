@@ -1,17 +1,28 @@
 """The PhGS recurrent refiner (paper Sec. 3.2): model, inference loop, weights, training.
 
-Imports torch; only commands that refine import this package.
+The model, the loop and training import torch; they are imported when first used, so that
+reading a weights file's metadata (:func:`read_metadata`, :func:`default_steps_for`) does
+not pay for torch.
 """
 
-from phgs_cli.refine.model import RefinerConfig, RefinerModel
-from phgs_cli.refine.refine import refine_gaussians
-from phgs_cli.refine.weights import default_weights_path, load_refiner, save_refiner
+from importlib import import_module
 
-__all__ = [
-    "RefinerConfig",
-    "RefinerModel",
-    "default_weights_path",
-    "load_refiner",
-    "refine_gaussians",
-    "save_refiner",
-]
+_EXPORTS = {
+    "RefinerConfig": "model",
+    "RefinerModel": "model",
+    "refine_gaussians": "refine",
+    "default_steps_for": "weights",
+    "default_weights_path": "weights",
+    "load_refiner": "weights",
+    "read_metadata": "weights",
+    "save_refiner": "weights",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    mod = _EXPORTS.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(import_module(f"{__name__}.{mod}"), name)

@@ -1,12 +1,18 @@
-"""Refiner weights: safetensors with architecture and version in the metadata, checked at load."""
+"""Refiner weights: safetensors with architecture and version in the metadata, checked at load.
+
+Imports torch only to save or load a model; the metadata is read without it.
+"""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from phgs_cli.errors import PhgsError
-from phgs_cli.refine.model import RefinerConfig, RefinerModel
+
+if TYPE_CHECKING:
+    from phgs_cli.refine.model import RefinerModel
 
 ARCHITECTURE = "phgs-recurrent-refiner"
 FORMAT_VERSION = "1"
@@ -28,6 +34,47 @@ def default_weights_path() -> Path:
     except ModuleNotFoundError:
         pass
     return Path(__file__).resolve().parents[2] / "weights" / WEIGHTS_NAME
+
+
+def resolve_weights_path(path: str | Path | None) -> Path:
+    """``path``, or the bundled weights when None; refused when it is not a file.
+
+    Raises:
+        WeightsError: no such file.
+    """
+    bundled = path is None
+    path = default_weights_path() if bundled else Path(path)
+    if not path.is_file():
+        why = " (the refiner is not bundled here)" if bundled else ""
+        raise WeightsError(f"no such weights file{why}", path)
+    return path
+
+
+def default_steps_for(ratio: float, meta: dict[str, str], path: str | Path | None = None) -> int:
+    """The refinement steps ``phgs compact`` uses at keep ratio ``ratio`` when none are asked.
+
+    The weights' ``default_steps`` metadata is a JSON list of ``[max_ratio, T]`` pairs, in
+    increasing ``max_ratio``: the first pair with ``ratio <= max_ratio`` gives T. Ratios above
+    every pair, and weights without the entry (a user's own, never measured), get 0: prune
+    only. The bundled weights record the ratios where refining measured better than pruning
+    alone on the test scenes of both layouts (``weights/README.md``).
+
+    Raises:
+        WeightsError: the entry is not such a list.
+    """
+    raw = meta.get("default_steps")
+    if raw is None:
+        return 0
+    try:
+        pairs = [(float(r), int(t)) for r, t in json.loads(raw)]
+    except (TypeError, ValueError) as exc:
+        raise WeightsError(
+            f"weights metadata default_steps is not [[ratio, T], ...] ({exc})", path
+        ) from None
+    for max_ratio, steps in pairs:
+        if ratio <= max_ratio + 1e-9:
+            return max(steps, 0)
+    return 0
 
 
 def save_refiner(model: RefinerModel, path: str | Path, **info) -> None:
@@ -52,10 +99,15 @@ def save_refiner(model: RefinerModel, path: str | Path, **info) -> None:
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:
+    """The string metadata of a safetensors file (no tensors are read, torch is not imported).
+
+    Raises:
+        WeightsError: missing or not a safetensors file.
+    """
     from safetensors import safe_open
 
     try:
-        with safe_open(str(path), framework="pt") as f:
+        with safe_open(str(path), framework="np") as f:
             return dict(f.metadata() or {})
     except FileNotFoundError:
         raise WeightsError("no such weights file", path) from None
@@ -71,11 +123,9 @@ def load_refiner(path: str | Path | None = None) -> tuple[RefinerModel, dict[str
     """
     from safetensors.torch import load_file
 
-    bundled = path is None
-    path = default_weights_path() if bundled else Path(path)
-    if not path.is_file():
-        why = " (the refiner is not bundled here)" if bundled else ""
-        raise WeightsError(f"no such weights file{why}", path)
+    from phgs_cli.refine.model import RefinerConfig, RefinerModel
+
+    path = resolve_weights_path(path)
     meta = read_metadata(path)
     if meta.get("architecture") != ARCHITECTURE:
         raise WeightsError(
