@@ -1,4 +1,4 @@
-"""Whole-process timings of ``phgs stats`` and ``phgs compact --keep 0.5`` (no refinement).
+"""Whole-process timings of ``phgs stats`` and ``phgs compact --keep 0.5 -T 0`` (pruning only).
 
 Files are generated on the fly: a Flash3D-size file (286,720 Gaussians, SH degree 1, the
 32-px padded 320x448 grid of a 256x384 image, K=2) and a SHARP-size file (1,179,648
@@ -137,6 +137,8 @@ def main() -> None:
                 str(f["image"]),
                 "--keep",
                 "0.5",
+                "-T",
+                "0",
                 "--quiet",
                 "--force",
                 "-o",
@@ -146,7 +148,7 @@ def main() -> None:
                 cmd += ["--camera", str(f["camera"])]
             t, mem = bench(cmd, args.runs)
             print(
-                f"{name:10} {'phgs compact --keep 0.5':24} {t:9.3f} {mem:8.0f} {size:8.1f}"
+                f"{name:10} {'phgs compact -r 0.5 -T 0':24} {t:9.3f} {mem:8.0f} {size:8.1f}"
                 f"   (peak {mem / size:.2f}x file)"
             )
         if not splat:
