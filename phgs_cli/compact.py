@@ -18,7 +18,7 @@ import numpy as np
 from phgs_cli.camera import Camera, camera_from_ply, load_camera
 from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, UsageError
 from phgs_cli.gaussians import GaussianSet
-from phgs_cli.image import load_image
+from phgs_cli.image import fit_long_side, load_image
 from phgs_cli.ply import read_gaussians, write_gaussians
 from phgs_cli.sampling import keep_count
 from phgs_cli.scores import ScoreContext, score_names, select
@@ -40,6 +40,11 @@ class CompactOptions:
     weights: str | None = None  # refiner weights (default: the bundled ones)
     check: bool = False  # render the source view of dense and compacted sets (imports torch)
     eps2d: float | None = None  # rasterizer dilation (default: 0 for SHARP files, else 0.3)
+    # Refinement and the check work at the source image downscaled to this long side: the
+    # bundled refiner was trained at 384x256, and its time and memory grow with the pixels
+    # (a SHARP-size file with a 1536x1024 image: 18.5 s and 3.3 GB at full size, 6 s and
+    # 1.0 GB at 512). None or 0: full size.
+    refine_size: int | None = 512
 
 
 Stage = Callable[[str], None]
@@ -114,6 +119,22 @@ def check_valid(gs: GaussianSet, path: str, drop_invalid: bool) -> tuple[Gaussia
     return gs.subset(~bad), n_bad
 
 
+def check_options(options: CompactOptions) -> None:
+    """Refuse options that no input can make valid.
+
+    Raises:
+        UsageError: an unknown score, negative steps, or a refine size below 16 pixels.
+    """
+    if options.score not in score_names():
+        raise UsageError(f"unknown score {options.score!r}; choose from {', '.join(score_names())}")
+    if options.refine_steps is not None and options.refine_steps < 0:
+        raise UsageError("--refine-steps must be >= 0")
+    if options.refine_size is not None and 0 < options.refine_size < 16:
+        raise UsageError(
+            f"--refine-size must be 0 (full size) or at least 16 pixels, got {options.refine_size}"
+        )
+
+
 def compact_gaussians(
     gs: GaussianSet,
     image: np.ndarray,
@@ -134,10 +155,7 @@ def compact_gaussians(
         The compacted set (input order preserved) and a report fragment with counts, kept
         share per layer and per-stage timings.
     """
-    if options.score not in score_names():
-        raise UsageError(f"unknown score {options.score!r}; choose from {', '.join(score_names())}")
-    if options.refine_steps is not None and options.refine_steps < 0:
-        raise UsageError("--refine-steps must be >= 0")
+    check_options(options)
     timings: dict[str, float] = {}
     n = len(gs)
     m = keep_count(
@@ -218,7 +236,10 @@ def default_refine_steps(ratio: float, weights: str | Path | None = None) -> int
 
 
 def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings):
-    """Refine ``steps`` times with the refiner and measure the source view (imports torch)."""
+    """Refine ``steps`` times and measure the source view (imports torch).
+
+    Both work at the source view with the image downscaled to ``options.refine_size``.
+    """
     t = time.perf_counter()
     from phgs_cli.evaluate import default_eps2d, render
     from phgs_cli.metrics import psnr
@@ -229,6 +250,9 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
 
     timings["import_torch_and_kernels"] = time.perf_counter() - t
     eps2d = default_eps2d(gs) if options.eps2d is None else options.eps2d
+    image = fit_long_side(image, options.refine_size)
+    h, w = image.shape[:2]
+    camera = camera.scaled_to(w, h)
     extra: dict = {"eps2d": eps2d}
     pruned_render = out_render = None
     if steps > 0:
@@ -261,6 +285,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
             "psnr_dense_vs_source": psnr(dense_render, image, crop=0.0),
             "psnr_output_vs_source": psnr(out_render, image, crop=0.0),
             "psnr_output_vs_dense": psnr(out_render, dense_render, crop=0.0),
+            "view_size": [w, h],  # where refinement and these renders ran
         }
         if pruned_render is not None:
             check["psnr_pruned_vs_source"] = psnr(pruned_render, image, crop=0.0)
@@ -320,6 +345,7 @@ def compact_file(
     t0 = time.perf_counter()
     ply_path = str(ply_path)
     out_path = check_output(ply_path, output or default_output(ply_path), force)
+    check_options(options)
     if options.sh_degree is not None and options.sh_degree not in (0, 1, 2, 3):
         raise UsageError(f"--sh-degree must be 0, 1, 2 or 3, got {options.sh_degree}")
     # Ratio errors are usage errors: report them before reading a large file.

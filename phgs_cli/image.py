@@ -68,3 +68,19 @@ def save_image(path: str | Path, rgb: np.ndarray) -> None:
 def grayscale(rgb: np.ndarray) -> np.ndarray:
     """[H, W, 3] -> [H, W] luma with the Rec. 601 weights (what OpenCV's RGB2GRAY uses)."""
     return rgb[..., 0] * 0.299 + rgb[..., 1] * 0.587 + rgb[..., 2] * 0.114
+
+
+def fit_long_side(rgb: np.ndarray, max_side: int | None) -> np.ndarray:
+    """Downscale [H, W, 3] so that its longer side is at most ``max_side`` (area averaging).
+
+    The aspect ratio is kept to the nearest pixel; an image that already fits (or
+    ``max_side`` None or 0) is returned as it is.
+    """
+    h, w = rgb.shape[:2]
+    if not max_side or max(h, w) <= max_side:
+        return rgb
+    import cv2  # noqa: PLC0415
+
+    s = max_side / max(h, w)
+    size = (max(1, round(w * s)), max(1, round(h * s)))
+    return cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)

@@ -114,6 +114,14 @@ CASES = [
         "unknown score 'magic'; choose from im, opacity, edge, entropy, random, "
         "contribution, lightgaussian, pup",
     ),
+    ("negative steps", None, ["-T", "-1"], 2, "--refine-steps must be >= 0"),
+    (
+        "tiny refine size",
+        None,
+        ["--refine-size", "8"],
+        2,
+        "--refine-size must be 0 (full size) or at least 16 pixels, got 8",
+    ),
 ]
 
 

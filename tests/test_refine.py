@@ -462,3 +462,52 @@ def test_bundled_default_refines_only_within_the_trained_ratios():
     # ratios the weights were trained at.
     assert default_steps_for(0.25, meta, path) > 0
     assert default_steps_for(max(trained) + 0.06, meta, path) == 0
+
+
+def test_fit_long_side_averages_blocks_and_keeps_small_images():
+    from phgs_cli.image import fit_long_side
+
+    blocks = np.arange(6, dtype=np.float32).reshape(2, 3)  # one value per 2x2 block
+    img = np.repeat(np.repeat(blocks, 2, axis=0), 2, axis=1)[:, :, None].repeat(3, axis=2)
+    img[0, 0] = 4.0  # block 0 now averages (4 + 0 + 0 + 0) / 4
+    got = fit_long_side(img, 3)
+    want = blocks.copy()
+    want[0, 0] = 1.0
+    assert got.shape == (2, 3, 3)
+    np.testing.assert_allclose(got[:, :, 0], want, atol=1e-6)
+    assert fit_long_side(img, 6) is img and fit_long_side(img, 0) is img
+    assert fit_long_side(np.zeros((1024, 1536, 3), np.float32), 512).shape == (341, 512, 3)
+
+
+def test_compact_refines_at_the_downscaled_source_view(example_dir, tmp_path, capsys):
+    from phgs_cli.camera import load_camera
+    from phgs_cli.image import fit_long_side, load_image
+    from phgs_cli.ply import read_gaussians
+    from phgs_cli.refine import refine_gaussians
+
+    w = tmp_path / "w.safetensors"
+    _noisy_weights(w)
+    base = [
+        "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
+        "--camera", str(example_dir / "camera.json"), "--keep", "0.5", "--json",
+    ]  # fmt: skip
+    pruned = tmp_path / "p.ply"
+    assert main([*base, "-T", "0", "-o", str(pruned)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "o.ply"
+    code = main([*base, "-T", "1", "--weights", str(w), "--refine-size", "48", "-o", str(out)])
+    rep = json.loads(capsys.readouterr().out)
+    assert code == 0 and rep["source_view"]["view_size"] == [48, 32]
+    # The same refinement by hand: the pruned set, the image and camera at 48x32.
+    model, _ = load_refiner(w)
+    img = fit_long_side(load_image(example_dir / "source.png"), 48)
+    cam = load_camera(example_dir / "camera.json").scaled_to(48, 32)
+    want, _ = refine_gaussians(read_gaussians(pruned), img, cam, model, 1, eps2d=0.3)
+    got = read_gaussians(out)
+    for name in ("means", "opacity_logits", "log_scales", "quats", "sh_dc"):
+        np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-6, atol=1e-6)
+    # At full size (the example is 96x64) the result differs.
+    full = tmp_path / "f.ply"
+    assert main([*base, "-T", "1", "--weights", str(w), "--refine-size", "0", "-o", str(full)]) == 0
+    assert json.loads(capsys.readouterr().out)["source_view"]["view_size"] == [96, 64]
+    assert not np.allclose(read_gaussians(full).means, got.means)

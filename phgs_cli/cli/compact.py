@@ -73,6 +73,14 @@ def compact(
             "(always on with refinement).",
         ),
     ] = False,
+    refine_size: Annotated[
+        int,
+        typer.Option(
+            "--refine-size",
+            help="Refine (and --check) at the source image downscaled to this long side in "
+            "pixels; 0 = full size. The bundled refiner was trained at 384x256.",
+        ),
+    ] = 512,
     eps2d: Annotated[
         float | None,
         typer.Option("--eps2d", help="Rasterizer 2D dilation (default 0 for SHARP, else 0.3)."),
@@ -119,6 +127,7 @@ def compact(
         weights=None if weights is None else str(weights),
         check=check,
         eps2d=eps2d,
+        refine_size=refine_size,
     )
     if manifest is None:
         if ply is None or image is None:
