@@ -230,7 +230,7 @@ def test_stats_json_counts_and_side_by_side(example_dir, tmp_path, capsys):
          "-o", "{out}"],
         # Above the ratios where the bundled weights' default refines: pruning only, decided
         # from the weights' metadata alone.
-        ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}", "--keep", "0.75",
+        ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}", "--keep", "0.9",
          "-o", "{out}"],
     ],
 )  # fmt: skip
