@@ -275,22 +275,22 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         pruned_render = np.clip(renders["initial"].astype(np.float64), 0.0, 1.0)
         out_render = np.clip(renders["final"].astype(np.float64), 0.0, 1.0)
         pruned = refined
-    if options.check or steps > 0:
-        stage("check")
-        t = time.perf_counter()
-        dense_render = render(gs, camera, eps2d)
-        if out_render is None:
-            out_render = render(pruned, camera, eps2d)
-        check = {
-            "psnr_dense_vs_source": psnr(dense_render, image, crop=0.0),
-            "psnr_output_vs_source": psnr(out_render, image, crop=0.0),
-            "psnr_output_vs_dense": psnr(out_render, dense_render, crop=0.0),
-            "view_size": [w, h],  # where refinement and these renders ran
-        }
-        if pruned_render is not None:
-            check["psnr_pruned_vs_source"] = psnr(pruned_render, image, crop=0.0)
-        extra["source_view"] = check
-        timings["check"] = time.perf_counter() - t
+    # The check always runs here: with refinement, or because it was asked for.
+    stage("check")
+    t = time.perf_counter()
+    dense_render = render(gs, camera, eps2d)
+    if out_render is None:
+        out_render = render(pruned, camera, eps2d)
+    check = {
+        "psnr_dense_vs_source": psnr(dense_render, image, crop=0.0),
+        "psnr_output_vs_source": psnr(out_render, image, crop=0.0),
+        "psnr_output_vs_dense": psnr(out_render, dense_render, crop=0.0),
+        "view_size": [w, h],  # where refinement and these renders ran
+    }
+    if pruned_render is not None:
+        check["psnr_pruned_vs_source"] = psnr(pruned_render, image, crop=0.0)
+    extra["source_view"] = check
+    timings["check"] = time.perf_counter() - t
     return pruned, extra
 
 

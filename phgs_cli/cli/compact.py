@@ -137,7 +137,7 @@ def compact(
         if report is not None:
             _check_report_path(report, force)
         refines = planned is None or planned > 0
-        n_stages = 4 + 2 * refines if refines else 4 + opts.check
+        n_stages = 6 if refines else 4 + opts.check  # + refine and check
         with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(
                 ply, image, opts, camera_path=camera, output=output, force=force, stage=stage
