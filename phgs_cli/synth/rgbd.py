@@ -1,0 +1,146 @@
+"""A Flash3D-like Gaussian grid from a real RGB-D frame, and benchmark scenes from RGB-D clips.
+
+The synthetic benchmark simulates a backbone's depth error on ray-cast scenes; here the depth
+is a sensor's (Kinect: noise, holes, colour-to-depth misregistration) and the views are real
+photographs, so the refiner, trained on synthetic scenes only, can be checked on real images.
+Everything else follows :mod:`phgs_cli.synth.backbone`: the padded grid, two layers per cell
+(the second a plausible duplicate just behind the first, since nothing behind a surface is
+measured), scales from the pixel footprint, surfel rotations from normals of the depth map,
+SH degree 1 with a small view-dependent noise.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from phgs_cli.camera import Camera
+from phgs_cli.gaussians import GaussianSet
+from phgs_cli.synth.backbone import BackboneStyle, _layer, _layer_noise, flash3d_grid
+from phgs_cli.synth.raycast import camera_rays
+
+
+def load_7scenes_frame(stem: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One 7-Scenes frame: ``STEM.color.jpg``/``.png``, ``STEM.depth.png``, ``STEM.pose.txt``.
+
+    Returns:
+        RGB [H, W, 3] in ``[0, 1]``, depth [H, W] in metres (0 where unmeasured: the files
+        store millimetres with 0 or 65535 for none), camera-to-world [4, 4] (OpenCV axes).
+
+    Raises:
+        ValueError: a file is missing or unreadable.
+    """
+    stem = str(stem)
+    bgr = cv2.imread(f"{stem}.color.jpg", cv2.IMREAD_COLOR)
+    if bgr is None:
+        bgr = cv2.imread(f"{stem}.color.png", cv2.IMREAD_COLOR)
+    depth = cv2.imread(f"{stem}.depth.png", cv2.IMREAD_UNCHANGED)
+    if bgr is None or depth is None or depth.dtype != np.uint16:
+        raise ValueError(f"{stem}: no readable colour image or 16-bit depth PNG")
+    try:
+        c2w = np.loadtxt(f"{stem}.pose.txt").reshape(4, 4)
+    except (OSError, ValueError):
+        raise ValueError(f"{stem}.pose.txt: not a 4x4 matrix") from None
+    depth_m = np.where(depth == 65535, 0, depth).astype(np.float64) / 1000.0
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float64) / 255.0, depth_m, c2w
+
+
+def relative_world_to_camera(c2w_source: np.ndarray, c2w_target: np.ndarray) -> np.ndarray:
+    """[4, 4] world-to-camera of a target view in the source camera's frame.
+
+    The Gaussians of a single-view scene live in the source camera's frame, so the "world" of
+    every target camera is that frame: ``inv(c2w_target) @ c2w_source``.
+    """
+    return np.linalg.inv(c2w_target) @ c2w_source
+
+
+def fill_depth(depth: np.ndarray, radius: int = 5) -> np.ndarray:
+    """[H, W] depth in metres with holes (0) filled by inpainting in log depth.
+
+    Raises:
+        ValueError: fewer than 1% of the pixels have a depth.
+    """
+    valid = depth > 0
+    if valid.mean() < 0.01:
+        raise ValueError(f"only {valid.mean():.1%} of the pixels have a depth")
+    if valid.all():
+        return depth.astype(np.float64)
+    log_d = np.where(valid, np.log(np.where(valid, depth, 1.0)), 0.0).astype(np.float32)
+    # Navier-Stokes: OpenCV's Telea method returns wrong values for float32 images.
+    filled = cv2.inpaint(log_d, (~valid).astype(np.uint8), radius, cv2.INPAINT_NS)
+    return np.where(valid, depth, np.exp(filled.astype(np.float64)))
+
+
+def depth_normals(points: np.ndarray) -> np.ndarray:
+    """[H, W, 3] camera-frame points -> [H, W, 3] unit normals facing the camera."""
+    dy, dx = np.gradient(points, axis=(0, 1))
+    n = np.cross(dx, dy)
+    n /= np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-12)
+    facing = np.einsum("hwc,hwc->hw", n, points) > 0
+    return np.where(facing[..., None], -n, n)
+
+
+def rgbd_gaussians(
+    image: np.ndarray,
+    depth: np.ndarray,
+    camera: Camera,
+    rng: np.random.Generator,
+    pad: int = 32,
+    style: BackboneStyle | None = None,
+) -> GaussianSet:
+    """Two layers of Gaussians on Flash3D's padded grid from a measured depth map.
+
+    Args:
+        image: [H, W, 3] source image in ``[0, 1]``.
+        depth: [H, W] depth in metres along the optical axis, 0 where unmeasured.
+        camera: the source camera at ``W x H`` (its frame is the output's frame).
+        rng: generator (opacities, layer-1 offsets, rotation and SH noise).
+        pad: border of the grid beyond the image, in pixels (Flash3D: 32).
+        style: the backbone simulation's knobs (scale factors, opacities, noise; default
+            :class:`BackboneStyle`).
+
+    Returns:
+        ``2 (H + 2 pad) (W + 2 pad)`` Gaussians, layer-major ``(k, h, w)``, SH degree 1.
+    """
+    style = style or BackboneStyle()
+    h, w = depth.shape
+    if image.shape[:2] != (h, w) or (camera.height, camera.width) != (h, w):
+        raise ValueError(
+            f"image {image.shape[1]}x{image.shape[0]}, depth {w}x{h} and camera "
+            f"{camera.width}x{camera.height} must have the same size"
+        )
+    us, vs, grid = flash3d_grid(camera, pad)
+    gh, gw = grid
+    # Beyond the image there is no measurement: a backbone extrapolates, here the border's
+    # depth is carried outward and its colour blurred, with the simulation's lower opacity.
+    log_z = np.log(fill_depth(depth)).astype(np.float32)
+    log_z = cv2.copyMakeBorder(log_z, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+    z0 = np.exp(log_z.astype(np.float64)).ravel()
+    img = image.astype(np.float32)
+    colour0 = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+    if pad:
+        blurred = cv2.GaussianBlur(colour0, (0, 0), 3.0)
+        colour0[:pad], colour0[-pad:] = blurred[:pad], blurred[-pad:]
+        colour0[:, :pad], colour0[:, -pad:] = blurred[:, :pad], blurred[:, -pad:]
+    colour0 = colour0.reshape(-1, 3).astype(np.float64)
+    inside = (us >= 0) & (us < w) & (vs >= 0) & (vs < h)
+
+    _, dirs = camera_rays(camera, us, vs)
+    smooth = cv2.GaussianBlur(log_z, (0, 0), 1.0).astype(np.float64)
+    normal = depth_normals((dirs * np.exp(smooth).reshape(-1, 1)).reshape(gh, gw, 3))
+    normal = normal.reshape(-1, 3)
+
+    m = len(z0)
+    opacity0 = np.where(inside, rng.normal(*style.opacity0, m), rng.normal(*style.opacity0_pad, m))
+    z1 = z0 * rng.uniform(*style.empty_offset, m)
+    colour1 = colour0 + rng.normal(0, 0.03, colour0.shape)
+    opacity1 = rng.normal(*style.opacity1_empty, m)
+    fx = camera.fx
+    sh0, sh1 = style.sh_noise
+    noise0 = _layer_noise(rng, m, style, sh0)
+    noise1 = _layer_noise(rng, m, style, sh1)
+    l0 = _layer(noise0, z0, dirs, normal, colour0, opacity0, style.scale_factor0, style, fx)
+    l1 = _layer(noise1, z1, dirs, normal, colour1, opacity1, style.scale_factor1, style, fx)
+    return GaussianSet(**{k: np.concatenate([l0[k], l1[k]]).astype(np.float32) for k in l0})

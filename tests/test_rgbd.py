@@ -1,0 +1,107 @@
+"""Gaussian grids from RGB-D frames (phgs_cli.synth.rgbd): hand-computed cases and real frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phgs_cli.camera import Camera
+from phgs_cli.gaussians import SH_C0
+from phgs_cli.synth.rgbd import (
+    depth_normals,
+    fill_depth,
+    load_7scenes_frame,
+    relative_world_to_camera,
+    rgbd_gaussians,
+)
+
+CAM = Camera(12, 8, 10.0, 10.0, 6.0, 4.0)
+
+
+def test_fill_depth_fills_a_hole_in_a_plane_with_its_depth():
+    depth = np.full((20, 30), 2.5)
+    depth[8:12, 10:14] = 0
+    filled = fill_depth(depth)
+    assert np.allclose(filled, 2.5, rtol=1e-5)
+    assert filled[0, 0] == 2.5  # measured pixels are kept exactly
+
+
+def test_fill_depth_refuses_an_almost_empty_map():
+    depth = np.zeros((20, 30))
+    depth[0, 0] = 1.0
+    with pytest.raises(ValueError, match=r"only 0.2% of the pixels have a depth"):
+        fill_depth(depth)
+
+
+def test_depth_normals_of_planes():
+    jj, ii = np.meshgrid(np.arange(9.0), np.arange(7.0))
+    # A fronto-parallel plane z = 2: normal (0, 0, -1), towards the camera.
+    pts = np.stack([jj * 0.1, ii * 0.1, np.full_like(jj, 2.0)], axis=2)
+    assert np.allclose(depth_normals(pts), [0, 0, -1])
+    # z = 2 + 0.5 x: a normal along (0.5, 0, -1), again the side facing the origin.
+    pts = np.stack([jj * 0.1, ii * 0.1, 2.0 + 0.05 * jj], axis=2)
+    assert np.allclose(depth_normals(pts), np.array([0.5, 0, -1]) / np.sqrt(1.25))
+
+
+def test_layer_zero_sits_on_the_measured_depth_with_the_pixel_colours():
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(1.0, 3.0, (8, 12))
+    image = rng.uniform(0, 1, (8, 12, 3))
+    gs = rgbd_gaussians(image, depth, CAM, np.random.default_rng(1), pad=0)
+    assert len(gs) == 2 * 8 * 12
+    ii, jj = np.mgrid[0:8, 0:12]
+    x = (jj + 0.5 - CAM.cx) / CAM.fx * depth
+    y = (ii + 0.5 - CAM.cy) / CAM.fy * depth
+    expect = np.stack([x, y, depth], axis=2).reshape(-1, 3)
+    assert np.allclose(gs.means[:96], expect, rtol=1e-6, atol=1e-6)
+    assert np.allclose(gs.sh_dc[:96] * SH_C0 + 0.5, image.reshape(-1, 3), atol=1e-6)
+    ratio = gs.means[96:, 2] / gs.means[:96, 2]  # layer 1: a duplicate just behind
+    assert ratio.min() >= 1.005 - 1e-6 and ratio.max() <= 1.04 + 1e-6
+    # Scales from the pixel footprint: the smallest tangential sigma ~1.6 px at its depth.
+    foot = np.exp(gs.log_scales[:96, 1]) * CAM.fx / depth.ravel()
+    assert 1.2 < np.median(foot) < 2.0
+    assert gs.sh_rest.shape == (192, 3, 3)
+
+
+def test_the_padded_border_carries_the_edge_depth_outward():
+    depth = np.tile(np.linspace(1.0, 2.0, 12), (8, 1))
+    depth[3, 5] = 0  # a hole
+    gs = rgbd_gaussians(np.full((8, 12, 3), 0.5), depth, CAM, np.random.default_rng(0), pad=2)
+    z = gs.means[: 12 * 16, 2].reshape(12, 16)
+    assert np.allclose(z[:, 0], 1.0) and np.allclose(z[:, -1], 2.0)
+    assert np.allclose(z[2:-2, 2:-2][3, 5], depth[3, 4:7:2].mean(), rtol=0.05)
+
+
+def test_sizes_must_agree():
+    with pytest.raises(ValueError, match="must have the same size"):
+        rgbd_gaussians(np.zeros((8, 10, 3)), np.ones((8, 12)), CAM, np.random.default_rng(0))
+
+
+def test_real_frames_poses_map_depth_between_views(shared_data):
+    """7-Scenes poses are camera-to-world: source depth re-projected into a frame 100 later
+    lands on that frame's measured depth (SOURCE.md: 8-18 mm), the inverse reading does not."""
+    clip = shared_data / "7scenes_redkitchen" / "frames"
+    img, d0, c2w0 = load_7scenes_frame(clip / "frame-000000")
+    _, d1, c2w1 = load_7scenes_frame(clip / "frame-000100")
+    assert img.shape == (480, 640, 3) and d0.shape == (480, 640)
+    k = np.loadtxt(shared_data / "7scenes_redkitchen" / "camera-intrinsics.txt")
+
+    def residual(w2c):
+        ii, jj = np.nonzero(d0[::4, ::4])
+        ii, jj = ii * 4, jj * 4
+        z = d0[ii, jj]
+        pts = np.stack([(jj + 0.5 - k[0, 2]) / k[0, 0] * z, (ii + 0.5 - k[1, 2]) / k[1, 1] * z, z])
+        q = w2c[:3, :3] @ pts + w2c[:3, 3:]
+        u = np.floor(k[0, 0] * q[0] / q[2] + k[0, 2]).astype(int)
+        v = np.floor(k[1, 1] * q[1] / q[2] + k[1, 2]).astype(int)
+        ok = (q[2] > 0) & (u >= 0) & (u < 640) & (v >= 0) & (v < 480)
+        meas = d1[v[ok], u[ok]]
+        return np.median(np.abs(meas[meas > 0] - q[2][ok][meas > 0]))
+
+    assert residual(relative_world_to_camera(c2w0, c2w1)) < 0.03
+    assert residual(np.linalg.inv(relative_world_to_camera(c2w0, c2w1))) > 0.1
+
+
+def test_load_7scenes_frame_names_a_missing_file(tmp_path):
+    with pytest.raises(ValueError, match="no readable colour image or 16-bit depth PNG"):
+        load_7scenes_frame(tmp_path / "frame-000000")
