@@ -7,6 +7,7 @@ import pytest
 
 from phgs_cli.camera import Camera
 from phgs_cli.gaussians import SH_C0
+from phgs_cli.synth.backbone import BackboneStyle
 from phgs_cli.synth.rgbd import (
     depth_normals,
     fill_depth,
@@ -16,6 +17,7 @@ from phgs_cli.synth.rgbd import (
 )
 
 CAM = Camera(12, 8, 10.0, 10.0, 6.0, 4.0)
+EXACT = BackboneStyle(depth_jitter=0.0, depth_edge_blur=0.0)  # layer 0 on the measured depth
 
 
 def test_fill_depth_fills_a_hole_in_a_plane_with_its_depth():
@@ -47,7 +49,7 @@ def test_layer_zero_sits_on_the_measured_depth_with_the_pixel_colours():
     rng = np.random.default_rng(0)
     depth = rng.uniform(1.0, 3.0, (8, 12))
     image = rng.uniform(0, 1, (8, 12, 3))
-    gs = rgbd_gaussians(image, depth, CAM, np.random.default_rng(1), pad=0)
+    gs = rgbd_gaussians(image, depth, CAM, np.random.default_rng(1), pad=0, style=EXACT)
     assert len(gs) == 2 * 8 * 12
     ii, jj = np.mgrid[0:8, 0:12]
     x = (jj + 0.5 - CAM.cx) / CAM.fx * depth
@@ -66,10 +68,21 @@ def test_layer_zero_sits_on_the_measured_depth_with_the_pixel_colours():
 def test_the_padded_border_carries_the_edge_depth_outward():
     depth = np.tile(np.linspace(1.0, 2.0, 12), (8, 1))
     depth[3, 5] = 0  # a hole
-    gs = rgbd_gaussians(np.full((8, 12, 3), 0.5), depth, CAM, np.random.default_rng(0), pad=2)
+    img = np.full((8, 12, 3), 0.5)
+    gs = rgbd_gaussians(img, depth, CAM, np.random.default_rng(0), pad=2, style=EXACT)
     z = gs.means[: 12 * 16, 2].reshape(12, 16)
     assert np.allclose(z[:, 0], 1.0) and np.allclose(z[:, -1], 2.0)
     assert np.allclose(z[2:-2, 2:-2][3, 5], depth[3, 4:7:2].mean(), rtol=0.05)
+
+
+def test_default_depth_has_the_simulated_backbones_per_gaussian_jitter():
+    depth = np.full((40, 60), 2.0)  # a plane: the edge blur leaves it as it is
+    cam = Camera(60, 40, 50.0, 50.0, 30.0, 20.0)
+    gs = rgbd_gaussians(np.full((40, 60, 3), 0.5), depth, cam, np.random.default_rng(0), pad=0)
+    rel = np.log(gs.means[:2400, 2] / 2.0)
+    assert abs(rel.mean()) < 0.002 and 0.013 < rel.std() < 0.017  # BackboneStyle: 1.5%
+    ii, jj = np.mgrid[0:40, 0:60]  # still on the pixels' rays
+    assert np.allclose(gs.means[:2400, 0] / gs.means[:2400, 2], ((jj + 0.5 - 30) / 50).ravel())
 
 
 def test_sizes_must_agree():
