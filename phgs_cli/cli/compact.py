@@ -46,7 +46,7 @@ def compact(
             "--refine-steps",
             "-T",
             help="Refinement steps (0 = prune only). Default: the weights' measured default "
-            "for the keep ratio (bundled: 4 at r <= 0.5, 2 at r <= 0.75, else 0).",
+            "for the keep ratio (bundled: 4 at r <= 0.5, else 0).",
         ),
     ] = None,
     sh_degree: Annotated[
