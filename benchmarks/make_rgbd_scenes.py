@@ -21,6 +21,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -88,7 +89,8 @@ def main(argv=None) -> int:
         for n, j in enumerate(targets):
             w2c = relative_world_to_camera(frames[i][2], frames[j][2])
             write_png(d / "targets" / f"{n:02d}.png", images[j])
-            save_camera(Camera(width, HEIGHT, fx, fy, cx, cy, w2c), d / "targets" / f"{n:02d}.json")
+            tgt = dataclasses.replace(src, world_to_camera=w2c)
+            save_camera(tgt, d / "targets" / f"{n:02d}.json")
         meta = {
             "source": f"{args.clip.name}/frames/{stem.name}",
             "targets": [stems[j].name for j in targets],

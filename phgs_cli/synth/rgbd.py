@@ -1,4 +1,4 @@
-"""A Flash3D-like Gaussian grid from a real RGB-D frame, and benchmark scenes from RGB-D clips.
+"""A Flash3D-like Gaussian grid from a real RGB-D frame (``benchmarks/make_rgbd_scenes.py``).
 
 The synthetic benchmark simulates a backbone's depth error on ray-cast scenes; here the depth
 is a sensor's (Kinect: noise, holes, colour-to-depth misregistration) and the views are real
