@@ -150,6 +150,24 @@ def test_training_resumes_where_it_stopped(example_dir, tmp_path):
     assert all(np.isfinite(float(r.split(",")[2])) for r in rows[1:])
 
 
+def test_a_resumed_run_takes_the_learning_rate_asked_for(example_dir, tmp_path):
+    from phgs_cli.refine.train import TrainOptions, train
+
+    first = TrainOptions(steps=3, batch=1, lr=1e-3, checkpoint_every_s=1e9, run_steps=1)
+    train(example_dir, tmp_path / "a.safetensors", first, checkpoint=tmp_path / "a.ckpt")
+    lower = TrainOptions(steps=3, batch=1, lr=2.5e-5, checkpoint_every_s=1e9, run_steps=1)
+    train(example_dir, tmp_path / "b.safetensors", lower, checkpoint=tmp_path / "b.ckpt",
+          resume=tmp_path / "a.ckpt")  # fmt: skip
+    a = torch.load(tmp_path / "a.ckpt", weights_only=False)
+    b = torch.load(tmp_path / "b.ckpt", weights_only=False)
+    assert [g["lr"] for g in a["optimizer"]["param_groups"]] == [1e-3]
+    assert [g["lr"] for g in b["optimizer"]["param_groups"]] == [2.5e-5]
+    # Adam's moments came along: the step count goes on from the first run's.
+    steps = {int(s["step"]) for s in b["optimizer"]["state"].values()}
+    assert b["step"] == 2 and steps == {2}
+    assert json.loads(load_refiner(tmp_path / "b.safetensors")[1]["lr"]) == 2.5e-5
+
+
 def test_ctrl_c_saves_the_last_finished_step_and_resumes_exactly(
     example_dir, tmp_path, monkeypatch
 ):

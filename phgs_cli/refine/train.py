@@ -170,6 +170,10 @@ def train(
         state = torch.load(str(resume), weights_only=False)
         model.load_state_dict(state["model"], strict=True)
         opt.load_state_dict(state["optimizer"])
+        # The checkpoint's optimiser state carries its own rate; the one asked for now wins,
+        # so that a run can go on at a lower rate (Adam's moments are kept).
+        for group in opt.param_groups:
+            group["lr"] = opts.lr
         start = int(state["step"])
         rng.setstate(state["rng"])
         torch.set_rng_state(state["torch_rng"])
@@ -212,6 +216,7 @@ def train(
         "training_scenes": len(scenes),
         "steps": stop,
         "batch": opts.batch,
+        "lr": opts.lr,
         "keep_ratios": list(opts.keep_ratios),
         "train_seconds_this_run": round(wall, 1),
     }
