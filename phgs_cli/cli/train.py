@@ -23,7 +23,9 @@ def train(
         int | None,
         typer.Option("--run-steps", help="Stop this run after N steps (continue with --resume)."),
     ] = None,
-    lr: Annotated[float, typer.Option("--lr", help="Adam learning rate (also for a resumed run).")] = 1e-4,
+    lr: Annotated[
+        float, typer.Option("--lr", help="Adam learning rate (also for a resumed run).")
+    ] = 1e-4,
     keep: Annotated[
         list[float] | None,
         typer.Option(
