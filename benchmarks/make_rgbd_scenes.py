@@ -1,21 +1,28 @@
-"""Benchmark scene folders from a real RGB-D clip (7-Scenes layout), for the refiner on real photos.
+"""Benchmark scene folders from a real RGB-D clip, for the refiner on real photos.
 
 Each frame of the clip becomes a source view: its colour and measured depth make a Flash3D-like
 grid (:func:`phgs_cli.synth.rgbd.rgbd_gaussians`), briefly fitted to the source image as the
 synthetic benchmark's backbone is (:mod:`phgs_cli.synth.fit`, source view only: the clip's
 other frames are the targets), and the frames ``--offsets`` positions away in the clip, with
-their ground-truth poses, are its target views. Images are resized to 0.6x and cropped to
-256x384, the benchmark's size. The folders are what ``phgs synth`` writes (``dense.ply``,
-``source.png``, ``camera.json``, ``targets/``, ``manifest.json``), so ``bench_refiner.py``,
-``bench_refiner_study.py`` and ``phgs evaluate`` read them unchanged.
+their poses, are its target views. Frames lose ``--crop`` first, are scaled to 384 wide and
+keep their middle 256 rows (the benchmark's size; 7-Scenes: 0.6x). The folders are what
+``phgs synth`` writes (``dense.ply``, ``source.png``, ``camera.json``, ``targets/``,
+``manifest.json``), so ``bench_refiner.py``, ``bench_refiner_study.py`` and ``phgs evaluate``
+read them unchanged.
 
-Input layout (7-Scenes as ``tsdf-fusion-python`` ships it): ``camera-intrinsics.txt`` (3x3 K)
-and ``frames/frame-NNNNNN.{color.jpg,depth.png,pose.txt}`` (depth in mm, 0 = none; pose a 4x4
-camera-to-world matrix, OpenCV axes).
+Input layouts:
+
+- 7-Scenes as ``tsdf-fusion-python`` ships it: ``camera-intrinsics.txt`` (3x3 K) and
+  ``frames/frame-NNNNNN.{color.jpg,depth.png,pose.txt}`` (depth in mm, 0 = none; pose a 4x4
+  camera-to-world matrix, OpenCV axes).
+- slambook2 ``ch5/rgbd``: ``color/N.png``, ``depth/N.pgm``, ``pose.txt``
+  (:func:`phgs_cli.synth.rgbd.load_slambook_clip`); no intrinsics ship, so ``--intrinsics``.
 
 Usage::
 
     python benchmarks/make_rgbd_scenes.py ../shared/data/7scenes_redkitchen --out real7
+    python benchmarks/make_rgbd_scenes.py ../shared/data/slambook2_rgbd5 --out real5 \
+        --intrinsics 518 519 325.5 253.5 --crop 44 12 40 40 --offsets -1 1
 """
 
 from __future__ import annotations
@@ -34,48 +41,102 @@ from phgs_cli.camera import Camera, save_camera
 from phgs_cli.ply import write_gaussians
 from phgs_cli.synth.fit import fit_gaussians
 from phgs_cli.synth.generate import quantise, write_manifest, write_png
-from phgs_cli.synth.rgbd import load_7scenes_frame, relative_world_to_camera, rgbd_gaussians
+from phgs_cli.synth.rgbd import (
+    load_7scenes_frame,
+    load_slambook_clip,
+    relative_world_to_camera,
+    rgbd_gaussians,
+)
 
-SCALE = 0.6  # 640x480 -> 384x288
-CROP_TOP, HEIGHT = 16, 256  # then the middle 256 rows: 256x384
+WIDTH, HEIGHT = 384, 256  # the benchmark's size
 
 
-def resize_crop(img: np.ndarray, interp: int) -> np.ndarray:
-    h, w = img.shape[:2]
-    out = cv2.resize(img, (round(w * SCALE), round(h * SCALE)), interpolation=interp)
-    return out[CROP_TOP : CROP_TOP + HEIGHT]
+def fit_view(img: np.ndarray, interp: int, crop: tuple[int, int, int, int]) -> np.ndarray:
+    """Drop ``crop`` (top, bottom, left, right), scale to WIDTH, keep the middle HEIGHT rows."""
+    top, bottom, left, right = crop
+    img = img[top : img.shape[0] - bottom, left : img.shape[1] - right]
+    scale = WIDTH / img.shape[1]
+    out = cv2.resize(img, (WIDTH, round(img.shape[0] * scale)), interpolation=interp)
+    if out.shape[0] < HEIGHT:
+        raise SystemExit(
+            f"the cropped frames are {out.shape[0]} rows at width {WIDTH}, under {HEIGHT}"
+        )
+    top = (out.shape[0] - HEIGHT) // 2
+    return out[top : top + HEIGHT]
+
+
+def load_clip(clip: Path, intrinsics: list[float] | None):
+    """Frame names, frames (RGB, depth in metres, camera-to-world) and [3, 3] K of a clip."""
+    if (clip / "pose.txt").is_file():  # slambook2 ch5/rgbd layout
+        if intrinsics is None:
+            raise SystemExit(
+                f"{clip}: this layout ships no intrinsics; give --intrinsics FX FY CX CY"
+            )
+        frames = load_slambook_clip(clip)
+        fx, fy, cx, cy = intrinsics
+        k = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+        return [f"color/{n}.png" for n in range(1, len(frames) + 1)], frames, k
+    k = np.loadtxt(clip / "camera-intrinsics.txt")
+    if intrinsics is not None:
+        k = np.array(
+            [[intrinsics[0], 0, intrinsics[2]], [0, intrinsics[1], intrinsics[3]], [0, 0, 1.0]]
+        )
+    stems = sorted(
+        p.with_name(p.name[: -len(".color.jpg")]) for p in (clip / "frames").glob("*.color.jpg")
+    )
+    if not stems:
+        raise SystemExit(f"{clip}: no frames/*.color.jpg and no pose.txt")
+    return [f"frames/{s.name}" for s in stems], [load_7scenes_frame(s) for s in stems], k
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("clip", type=Path, help="folder with camera-intrinsics.txt and frames/")
+    ap.add_argument(
+        "clip",
+        type=Path,
+        help="7-Scenes folder (camera-intrinsics.txt, frames/) "
+        "or slambook2 folder (color/, depth/, pose.txt)",
+    )
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--offsets", type=int, nargs="+", default=[-2, -1, 1, 2])
+    ap.add_argument(
+        "--intrinsics",
+        type=float,
+        nargs=4,
+        metavar=("FX", "FY", "CX", "CY"),
+        help="pinhole intrinsics of the full frames (required for the slambook2 layout)",
+    )
+    ap.add_argument(
+        "--crop",
+        type=int,
+        nargs=4,
+        default=[0, 0, 0, 0],
+        metavar=("TOP", "BOTTOM", "LEFT", "RIGHT"),
+        help="pixels to drop from each side first (a border without image or depth)",
+    )
     ap.add_argument("--fit-steps", type=int, default=24)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
 
-    k = np.loadtxt(args.clip / "camera-intrinsics.txt")
-    stems = sorted(
-        p.with_name(p.name[: -len(".color.jpg")])
-        for p in (args.clip / "frames").glob("*.color.jpg")
-    )
-    if not stems:
-        raise SystemExit(f"{args.clip}: no frames/*.color.jpg")
     try:
-        frames = [load_7scenes_frame(s) for s in stems]
+        labels, frames, k = load_clip(args.clip, args.intrinsics)
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
-    fx, fy = k[0, 0] * SCALE, k[1, 1] * SCALE
-    cx, cy = k[0, 2] * SCALE, k[1, 2] * SCALE - CROP_TOP
-    width = round(frames[0][0].shape[1] * SCALE)
-    images = [quantise(resize_crop(f[0], cv2.INTER_AREA)) for f in frames]
-    depths = [resize_crop(f[1], cv2.INTER_NEAREST) for f in frames]
+    crop = tuple(args.crop)
+    scale = WIDTH / (frames[0][0].shape[1] - crop[2] - crop[3])
+    rows = round((frames[0][0].shape[0] - crop[0] - crop[1]) * scale)
+    top = (rows - HEIGHT) // 2
+    fx, fy = k[0, 0] * scale, k[1, 1] * scale
+    cx, cy = (k[0, 2] - crop[2]) * scale, (k[1, 2] - crop[0]) * scale - top
+    width = WIDTH
+    images = [quantise(fit_view(f[0], cv2.INTER_AREA, crop)) for f in frames]
+    depths = [fit_view(f[1], cv2.INTER_NEAREST, crop) for f in frames]
     args.out.mkdir(parents=True, exist_ok=True)
     names = []
-    for i, stem in enumerate(stems):
+    for i, label in enumerate(labels):
         t = time.perf_counter()
-        name = f"{args.clip.name}_{stem.name.split('-')[-1]}"
+        stem = label.split("/")[-1].removesuffix(".png")
+        name = f"{args.clip.name}_{stem.split('-')[-1]:0>2}"
         d = args.out / name
         (d / "targets").mkdir(parents=True, exist_ok=True)
         src = Camera(width, HEIGHT, fx, fy, cx, cy)
@@ -85,15 +146,15 @@ def main(argv=None) -> int:
         write_gaussians(gs, d / "dense.ply")
         write_png(d / "source.png", images[i])
         save_camera(src, d / "camera.json")
-        targets = [i + o for o in args.offsets if 0 <= i + o < len(stems)]
+        targets = [i + o for o in args.offsets if 0 <= i + o < len(frames)]
         for n, j in enumerate(targets):
             w2c = relative_world_to_camera(frames[i][2], frames[j][2])
             write_png(d / "targets" / f"{n:02d}.png", images[j])
             tgt = dataclasses.replace(src, world_to_camera=w2c)
             save_camera(tgt, d / "targets" / f"{n:02d}.json")
         meta = {
-            "source": f"{args.clip.name}/frames/{stem.name}",
-            "targets": [stems[j].name for j in targets],
+            "source": f"{args.clip.name}/{label}",
+            "targets": [labels[j] for j in targets],
             "size": [HEIGHT, width],
             "gaussians": len(gs),
             "valid_depth": float((depths[i] > 0).mean()),
@@ -101,7 +162,7 @@ def main(argv=None) -> int:
         }
         (d / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
         names.append(name)
-        print(f"[{i + 1}/{len(stems)}] {name}: {len(targets)} targets, fit "
+        print(f"[{i + 1}/{len(frames)}] {name}: {len(targets)} targets, fit "
               f"{fit['source_psnr_before']:.2f} -> {fit['source_psnr_after']:.2f} dB, "
               f"{time.perf_counter() - t:.1f} s", file=sys.stderr)  # fmt: skip
     write_manifest(args.out, names, {"source": str(args.clip), "preset": "flash3d", "real": True})

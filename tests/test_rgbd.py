@@ -12,6 +12,8 @@ from phgs_cli.synth.rgbd import (
     depth_normals,
     fill_depth,
     load_7scenes_frame,
+    load_slambook_clip,
+    pose_from_quaternion,
     relative_world_to_camera,
     rgbd_gaussians,
 )
@@ -118,3 +120,83 @@ def test_real_frames_poses_map_depth_between_views(shared_data):
 def test_load_7scenes_frame_names_a_missing_file(tmp_path):
     with pytest.raises(ValueError, match="no readable colour image or 16-bit depth PNG"):
         load_7scenes_frame(tmp_path / "frame-000000")
+
+
+def test_pose_from_quaternion_hand_cases():
+    # 90 degrees about z: x -> y, y -> -x; the quaternion need not be unit.
+    s = np.sqrt(0.5)
+    m = pose_from_quaternion([1.0, 2.0, 3.0], [0.0, 0.0, 2 * s, 2 * s])
+    np.testing.assert_allclose(m[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
+    np.testing.assert_array_equal(m[:3, 3], [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(m[3], [0, 0, 0, 1])
+    # 180 degrees about x: y -> -y, z -> -z.
+    np.testing.assert_allclose(
+        pose_from_quaternion([0, 0, 0], [1.0, 0, 0, 0])[:3, :3], np.diag([1.0, -1, -1]), atol=1e-12
+    )
+
+
+def _slambook_folder(root, n=2, columns=7):
+    import cv2
+
+    (root / "color").mkdir(parents=True)
+    (root / "depth").mkdir()
+    for i in range(1, n + 1):
+        bgr = np.zeros((4, 6, 3), np.uint8)
+        bgr[..., 2] = 255  # red in OpenCV's BGR order
+        cv2.imwrite(str(root / "color" / f"{i}.png"), bgr)
+        cv2.imwrite(str(root / "depth" / f"{i}.pgm"), np.full((4, 6), 1500 * i, np.uint16))
+    rows = [[0.5 * i, 0, 0, 0, 0, 0, 1][:columns] for i in range(n)]
+    np.savetxt(root / "pose.txt", rows)
+
+
+def test_load_slambook_clip_reads_colour_depth_and_poses(tmp_path):
+    _slambook_folder(tmp_path)
+    frames = load_slambook_clip(tmp_path)
+    assert len(frames) == 2
+    (rgb, depth, c2w), (_, depth2, c2w2) = frames
+    np.testing.assert_array_equal(rgb[0, 0], [1.0, 0.0, 0.0])
+    assert depth.shape == (4, 6) and np.all(depth == 1.5) and np.all(depth2 == 3.0)
+    np.testing.assert_array_equal(c2w, np.eye(4))
+    np.testing.assert_array_equal(c2w2[:3, 3], [0.5, 0, 0])
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        ("depth", "frame 2: no readable color/2.png or 16-bit depth/2.pgm"),
+        ("columns", "pose.txt: 6 columns, expected 7"),
+        ("pose", "pose.txt: missing or not numbers"),
+    ],
+)
+def test_load_slambook_clip_names_what_is_wrong(tmp_path, damage, message):
+    _slambook_folder(tmp_path, columns=6 if damage == "columns" else 7)
+    if damage == "depth":
+        (tmp_path / "depth" / "2.pgm").unlink()
+    if damage == "pose":
+        (tmp_path / "pose.txt").unlink()
+    with pytest.raises(ValueError, match=message):
+        load_slambook_clip(tmp_path)
+
+
+def test_slambook_poses_are_camera_to_world(shared_data):
+    """SOURCE.md: read as camera-to-world the median depth residual between frames is 7-19 cm,
+    read as world-to-camera 1.0-1.7 m (the repo's intrinsics 518 / 519 / 325.5 / 253.5)."""
+    frames = load_slambook_clip(shared_data / "slambook2_rgbd5")
+    assert len(frames) == 5 and frames[0][0].shape == (480, 640, 3)
+    (_, d0, c2w0), (_, d1, c2w1) = frames[0], frames[1]
+    fx, fy, cx, cy = 518.0, 519.0, 325.5, 253.5
+
+    def residual(w2c):
+        ii, jj = np.nonzero(d0[::4, ::4])
+        ii, jj = ii * 4, jj * 4
+        z = d0[ii, jj]
+        pts = np.stack([(jj - cx) / fx * z, (ii - cy) / fy * z, z])
+        q = w2c[:3, :3] @ pts + w2c[:3, 3:]
+        u = np.round(fx * q[0] / q[2] + cx).astype(int)
+        v = np.round(fy * q[1] / q[2] + cy).astype(int)
+        ok = (q[2] > 0) & (u >= 0) & (u < 640) & (v >= 0) & (v < 480)
+        meas = d1[v[ok], u[ok]]
+        return np.median(np.abs(meas[meas > 0] - q[2][ok][meas > 0]))
+
+    assert residual(relative_world_to_camera(c2w0, c2w1)) < 0.25
+    assert residual(np.linalg.inv(relative_world_to_camera(c2w0, c2w1))) > 0.5

@@ -47,6 +47,53 @@ def load_7scenes_frame(stem: str | Path) -> tuple[np.ndarray, np.ndarray, np.nda
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float64) / 255.0, depth_m, c2w
 
 
+def pose_from_quaternion(t: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
+    """[4, 4] rigid transform from a translation [3] and a Hamilton quaternion [4], scalar last."""
+    x, y, z, w = np.asarray(q_xyzw, dtype=np.float64) / np.linalg.norm(q_xyzw)
+    m = np.eye(4)
+    m[:3, :3] = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    m[:3, 3] = t
+    return m
+
+
+def load_slambook_clip(folder: str | Path) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Every frame of a clip in slambook2's ``ch5/rgbd`` layout, in the order of ``pose.txt``.
+
+    ``color/N.png``, ``depth/N.pgm`` (16-bit millimetres, 0 = none) for N = 1, 2, ... and
+    ``pose.txt``, one ``tx ty tz qx qy qz qw`` line per frame (camera-to-world, OpenCV axes).
+
+    Returns:
+        Per frame: RGB [H, W, 3] in ``[0, 1]``, depth [H, W] in metres, camera-to-world [4, 4].
+
+    Raises:
+        ValueError: a file is missing or unreadable, or ``pose.txt`` is not N x 7.
+    """
+    folder = Path(folder)
+    try:
+        poses = np.loadtxt(folder / "pose.txt", ndmin=2)
+    except (OSError, ValueError):
+        raise ValueError(f"{folder / 'pose.txt'}: missing or not numbers") from None
+    if poses.shape[1] != 7:
+        raise ValueError(f"{folder / 'pose.txt'}: {poses.shape[1]} columns, expected 7")
+    frames = []
+    for n, row in enumerate(poses, start=1):
+        bgr = cv2.imread(str(folder / "color" / f"{n}.png"), cv2.IMREAD_COLOR)
+        depth = cv2.imread(str(folder / "depth" / f"{n}.pgm"), cv2.IMREAD_UNCHANGED)
+        if bgr is None or depth is None or depth.dtype != np.uint16:
+            raise ValueError(
+                f"{folder}: frame {n}: no readable color/{n}.png or 16-bit depth/{n}.pgm"
+            )
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float64) / 255.0
+        frames.append(
+            (rgb, depth.astype(np.float64) / 1000.0, pose_from_quaternion(row[:3], row[3:]))
+        )
+    return frames
+
+
 def relative_world_to_camera(c2w_source: np.ndarray, c2w_target: np.ndarray) -> np.ndarray:
     """[4, 4] world-to-camera of a target view in the source camera's frame.
 
