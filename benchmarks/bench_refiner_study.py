@@ -61,6 +61,8 @@ def baseline_rows(spec: str) -> tuple[str, dict, dict[str, dict]]:
     path, _, which = rest.partition(":")
     doc = json.loads(Path(path).read_text())
     src = which or next(iter(doc["meta"]))
+    # A study stores its baseline's rows too, at ratios the named model may not have run.
+    own = doc.get("ratios", {}).get(src)
     steps = doc["meta"].get("steps") or doc["meta"].get(src, {}).get("steps", "?")
     rows = {}
     for sc in doc["scenes"]:
@@ -73,6 +75,8 @@ def baseline_rows(spec: str) -> tuple[str, dict, dict[str, dict]]:
                 row[f"{name}@{r}"] = [sc[f"im@{r}@T{t}"]["psnr"] for t in range(1, STEPS + 1)]
             elif key.startswith("T0@"):
                 r = float(key[3:])
+                if own is not None and r not in own:
+                    continue
                 if len(sc.get(f"{src}@{r}", [])) != STEPS:
                     raise SystemExit(f"{path}: needs {src}@{r} after each of T=1..{STEPS}")
                 row[key] = val
