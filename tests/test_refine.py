@@ -168,6 +168,20 @@ def test_a_resumed_run_takes_the_learning_rate_asked_for(example_dir, tmp_path):
     assert json.loads(load_refiner(tmp_path / "b.safetensors")[1]["lr"]) == 2.5e-5
 
 
+def test_a_resumed_run_keeps_the_checkpoints_layer_sizes(example_dir, tmp_path):
+    from phgs_cli.refine.train import TrainOptions, train
+
+    narrow = RefinerConfig(hidden=16)
+    first = TrainOptions(steps=2, batch=1, checkpoint_every_s=1e9, run_steps=1, config=narrow)
+    train(example_dir, tmp_path / "a.safetensors", first, checkpoint=tmp_path / "a.ckpt")
+    # The rest of the run with the default options (hidden 128), as `phgs train --resume` has.
+    rest = TrainOptions(steps=2, batch=1, checkpoint_every_s=1e9)
+    train(example_dir, tmp_path / "b.safetensors", rest, resume=tmp_path / "a.ckpt")
+    model, meta = load_refiner(tmp_path / "b.safetensors")
+    assert model.cfg.hidden == 16 and model.update.fc1.weight.shape[0] == 16
+    assert json.loads(meta["config"])["hidden"] == 16 and meta["steps"] == "2"
+
+
 def test_ctrl_c_saves_the_last_finished_step_and_resumes_exactly(
     example_dir, tmp_path, monkeypatch
 ):

@@ -13,7 +13,7 @@ import csv
 import random
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -156,7 +156,15 @@ def train(
     torch.manual_seed(opts.seed)
     rng = random.Random(opts.seed)
     init_meta: dict[str, str] = {}
-    if init is not None and resume is None:
+    state = None
+    if resume is not None:
+        state = torch.load(str(resume), weights_only=False)
+        # The layer sizes are the checkpoint's own (a widened model, say); the ablation
+        # switches are this run's, as for --init.
+        saved = state.get("config", {})
+        sizes = {k: saved[k] for k in ("feat_dim", "hidden") if k in saved}
+        model = RefinerModel(replace(opts.config, **sizes))
+    elif init is not None:
         model, init_meta = _init_model(init, opts.config)
     else:
         model = RefinerModel(opts.config)
@@ -166,8 +174,7 @@ def train(
         model.encoder.load_vgg_conv1(load_state(vgg))
     opt = torch.optim.Adam(model.parameters(), lr=opts.lr)
     start = 0
-    if resume is not None:
-        state = torch.load(str(resume), weights_only=False)
+    if state is not None:
         model.load_state_dict(state["model"], strict=True)
         opt.load_state_dict(state["optimizer"])
         # The checkpoint's optimiser state carries its own rate; the one asked for now wins,
@@ -271,8 +278,6 @@ def validate(model: RefinerModel, scenes: list[Scene], keep: float = 0.5, steps_
 
 def _init_model(path: str | Path, cfg: RefinerConfig) -> tuple[RefinerModel, dict[str, str]]:
     """The refiner in ``path``, made trainable, with ``cfg``'s ablation switches."""
-    from dataclasses import replace
-
     from phgs_cli.refine.weights import WeightsError, load_refiner
 
     loaded, meta = load_refiner(path)
