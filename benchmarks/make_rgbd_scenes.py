@@ -123,12 +123,12 @@ def main(argv=None) -> int:
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
     crop = tuple(args.crop)
-    scale = WIDTH / (frames[0][0].shape[1] - crop[2] - crop[3])
-    rows = round((frames[0][0].shape[0] - crop[0] - crop[1]) * scale)
-    top = (rows - HEIGHT) // 2
-    fx, fy = k[0, 0] * scale, k[1, 1] * scale
-    cx, cy = (k[0, 2] - crop[2]) * scale, (k[1, 2] - crop[0]) * scale - top
-    width = WIDTH
+    # The intrinsics follow fit_view: crop, then scale each axis by what cv2.resize did.
+    h, w = frames[0][0].shape[0] - crop[0] - crop[1], frames[0][0].shape[1] - crop[2] - crop[3]
+    rows = round(h * WIDTH / w)
+    sx, sy, top = WIDTH / w, rows / h, (rows - HEIGHT) // 2
+    fx, fy = k[0, 0] * sx, k[1, 1] * sy
+    cx, cy = (k[0, 2] - crop[2]) * sx, (k[1, 2] - crop[0]) * sy - top
     images = [quantise(fit_view(f[0], cv2.INTER_AREA, crop)) for f in frames]
     depths = [fit_view(f[1], cv2.INTER_NEAREST, crop) for f in frames]
     args.out.mkdir(parents=True, exist_ok=True)
@@ -139,7 +139,7 @@ def main(argv=None) -> int:
         name = f"{args.clip.name}_{stem.split('-')[-1]:0>2}"
         d = args.out / name
         (d / "targets").mkdir(parents=True, exist_ok=True)
-        src = Camera(width, HEIGHT, fx, fy, cx, cy)
+        src = Camera(WIDTH, HEIGHT, fx, fy, cx, cy)
         rng = np.random.default_rng([args.seed, i])
         gs = rgbd_gaussians(images[i], depths[i], src, rng)
         gs, fit = fit_gaussians(gs, [(src, images[i])], steps=args.fit_steps)
@@ -155,7 +155,7 @@ def main(argv=None) -> int:
         meta = {
             "source": f"{args.clip.name}/{label}",
             "targets": [labels[j] for j in targets],
-            "size": [HEIGHT, width],
+            "size": [HEIGHT, WIDTH],
             "gaussians": len(gs),
             "valid_depth": float((depths[i] > 0).mean()),
             "fit": fit,
