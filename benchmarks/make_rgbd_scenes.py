@@ -51,18 +51,23 @@ from phgs_cli.synth.rgbd import (
 WIDTH, HEIGHT = 384, 256  # the benchmark's size
 
 
+def view_geometry(shape: tuple[int, ...], crop: tuple[int, int, int, int]):
+    """What :func:`fit_view` does to a frame of ``shape``: its rows at WIDTH, the first row
+    kept and the x and y scales (from the cropped frame to the view)."""
+    h, w = shape[0] - crop[0] - crop[1], shape[1] - crop[2] - crop[3]
+    rows = round(h * WIDTH / w)
+    if rows < HEIGHT:
+        raise SystemExit(f"the cropped frames are {rows} rows at width {WIDTH}, under {HEIGHT}")
+    return rows, (rows - HEIGHT) // 2, WIDTH / w, rows / h
+
+
 def fit_view(img: np.ndarray, interp: int, crop: tuple[int, int, int, int]) -> np.ndarray:
     """Drop ``crop`` (top, bottom, left, right), scale to WIDTH, keep the middle HEIGHT rows."""
+    rows, first, _, _ = view_geometry(img.shape, crop)
     top, bottom, left, right = crop
     img = img[top : img.shape[0] - bottom, left : img.shape[1] - right]
-    scale = WIDTH / img.shape[1]
-    out = cv2.resize(img, (WIDTH, round(img.shape[0] * scale)), interpolation=interp)
-    if out.shape[0] < HEIGHT:
-        raise SystemExit(
-            f"the cropped frames are {out.shape[0]} rows at width {WIDTH}, under {HEIGHT}"
-        )
-    top = (out.shape[0] - HEIGHT) // 2
-    return out[top : top + HEIGHT]
+    out = cv2.resize(img, (WIDTH, rows), interpolation=interp)
+    return out[first : first + HEIGHT]
 
 
 def load_clip(clip: Path, intrinsics: list[float] | None):
@@ -73,20 +78,19 @@ def load_clip(clip: Path, intrinsics: list[float] | None):
                 f"{clip}: this layout ships no intrinsics; give --intrinsics FX FY CX CY"
             )
         frames = load_slambook_clip(clip)
-        fx, fy, cx, cy = intrinsics
-        k = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-        return [f"color/{n}.png" for n in range(1, len(frames) + 1)], frames, k
-    k = np.loadtxt(clip / "camera-intrinsics.txt")
-    if intrinsics is not None:
-        k = np.array(
-            [[intrinsics[0], 0, intrinsics[2]], [0, intrinsics[1], intrinsics[3]], [0, 0, 1.0]]
+        labels = [f"color/{n}.png" for n in range(1, len(frames) + 1)]
+    else:
+        stems = sorted(
+            p.with_name(p.name[: -len(".color.jpg")]) for p in (clip / "frames").glob("*.color.jpg")
         )
-    stems = sorted(
-        p.with_name(p.name[: -len(".color.jpg")]) for p in (clip / "frames").glob("*.color.jpg")
-    )
-    if not stems:
-        raise SystemExit(f"{clip}: no frames/*.color.jpg and no pose.txt")
-    return [f"frames/{s.name}" for s in stems], [load_7scenes_frame(s) for s in stems], k
+        if not stems:
+            raise SystemExit(f"{clip}: no frames/*.color.jpg and no pose.txt")
+        frames = [load_7scenes_frame(s) for s in stems]
+        labels = [f"frames/{s.name}" for s in stems]
+    if intrinsics is None:
+        return labels, frames, np.loadtxt(clip / "camera-intrinsics.txt")
+    fx, fy, cx, cy = intrinsics
+    return labels, frames, np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
 
 
 def main(argv=None) -> int:
@@ -123,10 +127,7 @@ def main(argv=None) -> int:
     except ValueError as exc:
         raise SystemExit(str(exc)) from None
     crop = tuple(args.crop)
-    # The intrinsics follow fit_view: crop, then scale each axis by what cv2.resize did.
-    h, w = frames[0][0].shape[0] - crop[0] - crop[1], frames[0][0].shape[1] - crop[2] - crop[3]
-    rows = round(h * WIDTH / w)
-    sx, sy, top = WIDTH / w, rows / h, (rows - HEIGHT) // 2
+    _, top, sx, sy = view_geometry(frames[0][0].shape, crop)
     fx, fy = k[0, 0] * sx, k[1, 1] * sy
     cx, cy = (k[0, 2] - crop[2]) * sx, (k[1, 2] - crop[0]) * sy - top
     images = [quantise(fit_view(f[0], cv2.INTER_AREA, crop)) for f in frames]

@@ -100,21 +100,24 @@ def test_real_frames_poses_map_depth_between_views(shared_data):
     _, d1, c2w1 = load_7scenes_frame(clip / "frame-000100")
     assert img.shape == (480, 640, 3) and d0.shape == (480, 640)
     k = np.loadtxt(shared_data / "7scenes_redkitchen" / "camera-intrinsics.txt")
+    w2c = relative_world_to_camera(c2w0, c2w1)
+    assert _depth_residual(d0, d1, k, w2c) < 0.03
+    assert _depth_residual(d0, d1, k, np.linalg.inv(w2c)) > 0.1
 
-    def residual(w2c):
-        ii, jj = np.nonzero(d0[::4, ::4])
-        ii, jj = ii * 4, jj * 4
-        z = d0[ii, jj]
-        pts = np.stack([(jj + 0.5 - k[0, 2]) / k[0, 0] * z, (ii + 0.5 - k[1, 2]) / k[1, 1] * z, z])
-        q = w2c[:3, :3] @ pts + w2c[:3, 3:]
-        u = np.floor(k[0, 0] * q[0] / q[2] + k[0, 2]).astype(int)
-        v = np.floor(k[1, 1] * q[1] / q[2] + k[1, 2]).astype(int)
-        ok = (q[2] > 0) & (u >= 0) & (u < 640) & (v >= 0) & (v < 480)
-        meas = d1[v[ok], u[ok]]
-        return np.median(np.abs(meas[meas > 0] - q[2][ok][meas > 0]))
 
-    assert residual(relative_world_to_camera(c2w0, c2w1)) < 0.03
-    assert residual(np.linalg.inv(relative_world_to_camera(c2w0, c2w1))) > 0.1
+def _depth_residual(d0, d1, k, w2c):
+    """Median |depth| difference where frame 0's depth, moved by ``w2c``, lands in frame 1."""
+    h, w = d0.shape
+    ii, jj = np.nonzero(d0[::4, ::4])
+    ii, jj = ii * 4, jj * 4
+    z = d0[ii, jj]
+    pts = np.stack([(jj + 0.5 - k[0, 2]) / k[0, 0] * z, (ii + 0.5 - k[1, 2]) / k[1, 1] * z, z])
+    q = w2c[:3, :3] @ pts + w2c[:3, 3:]
+    u = np.floor(k[0, 0] * q[0] / q[2] + k[0, 2]).astype(int)
+    v = np.floor(k[1, 1] * q[1] / q[2] + k[1, 2]).astype(int)
+    ok = (q[2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    meas = d1[v[ok], u[ok]]
+    return np.median(np.abs(meas[meas > 0] - q[2][ok][meas > 0]))
 
 
 def test_load_7scenes_frame_names_a_missing_file(tmp_path):
@@ -184,19 +187,7 @@ def test_slambook_poses_are_camera_to_world(shared_data):
     frames = load_slambook_clip(shared_data / "slambook2_rgbd5")
     assert len(frames) == 5 and frames[0][0].shape == (480, 640, 3)
     (_, d0, c2w0), (_, d1, c2w1) = frames[0], frames[1]
-    fx, fy, cx, cy = 518.0, 519.0, 325.5, 253.5
-
-    def residual(w2c):
-        ii, jj = np.nonzero(d0[::4, ::4])
-        ii, jj = ii * 4, jj * 4
-        z = d0[ii, jj]
-        pts = np.stack([(jj - cx) / fx * z, (ii - cy) / fy * z, z])
-        q = w2c[:3, :3] @ pts + w2c[:3, 3:]
-        u = np.round(fx * q[0] / q[2] + cx).astype(int)
-        v = np.round(fy * q[1] / q[2] + cy).astype(int)
-        ok = (q[2] > 0) & (u >= 0) & (u < 640) & (v >= 0) & (v < 480)
-        meas = d1[v[ok], u[ok]]
-        return np.median(np.abs(meas[meas > 0] - q[2][ok][meas > 0]))
-
-    assert residual(relative_world_to_camera(c2w0, c2w1)) < 0.25
-    assert residual(np.linalg.inv(relative_world_to_camera(c2w0, c2w1))) > 0.5
+    k = np.array([[518.0, 0, 325.5], [0, 519.0, 253.5], [0, 0, 1]])
+    w2c = relative_world_to_camera(c2w0, c2w1)
+    assert _depth_residual(d0, d1, k, w2c) < 0.25
+    assert _depth_residual(d0, d1, k, np.linalg.inv(w2c)) > 0.5

@@ -161,9 +161,10 @@ def train(
         state = torch.load(str(resume), weights_only=False)
         # The layer sizes are the checkpoint's own (a widened model, say); the ablation
         # switches are this run's, as for --init.
-        saved = state.get("config", {})
-        sizes = {k: saved[k] for k in ("feat_dim", "hidden") if k in saved}
-        model = RefinerModel(replace(opts.config, **sizes))
+        saved = state["config"]
+        model = RefinerModel(
+            replace(opts.config, feat_dim=saved["feat_dim"], hidden=saved["hidden"])
+        )
     elif init is not None:
         model, init_meta = _init_model(init, opts.config)
     else:

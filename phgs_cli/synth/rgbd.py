@@ -49,13 +49,13 @@ def load_7scenes_frame(stem: str | Path) -> tuple[np.ndarray, np.ndarray, np.nda
 
 def pose_from_quaternion(t: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
     """[4, 4] rigid transform from a translation [3] and a Hamilton quaternion [4], scalar last."""
-    x, y, z, w = np.asarray(q_xyzw, dtype=np.float64) / np.linalg.norm(q_xyzw)
+    import torch
+
+    from phgs_cli.raster._torch_impl import quat_to_rotmat
+
+    x, y, z, w = np.asarray(q_xyzw, dtype=np.float64)
     m = np.eye(4)
-    m[:3, :3] = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ]
+    m[:3, :3] = quat_to_rotmat(torch.tensor([[w, x, y, z]], dtype=torch.float64))[0].numpy()
     m[:3, 3] = t
     return m
 
