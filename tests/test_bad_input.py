@@ -289,12 +289,26 @@ def test_debug_shows_traceback(tmp_path):
             ["--init", "{tmp}/none.safetensors", "--resume", "{tmp}/x.ckpt"],
             "--init and --resume exclude each other (a checkpoint holds the weights)",
         ),
+        (["--resume", "{tmp}/none.ckpt"], "{tmp}/none.ckpt: no such checkpoint"),
+        (
+            ["--resume", "{tmp}/junk.ckpt"],
+            "{tmp}/junk.ckpt: not a training checkpoint (torch.load cannot read it)",
+        ),
+        (
+            ["--resume", "{tmp}/dict.ckpt"],
+            "{tmp}/dict.ckpt: not a training checkpoint (no optimizer, "
+            "step, rng, torch_rng, config)",
+        ),
         (["--steps", "0"], "--steps and --batch must be at least 1"),
         (["--keep", "1.5"], "--keep ratios must be in (0, 1]"),
     ],
 )
 def test_train_bad_options(example_dir, tmp_path, capsys, extra, message):
+    import torch
+
     out = tmp_path / "w.safetensors"
+    (tmp_path / "junk.ckpt").write_bytes(b"not a checkpoint")
+    torch.save({"model": {}}, tmp_path / "dict.ckpt")
     args = [a.format(tmp=tmp_path) for a in extra]
     got, stdout, err = run(capsys, "train", example_dir, "--out", out, *args)
     assert got != 0 and stdout == ""

@@ -129,6 +129,28 @@ def save_checkpoint(path: Path, model, opt, step: int, rngs: tuple, opts: TrainO
         torch.save(state, fh)
 
 
+CHECKPOINT_KEYS = ("model", "optimizer", "step", "rng", "torch_rng", "config")
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """A checkpoint written by :func:`save_checkpoint`.
+
+    Raises:
+        PhgsError: the file is missing, unreadable or lacks one of ``CHECKPOINT_KEYS``.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise PhgsError("no such checkpoint", p)
+    try:
+        state = torch.load(str(p), weights_only=False)
+    except Exception:  # torch raises pickle, zip and runtime errors alike
+        raise PhgsError("not a training checkpoint (torch.load cannot read it)", p) from None
+    missing = [k for k in CHECKPOINT_KEYS if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise PhgsError(f"not a training checkpoint (no {', '.join(missing)})", p)
+    return state
+
+
 def train(
     data: str | Path,
     out: str | Path,
@@ -158,7 +180,7 @@ def train(
     init_meta: dict[str, str] = {}
     state = None
     if resume is not None:
-        state = torch.load(str(resume), weights_only=False)
+        state = load_checkpoint(resume)
         # The layer sizes are the checkpoint's own (a widened model, say); the ablation
         # switches are this run's, as for --init.
         saved = state["config"]
