@@ -21,7 +21,7 @@ from phgs_cli.gaussians import GaussianSet
 from phgs_cli.image import fit_long_side, load_image
 from phgs_cli.ply import read_gaussians, write_gaussians
 from phgs_cli.sampling import keep_count
-from phgs_cli.scores import ScoreContext, score_names, select
+from phgs_cli.scores import ScoreContext, laplacian_edges, score_names, select
 
 
 @dataclass
@@ -31,9 +31,11 @@ class CompactOptions:
     keep: float | None = None
     count: int | None = None
     max_mb: float | None = None
-    score: str = "im"
+    method: str = "merge"  # "merge" (neighbours merged into kept ones) or "prune" (the paper's)
+    score: str = "im"  # the prune method's sampling criterion
     seed: int = 0
     refine_steps: int | None = None  # None: the weights' default for the keep ratio
+    fit_steps: int = 0  # Adam steps on colour, opacity and scales at the source view
     sh_degree: int | None = None
     drop_normals: bool = False
     drop_invalid: bool = False
@@ -48,6 +50,7 @@ class CompactOptions:
 
 
 Stage = Callable[[str], None]
+METHODS = ("merge", "prune")
 
 
 def _noop(_: str) -> None:
@@ -125,10 +128,14 @@ def check_options(options: CompactOptions) -> None:
     Raises:
         UsageError: an unknown score, negative steps, or a refine size below 16 pixels.
     """
+    if options.method not in METHODS:
+        raise UsageError(f"unknown method {options.method!r}; choose from {', '.join(METHODS)}")
     if options.score not in score_names():
         raise UsageError(f"unknown score {options.score!r}; choose from {', '.join(score_names())}")
     if options.refine_steps is not None and options.refine_steps < 0:
         raise UsageError("--refine-steps must be >= 0")
+    if not 0 <= options.fit_steps <= 10_000:
+        raise UsageError(f"--fit-steps must be 0..10000, got {options.fit_steps}")
     if options.refine_size is not None and 0 < options.refine_size < 16:
         raise UsageError(
             f"--refine-size must be 0 (full size) or at least 16 pixels, got {options.refine_size}"
@@ -172,29 +179,43 @@ def compact_gaussians(
     timings["pixels"] = time.perf_counter() - t
     stage("sample")
     t = time.perf_counter()
-    kept = select(options.score, ctx, m, options.seed)
-    timings["score_and_sample"] = time.perf_counter() - t
+    if options.method == "merge":
+        from phgs_cli.reduce import merge_reduce
+
+        merged = merge_reduce(gs, m, ctx.gather(laplacian_edges(image)), depth=ctx.pixels.depth)
+        kept, out = merged.representative, merged.gaussians
+        timings["merge"] = time.perf_counter() - t
+        merge_report = {
+            "merge_passes": merged.passes,
+            "merged_outputs": int((merged.parts > 1).sum()),
+        }
+    else:
+        kept = select(options.score, ctx, m, options.seed)
+        out = gs.subset(kept)
+        timings["score_and_sample"] = time.perf_counter() - t
+        merge_report = {}
     layers = ctx.pixels.layer
     layer_report = {
         "inside_image": int(ctx.pixels.inside.sum()),
         "layers_before": _layer_counts(layers),
         "layers_after": _layer_counts(layers[kept]),
+        **merge_report,
     }
-    del ctx, layers  # the per-Gaussian lookups are done with: free them before the copy
-    out = gs.subset(kept)
+    del ctx, layers  # the per-Gaussian lookups are done with
     steps = (
-        default_refine_steps(m / n, options.weights)
+        default_refine_steps(m / n, options.weights, options.method)
         if options.refine_steps is None
         else options.refine_steps
     )
     extra: dict = {}
-    if steps > 0 or options.check:
+    if steps > 0 or options.check or options.fit_steps > 0:
         out, extra = _refine_and_check(gs, out, image, camera, options, steps, stage, timings)
     if options.sh_degree is not None:
         out = out.with_sh_degree(options.sh_degree)
     if options.drop_normals:
         out = out.without_normals()
     report = {
+        "method": options.method,
         "score": options.score,
         "seed": options.seed,
         "refine_steps": steps,
@@ -209,12 +230,16 @@ def compact_gaussians(
     return out, report
 
 
-def default_refine_steps(ratio: float, weights: str | Path | None = None) -> int:
+def default_refine_steps(
+    ratio: float, weights: str | Path | None = None, method: str = "merge"
+) -> int:
     """T when none is asked: the weights' ``default_steps`` at this keep ratio.
 
-    0 (prune only) where refining measured no better than pruning alone, for weights that
-    record no default, and when no weights are given and none are bundled. Reads only the
-    file's metadata (no torch).
+    0 (reduce only) where refining measured no better than reducing alone, for weights that
+    record no default, for weights trained on another reduction than ``method`` (their
+    metadata's ``reduction``, ``prune`` when absent: the bundled refiner learned to repair
+    pruned sets and makes merged ones worse), and when no weights are given and none are
+    bundled. Reads only the file's metadata (no torch).
 
     Raises:
         WeightsError: ``weights`` names a file that is missing or not safetensors.
@@ -232,7 +257,10 @@ def default_refine_steps(ratio: float, weights: str | Path | None = None) -> int
         if weights is not None:
             raise
         return 0
-    return default_steps_for(ratio, read_metadata(path), path)
+    meta = read_metadata(path)
+    if meta.get("reduction", "prune") != method:
+        return 0
+    return default_steps_for(ratio, meta, path)
 
 
 def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings):
@@ -244,7 +272,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
     from phgs_cli.evaluate import default_eps2d, render
     from phgs_cli.metrics import psnr
 
-    if steps > 0:
+    if steps > 0 or options.fit_steps > 0:
         import phgs_cli.refine.refine  # noqa: F401 - torch and the compiled kernels, timed on their own
     import phgs_cli.raster  # noqa: F401
 
@@ -267,6 +295,15 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         refined, _ = refine_gaussians(pruned, image, camera, model, steps, eps2d, renders=renders)
         timings["refine"] = time.perf_counter() - t
         extra["refiner"] = {k: meta.get(k) for k in ("architecture", "format_version", "steps")}
+        extra["refine_step_kept"] = renders["step_kept"]
+        extra["refine_psnr_by_step"] = renders["psnr_by_step"]
+        if renders["step_kept"] < steps:
+            reason = (
+                "no step improved the source view: the reduced set is written unrefined"
+                if renders["step_kept"] == 0
+                else f"step {renders['step_kept']} matched the source view best"
+            )
+            extra["refine_note"] = reason
         warning = _outside_trained_ratios(len(pruned) / len(gs), meta)
         if warning:
             extra["warnings"] = [warning]
@@ -275,6 +312,18 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         pruned_render = np.clip(renders["initial"].astype(np.float64), 0.0, 1.0)
         out_render = np.clip(renders["final"].astype(np.float64), 0.0, 1.0)
         pruned = refined
+    if options.fit_steps > 0:
+        from phgs_cli.refine.fit import FitOptions, fit_source_view
+
+        stage("fit")
+        t = time.perf_counter()
+        fit = fit_source_view(pruned, image, camera, FitOptions(options.fit_steps), eps2d)
+        timings["fit"] = time.perf_counter() - t
+        if pruned_render is None:
+            pruned_render = np.clip(fit.initial_render.astype(np.float64), 0.0, 1.0)
+        out_render = np.clip(fit.render.astype(np.float64), 0.0, 1.0)
+        extra["fit_step_kept"] = fit.iteration_kept
+        pruned = fit.gaussians
     # The check always runs here: with refinement, or because it was asked for.
     stage("check")
     t = time.perf_counter()

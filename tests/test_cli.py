@@ -39,6 +39,8 @@ def test_compact_example_keeps_exact_count_and_layout(example_dir, tmp_path, cap
         "0.25",
         "-T",
         "0",
+        "--method",
+        "prune",
         "-o",
         out,
         "--report",
@@ -87,8 +89,35 @@ def test_compact_seed_is_deterministic_and_default_output(example_dir, tmp_path,
     assert code == 1 and "output exists" in err
     assert run(capsys, *args, "--force")[:3] == (0, "", "")
     assert (tmp_path / "dense.compact.ply").read_bytes() == first
-    assert run(capsys, *args, "--force", "--seed", "1")[0] == 0
-    assert (tmp_path / "dense.compact.ply").read_bytes() != first
+    # The merge is deterministic whatever the seed; pruning samples by it.
+    prune = [*args, "--force", "--method", "prune", "-T", "0"]
+    assert run(capsys, *prune)[0] == 0
+    pruned = (tmp_path / "dense.compact.ply").read_bytes()
+    assert pruned != first
+    assert run(capsys, *prune, "--seed", "1")[0] == 0
+    assert (tmp_path / "dense.compact.ply").read_bytes() != pruned
+
+
+def test_compact_merge_keeps_or_merges_every_row(example_dir, tmp_path, capsys):
+    out = tmp_path / "m.ply"
+    code, stdout, _ = run(
+        capsys, "compact", example_dir / "dense.ply", "--image", example_dir / "source.png",
+        "--camera", example_dir / "camera.json", "--keep", "0.3", "-o", out, "--json",
+    )  # fmt: skip
+    assert code == 0
+    rep = json.loads(stdout)
+    dense = read_gaussians(example_dir / "dense.ply")
+    merged = read_gaussians(out)
+    n = len(dense)
+    assert len(merged) == int(0.3 * n) == rep["gaussians_after"]
+    assert rep["method"] == "merge" and rep["refine_steps"] == 0
+    # Rows not merged are input rows, bit for bit; each merged one absorbed at least one
+    # other input, so there are between 1 and n - m of them.
+    rows = {r.tobytes() for r in dense.means}
+    untouched = sum(r.tobytes() in rows for r in merged.means)
+    assert rep["merged_outputs"] == len(merged) - untouched
+    assert 1 <= rep["merged_outputs"] <= n - len(merged)
+    assert np.isfinite(merged.means).all() and (merged.opacities <= 1.0).all()
 
 
 def test_sharp_file_needs_no_camera_and_keeps_its_elements(tmp_path, capsys):

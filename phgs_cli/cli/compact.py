@@ -31,6 +31,14 @@ def compact(
     output: Annotated[
         Path | None, typer.Option("--output", "-o", help="Output .ply (default IN.compact.ply).")
     ] = None,
+    method: Annotated[
+        str,
+        typer.Option(
+            "--method",
+            help="merge: each dropped Gaussian is merged into a kept neighbour (moment-matched; "
+            "default); prune: the paper's importance-sampled deletion.",
+        ),
+    ] = "merge",
     score: Annotated[
         str,
         typer.Option(
@@ -49,6 +57,14 @@ def compact(
             "for the keep ratio (bundled: 4 at r <= 0.5, else 0).",
         ),
     ] = None,
+    fit_steps: Annotated[
+        int,
+        typer.Option(
+            "--fit-steps",
+            help="Adam steps on the kept Gaussians' colour, opacity and scales at the source "
+            "view (the best iterate is kept; 0 = none).",
+        ),
+    ] = 0,
     sh_degree: Annotated[
         int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")
     ] = None,
@@ -108,7 +124,7 @@ def compact(
 
     planned = refine_steps
     if planned is None and keep is not None and manifest is None:
-        planned = default_refine_steps(keep, weights)
+        planned = default_refine_steps(keep, weights, method)
     if planned == 0 and not check:
         # Pruning only: numpy-sized temporaries, where peak memory is the figure that counts.
         # torch's allocations would pay page faults for every returned block.
@@ -118,9 +134,11 @@ def compact(
         keep=keep,
         count=count,
         max_mb=max_mb,
+        method=method,
         score=score,
         seed=seed,
         refine_steps=refine_steps,
+        fit_steps=fit_steps,
         sh_degree=sh_degree,
         drop_normals=drop_normals,
         drop_invalid=drop_invalid,
@@ -137,7 +155,8 @@ def compact(
         if report is not None:
             _check_report_path(report, force)
         refines = planned is None or planned > 0
-        n_stages = 6 if refines else 4 + opts.check  # + refine and check
+        # read, score, sample, write; + refine and check; + fit (and check)
+        n_stages = (6 if refines else 4 + (opts.check or fit_steps > 0)) + (fit_steps > 0)
         with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(
                 ply, image, opts, camera_path=camera, output=output, force=force, stage=stage

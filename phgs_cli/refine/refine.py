@@ -143,6 +143,16 @@ def refinable_tensors(gs: GaussianSet) -> tuple[dict[str, torch.Tensor], torch.T
     return {k: t(getattr(gs, k)) for k in names}, t(gs.sh_rest)
 
 
+def _source_psnr(render: torch.Tensor, image: torch.Tensor) -> float:
+    """PSNR of a source-view render against the source image (clipped as evaluation clips)."""
+    mse = float(((render.clamp(0.0, 1.0) - image) ** 2).mean())
+    return float("inf") if mse == 0 else -10.0 * float(np.log10(mse))
+
+
+def _finite(p: dict[str, torch.Tensor]) -> bool:
+    return all(bool(torch.isfinite(v).all()) for v in p.values())
+
+
 def refine_gaussians(
     gs: GaussianSet,
     image: np.ndarray,
@@ -153,46 +163,52 @@ def refine_gaussians(
     on_step: Callable[[int], None] | None = None,
     renders: dict | None = None,
 ) -> tuple[GaussianSet, np.ndarray]:
-    """Refine a pruned set at inference (no autograd graph is kept).
+    """Refine a reduced set at inference and keep its best step (no autograd graph is kept).
+
+    Every step's source-view render exists anyway, so the step returned is the one whose
+    render is closest to the source image (PSNR), step 0 (the set as given) included: a
+    refiner that only hurts leaves the set unchanged. Steps with non-finite parameters are
+    never kept.
 
     Args:
         gs: the survivors.
         image: [H, W, 3] source image in [0, 1].
         camera: source camera at the image's size.
         model: a trained :class:`RefinerModel`.
-        steps: T.
+        steps: T, the most steps run.
         renders: if given, receives the source-view renders it made anyway, [H, W, 3]
-            numpy: ``"initial"`` (the set as given) and ``"final"``.
+            numpy: ``"initial"`` (the set as given) and ``"final"`` (the step kept), and
+            ``"psnr_by_step"`` (source-view PSNR after each step, step 0 first) and
+            ``"step_kept"``.
 
     Returns:
-        The refined set (same layout, extras and order; SH rest unchanged) and its final
+        The refined set (same layout, extras and order; SH rest unchanged) and its
         [H, W, 3] source-view render.
     """
     from dataclasses import replace
 
     idx, inside = pixel_index(gs.means, camera)
     p, sh_rest = refinable_tensors(gs)
-    base = make_renderer(camera, sh_rest, eps2d)
-    first: list[torch.Tensor] = []
-
-    def render(q: dict[str, torch.Tensor]) -> torch.Tensor:
-        out = base(q)
-        if not first:
-            first.append(out)
-        return out
-
+    render = make_renderer(camera, sh_rest, eps2d)
     img = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))
     model.eval()
     with torch.no_grad():
-        if steps == 0:
-            last = render(p).numpy()
-            if renders is not None:
-                renders.update(initial=last, final=last)
-            return gs, last
-        results = unroll(model, p, img, camera, idx, inside, steps, render, on_step)
-        final, last = results[-1]
+        first = render(p)
+        results = [(p, first)]
+        if steps > 0:
+            results += unroll(model, p, img, camera, idx, inside, steps, render, on_step)
+    scores = [_source_psnr(r, img) if _finite(q) else float("-inf") for q, r in results]
+    best = int(np.argmax(scores))  # the earliest of equals: step 0 wins a tie
+    final, last = results[best]
     if renders is not None:
-        renders.update(initial=first[0].numpy(), final=last.numpy())
+        renders.update(
+            initial=first.numpy(),
+            final=last.numpy(),
+            psnr_by_step=scores,
+            step_kept=best,
+        )
+    if best == 0:
+        return gs, last.numpy()
 
     def back(name, like):
         return final[name].numpy().astype(like.dtype, copy=False)

@@ -1,0 +1,243 @@
+"""phgs beside PlayCanvas splat-transform on the same scenes: quality, time, render speed.
+
+For every scene folder of every named set and every keep ratio, the same dense.ply goes
+through
+
+- ``phgs compact --keep R`` (the CLI with its defaults, plus any ``--config NAME=ARGS``),
+- ``splat-transform -g cpu dense.ply -d P%`` (3.10.2, installed with npm into a cache folder),
+
+and each output is scored at the scene's target views (PSNR / SSIM, 5% border crop) and at
+the source view (PSNR against the source photo), with each tool's wall time (whole process)
+and the render time of its output at the target views. Results are written as JSON after
+every scene (a killed run resumes where it stopped), then a Markdown table (means, the
+paired difference phgs - splat-transform with its standard error, and how many scenes phgs
+wins) and a rate-distortion plot (target PSNR against keep ratio, one curve per tool and set).
+
+Usage::
+
+    python benchmarks/bench_peers.py --set flash30=DIR --set real7=DIR --n 10 \\
+        --ratios 0.1 0.25 0.5 0.75 --out benchmarks/results/peers
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from phgs_cli.evaluate import (
+    default_eps2d,
+    evaluate_gaussians,
+    load_source,
+    load_targets,
+    render,
+    scenes_of,
+)
+from phgs_cli.metrics import psnr
+from phgs_cli.ply import read_gaussians
+
+ST_VERSION = "3.10.2"
+ST_PACKAGE = f"@playcanvas/splat-transform@{ST_VERSION}"
+DEFAULT_CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "phgs-peers"
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def splat_transform(cache: Path) -> list[str]:
+    """The pinned splat-transform command, installed with npm into ``cache`` if missing."""
+    cli = cache / "node_modules" / "@playcanvas" / "splat-transform" / "bin" / "cli.mjs"
+    if not cli.exists():
+        if shutil.which("npm") is None:
+            raise SystemExit("bench_peers: npm is needed to install splat-transform")
+        cache.mkdir(parents=True, exist_ok=True)
+        log(f"installing {ST_PACKAGE} into {cache}")
+        subprocess.run(
+            ["npm", "install", "--silent", "--prefix", str(cache), ST_PACKAGE], check=True
+        )
+    out = subprocess.run(["node", str(cli), "--version"], capture_output=True, text=True)
+    if ST_VERSION not in out.stdout + out.stderr:
+        raise SystemExit(f"bench_peers: {cli} is not splat-transform {ST_VERSION}")
+    return ["node", str(cli)]
+
+
+def timed(cmd: list[str]) -> float:
+    t = time.perf_counter()
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    dt = time.perf_counter() - t
+    if res.returncode != 0:
+        raise RuntimeError(f"{shlex.join(cmd)} failed:\n{res.stderr[-2000:]}")
+    return dt
+
+
+def score(gs, views, src) -> dict:
+    """Target-view PSNR / SSIM, render time per target view, source-view PSNR."""
+    eps2d = default_eps2d(gs)
+    m = evaluate_gaussians(gs, views, with_lpips=False, eps2d=eps2d)
+    s = psnr(render(gs, src.camera, eps2d), src.image, crop=0.0)
+    return {
+        "n": len(gs),
+        "psnr": m["psnr"],
+        "ssim": m["ssim"],
+        "source_psnr": s,
+        "render_s": m["render_s"] / len(views),
+    }
+
+
+def phgs_cmd(scene: Path, ratio: float, out: Path, extra: list[str]) -> list[str]:
+    cmd = [sys.executable, "-m", "phgs_cli", "compact", str(scene / "dense.ply")]
+    cmd += ["--image", str(scene / "source.png"), "--camera", str(scene / "camera.json")]
+    return cmd + ["--keep", str(ratio), "-o", str(out), "--quiet", "--force", *extra]
+
+
+def run_scene(scene: Path, ratios, configs: dict[str, list[str]], st: list[str]) -> dict:
+    dense = read_gaussians(scene / "dense.ply")
+    views, src = load_targets(scene), load_source(scene)
+    row = {"scene": scene.name, "dense": score(dense, views, src)}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in ratios:
+            for name, extra in configs.items():
+                out = Path(tmp) / f"{name}.ply"
+                wall = timed(phgs_cmd(scene, r, out, extra))
+                row[f"{name}@{r}"] = {**score(read_gaussians(out), views, src), "wall_s": wall}
+            out = Path(tmp) / "st.ply"
+            pct = f"{round(r * 100, 4):g}%"
+            wall = timed(
+                [*st, "-g", "cpu", "-q", "-w", str(scene / "dense.ply"), "-d", pct, str(out)]
+            )
+            row[f"splat-transform@{r}"] = {**score(read_gaussians(out), views, src), "wall_s": wall}
+    return row
+
+
+def summarise(results: dict, ratios, tools) -> str:
+    lines = ["# phgs vs splat-transform 3.10.2 (`-g cpu -d P%`)", ""]
+    lines.append(
+        "Target-view PSNR (dB, 5% crop), mean over scenes; diff = tool - splat-transform, "
+        "paired, +- standard error; wins = scenes where the tool is higher. Source = PSNR at "
+        "the source view against the source photo; wall = whole process, median; render = "
+        "one target view, median."
+    )
+    for set_name, rows in results["sets"].items():
+        rows = list(rows.values())
+        if not rows:
+            continue
+        dense = np.array([r["dense"]["psnr"] for r in rows])
+        lines += ["", f"## {set_name} ({len(rows)} scenes, dense {dense.mean():.2f} dB)", ""]
+        lines.append(
+            "| keep | tool | PSNR | diff vs ST | wins | SSIM | source PSNR | wall s | render ms |"
+        )
+        lines.append("|---|---|---|---|---|---|---|---|---|")
+        for r in ratios:
+            key_st = f"splat-transform@{r}"
+            if not all(key_st in x for x in rows):
+                continue
+            st = np.array([x[key_st]["psnr"] for x in rows])
+            for tool in [*tools, "splat-transform"]:
+                key = f"{tool}@{r}"
+                if not all(key in x for x in rows):
+                    continue
+                v = [x[key] for x in rows]
+                p = np.array([x["psnr"] for x in v])
+                d = p - st
+                se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
+                diff = "" if tool == "splat-transform" else f"{d.mean():+.2f} +- {se:.2f}"
+                wins = "" if tool == "splat-transform" else f"{int((d > 0).sum())}/{len(d)}"
+                lines.append(
+                    f"| {r:g} | {tool} | {p.mean():.2f} | {diff} | {wins} | "
+                    f"{np.mean([x['ssim'] for x in v]):.4f} | "
+                    f"{np.mean([x['source_psnr'] for x in v]):.2f} | "
+                    f"{np.median([x['wall_s'] for x in v]):.2f} | "
+                    f"{1000 * np.median([x['render_s'] for x in v]):.0f} |"
+                )
+    return "\n".join(lines) + "\n"
+
+
+def plot(results: dict, ratios, tools, path: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        log("matplotlib is not installed: no plot")
+        return
+    sets = [(k, list(v.values())) for k, v in results["sets"].items() if v]
+    fig, axes = plt.subplots(1, len(sets), figsize=(4.2 * len(sets), 3.6), squeeze=False)
+    for ax, (name, rows) in zip(axes[0], sets, strict=True):
+        dense = np.mean([r["dense"]["psnr"] for r in rows])
+        for tool in [*tools, "splat-transform"]:
+            xs = [r for r in ratios if all(f"{tool}@{r}" in x for x in rows)]
+            ys = [np.mean([x[f"{tool}@{r}"]["psnr"] for x in rows]) for r in xs]
+            ax.plot(xs, ys, marker="o", label=tool)
+        ax.axhline(dense, color="grey", ls="--", lw=1, label="dense")
+        ax.set_title(f"{name} ({len(rows)} scenes)")
+        ax.set_xlabel("keep ratio (Gaussians kept / dense)")
+        ax.set_ylabel("target-view PSNR (dB)")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--set", action="append", required=True, metavar="NAME=DIR")
+    ap.add_argument("--n", type=int, default=None, help="first N scenes of each set")
+    ap.add_argument("--ratios", type=float, nargs="+", default=[0.1, 0.25, 0.5, 0.75])
+    ap.add_argument(
+        "--config",
+        action="append",
+        default=[],
+        metavar="NAME=ARGS",
+        help="an extra phgs configuration, e.g. 'prune=--method prune' (default: phgs)",
+    )
+    ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="npm install folder")
+    ap.add_argument("--out", type=Path, required=True, help="output prefix (.json, .md, .png)")
+    args = ap.parse_args()
+    configs = {"phgs": []}
+    for c in args.config:
+        name, _, extra = c.partition("=")
+        configs[name] = shlex.split(extra)
+    st = splat_transform(args.cache)
+    json_path = args.out.with_suffix(".json")
+    results = json.loads(json_path.read_text()) if json_path.exists() else {"sets": {}}
+    results.update(
+        splat_transform=ST_VERSION,
+        ratios=args.ratios,
+        configs={k: shlex.join(v) for k, v in configs.items()},
+        machine=f"{os.cpu_count()} CPUs, {os.uname().machine}",
+    )
+    for spec in args.set:
+        name, _, folder = spec.partition("=")
+        done = results["sets"].setdefault(name, {})
+        scenes = scenes_of(folder)[: args.n]
+        for i, scene in enumerate(scenes):
+            if scene.name in done and all(
+                f"{t}@{r}" in done[scene.name]
+                for t in [*configs, "splat-transform"]
+                for r in args.ratios
+            ):
+                continue
+            t = time.perf_counter()
+            done[scene.name] = run_scene(scene, args.ratios, configs, st)
+            log(f"{name} {i + 1}/{len(scenes)} {scene.name}: {time.perf_counter() - t:.0f} s")
+            tmp = json_path.with_suffix(".json.tmp")
+            tmp.write_text(json.dumps(results, indent=1))
+            os.replace(tmp, json_path)
+    args.out.with_suffix(".md").write_text(summarise(results, args.ratios, list(configs)))
+    plot(results, args.ratios, list(configs), args.out.with_suffix(".png"))
+    print(args.out.with_suffix(".md").read_text())
+
+
+if __name__ == "__main__":
+    main()

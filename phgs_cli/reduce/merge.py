@@ -1,0 +1,678 @@
+"""Reduction by merging: neighbouring Gaussians become one moment-matched Gaussian.
+
+Deleting a Gaussian leaves its footprint uncovered; merging it into a neighbour keeps the
+coverage (a 2-per-pixel backbone grid is full of near-duplicates). The reduction works in
+passes until exactly ``m`` remain:
+
+1. candidate pairs: each Gaussian and its ``k`` nearest centres in 3D (a k-d tree, so any
+   file works, grid-ordered or not);
+2. the cost of merging each pair: the squared L2 distance between the pair's emitted field
+   ``sum_i alpha_i c_i G_i`` and the merged one's (closed form in Gaussian products, as
+   splat-transform's decimator scores it), plus a small colour-difference term, scaled up
+   where the source image has edges so flat regions merge first and detail stays;
+3. the cheapest disjoint pairs are merged (at most ``pass_share`` of the set per pass).
+
+A merge is the weighted moment match of Runnalls (2007) with weights ``w_i = alpha_i *
+area_i`` (opacity times ellipsoid surface area, the splat's "ink"): ``mu = sum w_i mu_i / w``,
+``Sigma = sum w_i (Sigma_i + d_i d_i^T) / w``, colour and SH weighted the same way, and the
+opacity ``min(1, w / area(Sigma))`` so the merged splat carries the ink its parts did.
+Covariances are carried through the passes; quaternions and log-scales are recomputed only
+for Gaussians that were merged, so an untouched Gaussian is written bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numba import njit, prange
+
+from phgs_cli.errors import UsageError
+from phgs_cli.gaussians import SH_C0, GaussianSet, sigmoid
+
+# splat-transform's colour weight (4 pi 1e-6 in base-colour space): keeps light and dark
+# splats from merging colour-blind where the field term is tiny.
+COLOR_WEIGHT = 4.0 * np.pi * 1e-6
+EPS_COV = 1e-8
+_ELLIPSOID_P = 1.6075  # Knud Thomsen's approximation of an ellipsoid's surface area
+
+
+@dataclass(frozen=True)
+class MergeOptions:
+    """How the merge decimator works.
+
+    Attributes:
+        neighbours: candidate partners per Gaussian (k of the k-d tree query).
+        edge_weight: merge cost multiplier per unit of source-image edge response at the
+            pair's pixels (``cost * (1 + edge_weight * E)``); 0 ignores the image.
+        pass_share: the most of the current set merged in one pass (0 < share <= 0.5).
+        depth_power: the cost is divided by the pair's source-camera depth to this power.
+            The field error grows with a splat's world size, and a single view's far
+            splats are large in the world but no larger on screen: 0 scores in the world
+            (as splat-transform does), larger values spend the budget more evenly over the
+            image.
+        cost: ``kl``: how far the merged Gaussian is from the pair's mixture as densities
+            (KL divergence, scale-free) plus the squared difference of their colour and SH
+            coefficients; ``l2``: the squared L2 distance between the emitted fields (grows
+            with splat size) plus a small colour term.
+    """
+
+    neighbours: int = 8
+    edge_weight: float = 4.0
+    pass_share: float = 0.5
+    depth_power: float = 0.0
+    cost: str = "kl"
+
+    def __post_init__(self):
+        if not 1 <= self.neighbours <= 64:
+            raise UsageError(f"merge neighbours must be 1..64, got {self.neighbours}")
+        if not (np.isfinite(self.edge_weight) and self.edge_weight >= 0):
+            raise UsageError(f"merge edge weight must be >= 0, got {self.edge_weight}")
+        if not 0 < self.pass_share <= 0.5:
+            raise UsageError(f"merge pass share must be in (0, 0.5], got {self.pass_share}")
+        if self.cost not in ("kl", "l2"):
+            raise UsageError(f"merge cost must be kl or l2, got {self.cost!r}")
+        if not (np.isfinite(self.depth_power) and 0 <= self.depth_power <= 4):
+            raise UsageError(f"merge depth power must be in [0, 4], got {self.depth_power}")
+
+
+@dataclass
+class MergeResult:
+    """The merged set and where each output Gaussian came from.
+
+    Attributes:
+        gaussians: the ``m`` Gaussians, ordered by ``representative``.
+        representative: [m] index into the input of each output's heaviest part (its own
+            index when it was not merged); per-vertex extras (normals) come from it.
+        parts: [m] how many input Gaussians each output holds.
+        passes: merge passes run.
+    """
+
+    gaussians: GaussianSet
+    representative: np.ndarray
+    parts: np.ndarray
+    passes: int
+
+
+def covariances(quats: np.ndarray, log_scales: np.ndarray) -> np.ndarray:
+    """[N, 4] quaternions (w first) and [N, 3] log-scales -> [N, 6] covariances.
+
+    Returns:
+        ``xx, xy, xz, yy, yz, zz`` of ``R diag(s^2) R^T``, float64.
+    """
+    return _covariances(
+        np.ascontiguousarray(quats, dtype=np.float64),
+        np.ascontiguousarray(log_scales, dtype=np.float64),
+    )
+
+
+@njit(cache=True, parallel=True)
+def _covariances(quats, log_scales):
+    n = quats.shape[0]
+    out = np.empty((n, 6))
+    for i in prange(n):
+        w, x, y, z = quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3]
+        inv = 1.0 / max(np.sqrt(w * w + x * x + y * y + z * z), 1e-12)
+        w, x, y, z = w * inv, x * inv, y * inv, z * inv
+        r = np.empty((3, 3))
+        r[0, 0], r[0, 1], r[0, 2] = (
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+        )
+        r[1, 0], r[1, 1], r[1, 2] = (
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+        )
+        r[2, 0], r[2, 1], r[2, 2] = (
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        )
+        v0 = np.exp(2.0 * log_scales[i, 0])
+        v1 = np.exp(2.0 * log_scales[i, 1])
+        v2 = np.exp(2.0 * log_scales[i, 2])
+        o = 0
+        for a in range(3):
+            for b in range(a, 3):
+                out[i, o] = r[a, 0] * r[b, 0] * v0 + r[a, 1] * r[b, 1] * v1 + r[a, 2] * r[b, 2] * v2
+                o += 1
+    return out
+
+
+def ellipsoid_area(s0, s1, s2):
+    """Surface area of an ellipsoid with semi-axes ``s0, s1, s2`` (Thomsen, p = 1.6075)."""
+    p = _ELLIPSOID_P
+    a = (s0 * s1) ** p + (s0 * s2) ** p + (s1 * s2) ** p
+    return 4.0 * np.pi * (a / 3.0) ** (1.0 / p)
+
+
+@njit(cache=True, inline="always")
+def _area(s0, s1, s2):
+    p = 1.6075
+    a = (s0 * s1) ** p + (s0 * s2) ** p + (s1 * s2) ** p
+    return 4.0 * np.pi * (a / 3.0) ** (1.0 / p)
+
+
+@njit(cache=True, inline="always")
+def _sym_eigvals(xx, xy, xz, yy, yz, zz):
+    """Eigenvalues (descending) of a symmetric 3x3 matrix, closed form (Smith 1961)."""
+    q = (xx + yy + zz) / 3.0
+    p1 = xy * xy + xz * xz + yz * yz
+    if p1 <= 1e-30:
+        a, b, c = xx, yy, zz
+        if a < b:
+            a, b = b, a
+        if b < c:
+            b, c = c, b
+        if a < b:
+            a, b = b, a
+        return a, b, c
+    p2 = (xx - q) ** 2 + (yy - q) ** 2 + (zz - q) ** 2 + 2.0 * p1
+    p = np.sqrt(p2 / 6.0)
+    b00, b11, b22 = (xx - q) / p, (yy - q) / p, (zz - q) / p
+    b01, b02, b12 = xy / p, xz / p, yz / p
+    det = (
+        b00 * (b11 * b22 - b12 * b12)
+        - b01 * (b01 * b22 - b12 * b02)
+        + b02 * (b01 * b12 - b11 * b02)
+    )
+    r = min(max(det / 2.0, -1.0), 1.0)
+    phi = np.arccos(r) / 3.0
+    e0 = q + 2.0 * p * np.cos(phi)
+    e2 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    return e0, 3.0 * q - e0 - e2, e2
+
+
+@njit(cache=True, inline="always")
+def _det_sym(xx, xy, xz, yy, yz, zz):
+    return xx * (yy * zz - yz * yz) - xy * (xy * zz - yz * xz) + xz * (xy * yz - yy * xz)
+
+
+@njit(cache=True, inline="always")
+def _overlap(sd_a, sd_b, xx, xy, xz, yy, yz, zz, dx, dy, dz):
+    """<G_a, G_b> of two unnormalised Gaussians, given sqrt|S_a|, sqrt|S_b|, S_a + S_b, d."""
+    c00 = yy * zz - yz * yz
+    c01 = xz * yz - xy * zz
+    c02 = xy * yz - xz * yy
+    c11 = xx * zz - xz * xz
+    c12 = xy * xz - xx * yz
+    c22 = xx * yy - xy * xy
+    det = max(xx * c00 + xy * c01 + xz * c02, 1e-30)
+    quad = (
+        c00 * dx * dx + c11 * dy * dy + c22 * dz * dz
+        + 2.0 * (c01 * dx * dy + c02 * dx * dz + c12 * dy * dz)
+    ) / det  # fmt: skip
+    return (2.0 * np.pi) ** 1.5 * sd_a * sd_b / np.sqrt(det) * np.exp(-0.5 * quad)
+
+
+@njit(cache=True, inline="always")
+def _pair_moments(mu, cov, mass, i, j):
+    """Weight share of i, the merged mean and the merged covariance of the pair (i, j)."""
+    w = mass[i] + mass[j]
+    pi = mass[i] / w if w > 0 else 0.5
+    pj = 1.0 - pi
+    m = np.empty(3)
+    for a in range(3):
+        m[a] = pi * mu[i, a] + pj * mu[j, a]
+    di = mu[i] - m
+    dj = mu[j] - m
+    s = np.empty(6)
+    s[0] = pi * (di[0] * di[0] + cov[i, 0]) + pj * (dj[0] * dj[0] + cov[j, 0]) + EPS_COV
+    s[1] = pi * (di[0] * di[1] + cov[i, 1]) + pj * (dj[0] * dj[1] + cov[j, 1])
+    s[2] = pi * (di[0] * di[2] + cov[i, 2]) + pj * (dj[0] * dj[2] + cov[j, 2])
+    s[3] = pi * (di[1] * di[1] + cov[i, 3]) + pj * (dj[1] * dj[1] + cov[j, 3]) + EPS_COV
+    s[4] = pi * (di[1] * di[2] + cov[i, 4]) + pj * (dj[1] * dj[2] + cov[j, 4])
+    s[5] = pi * (di[2] * di[2] + cov[i, 5]) + pj * (dj[2] * dj[2] + cov[j, 5]) + EPS_COV
+    return pi, m, s, w
+
+
+@njit(cache=True, inline="always")
+def _merged_alpha(s, w):
+    e0, e1, e2 = _sym_eigvals(s[0], s[1], s[2], s[3], s[4], s[5])
+    area = _area(np.sqrt(max(e0, 1e-18)), np.sqrt(max(e1, 1e-18)), np.sqrt(max(e2, 1e-18)))
+    return min(1.0, w / max(area, 1e-30))
+
+
+@njit(cache=True, parallel=True)
+def pair_costs(mu, cov, alpha, mass, base, edge, depth, nbr, edge_weight, depth_power):
+    """[N, k] merge cost of each Gaussian with each of its neighbours (inf for itself).
+
+    Args:
+        mu: [N, 3] means. cov: [N, 6] covariances. alpha: [N] opacities.
+        mass: [N] merge weights. base: [N, 3] base colours ``0.5 + C0 * dc``.
+        edge: [N] source-image edge response in [0, 1]. depth: [N] source-camera depth.
+        nbr: [N, k] neighbour indices. edge_weight: cost multiplier per unit of edge
+        response. depth_power: the cost is divided by the pair's mean depth to this power.
+    """
+    n, k = nbr.shape
+    out = np.empty((n, k))
+    pi15 = np.pi**1.5
+    for i in prange(n):
+        sdi = np.sqrt(
+            max(_det_sym(cov[i, 0], cov[i, 1], cov[i, 2], cov[i, 3], cov[i, 4], cov[i, 5]), 0.0)
+        )
+        bni = base[i, 0] ** 2 + base[i, 1] ** 2 + base[i, 2] ** 2
+        for c in range(k):
+            j = nbr[i, c]
+            if j == i or j < 0:
+                out[i, c] = np.inf
+                continue
+            pi, m, s, w = _pair_moments(mu, cov, mass, i, j)
+            pj = 1.0 - pi
+            am = _merged_alpha(s, w)
+            sdm = np.sqrt(max(_det_sym(s[0], s[1], s[2], s[3], s[4], s[5]), 1e-30))
+            sdj = np.sqrt(
+                max(_det_sym(cov[j, 0], cov[j, 1], cov[j, 2], cov[j, 3], cov[j, 4], cov[j, 5]), 0.0)
+            )
+            bnj = base[j, 0] ** 2 + base[j, 1] ** 2 + base[j, 2] ** 2
+            bij = base[i, 0] * base[j, 0] + base[i, 1] * base[j, 1] + base[i, 2] * base[j, 2]
+            bim = pi * bni + pj * bij
+            bjm = pi * bij + pj * bnj
+            bnm = pi * pi * bni + 2.0 * pi * pj * bij + pj * pj * bnj
+            ai, aj = alpha[i], alpha[j]
+            e = pi15 * (ai * ai * bni * sdi + aj * aj * bnj * sdj + am * am * bnm * sdm)
+            cij = _overlap(
+                sdi, sdj, cov[i, 0] + cov[j, 0], cov[i, 1] + cov[j, 1], cov[i, 2] + cov[j, 2],
+                cov[i, 3] + cov[j, 3], cov[i, 4] + cov[j, 4], cov[i, 5] + cov[j, 5],
+                mu[i, 0] - mu[j, 0], mu[i, 1] - mu[j, 1], mu[i, 2] - mu[j, 2],
+            )  # fmt: skip
+            cim = _overlap(
+                sdi, sdm, cov[i, 0] + s[0], cov[i, 1] + s[1], cov[i, 2] + s[2],
+                cov[i, 3] + s[3], cov[i, 4] + s[4], cov[i, 5] + s[5],
+                mu[i, 0] - m[0], mu[i, 1] - m[1], mu[i, 2] - m[2],
+            )  # fmt: skip
+            cjm = _overlap(
+                sdj, sdm, cov[j, 0] + s[0], cov[j, 1] + s[1], cov[j, 2] + s[2],
+                cov[j, 3] + s[3], cov[j, 4] + s[4], cov[j, 5] + s[5],
+                mu[j, 0] - m[0], mu[j, 1] - m[1], mu[j, 2] - m[2],
+            )  # fmt: skip
+            e += 2.0 * (ai * aj * bij * cij - ai * am * bim * cim - aj * am * bjm * cjm)
+            dc2 = max(bni + bnj - 2.0 * bij, 0.0)
+            cost = max(e, 0.0) + COLOR_WEIGHT * dc2
+            cost *= 1.0 + edge_weight * max(edge[i], edge[j])
+            if depth_power != 0.0:
+                cost /= max(pi * depth[i] + pj * depth[j], 1e-6) ** depth_power
+            out[i, c] = cost
+    return out
+
+
+@njit(cache=True)
+def _chol_inv(cov):
+    """Per Gaussian: lower Cholesky factor [N, 6] (l00 l10 l11 l20 l21 l22), inverse
+    covariance [N, 6] (xx xy xz yy yz zz) and log-determinant [N]."""
+    n = cov.shape[0]
+    chol = np.empty((n, 6))
+    inv = np.empty((n, 6))
+    logdet = np.empty(n)
+    for i in range(n):
+        a00, a01, a02 = cov[i, 0] + EPS_COV, cov[i, 1], cov[i, 2]
+        a11, a12, a22 = cov[i, 3] + EPS_COV, cov[i, 4], cov[i, 5] + EPS_COV
+        l00 = np.sqrt(max(a00, 1e-30))
+        l10 = a01 / l00
+        l20 = a02 / l00
+        l11 = np.sqrt(max(a11 - l10 * l10, 1e-30))
+        l21 = (a12 - l20 * l10) / l11
+        l22 = np.sqrt(max(a22 - l20 * l20 - l21 * l21, 1e-30))
+        chol[i, 0], chol[i, 1], chol[i, 2] = l00, l10, l11
+        chol[i, 3], chol[i, 4], chol[i, 5] = l20, l21, l22
+        logdet[i] = 2.0 * (np.log(l00) + np.log(l11) + np.log(l22))
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        det = max(a00 * c00 + a01 * c01 + a02 * c02, 1e-300)
+        inv[i, 0], inv[i, 1], inv[i, 2] = c00 / det, c01 / det, c02 / det
+        inv[i, 3], inv[i, 4], inv[i, 5] = c11 / det, c12 / det, c22 / det
+    return chol, inv, logdet
+
+
+@njit(cache=True, inline="always")
+def _log_gauss(x0, x1, x2, mu, inv, logdet, j):
+    d0, d1, d2 = x0 - mu[j, 0], x1 - mu[j, 1], x2 - mu[j, 2]
+    q = (
+        inv[j, 0] * d0 * d0 + inv[j, 3] * d1 * d1 + inv[j, 5] * d2 * d2
+        + 2.0 * (inv[j, 1] * d0 * d1 + inv[j, 2] * d0 * d2 + inv[j, 4] * d1 * d2)
+    )  # fmt: skip
+    return -0.5 * (3.0 * np.log(2.0 * np.pi) + logdet[j] + q)
+
+
+@njit(cache=True, inline="always")
+def _mixture_entropy_term(mu, chol, inv, logdet, i, j, pi, pj):
+    """E_{x ~ N_i}[log(pi N_i(x) + pj N_j(x))] by the 6 sigma points of N_i (exact for
+    quadratics, so exact when the pair coincides)."""
+    acc = 0.0
+    r3 = np.sqrt(3.0)
+    for axis in range(3):
+        if axis == 0:
+            c0, c1, c2 = chol[i, 0], chol[i, 1], chol[i, 3]
+        elif axis == 1:
+            c0, c1, c2 = 0.0, chol[i, 2], chol[i, 4]
+        else:
+            c0, c1, c2 = 0.0, 0.0, chol[i, 5]
+        for sign in (-1.0, 1.0):
+            x0 = mu[i, 0] + sign * r3 * c0
+            x1 = mu[i, 1] + sign * r3 * c1
+            x2 = mu[i, 2] + sign * r3 * c2
+            a = np.log(pi) + _log_gauss(x0, x1, x2, mu, inv, logdet, i)
+            b = np.log(pj) + _log_gauss(x0, x1, x2, mu, inv, logdet, j)
+            m = max(a, b)
+            acc += m + np.log(np.exp(a - m) + np.exp(b - m))
+    return acc / 6.0
+
+
+@njit(cache=True, parallel=True)
+def kl_costs(mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power):
+    """[N, k] merge cost: KL(pair mixture || merged Gaussian) + |colour_i - colour_j|^2.
+
+    The merged Gaussian is the mixture's moment match, so ``E_p[-log q]`` is exactly
+    ``(3 log 2 pi + log|S_m| + 3) / 2``; ``E_p[log p]`` comes from sigma points. Inf for a
+    Gaussian's own index.
+    """
+    n, k = nbr.shape
+    chol, inv, logdet = _chol_inv(cov)
+    out = np.empty((n, k))
+    d = color.shape[1]
+    for i in prange(n):
+        for c in range(k):
+            j = nbr[i, c]
+            if j == i or j < 0:
+                out[i, c] = np.inf
+                continue
+            pi, m, s, w = _pair_moments(mu, cov, mass, i, j)
+            pi = min(max(pi, 1e-12), 1.0 - 1e-12)
+            pj = 1.0 - pi
+            detm = max(_det_sym(s[0], s[1], s[2], s[3], s[4], s[5]), 1e-300)
+            neg_log_q = 0.5 * (3.0 * np.log(2.0 * np.pi) + np.log(detm) + 3.0)
+            ei = _mixture_entropy_term(mu, chol, inv, logdet, i, j, pi, pj)
+            ej = _mixture_entropy_term(mu, chol, inv, logdet, j, i, pj, pi)
+            cost = max(pi * ei + pj * ej + neg_log_q, 0.0)
+            for a in range(d):
+                cost += (color[i, a] - color[j, a]) ** 2
+            cost *= 1.0 + edge_weight * max(edge[i], edge[j])
+            if depth_power != 0.0:
+                cost /= max(pi * depth[i] + pj * depth[j], 1e-6) ** depth_power
+            out[i, c] = cost
+    return out
+
+
+@njit(cache=True)
+def greedy_pairs(cost, nbr, budget):
+    """Disjoint pairs, cheapest first: [N] partner index, -1 for unpaired.
+
+    A pair is taken when its edge is the cheapest free edge at both ends (a locally dominant
+    edge; an edge from i's neighbour list counts at j too). Repeating this until nothing
+    changes gives the greedy matching without a global sort of all N * k edges (Preis 1999).
+    Ties go to the lower index. When more pairs form than ``budget``, the cheapest
+    ``budget`` are kept.
+
+    Args:
+        cost: [N, k] pair costs (inf: not a candidate). nbr: [N, k] neighbour indices.
+        budget: the most pairs to take.
+    """
+    n, k = nbr.shape
+    partner = np.full(n, -1, dtype=np.int64)
+    best = np.full(n, -1, dtype=np.int64)
+    lo = np.full(n, np.inf)
+    pair_cost = np.full(n, np.inf)
+    for _ in range(256):
+        for i in range(n):
+            best[i] = -1
+            lo[i] = np.inf
+            if partner[i] >= 0:
+                continue
+            for c in range(k):
+                j = nbr[i, c]
+                if j < 0 or j == i or partner[j] >= 0:
+                    continue
+                v = cost[i, c]
+                if v < lo[i] or (v == lo[i] and best[i] >= 0 and j < best[i]):
+                    lo[i] = v
+                    best[i] = j
+        # Edges listed only at i compete at j as well.
+        own = best.copy()
+        for i in range(n):
+            j = own[i]
+            if j < 0:
+                continue
+            v = cost_of(cost, nbr, i, j)
+            if v < lo[j] or (v == lo[j] and (best[j] < 0 or i < best[j])):
+                lo[j] = v
+                best[j] = i
+        changed = False
+        for i in range(n):
+            j = best[i]
+            if j > i and best[j] == i:
+                partner[i] = j
+                partner[j] = i
+                pair_cost[i] = lo[i]
+                changed = True
+        if not changed:
+            break
+    taken = 0
+    for i in range(n):
+        if partner[i] > i:
+            taken += 1
+    if taken > budget:
+        lead = np.flatnonzero(partner > np.arange(n))
+        drop = lead[np.argsort(pair_cost[lead], kind="mergesort")[budget:]]
+        for i in drop:
+            partner[partner[i]] = -1
+            partner[i] = -1
+    return partner
+
+
+@njit(cache=True, inline="always")
+def cost_of(cost, nbr, i, j):
+    """The cost of edge (i, j) from i's list."""
+    for c in range(nbr.shape[1]):
+        if nbr[i, c] == j:
+            return cost[i, c]
+    return np.inf
+
+
+@njit(cache=True)
+def merge_pairs(mu, cov, alpha, mass, color, edge, depth, rep, parts, partner):
+    """Apply the pairing: the unpaired carry over, each pair becomes its moment match.
+
+    Returns:
+        The new ``mu, cov, alpha, mass, color, edge, depth, rep, parts`` arrays and a [M] bool
+        that marks merged outputs.
+    """
+    n = mu.shape[0]
+    m = 0
+    for i in range(n):
+        if partner[i] < 0 or partner[i] > i:
+            m += 1
+    d = color.shape[1]
+    mu2 = np.empty((m, 3))
+    cov2 = np.empty((m, 6))
+    alpha2 = np.empty(m)
+    mass2 = np.empty(m)
+    color2 = np.empty((m, d))
+    edge2 = np.empty(m)
+    depth2 = np.empty(m)
+    rep2 = np.empty(m, dtype=np.int64)
+    parts2 = np.empty(m, dtype=np.int64)
+    merged = np.zeros(m, dtype=np.bool_)
+    o = 0
+    for i in range(n):
+        j = partner[i]
+        if j < 0:
+            mu2[o] = mu[i]
+            cov2[o] = cov[i]
+            alpha2[o] = alpha[i]
+            mass2[o] = mass[i]
+            color2[o] = color[i]
+            edge2[o] = edge[i]
+            depth2[o] = depth[i]
+            rep2[o] = rep[i]
+            parts2[o] = parts[i]
+            o += 1
+        elif j > i:
+            pi, mm, s, w = _pair_moments(mu, cov, mass, i, j)
+            mu2[o] = mm
+            cov2[o] = s
+            am = _merged_alpha(s, w)
+            alpha2[o] = am
+            mass2[o] = w
+            for c in range(d):
+                color2[o, c] = pi * color[i, c] + (1.0 - pi) * color[j, c]
+            edge2[o] = max(edge[i], edge[j])
+            depth2[o] = pi * depth[i] + (1.0 - pi) * depth[j]
+            rep2[o] = rep[i] if mass[i] >= mass[j] else rep[j]
+            parts2[o] = parts[i] + parts[j]
+            merged[o] = True
+            o += 1
+    return mu2, cov2, alpha2, mass2, color2, edge2, depth2, rep2, parts2, merged
+
+
+def merge_reduce(
+    gs: GaussianSet,
+    m: int,
+    edge: np.ndarray | None = None,
+    options: MergeOptions | None = None,
+    depth: np.ndarray | None = None,
+) -> MergeResult:
+    """Merge ``gs`` down to exactly ``m`` Gaussians.
+
+    Args:
+        gs: the dense set (finite parameters).
+        m: how many to keep, ``1 <= m <= len(gs)`` (0 gives an empty set).
+        edge: [N] source-image edge response at each Gaussian's pixel, in [0, 1]
+            (None: no image guidance).
+        options: neighbours, edge weight, pass share and depth power.
+        depth: [N] source-camera depth of each Gaussian (None: 1, the cost is not
+            depth-weighted).
+
+    Returns:
+        The merged set (ordered by each output's representative input index) and its
+        provenance.
+
+    Raises:
+        UsageError: ``m`` outside ``0..N`` or bad options.
+    """
+    from scipy.spatial import cKDTree
+
+    options = options or MergeOptions()
+    n = len(gs)
+    if not 0 <= m <= n:
+        raise UsageError(f"cannot keep {m} of {n} Gaussians")
+    if m == 0:
+        empty = np.empty(0, dtype=np.int64)
+        return MergeResult(gs.subset(empty), empty, empty, 0)
+    mu = gs.means.astype(np.float64)
+    cov = covariances(gs.quats, gs.log_scales)
+    alpha = sigmoid(gs.opacity_logits.astype(np.float64))
+    scales = np.exp(gs.log_scales.astype(np.float64))
+    mass = alpha * ellipsoid_area(*np.maximum(scales, 1e-12).T) + 1e-30
+    del scales
+    rest = gs.sh_rest.reshape(n, -1)
+    color = np.concatenate([gs.sh_dc, rest], axis=1).astype(np.float64)
+    edge = np.zeros(n) if edge is None else np.asarray(edge, dtype=np.float64)
+    depth = np.ones(n) if depth is None else np.abs(np.asarray(depth, dtype=np.float64))
+    rep = np.arange(n, dtype=np.int64)
+    parts = np.ones(n, dtype=np.int64)
+    ever_merged = np.zeros(n, dtype=bool)
+    passes = 0
+    while len(mu) > m:
+        cur = len(mu)
+        k = min(options.neighbours, cur - 1)
+        _, nbr = cKDTree(mu).query(mu, k=k + 1, workers=-1)
+        nbr = np.ascontiguousarray(nbr[:, 1:], dtype=np.int64)
+        if options.cost == "kl":
+            cost = kl_costs(
+                mu, cov, mass, color, edge, depth, nbr, options.edge_weight, options.depth_power
+            )
+        else:
+            base = 0.5 + SH_C0 * color[:, :3]
+            cost = pair_costs(
+                mu, cov, alpha, mass, base, edge, depth, nbr, options.edge_weight,
+                options.depth_power,
+            )  # fmt: skip
+        budget = min(cur - m, max(1, int(cur * options.pass_share)))
+        partner = greedy_pairs(cost, nbr, budget)
+        if not (partner >= 0).any():
+            # Only coincident duplicates the tree returns as their own neighbours remain.
+            raise UsageError(f"cannot merge {cur} Gaussians down to {m}: no mergeable pairs")
+        mu, cov, alpha, mass, color, edge, depth, rep, parts, merged = merge_pairs(
+            mu, cov, alpha, mass, color, edge, depth, rep, parts, partner
+        )
+        carried = ever_merged[np.flatnonzero(partner < 0)]
+        ever_merged = np.zeros(len(mu), dtype=bool)
+        ever_merged[~merged] = carried
+        ever_merged |= merged
+        passes += 1
+    order = np.argsort(rep, kind="stable")
+    return MergeResult(
+        _to_gaussians(gs, order, mu, cov, alpha, color, rep, ever_merged),
+        rep[order],
+        parts[order],
+        passes,
+    )
+
+
+def _to_gaussians(gs, order, mu, cov, alpha, color, rep, merged) -> GaussianSet:
+    """Write the carried state back as a GaussianSet in the input's dtypes and layout."""
+    rep, merged = rep[order], merged[order]
+    out = gs.subset(rep)
+    idx = np.flatnonzero(merged)
+    if len(idx) == 0:
+        return out
+    c = cov[order][idx]
+    full = np.empty((len(idx), 3, 3))
+    full[:, 0, 0], full[:, 0, 1], full[:, 0, 2] = c[:, 0], c[:, 1], c[:, 2]
+    full[:, 1, 0], full[:, 1, 1], full[:, 1, 2] = c[:, 1], c[:, 3], c[:, 4]
+    full[:, 2, 0], full[:, 2, 1], full[:, 2, 2] = c[:, 2], c[:, 4], c[:, 5]
+    vals, vecs = np.linalg.eigh(full)
+    # Right-handed rotation: flip the last axis where the eigenvectors form a reflection.
+    flip = np.linalg.det(vecs) < 0
+    vecs[flip, :, 2] *= -1.0
+    dt = gs.means.dtype
+    means, quats, log_scales = out.means.copy(), out.quats.copy(), out.log_scales.copy()
+    logits, sh_dc, sh_rest = out.opacity_logits.copy(), out.sh_dc.copy(), out.sh_rest.copy()
+    means[idx] = mu[order][idx].astype(dt)
+    quats[idx] = rotmat_to_quat(vecs).astype(quats.dtype)
+    log_scales[idx] = (0.5 * np.log(np.maximum(vals, 1e-36))).astype(log_scales.dtype)
+    a = np.clip(alpha[order][idx], 1e-7, 1.0 - 1e-7)
+    logits[idx] = np.log(a / (1.0 - a)).astype(logits.dtype)
+    col = color[order][idx]
+    sh_dc[idx] = col[:, :3].astype(sh_dc.dtype)
+    if sh_rest.shape[1]:
+        sh_rest[idx] = col[:, 3:].reshape(len(idx), -1, 3).astype(sh_rest.dtype)
+    return replace(
+        out,
+        means=means,
+        quats=quats,
+        log_scales=log_scales,
+        opacity_logits=logits,
+        sh_dc=sh_dc,
+        sh_rest=sh_rest,
+    )
+
+
+def rotmat_to_quat(rot: np.ndarray) -> np.ndarray:
+    """[N, 3, 3] rotation matrices -> [N, 4] unit quaternions, w first (Shepperd's method)."""
+    r = rot
+    tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
+    a, b, c = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
+    d, e, f = r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1]
+    w2 = 1 + tr
+    x2, y2, z2 = (1 + 2 * r[:, i, i] - tr for i in range(3))
+    cand = np.stack(
+        [
+            np.stack([w2, a, b, c], 1),
+            np.stack([a, x2, d, e], 1),
+            np.stack([b, d, y2, f], 1),
+            np.stack([c, e, f, z2], 1),
+        ],
+        axis=1,
+    )
+    # The candidate with the largest diagonal term (4 q_k^2) is the numerically stable one.
+    q = cand[np.arange(len(r)), np.argmax(np.stack([w2, x2, y2, z2], 1), axis=1)]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 0] < 0] *= -1.0
+    return q

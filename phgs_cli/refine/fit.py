@@ -1,0 +1,126 @@
+"""Test-time fitting: a few Adam steps on the reduced set at the source view.
+
+The training-free counterpart of the learned refiner: the rasterizer's backward gives the
+gradient of the source-view error with respect to every kept Gaussian's colour, opacity and
+scales, and a few dozen Adam steps pull the reduced set back towards the source image. Means
+and rotations stay fixed: one view cannot tell a move along the ray from a change of size, so
+they are where a single-view fit overfits first. As with the refiner, the iterate kept is
+the one closest to the source image, the set as given included.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from phgs_cli.camera import Camera
+from phgs_cli.errors import UsageError
+from phgs_cli.gaussians import GaussianSet
+from phgs_cli.refine.refine import make_renderer, refinable_tensors
+
+# Adam rates per parameter for a few dozen steps (3DGS trains for 30,000 at 0.0025 / 0.05 /
+# 0.005; a short fit takes larger steps on the same scale).
+DEFAULT_RATES = {"sh_dc": 0.01, "opacity_logits": 0.05, "log_scales": 0.005}
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """How the source-view fit runs.
+
+    Attributes:
+        iterations: Adam steps (0: no fit).
+        rates: Adam learning rate per fitted parameter (``sh_dc``, ``opacity_logits``,
+            ``log_scales``); a parameter left out stays fixed.
+    """
+
+    iterations: int = 20
+    rates: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES.items())
+
+    def __post_init__(self):
+        if not 0 <= self.iterations <= 10_000:
+            raise UsageError(f"fit iterations must be 0..10000, got {self.iterations}")
+        for name, rate in self.rates:
+            if name not in DEFAULT_RATES:
+                raise UsageError(f"cannot fit {name!r}; choose from {', '.join(DEFAULT_RATES)}")
+            if not (np.isfinite(rate) and rate > 0):
+                raise UsageError(f"fit rate for {name} must be > 0, got {rate}")
+
+
+@dataclass
+class FitResult:
+    """The fitted set and how the fit went.
+
+    Attributes:
+        gaussians: the set at the iterate kept.
+        render: [H, W, 3] its source-view render.
+        initial_render: [H, W, 3] the source-view render of the set as given.
+        psnr_by_iteration: source-view PSNR before each step and after the last.
+        iteration_kept: index into ``psnr_by_iteration``.
+    """
+
+    gaussians: GaussianSet
+    render: np.ndarray
+    initial_render: np.ndarray
+    psnr_by_iteration: list[float]
+    iteration_kept: int
+
+
+def fit_source_view(
+    gs: GaussianSet,
+    image: np.ndarray,
+    camera: Camera,
+    options: FitOptions | None = None,
+    eps2d: float = 0.3,
+    on_step: Callable[[int], None] | None = None,
+) -> FitResult:
+    """Fit colour, opacity and scales of ``gs`` to its source image.
+
+    Args:
+        gs: the reduced set.
+        image: [H, W, 3] source image in [0, 1].
+        camera: the source camera at the image's size.
+        options: iterations and rates.
+        eps2d: rasterizer dilation.
+        on_step: called with the iteration number after each step.
+    """
+    options = options or FitOptions()
+    p, sh_rest = refinable_tensors(gs)
+    render = make_renderer(camera, sh_rest, eps2d)
+    target = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))
+    rates = dict(options.rates)
+    fitted = {k: p[k].clone().requires_grad_(True) for k in rates}
+    opt = torch.optim.Adam([{"params": [fitted[k]], "lr": r} for k, r in rates.items()])
+    best_err, best, best_render, first = float("inf"), None, None, None
+    history: list[float] = []
+    for it in range(options.iterations + 1):
+        current = {**p, **fitted}
+        img = render(current)
+        err = torch.mean((img.clamp(0.0, 1.0) - target) ** 2)
+        e = float(err)
+        history.append(float("inf") if e == 0 else -10.0 * float(np.log10(e)))
+        if first is None:
+            first = img.detach().numpy()
+        finite = all(bool(torch.isfinite(v).all()) for v in fitted.values())
+        if finite and e < best_err:
+            best_err, best_render = e, img.detach().numpy()
+            best = {k: v.detach().clone() for k, v in fitted.items()}
+            kept = it
+        if it == options.iterations:
+            break
+        opt.zero_grad(set_to_none=True)
+        torch.mean((img - target) ** 2).backward()
+        opt.step()
+        if on_step is not None:
+            on_step(it + 1)
+    if kept == 0:
+        return FitResult(gs, first, first, history, 0)
+
+    def back(name):
+        like = getattr(gs, name)
+        return best[name].numpy().astype(like.dtype, copy=False)
+
+    out = replace(gs, **{k: back(k) for k in best})
+    return FitResult(out, best_render, first, history, kept)

@@ -1,0 +1,166 @@
+"""The merge decimator: hand-worked moment matches, exact counts, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from phgs_cli.errors import UsageError
+from phgs_cli.gaussians import GaussianSet
+from phgs_cli.reduce.merge import MergeOptions, covariances, merge_reduce, rotmat_to_quat
+
+P = 1.6075  # Thomsen's exponent, written out here independently of the module
+
+
+def thomsen_area(a, b, c):
+    return 4 * math.pi * (((a * b) ** P + (a * c) ** P + (b * c) ** P) / 3) ** (1 / P)
+
+
+def logit(a):
+    return math.log(a / (1 - a))
+
+
+def make_set(means, log_scales, alphas, dc, quats=None, sh_rest=None):
+    n = len(means)
+    quats = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)) if quats is None else quats
+    return GaussianSet(
+        means=np.asarray(means, dtype=np.float32),
+        quats=np.asarray(quats, dtype=np.float32),
+        log_scales=np.asarray(log_scales, dtype=np.float32),
+        opacity_logits=np.asarray([logit(a) for a in alphas], dtype=np.float32),
+        sh_dc=np.asarray(dc, dtype=np.float32),
+        sh_rest=np.zeros((n, 0, 3), np.float32) if sh_rest is None else sh_rest,
+    )
+
+
+def full_cov(gs, i):
+    c = covariances(gs.quats[i : i + 1], gs.log_scales[i : i + 1])[0]
+    return np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
+
+
+def test_two_equal_spheres_merge_by_hand():
+    # Two unit spheres at x = -1 and x = +1, opacity 0.5: equal weights 0.5 * 4 pi each, so
+    # the mean is 0 and the covariance diag(1 + 1, 1, 1) (own variance plus the spread).
+    gs = make_set([[-1, 0, 0], [1, 0, 0]], [[0, 0, 0]] * 2, [0.5, 0.5], [[0.2, 0, 0], [0, 0.4, 0]])
+    out = merge_reduce(gs, 1).gaussians
+    assert len(out) == 1
+    np.testing.assert_allclose(out.means[0], [0, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(full_cov(out, 0), np.diag([2.0, 1.0, 1.0]), atol=1e-5)
+    w = 2 * 0.5 * thomsen_area(1, 1, 1)
+    alpha = min(1.0, w / thomsen_area(math.sqrt(2), 1, 1))
+    assert out.opacities[0] == pytest.approx(alpha, rel=1e-5)
+    np.testing.assert_allclose(out.sh_dc[0], [0.1, 0.2, 0.0], atol=1e-6)
+
+
+def test_unequal_weights_merge_by_hand():
+    # Same spheres, opacities 0.8 and 0.2: weight shares 0.8 / 0.2.
+    gs = make_set([[0, 0, 0], [0, 0, 2]], [[0, 0, 0]] * 2, [0.8, 0.2], [[1, 0, 0], [0, 0, 1]])
+    out = merge_reduce(gs, 1).gaussians
+    mean = 0.2 * 2.0
+    np.testing.assert_allclose(out.means[0], [0, 0, mean], atol=1e-6)
+    var_z = 0.8 * (1 + mean**2) + 0.2 * (1 + (2 - mean) ** 2)
+    np.testing.assert_allclose(full_cov(out, 0), np.diag([1.0, 1.0, var_z]), atol=1e-5)
+    np.testing.assert_allclose(out.sh_dc[0], [0.8, 0.0, 0.2], atol=1e-6)
+
+
+def test_coincident_duplicates_merge_back_with_their_ink():
+    # A duplicated Gaussian merges into itself: same mean, covariance and colour, and the
+    # opacity doubles (the weights add, the area stays).
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(1, 4))
+    base = make_set([[0.3, -0.2, 2.0]], [[-1.0, -1.5, -2.0]], [0.3], [[0.5, -0.1, 0.2]], quats=q)
+    gs = base.subset(np.array([0, 0]))
+    out = merge_reduce(gs, 1).gaussians
+    np.testing.assert_allclose(full_cov(out, 0), full_cov(base, 0), rtol=1e-4, atol=1e-9)
+    np.testing.assert_allclose(out.means[0], base.means[0], atol=1e-6)
+    assert out.opacities[0] == pytest.approx(0.6, rel=1e-4)
+
+
+def test_rotmat_to_quat_round_trips_covariances():
+    rng = np.random.default_rng(0)
+    v = np.linalg.qr(rng.normal(size=(50, 3, 3)))[0]
+    v[np.linalg.det(v) < 0, :, 2] *= -1
+    ls = rng.normal(size=(50, 3))
+    full = np.einsum("nij,nj,nkj->nik", v, np.exp(2 * ls), v)
+    c = covariances(rotmat_to_quat(v), ls)
+    np.testing.assert_allclose(c, full[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]], atol=1e-10)
+
+
+def random_scene(n, seed=0, sh=3):
+    rng = np.random.default_rng(seed)
+    return make_set(
+        rng.uniform(-1, 1, size=(n, 3)) + [0, 0, 3],
+        rng.uniform(-4, -2, size=(n, 3)),
+        rng.uniform(0.05, 0.95, size=n),
+        rng.normal(size=(n, 3)),
+        quats=rng.normal(size=(n, 4)),
+        sh_rest=rng.normal(size=(n, sh, 3)).astype(np.float32),
+    )
+
+
+@pytest.mark.parametrize("m", [1, 7, 500, 999, 1000])
+def test_exact_count(m):
+    out = merge_reduce(random_scene(1000), m)
+    assert len(out.gaussians) == m
+    assert out.parts.sum() == 1000  # every input Gaussian lands in exactly one output
+    assert len(np.unique(out.representative)) == m
+
+
+def test_deterministic_and_untouched_rows_are_bit_identical():
+    gs = random_scene(2000, seed=1)
+    a = merge_reduce(gs, 1400, options=MergeOptions(pass_share=0.25))
+    b = merge_reduce(gs, 1400, options=MergeOptions(pass_share=0.25))
+    for name, arr in a.gaussians.param_arrays().items():
+        assert np.array_equal(arr, b.gaussians.param_arrays()[name]), name
+    single = a.parts == 1
+    src = a.representative[single]
+    for name, arr in a.gaussians.param_arrays().items():
+        assert np.array_equal(arr[single], gs.param_arrays()[name][src]), name
+
+
+def test_total_ink_is_kept_where_no_opacity_saturates():
+    # Mass conservation: sum(alpha * area) is the same before and after merging, unless a
+    # merged opacity hit its cap of 1 (faint splats here, so it cannot).
+    gs = random_scene(1000, seed=2)
+    gs.opacity_logits[:] = logit(0.05)
+    out = merge_reduce(gs, 400).gaussians
+
+    def ink(s):
+        sc = s.scales.astype(np.float64)
+        return float((s.opacities * thomsen_area(sc[:, 0], sc[:, 1], sc[:, 2])).sum())
+
+    assert ink(out) == pytest.approx(ink(gs), rel=1e-3)
+
+
+def test_edges_keep_detail_where_the_image_has_it():
+    # Half the Gaussians sit on a strong image edge: with image guidance they are merged
+    # less than the flat half.
+    gs = random_scene(2000, seed=4)
+    edge = np.zeros(2000)
+    edge[:1000] = 1.0
+    out = merge_reduce(gs, 1000, edge, MergeOptions(edge_weight=16.0))
+    on_edge = out.representative < 1000
+    parts_edge = out.parts[on_edge].sum() / on_edge.sum()
+    parts_flat = out.parts[~on_edge].sum() / (~on_edge).sum()
+    assert parts_edge < parts_flat
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"neighbours": 0}, "merge neighbours must be 1..64, got 0"),
+        ({"edge_weight": -1.0}, "merge edge weight must be >= 0, got -1.0"),
+        ({"pass_share": 0.0}, "merge pass share must be in (0, 0.5], got 0.0"),
+    ],
+)
+def test_bad_options(kwargs, message):
+    with pytest.raises(UsageError) as e:
+        MergeOptions(**kwargs)
+    assert str(e.value) == message
+
+
+def test_bad_count():
+    with pytest.raises(UsageError, match="cannot keep 11 of 10 Gaussians"):
+        merge_reduce(random_scene(10), 11)
