@@ -58,7 +58,7 @@ class MergeOptions:
     """
 
     neighbours: int = 8
-    edge_weight: float = 4.0
+    edge_weight: float = 16.0
     pass_share: float = 0.5
     depth_power: float = 0.0
     cost: str = "kl"
