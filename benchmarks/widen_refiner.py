@@ -22,7 +22,7 @@ from pathlib import Path
 
 import torch
 
-from phgs_cli.atomic import atomic_output
+from phgs_cli.refine.checkpoint import load_checkpoint, write_checkpoint
 from phgs_cli.refine.model import RefinerConfig, RefinerModel
 
 
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     ap.add_argument("out", type=Path)
     ap.add_argument("--hidden", type=int, required=True)
     args = ap.parse_args(argv)
-    state = torch.load(args.checkpoint, weights_only=False)
+    state = load_checkpoint(args.checkpoint)
     out = widen(state, args.hidden)
     before = RefinerModel(RefinerConfig(**state["config"]))
     before.load_state_dict(state["model"])
@@ -74,8 +74,7 @@ def main(argv=None) -> int:
     diff = (before.update(x) - after.update(x)).abs().max().item()
     if diff != 0.0:
         raise SystemExit(f"widened model differs from the original by {diff}")
-    with atomic_output(args.out) as fh:
-        torch.save(out, fh)
+    write_checkpoint(args.out, out, overwrite=False)
     print(f"{args.out}: hidden {before.cfg.hidden} -> {args.hidden} at step {out['step']}")
     return 0
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from phgs_cli.camera import Camera, camera_from_ply, load_camera
-from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, UsageError
+from phgs_cli.errors import CameraError, InvalidGaussiansError, UsageError
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.image import fit_long_side, load_image
 from phgs_cli.ply import read_gaussians, write_gaussians
@@ -60,26 +60,27 @@ def default_output(ply_path: str | Path) -> Path:
     return p.with_name(f"{p.stem}.compact{p.suffix or '.ply'}")
 
 
-def check_output(ply_path: str | Path, out_path: str | Path, force: bool) -> Path:
-    """Refuse an output before any work: same as the input, folder missing, or exists.
+def check_output(
+    ply_path: str | Path,
+    out_path: str | Path,
+    force: bool,
+    *,
+    inputs: tuple = (),
+    report: str | Path | None = None,
+) -> Path:
+    """Refuse the outputs of one scene before any work (see :func:`phgs_cli.outputs.check_outputs`):
+    the output .ply and ``report`` against the input .ply, ``inputs`` (image, camera, weights)
+    and each other.
 
     Raises:
-        OutputError: the output cannot or may not be written.
+        OutputError: an output cannot or may not be written.
     """
-    out = Path(out_path)
-    src = Path(ply_path)
-    same = out.resolve() == src.resolve()
-    if not same and out.exists() and src.exists():
-        same = os.path.samefile(out, src)
-    if same:
-        raise OutputError("output is the input file; the input is never modified", out)
-    if not out.parent.is_dir():
-        raise OutputError(f"output folder {str(out.parent)!r} does not exist", out)
-    if out.is_dir():
-        raise OutputError("output is a folder", out)
-    if out.exists() and not force:
-        raise OutputError("output exists (pass --force to overwrite)", out)
-    return out
+    from phgs_cli.outputs import check_outputs
+
+    outs = check_outputs(
+        [ply_path, *inputs], [(out_path, "output"), (report, "report")], force
+    )
+    return outs[0]
 
 
 def resolve_camera(
@@ -324,6 +325,37 @@ def _layer_counts(layers: np.ndarray) -> dict[str, int]:
     return {str(k): int(c) for k, c in zip(labels.tolist(), counts.tolist(), strict=True)}
 
 
+def _finite_or_unrefined(gs, image, camera, options, stage, out, report):
+    """``out`` if every value is finite, else the unrefined set at the same seed, warned.
+
+    The input was checked finite and pruning only selects rows, so a NaN or Inf can only come
+    from the refiner (extreme positions overflowing its normalisation, bad weights); no output
+    ever carries one.
+    """
+    from dataclasses import replace
+
+    bad = int(out.invalid_mask().sum())
+    if bad == 0 or report["refine_steps"] == 0:
+        return out, report
+    out, again = compact_gaussians(gs, image, camera, replace(options, refine_steps=0), stage)
+    again["refine_steps_default"] = report["refine_steps_default"]
+    warning = (
+        f"refinement gave {bad} of {len(out)} Gaussians NaN or Inf parameters; "
+        "wrote the unrefined (pruned) set instead"
+    )
+    again["warnings"] = [*report.get("warnings", []), warning]
+    return out, again
+
+
+def _write_output(gs: GaussianSet, path: Path, force: bool) -> int:
+    """Write ``gs`` through a temporary file; without ``force`` never over an existing file."""
+    from phgs_cli.atomic import staged
+
+    with staged(path, overwrite=force) as tmp:
+        n = write_gaussians(gs, tmp)
+    return n
+
+
 def compact_file(
     ply_path: str | Path,
     image_path: str | Path,
@@ -332,19 +364,27 @@ def compact_file(
     camera_path: str | Path | None = None,
     output: str | Path | None = None,
     force: bool = False,
+    report_path: str | Path | None = None,
     stage: Stage = _noop,
 ) -> dict:
     """Compact one .ply file and write the result; return the storage report.
 
-    The output is checked before any work, written to a temporary file and renamed; the
-    input is only read.
+    The output (and ``report_path``, which the caller writes) is checked before any work
+    against the inputs and each other; the .ply is written to a temporary file and published
+    without replacing an existing file unless ``force``. The input is only read.
 
     Raises:
         PhgsError: bad input (file, image, camera, parameters) or output.
     """
     t0 = time.perf_counter()
     ply_path = str(ply_path)
-    out_path = check_output(ply_path, output or default_output(ply_path), force)
+    out_path = check_output(
+        ply_path,
+        output or default_output(ply_path),
+        force,
+        inputs=(image_path, camera_path, options.weights),
+        report=report_path,
+    )
     check_options(options)
     if options.sh_degree is not None and options.sh_degree not in (0, 1, 2, 3):
         raise UsageError(f"--sh-degree must be 0, 1, 2 or 3, got {options.sh_degree}")
@@ -358,9 +398,10 @@ def compact_file(
     gs, n_bad = check_valid(gs, ply_path, options.drop_invalid)
     t_read = time.perf_counter() - t
     out, report = compact_gaussians(gs, image, camera, options, stage)
+    out, report = _finite_or_unrefined(gs, image, camera, options, stage, out, report)
     stage("write")
     t = time.perf_counter()
-    file_bytes_after = write_gaussians(out, out_path)
+    file_bytes_after = _write_output(out, out_path, force)
     t_write = time.perf_counter() - t
     c_in, c_out = gs.stored_floats, out.stored_floats
     n_in = len(gs) + n_bad

@@ -46,8 +46,9 @@ def load_image(path: str | Path) -> np.ndarray:
     return np.clip(img.astype(np.float32) / scale, 0.0, 1.0)
 
 
-def save_image(path: str | Path, rgb: np.ndarray) -> None:
-    """Write [H, W, 3] float RGB in [0, 1] (or uint8) as an 8-bit image, atomically."""
+def save_image(path: str | Path, rgb: np.ndarray, overwrite: bool = True) -> None:
+    """Write [H, W, 3] float RGB in [0, 1] (or uint8) as an 8-bit image, atomically
+    (replacing an existing file only with ``overwrite``)."""
     import cv2  # noqa: PLC0415
 
     from phgs_cli.atomic import atomic_output
@@ -61,7 +62,7 @@ def save_image(path: str | Path, rgb: np.ndarray) -> None:
     ok, enc = cv2.imencode(ext, arr)
     if not ok:
         raise ImageError(f"cannot encode an image as {ext}", path)
-    with atomic_output(path) as fh:
+    with atomic_output(path, overwrite=overwrite) as fh:
         fh.write(enc.tobytes())
 
 

@@ -237,11 +237,12 @@ def test_bad_output(scene, capsys, case):
     out_path = {
         "folder missing": scene / "nope" / "out.ply",
         "equals input": scene / "." / "good.ply",
-        "exists": scene / "source.png",
+        "exists": scene / "old.ply",
     }[case]
+    (scene / "old.ply").write_bytes(b"an earlier output")
     expected = {
         "folder missing": f"output folder '{scene / 'nope'}' does not exist",
-        "equals input": "output is the input file; the input is never modified",
+        "equals input": f"output is the input {ply}; inputs are never modified",
         "exists": "output exists (pass --force to overwrite)",
     }[case]
     img_before = digest(scene / "source.png")
@@ -292,12 +293,13 @@ def test_debug_shows_traceback(tmp_path):
         (["--resume", "{tmp}/none.ckpt"], "{tmp}/none.ckpt: no such checkpoint"),
         (
             ["--resume", "{tmp}/junk.ckpt"],
-            "{tmp}/junk.ckpt: not a training checkpoint (torch.load cannot read it)",
+            "{tmp}/junk.ckpt: not a safetensors checkpoint (bad header length)",
         ),
         (
             ["--resume", "{tmp}/dict.ckpt"],
-            "{tmp}/dict.ckpt: not a training checkpoint (no optimizer, "
-            "step, rng, torch_rng, config)",
+            "{tmp}/dict.ckpt: checkpoint is a pickle (torch.save) file; phgs never unpickles "
+            "files (they can run code): convert a file you trust with "
+            "benchmarks/convert_checkpoint.py",
         ),
         (["--steps", "0"], "--steps and --batch must be at least 1"),
         (["--keep", "1.5"], "--keep ratios must be in (0, 1]"),

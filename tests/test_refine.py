@@ -10,6 +10,7 @@ import torch
 
 from phgs_cli.cli import main
 from phgs_cli.refine import RefinerConfig, RefinerModel, load_refiner, save_refiner
+from phgs_cli.refine.checkpoint import load_checkpoint
 from phgs_cli.refine.model import STEP_BOUNDS
 from phgs_cli.refine.refine import Frame, denormalise, normalise
 from phgs_cli.refine.weights import WeightsError
@@ -119,12 +120,10 @@ def test_vgg_weights_load_into_the_encoder(tmp_path):
         "features.5.weight": torch.randn(128, 64, 3, 3),  # later layers are ignored
     }  # fmt: skip
     save_file(vgg, str(tmp_path / "vgg16.safetensors"))
-    torch.save(vgg, tmp_path / "vgg16.pth")
-    for f in ("vgg16.safetensors", "vgg16.pth"):
-        model = RefinerModel()
-        model.encoder.load_vgg_conv1(load_state(tmp_path / f))
-        assert torch.equal(model.encoder.conv1.weight, vgg["features.0.weight"])
-        assert torch.equal(model.encoder.conv2.bias, vgg["features.2.bias"])
+    model = RefinerModel()
+    model.encoder.load_vgg_conv1(load_state(tmp_path / "vgg16.safetensors"))
+    assert torch.equal(model.encoder.conv1.weight, vgg["features.0.weight"])
+    assert torch.equal(model.encoder.conv2.bias, vgg["features.2.bias"])
     with pytest.raises(KeyError, match="features.2.weight"):
         RefinerModel().encoder.load_vgg_conv1({"features.0.weight": vgg["features.0.weight"]})
 
@@ -136,7 +135,7 @@ def test_training_resumes_where_it_stopped(example_dir, tmp_path):
     train(example_dir, tmp_path / "full.safetensors", opts, log_csv=tmp_path / "full.csv")
     first = TrainOptions(steps=4, batch=1, lr=1e-3, checkpoint_every_s=1e9, run_steps=2)
     train(example_dir, tmp_path / "a.safetensors", first, checkpoint=tmp_path / "a.ckpt")
-    assert torch.load(tmp_path / "a.ckpt", weights_only=False)["step"] == 2
+    assert load_checkpoint(tmp_path / "a.ckpt")["step"] == 2
     train(example_dir, tmp_path / "b.safetensors", opts, resume=tmp_path / "a.ckpt")
     full, meta = load_refiner(tmp_path / "full.safetensors")
     resumed, _ = load_refiner(tmp_path / "b.safetensors")
@@ -158,8 +157,8 @@ def test_a_resumed_run_takes_the_learning_rate_asked_for(example_dir, tmp_path):
     lower = TrainOptions(steps=3, batch=1, lr=2.5e-5, checkpoint_every_s=1e9, run_steps=1)
     train(example_dir, tmp_path / "b.safetensors", lower, checkpoint=tmp_path / "b.ckpt",
           resume=tmp_path / "a.ckpt")  # fmt: skip
-    a = torch.load(tmp_path / "a.ckpt", weights_only=False)
-    b = torch.load(tmp_path / "b.ckpt", weights_only=False)
+    a = load_checkpoint(tmp_path / "a.ckpt")
+    b = load_checkpoint(tmp_path / "b.ckpt")
     assert [g["lr"] for g in a["optimizer"]["param_groups"]] == [1e-3]
     assert [g["lr"] for g in b["optimizer"]["param_groups"]] == [2.5e-5]
     # Adam's moments came along: the step count goes on from the first run's.
@@ -201,7 +200,7 @@ def test_ctrl_c_saves_the_last_finished_step_and_resumes_exactly(
     with pytest.raises(T.TrainingInterrupted) as stop:
         T.train(example_dir, tmp_path / "a.safetensors", opts, checkpoint=tmp_path / "a.ckpt")
     assert stop.value.step == 2 and stop.value.checkpoint == tmp_path / "a.ckpt"
-    assert torch.load(tmp_path / "a.ckpt", weights_only=False)["step"] == 2
+    assert load_checkpoint(tmp_path / "a.ckpt")["step"] == 2
     assert not (tmp_path / "a.safetensors").exists()
     # Resuming with --steps at the checkpoint's step trains nothing and writes its weights.
     T.train(
@@ -210,7 +209,7 @@ def test_ctrl_c_saves_the_last_finished_step_and_resumes_exactly(
         T.TrainOptions(steps=2),
         resume=stop.value.checkpoint,
     )
-    saved = torch.load(tmp_path / "a.ckpt", weights_only=False)["model"]
+    saved = load_checkpoint(tmp_path / "a.ckpt")["model"]
     at_2, meta = load_refiner(tmp_path / "a.safetensors")
     assert meta["steps"] == "2"
     for k, v in at_2.state_dict().items():
@@ -234,7 +233,7 @@ def test_ctrl_c_in_phgs_train_says_where_to_resume(example_dir, tmp_path, monkey
     code = main(["train", str(example_dir), "--out", str(out), "--steps", "3", "--quiet"])
     ckpt = tmp_path / "w.ckpt"
     assert code == 130 and not out.exists()
-    assert torch.load(ckpt, weights_only=False)["step"] == 0
+    assert load_checkpoint(ckpt)["step"] == 0
     assert capsys.readouterr().err == (
         f"phgs: interrupted after step 0 of 3; checkpoint written to {ckpt} "
         f"(continue with --resume {ckpt})\n"

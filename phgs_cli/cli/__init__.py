@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 
@@ -13,13 +14,23 @@ def main(argv: list[str] | None = None) -> int:
     """
     import typer
 
+    from phgs_cli.atomic import install_signal_cleanup
     from phgs_cli.cli.app import app
     from phgs_cli.errors import PhgsError, UsageError
 
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
+    if argv is None:
+        install_signal_cleanup()
     try:
         rv = app(args=args, prog_name="phgs", standalone_mode=False)
+    except BrokenPipeError:
+        # The reader of stdout went away (``phgs stats --json | head -c 10``): nothing
+        # left to tell anyone, and no second error when the interpreter flushes stdout.
+        from phgs_cli.cli.console import silence_stdout
+
+        silence_stdout()
+        code = 1
     except PhgsError as exc:
         if debug:
             raise
@@ -42,7 +53,11 @@ def main(argv: list[str] | None = None) -> int:
     if argv is None:
         # A real process: skip the interpreter's teardown, which takes 0.3-0.7 s once torch
         # and numba are loaded. Every output file is closed and renamed by now.
-        sys.stdout.flush()
-        sys.stderr.flush()
+        try:
+            sys.stdout.flush()
+        except OSError:
+            pass  # already reported where the write failed
+        with contextlib.suppress(OSError):
+            sys.stderr.flush()
         os._exit(code)
     return code

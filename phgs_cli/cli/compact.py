@@ -104,7 +104,7 @@ def compact(
     Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25
     """
     from phgs_cli.compact import CompactOptions, compact_file, default_refine_steps
-    from phgs_cli.manifest import read_manifest
+    from phgs_cli.manifest import check_manifest_report, mark_conflicts, read_manifest
 
     planned = refine_steps
     if planned is None and keep is not None and manifest is None:
@@ -134,16 +134,15 @@ def compact(
             raise UsageError("give IN.ply and --image SRC.png (or --manifest FILE)")
         if keep is None and count is None and max_mb is None:
             raise UsageError("give one of --keep R, --count M or --max-mb X")
-        if report is not None:
-            _check_report_path(report, force)
         refines = planned is None or planned > 0
         n_stages = 6 if refines else 4 + opts.check  # + refine and check
         with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(
-                ply, image, opts, camera_path=camera, output=output, force=force, stage=stage
-            )
+                ply, image, opts, camera_path=camera, output=output, force=force,
+                report_path=report, stage=stage,
+            )  # fmt: skip
         if report is not None:
-            _write_json(report, rep)
+            _write_json(report, rep, force)
         if json_out:
             print_json(rep)
         elif not quiet:
@@ -156,9 +155,19 @@ def compact(
     if ply is not None or image is not None:
         raise UsageError("--manifest runs the scenes it lists; give no IN.ply or --image with it")
     rows = read_manifest(manifest)
+    if report is not None:
+        check_manifest_report(manifest, rows, report, force)
+    mark_conflicts(rows)
     results, failed = [], 0
     with stages(not (quiet or json_out), len(rows), "compact") as stage:
         for row in rows:
+            if row.get("error"):
+                failed += 1
+                results.append({"row": row["row"], "ok": False, "ply": row.get("ply"),
+                                "error": row["error"]})  # fmt: skip
+                if not json_out:
+                    err.print(f"phgs: {manifest}: row {row['row']}: {row['error']}", markup=False)
+                continue
             stage(Path(row["ply"]).name)
             row_opts = opts
             if row.get("keep") is not None:
@@ -189,7 +198,7 @@ def compact(
                     err.print(f"phgs: {manifest}: row {row['row']}: {exc}", markup=False)
     doc = {"manifest": str(manifest), "scenes": len(rows), "failed": failed, "results": results}
     if report is not None:
-        _write_json(report, doc)
+        _write_json(report, doc, force)
     if json_out:
         print_json(doc)
     elif not quiet:
@@ -197,19 +206,10 @@ def compact(
     return 1 if failed else 0
 
 
-def _check_report_path(path: Path, force: bool) -> None:
-    from phgs_cli.errors import OutputError
-
-    if not path.parent.is_dir():
-        raise OutputError(f"report folder {str(path.parent)!r} does not exist", path)
-    if path.exists() and not force:
-        raise OutputError("report exists (pass --force to overwrite)", path)
-
-
-def _write_json(path: Path, doc: dict) -> None:
+def _write_json(path: Path, doc: dict, force: bool) -> None:
     from phgs_cli.atomic import atomic_output
 
-    with atomic_output(path, "w") as fh:
+    with atomic_output(path, "w", overwrite=force) as fh:
         json.dump(doc, fh, indent=2)
         fh.write("\n")
 

@@ -30,8 +30,34 @@ err = _Stderr()
 def print_json(doc) -> None:
     """Exactly one JSON document on stdout (NaN and infinities, e.g. the PSNR of identical
     images, become null: strict JSON has no such numbers)."""
-    sys.stdout.write(json.dumps(_finite(doc), indent=2, default=_default) + "\n")
-    sys.stdout.flush()
+    write_stdout(json.dumps(_finite(doc), indent=2, default=_default) + "\n")
+
+
+def write_stdout(text: str) -> None:
+    """Write data to stdout and flush it.
+
+    Raises:
+        BrokenPipeError: the reader went away (the CLI exits quietly).
+        OutputError: stdout cannot take it (a full disk, ``>/dev/full``, a file-size limit).
+    """
+    from phgs_cli.errors import OutputError
+
+    try:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        raise
+    except OSError as exc:
+        silence_stdout()
+        raise OutputError(f"cannot write: {exc.strerror}", "stdout") from None
+
+
+def silence_stdout() -> None:
+    """Point stdout at /dev/null: what it still buffers would fail again at exit."""
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
 
 
 def _finite(o):

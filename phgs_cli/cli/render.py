@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Annotated
@@ -10,6 +11,9 @@ import typer
 
 from phgs_cli.cli.console import err, print_json
 from phgs_cli.cli.options import ForceOpt, JsonOpt, QuietOpt
+
+# 64 MP is 8192 x 8192, above any camera a backbone is run at; the render buffers grow with it.
+DEFAULT_MAX_MEGAPIXELS = 64.0
 
 
 def render(
@@ -35,6 +39,14 @@ def render(
     background: Annotated[
         str, typer.Option("--background", help="Background colour r,g,b in [0, 1].")
     ] = "0,0,0",
+    drop_invalid: Annotated[
+        bool, typer.Option("--drop-invalid", help="Drop Gaussians with NaN/Inf instead of "
+                           "refusing the file."),
+    ] = False,
+    max_megapixels: Annotated[
+        float, typer.Option("--max-megapixels", help="Refuse cameras larger than this "
+                            "(10^6 pixels; the render's buffers grow with it).")
+    ] = DEFAULT_MAX_MEGAPIXELS,
     json_out: JsonOpt = False,
     quiet: QuietOpt = False,
     force: ForceOpt = False,
@@ -46,8 +58,10 @@ def render(
     import numpy as np
 
     from phgs_cli.camera import camera_from_ply, load_camera
-    from phgs_cli.errors import CameraError, OutputError, UsageError
+    from phgs_cli.compact import check_valid
+    from phgs_cli.errors import CameraError, UsageError
     from phgs_cli.image import save_image
+    from phgs_cli.outputs import check_outputs
     from phgs_cli.ply import read_gaussians
 
     try:
@@ -56,9 +70,25 @@ def render(
             raise ValueError
     except ValueError:
         raise UsageError(f"--background must be r,g,b, got {background!r}") from None
+    if not (math.isfinite(max_megapixels) and max_megapixels > 0):
+        raise UsageError(f"--max-megapixels must be a positive number, got {max_megapixels}")
     out = output or ply.with_suffix(".png")
-    gs = read_gaussians(ply)
-    other = read_gaussians(compare) if compare is not None else None
+    n_views = len(camera) if camera else 1
+    names = [out] if n_views == 1 else [
+        out.with_name(f"{out.stem}_{i:02d}{out.suffix or '.png'}") for i in range(n_views)
+    ]  # fmt: skip
+    planned = []
+    for n in names:
+        planned.append((n, "output"))
+        if depth:
+            planned.append((n.with_suffix(".depth.png"), "depth output"))
+        if alpha:
+            planned.append((n.with_suffix(".alpha.png"), "alpha output"))
+    check_outputs([ply, compare, *(camera or [])], planned, force)
+    gs, _ = check_valid(read_gaussians(ply), str(ply), drop_invalid)
+    other = None
+    if compare is not None:
+        other, _ = check_valid(read_gaussians(compare), str(compare), drop_invalid)
     if camera:
         cams = [(str(c), load_camera(c)) for c in camera]
     else:
@@ -66,23 +96,13 @@ def render(
         if cam is None:
             raise CameraError("the file embeds no camera: pass --camera CAM.json", ply)
         cams = [("embedded", cam)]
-    names = [out] if len(cams) == 1 else [
-        out.with_name(f"{out.stem}_{i:02d}{out.suffix or '.png'}") for i in range(len(cams))
-    ]  # fmt: skip
-    planned = []
-    for n in names:
-        planned.append(n)
-        if depth:
-            planned.append(n.with_suffix(".depth.png"))
-        if alpha:
-            planned.append(n.with_suffix(".alpha.png"))
-    for p in planned:
-        if not p.parent.is_dir():
-            raise OutputError(f"output folder {str(p.parent)!r} does not exist", p)
-        if p.resolve() in (ply.resolve(), compare.resolve() if compare else None):
-            raise OutputError("output is an input file", p)
-        if p.exists() and not force:
-            raise OutputError("output exists (pass --force to overwrite)", p)
+    for origin, cam in cams:
+        if cam.width * cam.height > max_megapixels * 1e6:
+            raise CameraError(
+                f"camera is {cam.width}x{cam.height} ({cam.width * cam.height / 1e6:.1f} MP), "
+                f"above the {max_megapixels:g} MP limit (--max-megapixels raises it)",
+                None if origin == "embedded" else origin,
+            )
 
     import torch
 
@@ -107,17 +127,23 @@ def render(
                 img, np.clip(ro.image.numpy(), 0, 1),
                 f"{ply.name}: {len(gs):,} Gaussians", f"{compare.name}: {len(other):,} Gaussians",
             )  # fmt: skip
-            save_image(name, sheet)
+            save_image(name, sheet, overwrite=force)
             entry.update(compare=str(compare), compare_gaussians=len(other), psnr=p)
         else:
-            save_image(name, img)
+            save_image(name, img, overwrite=force)
         if depth:
             save_image(
-                name.with_suffix(".depth.png"), colorize_depth(r.depth.numpy(), r.alpha.numpy())
+                name.with_suffix(".depth.png"),
+                colorize_depth(r.depth.numpy(), r.alpha.numpy()),
+                overwrite=force,
             )
             entry["depth"] = str(name.with_suffix(".depth.png"))
         if alpha:
-            save_image(name.with_suffix(".alpha.png"), np.repeat(r.alpha.numpy()[..., None], 3, 2))
+            save_image(
+                name.with_suffix(".alpha.png"),
+                np.repeat(r.alpha.numpy()[..., None], 3, 2),
+                overwrite=force,
+            )
             entry["alpha"] = str(name.with_suffix(".alpha.png"))
         entry["seconds"] = time.perf_counter() - t
         results.append(entry)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -67,19 +68,23 @@ def train(
 
     Example: phgs train bench/train --out weights/refiner.safetensors --steps 2000 --log train.csv
     """
-    from phgs_cli.errors import OutputError, UsageError
+    from phgs_cli.errors import UsageError
     from phgs_cli.refine.model import RefinerConfig
     from phgs_cli.refine.train import KEEP_RATIOS, TrainingInterrupted, TrainOptions
     from phgs_cli.refine.train import train as run_train
 
-    if out.exists() and not force and resume is None:
-        raise OutputError("output exists (pass --force to overwrite)", out)
-    if not out.parent.is_dir():
-        raise OutputError(f"output folder {str(out.parent)!r} does not exist", out)
     if init is not None and resume is not None:
         raise UsageError("--init and --resume exclude each other (a checkpoint holds the weights)")
     if steps < 1 or batch < 1:
         raise UsageError("--steps and --batch must be at least 1")
+    if run_steps is not None and run_steps < 1:
+        raise UsageError(f"--run-steps must be at least 1, got {run_steps}")
+    if not (math.isfinite(lr) and lr > 0):
+        raise UsageError(f"--lr must be a positive number, got {lr}")
+    if not (math.isfinite(checkpoint_every) and checkpoint_every >= 0):
+        raise UsageError(f"--checkpoint-every must be seconds >= 0, got {checkpoint_every}")
+    if val_every < 0:
+        raise UsageError(f"--val-every must be >= 0, got {val_every}")
     ratios = tuple(keep) if keep else KEEP_RATIOS
     if any(not 0 < r <= 1 for r in ratios):
         raise UsageError("--keep ratios must be in (0, 1]")
@@ -118,7 +123,7 @@ def train(
         try:
             summary = run_train(
                 data, out, opts, checkpoint=checkpoint, resume=resume, log_csv=log,
-                val_data=val, vgg=vgg, init=init, on_step=on_step,
+                val_data=val, vgg=vgg, init=init, on_step=on_step, force=force,
             )  # fmt: skip
         finally:
             if show:
@@ -132,7 +137,9 @@ def train(
     if json_out:
         print_json(summary)
     elif not quiet:
-        err.print(f"wrote {out}: {summary['steps']} steps, final loss {summary['final_loss']:.4f}")
+        loss = summary["final_loss"]
+        how = "no steps this run" if loss is None else f"final loss {loss:.4f}"
+        err.print(f"wrote {out}: {summary['steps']} steps, {how}")
         for v in summary["validation"]:
             err.print(f"  step {v['step']}: validation gain {v['gain_db']:+.3f} dB")
     return 0

@@ -4,7 +4,8 @@ Per step and scene: a keep ratio from {0.25, 0.5, 0.75} (krMix), the IM sample a
 T drawn from {1..4}; loss ``sum_t 0.9^(T-t) (L_src(t) + lambda_tgt L_tgt(t))`` with
 ``L = MSE + 0.5 D-SSIM`` at the source view and at one random target view;
 ``lambda_tgt`` 0 -> 0.1 -> 0.5 over thirds of training; Adam, batch of scenes.
-Checkpoints hold model, optimiser, step and RNG state so training resumes exactly.
+Checkpoints hold model, optimiser, step and RNG state so training resumes exactly
+(safetensors with JSON metadata, :mod:`phgs_cli.refine.checkpoint`).
 """
 
 from __future__ import annotations
@@ -19,9 +20,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from phgs_cli.errors import PhgsError
+from phgs_cli.errors import PhgsError, UsageError
 from phgs_cli.evaluate import load_source, load_targets, scenes_of
 from phgs_cli.ply import read_gaussians
+from phgs_cli.refine.checkpoint import load_checkpoint, save_checkpoint
 from phgs_cli.refine.losses import view_loss
 from phgs_cli.refine.model import RefinerConfig, RefinerModel
 from phgs_cli.refine.refine import make_renderer, pixel_index, unroll
@@ -112,45 +114,6 @@ class TrainingInterrupted(KeyboardInterrupt):
         self.step, self.checkpoint = step, checkpoint
 
 
-def save_checkpoint(path: Path, model, opt, step: int, rngs: tuple, opts: TrainOptions):
-    """Write model, optimiser, ``step`` and ``rngs`` (Python and torch RNG states) atomically."""
-    from phgs_cli.atomic import atomic_output
-
-    state = {
-        "model": model.state_dict(),
-        "optimizer": opt.state_dict(),
-        "step": step,
-        "rng": rngs[0],
-        "torch_rng": rngs[1],
-        "config": model.cfg.to_dict(),
-        "options": {k: v for k, v in asdict(opts).items() if k != "config"},
-    }
-    with atomic_output(path) as fh:
-        torch.save(state, fh)
-
-
-CHECKPOINT_KEYS = ("model", "optimizer", "step", "rng", "torch_rng", "config")
-
-
-def load_checkpoint(path: str | Path) -> dict:
-    """A checkpoint written by :func:`save_checkpoint`.
-
-    Raises:
-        PhgsError: the file is missing, unreadable or lacks one of ``CHECKPOINT_KEYS``.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise PhgsError("no such checkpoint", p)
-    try:
-        state = torch.load(str(p), weights_only=False)
-    except Exception:  # torch raises pickle, zip and runtime errors alike
-        raise PhgsError("not a training checkpoint (torch.load cannot read it)", p) from None
-    missing = [k for k in CHECKPOINT_KEYS if not isinstance(state, dict) or k not in state]
-    if missing:
-        raise PhgsError(f"not a training checkpoint (no {', '.join(missing)})", p)
-    return state
-
-
 def train(
     data: str | Path,
     out: str | Path,
@@ -163,8 +126,13 @@ def train(
     vgg: str | Path | None = None,
     init: str | Path | None = None,
     on_step: Callable[[int, float], None] | None = None,
+    force: bool = False,
 ) -> dict:
     """Train a refiner and write its weights to ``out``.
+
+    Every output (weights, checkpoint, log) is checked against every input and the others
+    before any work; ``out`` and the log may exist when resuming, the checkpoint when it is
+    the one resumed from, anything with ``force``.
 
     ``init`` starts from trained weights (fine-tuning, e.g. the bundled refiner on a user's own
     backbone outputs) with a fresh optimiser; the ablation switches of ``opts.config`` apply on
@@ -175,6 +143,8 @@ def train(
     """
     from phgs_cli.refine.weights import save_refiner
 
+    ckpt = Path(checkpoint) if checkpoint else Path(out).with_suffix(".ckpt")
+    check_train_outputs(data, out, ckpt, log_csv, [resume, init, vgg, val_data], resume, force)
     torch.manual_seed(opts.seed)
     rng = random.Random(opts.seed)
     init_meta: dict[str, str] = {}
@@ -183,10 +153,13 @@ def train(
         state = load_checkpoint(resume)
         # The layer sizes are the checkpoint's own (a widened model, say); the ablation
         # switches are this run's, as for --init.
-        saved = state["config"]
-        model = RefinerModel(
-            replace(opts.config, feat_dim=saved["feat_dim"], hidden=saved["hidden"])
-        )
+        saved = _checkpoint_config(state, resume)
+        model = RefinerModel(replace(opts.config, feat_dim=saved.feat_dim, hidden=saved.hidden))
+        if state["step"] > opts.steps:
+            raise UsageError(
+                f"the checkpoint is at step {state['step']}, past --steps {opts.steps}: "
+                f"pass --steps {state['step']} to write its weights, more to train on"
+            )
     elif init is not None:
         model, init_meta = _init_model(init, opts.config)
     else:
@@ -194,20 +167,26 @@ def train(
     scenes = load_scenes(data)
     val_scenes = load_scenes(val_data) if val_data else []
     if vgg is not None:
-        model.encoder.load_vgg_conv1(load_state(vgg))
+        _load_vgg(model, vgg)
     opt = torch.optim.Adam(model.parameters(), lr=opts.lr)
     start = 0
     if state is not None:
         model.load_state_dict(state["model"], strict=True)
-        opt.load_state_dict(state["optimizer"])
+        try:
+            opt.load_state_dict(state["optimizer"])
+        except (ValueError, KeyError, TypeError, RuntimeError) as exc:
+            raise PhgsError(f"checkpoint's optimiser state does not fit ({exc})", resume) from None
         # The checkpoint's optimiser state carries its own rate; the one asked for now wins,
         # so that a run can go on at a lower rate (Adam's moments are kept).
         for group in opt.param_groups:
             group["lr"] = opts.lr
         start = int(state["step"])
-        rng.setstate(state["rng"])
-        torch.set_rng_state(state["torch_rng"])
-    ckpt = Path(checkpoint) if checkpoint else Path(out).with_suffix(".ckpt")
+        try:
+            rng.setstate(state["rng"])
+            torch.set_rng_state(state["torch_rng"])
+        except (ValueError, TypeError, RuntimeError) as exc:
+            raise PhgsError(f"checkpoint's RNG state is corrupt ({exc})", resume) from None
+    run_opts = {k: v for k, v in asdict(opts).items() if k != "config"}
     log = _open_log(log_csv, resume is not None)
     t0 = time.perf_counter()
     last_ckpt = t0
@@ -232,14 +211,14 @@ def train(
                 curve.append({"step": step + 1, **validate(model, val_scenes)})
                 model.train()
             if time.perf_counter() - last_ckpt > opts.checkpoint_every_s:
-                save_checkpoint(ckpt, model, opt, done[0], done[1:], opts)
+                save_checkpoint(ckpt, model, opt, done[0], done[1:], run_opts)
                 last_ckpt = time.perf_counter()
     except KeyboardInterrupt:
-        save_checkpoint(ckpt, model, opt, done[0], done[1:], opts)
+        save_checkpoint(ckpt, model, opt, done[0], done[1:], run_opts)
         if log is not None:
             log[0].close()
         raise TrainingInterrupted(done[0], ckpt) from None
-    save_checkpoint(ckpt, model, opt, stop, done[1:], opts)
+    save_checkpoint(ckpt, model, opt, stop, done[1:], run_opts)
     wall = time.perf_counter() - t0
     info = {
         "training_data": str(data),
@@ -253,7 +232,7 @@ def train(
     if init is not None:
         info["initialised_from"] = str(init)
         info["initial_steps"] = init_meta.get("steps", "unknown")
-    save_refiner(model, out, **info)
+    save_refiner(model, out, overwrite=force or resume is not None, **info)
     if log is not None:
         log[0].close()
     return {**info, "final_loss": losses[-1] if losses else None, "validation": curve}
@@ -299,6 +278,47 @@ def validate(model: RefinerModel, scenes: list[Scene], keep: float = 0.5, steps_
             "gain_db": float(np.mean(p1) - np.mean(p0))}  # fmt: skip
 
 
+def check_train_outputs(data, out, ckpt, log, inputs, resume, force: bool) -> None:
+    """Refuse outputs that are inputs (scene files included) or each other, before any work.
+
+    Raises:
+        OutputError: see :func:`phgs_cli.outputs.check_outputs`.
+    """
+    from phgs_cli.outputs import check_outputs, same_file
+
+    ins = [p for p in inputs if p is not None]
+    # Resuming rewrites the checkpoint it read (the usual way to train in chunks).
+    if resume is not None and same_file(ckpt, resume):
+        ins = [p for p in ins if p is not resume]
+    data = Path(data)
+    if data.is_file():
+        ins.append(data)
+    if data.exists():
+        for d in scenes_of(data):
+            ins += [d / "dense.ply", d / "source.png", d / "camera.json", d / "manifest.json"]
+    resuming = resume is not None
+    outs = [(out, "output", force or resuming), (ckpt, "checkpoint", force or resuming)]
+    check_outputs(ins, [*outs, (log, "log", force or resuming)], force)
+
+
+def _checkpoint_config(state: dict, path) -> RefinerConfig:
+    """The checkpoint's architecture, with its tensors' shapes and values checked.
+
+    Raises:
+        WeightsError: a config out of bounds, tensors that do not fit it, NaN or Inf.
+    """
+    from phgs_cli.refine.weights import WeightsError, check_finite, check_shapes
+
+    try:
+        cfg = RefinerConfig.from_dict(state["config"])
+    except ValueError as exc:
+        raise WeightsError(f"checkpoint has no valid config ({exc})", path) from None
+    got = {k: list(v.shape) for k, v in state["model"].items()}
+    check_shapes(got, cfg.state_shapes(), "checkpoint's model tensors", path)
+    check_finite(state["model"], "checkpoint's model tensors", path)
+    return cfg
+
+
 def _init_model(path: str | Path, cfg: RefinerConfig) -> tuple[RefinerModel, dict[str, str]]:
     """The refiner in ``path``, made trainable, with ``cfg``'s ablation switches."""
     from phgs_cli.refine.weights import WeightsError, load_refiner
@@ -316,17 +336,38 @@ def _init_model(path: str | Path, cfg: RefinerConfig) -> tuple[RefinerModel, dic
     return loaded, meta
 
 
-def load_state(path: str | Path) -> dict[str, torch.Tensor]:
-    """A state dict from .safetensors or a torch file (for user-supplied VGG-16 weights)."""
-    p = Path(path)
-    if not p.is_file():
-        raise PhgsError("no such weights file", p)
-    if p.suffix == ".safetensors":
-        from safetensors.torch import load_file
+VGG_TENSORS = ("features.0.weight", "features.0.bias", "features.2.weight", "features.2.bias")
 
-        return load_file(str(p))
-    state = torch.load(str(p), map_location="cpu", weights_only=True)
-    return state.get("state_dict", state) if isinstance(state, dict) else state
+
+def load_state(path: str | Path, names=VGG_TENSORS) -> dict[str, torch.Tensor]:
+    """The tensors ``names`` of a .safetensors file (user-supplied VGG-16 weights).
+
+    Only those tensors are read, so a whole VGG-16 file costs no more than its first layers.
+    A pickle (a torchvision ``.pth``) is refused unread.
+
+    Raises:
+        PhgsError: missing, a pickle, not safetensors, truncated, or lacking a tensor.
+    """
+    from phgs_cli.tensorfile import load_tensors
+
+    return load_tensors(path, list(names), what="VGG-16 weights file")
+
+
+def _load_vgg(model: RefinerModel, path: str | Path) -> None:
+    """Initialise the encoder from VGG-16 conv1_1 / conv1_2.
+
+    Raises:
+        PhgsError: the file cannot be read or its tensors have other shapes or NaN / Inf.
+    """
+    state = load_state(path)
+    for k, v in state.items():
+        if not torch.isfinite(v).all():
+            raise PhgsError(f"VGG-16 weights file: {k} holds NaN or Inf", path)
+    try:
+        model.encoder.load_vgg_conv1(state)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[-1].strip()
+        raise PhgsError(f"VGG-16 weights do not fit the encoder: {first}", path) from None
 
 
 def _open_log(path, append: bool):
@@ -334,7 +375,12 @@ def _open_log(path, append: bool):
         return None
     p = Path(path)
     new = not (append and p.exists())
-    fh = open(p, "w" if new else "a", newline="")  # noqa: SIM115 - closed at the end of train
+    try:
+        fh = open(p, "w" if new else "a", newline="")  # noqa: SIM115 - closed at the end of train
+    except OSError as exc:
+        from phgs_cli.errors import OutputError
+
+        raise OutputError(f"cannot write the log: {exc.strerror}", p) from None
     w = csv.writer(fh)
     if new:
         w.writerow(["step", "seconds", "loss", "lambda_tgt"])

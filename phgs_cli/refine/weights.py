@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from phgs_cli.errors import PhgsError
+from phgs_cli.tensorfile import metadata, read_header, shapes
 
 if TYPE_CHECKING:
     from phgs_cli.refine.model import RefinerModel
@@ -17,6 +18,9 @@ if TYPE_CHECKING:
 ARCHITECTURE = "phgs-recurrent-refiner"
 FORMAT_VERSION = "1"
 WEIGHTS_NAME = "refiner.safetensors"
+# A default T above this is no measured default (the bundled refiner was trained at T <= 4);
+# each step costs a render, so 100000 would run for days.
+MAX_DEFAULT_STEPS = 64
 
 
 class WeightsError(PhgsError):
@@ -73,13 +77,20 @@ def default_steps_for(ratio: float, meta: dict[str, str], path: str | Path | Non
         ) from None
     for max_ratio, steps in pairs:
         if ratio <= max_ratio + 1e-9:
+            if steps > MAX_DEFAULT_STEPS:
+                raise WeightsError(
+                    f"weights metadata default_steps asks for T = {steps} at r <= {max_ratio:g}; "
+                    f"at most {MAX_DEFAULT_STEPS} (pass -T N to choose the steps)",
+                    path,
+                )
             return max(steps, 0)
     return 0
 
 
-def save_refiner(model: RefinerModel, path: str | Path, **info) -> None:
-    """Write ``model`` with its config and ``info`` (training data, steps, ...) as metadata."""
-    from safetensors.torch import save_file
+def save_refiner(model: RefinerModel, path: str | Path, overwrite: bool = False, **info) -> None:
+    """Write ``model`` with its config and ``info`` (training data, steps, ...) as metadata;
+    an existing ``path`` is replaced only with ``overwrite``."""
+    from safetensors.torch import save
 
     from phgs_cli.atomic import atomic_output
 
@@ -90,43 +101,44 @@ def save_refiner(model: RefinerModel, path: str | Path, **info) -> None:
         **{k: v if isinstance(v, str) else json.dumps(v) for k, v in info.items()},
     }
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.partial")
-    save_file(state, str(tmp), metadata=meta)
-    with atomic_output(path) as fh:
-        fh.write(tmp.read_bytes())
-    tmp.unlink()
+    blob = save(state, metadata=meta)
+    with atomic_output(path, overwrite=overwrite) as fh:
+        fh.write(blob)
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:
     """The string metadata of a safetensors file (no tensors are read, torch is not imported).
 
     Raises:
-        WeightsError: missing or not a safetensors file.
+        WeightsError: missing, a pickle, or not a safetensors file.
     """
-    from safetensors import safe_open
+    return metadata(_header(path))
 
+
+def _header(path: str | Path) -> dict:
     try:
-        with safe_open(str(path), framework="np") as f:
-            return dict(f.metadata() or {})
-    except FileNotFoundError:
-        raise WeightsError("no such weights file", path) from None
-    except Exception as exc:  # safetensors raises its own error types
-        raise WeightsError(f"not a safetensors weights file ({exc})", path) from None
+        return read_header(path, "weights file")
+    except WeightsError:
+        raise
+    except PhgsError as exc:
+        raise WeightsError(exc.message, path) from None
 
 
 def load_refiner(path: str | Path | None = None) -> tuple[RefinerModel, dict[str, str]]:
-    """Load a refiner; the architecture, version and every tensor name must match exactly.
+    """Load a refiner; the architecture, version, config and every tensor's name and shape
+    must match before the model is built, and every value must be finite.
 
     Raises:
-        WeightsError: missing file, another architecture or version, or mismatched tensors.
+        WeightsError: missing file, another architecture or version, a config out of
+            bounds, mismatched tensors, or NaN / Inf weights.
     """
     from safetensors.torch import load_file
 
     from phgs_cli.refine.model import RefinerConfig, RefinerModel
 
     path = resolve_weights_path(path)
-    meta = read_metadata(path)
+    header = _header(path)
+    meta = metadata(header)
     if meta.get("architecture") != ARCHITECTURE:
         raise WeightsError(
             f"weights are for {meta.get('architecture')!r}, expected {ARCHITECTURE!r}", path
@@ -137,16 +149,50 @@ def load_refiner(path: str | Path | None = None) -> tuple[RefinerModel, dict[str
             path,
         )
     try:
-        cfg = RefinerConfig(**json.loads(meta["config"]))
-    except (KeyError, TypeError, json.JSONDecodeError) as exc:
+        cfg = RefinerConfig.from_dict(json.loads(meta["config"]))
+    except (KeyError, ValueError, RecursionError) as exc:
         raise WeightsError(f"weights metadata has no valid config ({exc})", path) from None
+    check_shapes(shapes(header), cfg.state_shapes(), "weights", path)
     model = RefinerModel(cfg)
-    try:
-        model.load_state_dict(load_file(str(path)), strict=True)
-    except RuntimeError as exc:
-        first = str(exc).splitlines()[0]
-        raise WeightsError(f"weights do not fit the architecture: {first}", path) from None
+    state = load_file(str(path))
+    check_finite(state, "weights", path)
+    model.load_state_dict(state, strict=True)
     model.eval()
     for prm in model.parameters():
         prm.requires_grad_(False)
     return model, meta
+
+
+def check_shapes(got: dict, want: dict, what: str, path) -> None:
+    """Refuse tensors whose names or shapes differ from ``want`` (before any is loaded).
+
+    Raises:
+        WeightsError: a tensor is missing, unexpected, or of another shape.
+    """
+    missing = [k for k in want if k not in got]
+    extra = [k for k in got if k not in want]
+    if missing or extra:
+        parts = ([f"missing {', '.join(missing)}"] if missing else []) + (
+            [f"unexpected {', '.join(extra)}"] if extra else []
+        )
+        raise WeightsError(f"{what} do not fit the architecture: {'; '.join(parts)}", path)
+    for k, shape in want.items():
+        if list(got[k]) != list(shape):
+            raise WeightsError(
+                f"{what} do not fit the architecture: {k} is {list(got[k])} in the file, "
+                f"the config needs {list(shape)}",
+                path,
+            )
+
+
+def check_finite(state: dict, what: str, path) -> None:
+    """Refuse tensors holding NaN or Inf (they would make every output NaN).
+
+    Raises:
+        WeightsError: one does.
+    """
+    import torch
+
+    for k, v in state.items():
+        if v.is_floating_point() and not torch.isfinite(v).all():
+            raise WeightsError(f"{what} hold NaN or Inf values (in {k})", path)
