@@ -103,6 +103,8 @@ def camera_from_dict(d: dict, path: str | None = None) -> Camera:
         vals = {k: float(d[k]) for k in _KEYS}
     except (TypeError, ValueError):
         raise CameraError("camera values must be numbers", path) from None
+    except OverflowError:
+        raise CameraError("camera values must be finite", path) from None
     if not all(math.isfinite(v) for v in vals.values()):
         raise CameraError("camera values must be finite", path)
     w, h = vals["width"], vals["height"]
@@ -114,7 +116,7 @@ def camera_from_dict(d: dict, path: str | None = None) -> Camera:
     if d.get("world_to_camera") is not None:
         try:
             w2c = np.asarray(d["world_to_camera"], dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError, RecursionError):
             raise CameraError("world_to_camera must be a 4x4 matrix of numbers", path) from None
         if w2c.shape != (4, 4) or not np.isfinite(w2c).all():
             raise CameraError("world_to_camera must be a 4x4 matrix of finite numbers", path)
@@ -140,6 +142,11 @@ def load_camera(path: str | Path) -> Camera:
         raise CameraError(
             f"camera file is not valid JSON ({exc.msg}, line {exc.lineno})", path
         ) from None
+    except RecursionError:
+        raise CameraError("camera file is not valid JSON (nested too deeply)", path) from None
+    except ValueError:  # an integer beyond Python's 4300-digit limit
+        why = "a number with too many digits"
+        raise CameraError(f"camera file is not valid JSON ({why})", path) from None
     return camera_from_dict(d, path)
 
 

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from phgs_cli.camera import Camera, camera_from_ply, load_camera
-from phgs_cli.errors import CameraError, InvalidGaussiansError, UsageError
+from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, UsageError
 from phgs_cli.gaussians import GaussianSet
-from phgs_cli.image import fit_long_side, load_image
+from phgs_cli.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
 from phgs_cli.ply import read_gaussians, write_gaussians
 from phgs_cli.sampling import keep_count
 from phgs_cli.scores import ScoreContext, score_names, select
@@ -45,6 +45,7 @@ class CompactOptions:
     # (a SHARP-size file with a 1536x1024 image: 18.5 s and 3.3 GB at full size, 6 s and
     # 1.0 GB at 512). None or 0: full size.
     refine_size: int | None = 512
+    max_image_megapixels: float = DEFAULT_MAX_MEGAPIXELS  # checked from the image's header
 
 
 Stage = Callable[[str], None]
@@ -77,9 +78,7 @@ def check_output(
     """
     from phgs_cli.outputs import check_outputs
 
-    outs = check_outputs(
-        [ply_path, *inputs], [(out_path, "output"), (report, "report")], force
-    )
+    outs = check_outputs([ply_path, *inputs], [(out_path, "output"), (report, "report")], force)
     return outs[0]
 
 
@@ -352,7 +351,10 @@ def _write_output(gs: GaussianSet, path: Path, force: bool) -> int:
     from phgs_cli.atomic import staged
 
     with staged(path, overwrite=force) as tmp:
-        n = write_gaussians(gs, tmp)
+        try:
+            n = write_gaussians(gs, tmp)
+        except OutputError as exc:  # it names the temporary file
+            raise OutputError(exc.message, path) from None
     return n
 
 
@@ -390,10 +392,18 @@ def compact_file(
         raise UsageError(f"--sh-degree must be 0, 1, 2 or 3, got {options.sh_degree}")
     # Ratio errors are usage errors: report them before reading a large file.
     keep_count(10**9, keep=options.keep, count=options.count, max_mb=options.max_mb)
+    if not (options.max_image_megapixels > 0):  # NaN too
+        raise UsageError(
+            f"--max-megapixels must be a positive number, got {options.max_image_megapixels}"
+        )
+    if options.weights is not None:
+        from phgs_cli.refine.weights import read_metadata
+
+        read_metadata(options.weights)  # a pickle or a broken file: refused before the work
     stage("read")
     t = time.perf_counter()
     gs = read_gaussians(ply_path)
-    image = load_image(image_path)
+    image = load_image(image_path, options.max_image_megapixels)
     camera, origin = resolve_camera(gs, camera_path, image, ply_path)
     gs, n_bad = check_valid(gs, ply_path, options.drop_invalid)
     t_read = time.perf_counter() - t

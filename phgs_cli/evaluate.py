@@ -179,6 +179,7 @@ def evaluate(
     crop: float = DEFAULT_CROP,
     eps2d: float | None = None,
     background=(0.0, 0.0, 0.0),
+    drop_invalid: bool = False,
 ) -> dict:
     """Evaluate .ply files against one scene folder's target views.
 
@@ -188,6 +189,8 @@ def evaluate(
         crop: border fraction removed from each side (the paper: 0.05).
         eps2d: rasterizer dilation (default: 0 for SHARP files, 0.3 otherwise).
         background: colour behind the Gaussians.
+        drop_invalid: drop Gaussians with NaN / Inf parameters instead of refusing the file
+            (as ``phgs compact`` does).
 
     Returns:
         ``{"scene", "crop", "views", "lpips": {"available", "detail"}, "results": [...]}``, one
@@ -195,19 +198,22 @@ def evaluate(
         :func:`evaluate_gaussians`.
 
     Raises:
-        PhgsError: a missing or malformed scene folder or .ply.
+        PhgsError: a missing or malformed scene folder or .ply, or NaN / Inf parameters.
     """
+    from phgs_cli.compact import check_valid
     from phgs_cli.ply import read_gaussians
 
     views = load_targets(scene_dir)
     available, detail = lpips_status()
     results = []
     for p in plys:
-        gs = read_gaussians(p)
+        gs, n_bad = check_valid(read_gaussians(p), str(p), drop_invalid)
         res = evaluate_gaussians(
             gs, views, crop=crop, eps2d=eps2d, with_lpips=available, background=background
         )
-        results.append({"ply": str(p), "file_bytes": os.path.getsize(p), **res})
+        results.append(
+            {"ply": str(p), "file_bytes": os.path.getsize(p), "dropped_invalid": n_bad, **res}
+        )
     return {
         "scene": str(scene_dir),
         "crop": crop,

@@ -2,21 +2,30 @@
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import numpy as np
 
 from phgs_cli.errors import ImageError
 
+# 100 MP is 12,000 x 8,000 pixels, beyond any source view a backbone is run at; decoded as float
+# RGB it is 1.2 GB, and the scores and refiner hold several such maps.
+DEFAULT_MAX_MEGAPIXELS = 100.0
 
-def load_image(path: str | Path) -> np.ndarray:
-    """Read an image file.
+
+def load_image(path: str | Path, max_megapixels: float = DEFAULT_MAX_MEGAPIXELS) -> np.ndarray:
+    """Read an image file; its size is read from the header and checked before decoding.
+
+    Args:
+        path: a PNG, JPEG, TIFF, BMP (or other format OpenCV reads).
+        max_megapixels: refuse images with more pixels than this (in 10^6).
 
     Returns:
         [H, W, 3] float32 RGB in [0, 1] (grey images are repeated, alpha is dropped).
 
     Raises:
-        ImageError: missing or undecodable file.
+        ImageError: missing, undecodable, too large, or NaN / Inf in a float image.
     """
     import cv2  # noqa: PLC0415 - cv2 costs ~0.1 s to import; only commands with images pay it
 
@@ -24,9 +33,15 @@ def load_image(path: str | Path) -> np.ndarray:
     if not Path(path).is_file():
         raise ImageError("no such image file", path)
     data = np.fromfile(path, dtype=np.uint8)
+    size = header_size(data[:65536].tobytes())
+    if size is not None:
+        _check_pixels(*size, max_megapixels, path)
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None:
         raise ImageError("cannot decode the image (not a PNG/JPEG/... file, or truncated)", path)
+    _check_pixels(img.shape[1], img.shape[0], max_megapixels, path)
+    if img.dtype.kind == "f" and not np.isfinite(img).all():
+        raise ImageError("image holds NaN or Inf pixel values", path)
     if img.dtype == np.uint8:
         scale = 255.0
     elif img.dtype == np.uint16:
@@ -44,6 +59,72 @@ def load_image(path: str | Path) -> np.ndarray:
     else:
         raise ImageError(f"unsupported channel count {img.shape[2]}", path)
     return np.clip(img.astype(np.float32) / scale, 0.0, 1.0)
+
+
+def megapixels(n: int) -> str:
+    """``n`` pixels in MP for messages: one decimal, three below 0.1 MP."""
+    return f"{n / 1e6:.1f}" if n >= 1e5 else f"{n / 1e6:.3f}"
+
+
+def _check_pixels(w: int, h: int, max_megapixels: float, path: str) -> None:
+    if w * h > max_megapixels * 1e6:
+        raise ImageError(
+            f"image is {w}x{h} ({megapixels(w * h)} MP), above the {max_megapixels:g} MP "
+            "limit (--max-megapixels raises it)",
+            path,
+        )
+
+
+def header_size(head: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` from a PNG, JPEG, TIFF or BMP header, or None (another format, or a
+    header this does not understand: the decoder then decides)."""
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        return struct.unpack(">II", head[16:24])
+    if head[:2] == b"\xff\xd8":
+        return _jpeg_size(head)
+    if head[:4] in (b"II*\0", b"MM\0*"):
+        return _tiff_size(head)
+    if head[:2] == b"BM" and len(head) >= 26:
+        w, h = struct.unpack("<ii", head[18:26])
+        return abs(w), abs(h)
+    return None
+
+
+def _jpeg_size(head: bytes) -> tuple[int, int] | None:
+    i = 2
+    while i + 9 <= len(head):
+        if head[i] != 0xFF:
+            return None
+        marker = head[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD9)):  # no length field
+            i += 2
+            continue
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            h, w = struct.unpack(">HH", head[i + 5 : i + 9])
+            return w, h
+        i += 2 + struct.unpack(">H", head[i + 2 : i + 4])[0]
+    return None
+
+
+def _tiff_size(head: bytes) -> tuple[int, int] | None:
+    e = "<" if head[:2] == b"II" else ">"
+    (ifd,) = struct.unpack(e + "I", head[4:8])
+    if ifd + 2 > len(head):
+        return None
+    (n,) = struct.unpack(e + "H", head[ifd : ifd + 2])
+    dims: dict[int, int] = {}
+    for k in range(n):
+        at = ifd + 2 + 12 * k
+        if at + 12 > len(head):
+            break
+        tag, typ = struct.unpack(e + "HH", head[at : at + 4])
+        if tag in (256, 257):
+            fmt = e + ("H" if typ == 3 else "I")
+            dims[tag] = struct.unpack(fmt, head[at + 8 : at + 8 + struct.calcsize(fmt)])[0]
+    return (dims[256], dims[257]) if len(dims) == 2 else None
 
 
 def save_image(path: str | Path, rgb: np.ndarray, overwrite: bool = True) -> None:

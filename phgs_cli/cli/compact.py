@@ -85,6 +85,14 @@ def compact(
         float | None,
         typer.Option("--eps2d", help="Rasterizer 2D dilation (default 0 for SHARP, else 0.3)."),
     ] = None,
+    max_megapixels: Annotated[
+        float,
+        typer.Option(
+            "--max-megapixels",
+            help="Refuse source images with more pixels than this (10^6; read from the "
+            "image's header before decoding).",
+        ),
+    ] = 100.0,
     report: Annotated[
         Path | None, typer.Option("--report", help="Also write the report as JSON here.")
     ] = None,
@@ -128,6 +136,7 @@ def compact(
         check=check,
         eps2d=eps2d,
         refine_size=refine_size,
+        max_image_megapixels=max_megapixels,
     )
     if manifest is None:
         if ply is None or image is None:
@@ -166,7 +175,7 @@ def compact(
                 results.append({"row": row["row"], "ok": False, "ply": row.get("ply"),
                                 "error": row["error"]})  # fmt: skip
                 if not json_out:
-                    err.print(f"phgs: {manifest}: row {row['row']}: {row['error']}", markup=False)
+                    sys.stderr.write(f"phgs: {manifest}: row {row['row']}: {row['error']}\n")
                 continue
             stage(Path(row["ply"]).name)
             row_opts = opts
@@ -194,8 +203,8 @@ def compact(
                 results.append(
                     {"row": row["row"], "ok": False, "ply": row["ply"], "error": str(exc)}
                 )
-                if not json_out:
-                    err.print(f"phgs: {manifest}: row {row['row']}: {exc}", markup=False)
+                if not json_out:  # one line, never wrapped
+                    sys.stderr.write(f"phgs: {manifest}: row {row['row']}: {exc}\n")
     doc = {"manifest": str(manifest), "scenes": len(rows), "failed": failed, "results": results}
     if report is not None:
         _write_json(report, doc, force)

@@ -27,6 +27,12 @@ def eval_cmd(
         float | None,
         typer.Option("--eps2d", help="Rasterizer 2D dilation (default 0 for SHARP, else 0.3)."),
     ] = None,
+    drop_invalid: Annotated[
+        bool,
+        typer.Option(
+            "--drop-invalid", help="Drop Gaussians with NaN/Inf instead of refusing the file."
+        ),
+    ] = False,
     json_out: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> int:
@@ -38,7 +44,7 @@ def eval_cmd(
 
     if not 0 <= crop < 0.5:
         raise UsageError("--crop must be in [0, 0.5)")
-    doc = evaluate_many(scene, plys, crop=crop, eps2d=eps2d)
+    doc = evaluate_many(scene, plys, crop=crop, eps2d=eps2d, drop_invalid=drop_invalid)
     if json_out:
         print_json(doc)
     elif not quiet:

@@ -60,7 +60,7 @@ def render(
     from phgs_cli.camera import camera_from_ply, load_camera
     from phgs_cli.compact import check_valid
     from phgs_cli.errors import CameraError, UsageError
-    from phgs_cli.image import save_image
+    from phgs_cli.image import megapixels, save_image
     from phgs_cli.outputs import check_outputs
     from phgs_cli.ply import read_gaussians
 
@@ -99,7 +99,7 @@ def render(
     for origin, cam in cams:
         if cam.width * cam.height > max_megapixels * 1e6:
             raise CameraError(
-                f"camera is {cam.width}x{cam.height} ({cam.width * cam.height / 1e6:.1f} MP), "
+                f"camera is {cam.width}x{cam.height} ({megapixels(cam.width * cam.height)} MP), "
                 f"above the {max_megapixels:g} MP limit (--max-megapixels raises it)",
                 None if origin == "embedded" else origin,
             )

@@ -164,10 +164,10 @@ def train(
         model, init_meta = _init_model(init, opts.config)
     else:
         model = RefinerModel(opts.config)
-    scenes = load_scenes(data)
-    val_scenes = load_scenes(val_data) if val_data else []
     if vgg is not None:
         _load_vgg(model, vgg)
+    scenes = load_scenes(data)
+    val_scenes = load_scenes(val_data) if val_data else []
     opt = torch.optim.Adam(model.parameters(), lr=opts.lr)
     start = 0
     if state is not None:
