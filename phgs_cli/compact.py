@@ -397,9 +397,13 @@ def compact_file(
             f"--max-megapixels must be a positive number, got {options.max_image_megapixels}"
         )
     if options.weights is not None:
-        from phgs_cli.refine.weights import read_metadata
+        # A pickle, a broken file or absurd sizes: refused before the work, from the header.
+        from phgs_cli.refine.weights import check_weights, read_metadata
 
-        read_metadata(options.weights)  # a pickle or a broken file: refused before the work
+        if options.refine_steps == 0:
+            read_metadata(options.weights)
+        else:
+            check_weights(options.weights)
     stage("read")
     t = time.perf_counter()
     gs = read_gaussians(ply_path)

@@ -32,10 +32,14 @@ def load_image(path: str | Path, max_megapixels: float = DEFAULT_MAX_MEGAPIXELS)
     path = str(path)
     if not Path(path).is_file():
         raise ImageError("no such image file", path)
-    data = np.fromfile(path, dtype=np.uint8)
-    size = header_size(data[:65536].tobytes())
+    try:
+        with open(path, "rb") as fh:
+            size = header_size(fh.read(65536))
+    except OSError as exc:
+        raise ImageError(f"cannot read: {exc.strerror}", path) from None
     if size is not None:
         _check_pixels(*size, max_megapixels, path)
+    data = np.fromfile(path, dtype=np.uint8)
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None:
         raise ImageError("cannot decode the image (not a PNG/JPEG/... file, or truncated)", path)
@@ -78,6 +82,13 @@ def _check_pixels(w: int, h: int, max_megapixels: float, path: str) -> None:
 def header_size(head: bytes) -> tuple[int, int] | None:
     """``(width, height)`` from a PNG, JPEG, TIFF or BMP header, or None (another format, or a
     header this does not understand: the decoder then decides)."""
+    try:
+        return _header_size(head)
+    except struct.error:  # a header cut short
+        return None
+
+
+def _header_size(head: bytes) -> tuple[int, int] | None:
     if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
         return struct.unpack(">II", head[16:24])
     if head[:2] == b"\xff\xd8":

@@ -577,6 +577,19 @@ def test_huge_images_are_refused_from_their_header(scene, capsys):
     assert not (scene / "good.compact.ply").exists()
 
 
+def test_image_headers_cut_anywhere_never_raise():
+    import cv2
+
+    from phgs_cli.image import header_size
+
+    for ext in (".png", ".jpg", ".tiff", ".bmp"):
+        ok, enc = cv2.imencode(ext, np.zeros((37, 53, 3), np.uint8))
+        blob = enc.tobytes()
+        assert header_size(blob) == (53, 37), ext
+        for n in range(min(len(blob), 400)):
+            assert header_size(blob[:n]) in (None, (53, 37)), (ext, n)
+
+
 def test_a_float_tiff_with_nan_is_one_line(scene, capsys):
     import cv2
 

@@ -8,7 +8,7 @@ not pay for torch.
 from importlib import import_module
 
 _EXPORTS = {
-    "RefinerConfig": "model",
+    "RefinerConfig": "config",
     "RefinerModel": "model",
     "refine_gaussians": "refine",
     "default_steps_for": "weights",

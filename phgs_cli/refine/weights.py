@@ -13,6 +13,7 @@ from phgs_cli.errors import PhgsError
 from phgs_cli.tensorfile import metadata, read_header, shapes
 
 if TYPE_CHECKING:
+    from phgs_cli.refine.config import RefinerConfig
     from phgs_cli.refine.model import RefinerModel
 
 ARCHITECTURE = "phgs-recurrent-refiner"
@@ -134,9 +135,29 @@ def load_refiner(path: str | Path | None = None) -> tuple[RefinerModel, dict[str
     """
     from safetensors.torch import load_file
 
-    from phgs_cli.refine.model import RefinerConfig, RefinerModel
+    from phgs_cli.refine.model import RefinerModel
 
     path = resolve_weights_path(path)
+    cfg, meta = check_weights(path)
+    model = RefinerModel(cfg)
+    state = load_file(str(path))
+    check_finite(state, "weights", path)
+    model.load_state_dict(state, strict=True)
+    model.eval()
+    for prm in model.parameters():
+        prm.requires_grad_(False)
+    return model, meta
+
+
+def check_weights(path: str | Path) -> tuple[RefinerConfig, dict[str, str]]:
+    """The config and metadata of a weights file, checked from its header alone: the
+    architecture, version, a config within bounds, and every tensor's name and shape.
+
+    Raises:
+        WeightsError: any of these is wrong (nothing is allocated before).
+    """
+    from phgs_cli.refine.config import RefinerConfig
+
     header = _header(path)
     meta = metadata(header)
     if meta.get("architecture") != ARCHITECTURE:
@@ -153,14 +174,7 @@ def load_refiner(path: str | Path | None = None) -> tuple[RefinerModel, dict[str
     except (KeyError, ValueError, RecursionError) as exc:
         raise WeightsError(f"weights metadata has no valid config ({exc})", path) from None
     check_shapes(shapes(header), cfg.state_shapes(), "weights", path)
-    model = RefinerModel(cfg)
-    state = load_file(str(path))
-    check_finite(state, "weights", path)
-    model.load_state_dict(state, strict=True)
-    model.eval()
-    for prm in model.parameters():
-        prm.requires_grad_(False)
-    return model, meta
+    return cfg, meta
 
 
 def check_shapes(got: dict, want: dict, what: str, path) -> None:
