@@ -280,6 +280,21 @@ def test_publishing_never_replaces_a_file_that_appeared_meanwhile(tmp_path):
     assert target.read_bytes() == b"forced" and listing(tmp_path) == ["out.ply"]
 
 
+def test_two_runs_racing_for_one_new_output_never_both_succeed(scene):
+    out = scene / "race.ply"
+    cmd = [sys.executable, "-m", "phgs_cli", *map(str, compact_args(scene, "-o", out, "-q"))]
+    procs = [subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True) for _ in "ab"]
+    results = sorted((p.wait(), p.stderr.read()) for p in procs)
+    # The loser is refused before its work (the file was there) or at publishing.
+    assert results[0] == (0, "")
+    assert results[1] in [
+        (1, f"phgs: {out}: output exists (pass --force to overwrite)\n"),
+        (1, f"phgs: {out}: output exists (written by another process meanwhile?); "
+            "pass --force to overwrite\n"),
+    ]  # fmt: skip
+    assert listing(scene) == ["camera.json", "good.ply", "race.ply", "source.png"]
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_while_writing_removes_the_temporary_file(tmp_path, sig):
     code = f"""
@@ -444,6 +459,23 @@ def test_train_out_paths(example_dir, tmp_path, capsys, case):
     got, _, err = run(capsys, "train", scene_copy, "--out", out, "--force")
     assert (got, err) == (1, f"phgs: {message}\n")
     assert digest(scene_copy / "dense.ply") == before
+
+
+def test_a_checkpoint_with_a_hostile_config_is_one_line(example_dir, tmp_path, capsys):
+    from phgs_cli.refine.checkpoint import load_checkpoint, write_checkpoint
+
+    state = load_checkpoint(ROOT / "weights" / "refiner.ckpt")
+    for config, why in [
+        ({"feat_dim": 64, "hidden": -3}, "config hidden must be an integer in 1..8192, got -3"),
+        ({"feat_dim": "64", "hidden": 128},
+         "config feat_dim must be an integer in 1..512, got '64'"),
+    ]:  # fmt: skip
+        ckpt = tmp_path / "bad.ckpt"
+        write_checkpoint(ckpt, {**state, "config": config})
+        code, _, err = run(capsys, "train", example_dir, "--out", tmp_path / "w.st",
+                           "--resume", ckpt, "--steps", "2181")  # fmt: skip
+        assert (code, err) == (1, f"phgs: {ckpt}: checkpoint has no valid config ({why})\n")
+    assert listing(tmp_path) == ["bad.ckpt"]
 
 
 def test_resume_at_the_checkpoints_step_writes_its_weights(example_dir, tmp_path, capsys):
