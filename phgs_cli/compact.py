@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from phgs_cli.atomic import staged
 from phgs_cli.camera import Camera, camera_from_ply, load_camera
 from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, UsageError
 from phgs_cli.gaussians import GaussianSet
@@ -346,16 +347,30 @@ def _finite_or_unrefined(gs, image, camera, options, stage, out, report):
     return out, again
 
 
-def _write_output(gs: GaussianSet, path: Path, force: bool) -> int:
-    """Write ``gs`` through a temporary file; without ``force`` never over an existing file."""
-    from phgs_cli.atomic import staged
+def _write_ply(gs: GaussianSet, tmp: Path, path: Path) -> int:
+    """Write ``gs`` to the temporary ``tmp``; errors name the output ``path``."""
+    try:
+        return write_gaussians(gs, tmp)
+    except OutputError as exc:  # it names the temporary file
+        raise OutputError(exc.message, path) from None
 
-    with staged(path, overwrite=force) as tmp:
-        try:
-            n = write_gaussians(gs, tmp)
-        except OutputError as exc:  # it names the temporary file
-            raise OutputError(exc.message, path) from None
-    return n
+
+def _report_stage(path: str | Path | None, force: bool):
+    """A temporary path for the report (published on success), or None without one."""
+    import contextlib
+
+    return contextlib.nullcontext() if path is None else staged(path, overwrite=force)
+
+
+def _write_report(tmp: Path, doc: dict, path: str | Path) -> None:
+    from phgs_cli.atomic import atomic_output
+
+    try:
+        with atomic_output(tmp, "w", overwrite=False) as fh:
+            json.dump(doc, fh, indent=2)
+            fh.write("\n")
+    except OutputError as exc:
+        raise OutputError(exc.message, path) from None
 
 
 def compact_file(
@@ -371,8 +386,8 @@ def compact_file(
 ) -> dict:
     """Compact one .ply file and write the result; return the storage report.
 
-    The output (and ``report_path``, which the caller writes) is checked before any work
-    against the inputs and each other; the .ply is written to a temporary file and published
+    The output and ``report_path`` (the returned report as JSON) are checked before any work
+    against the inputs and each other, written to temporary files and published together,
     without replacing an existing file unless ``force``. The input is only read.
 
     Raises:
@@ -415,35 +430,39 @@ def compact_file(
     out, report = _finite_or_unrefined(gs, image, camera, options, stage, out, report)
     stage("write")
     t = time.perf_counter()
-    file_bytes_after = _write_output(out, out_path, force)
-    t_write = time.perf_counter() - t
-    c_in, c_out = gs.stored_floats, out.stored_floats
-    n_in = len(gs) + n_bad
-    f32_before, f32_after = n_in * c_in * 4, len(out) * c_out * 4
-    file_before = os.path.getsize(ply_path)
-    full = {
-        "input": ply_path,
-        "output": str(out_path),
-        "image": str(image_path),
-        "camera": origin,
-        "layout": gs.layout,
-        "sh_degree": out.sh_degree,
-        "dropped_invalid": n_bad,
-        **report,
-        "gaussians_before": n_in,
-        "floats_per_gaussian_before": c_in,
-        "floats_per_gaussian_after": c_out,
-        "float32_bytes_before": f32_before,
-        "float32_bytes_after": f32_after,
-        "file_bytes_before": file_before,
-        "file_bytes_after": file_bytes_after,
-        "reduction_float32": 1.0 - f32_after / f32_before,
-        "reduction_file": 1.0 - file_bytes_after / file_before,
-    }
-    full["timings_s"] = {
-        "read": t_read,
-        **report["timings_s"],
-        "write": t_write,
-        "total": time.perf_counter() - t0,
-    }
+    # The .ply and the report are published together: a failure writing either leaves neither.
+    with staged(out_path, overwrite=force) as tmp, _report_stage(report_path, force) as tmp_rep:
+        file_bytes_after = _write_ply(out, tmp, out_path)
+        t_write = time.perf_counter() - t
+        c_in, c_out = gs.stored_floats, out.stored_floats
+        n_in = len(gs) + n_bad
+        f32_before, f32_after = n_in * c_in * 4, len(out) * c_out * 4
+        file_before = os.path.getsize(ply_path)
+        full = {
+            "input": ply_path,
+            "output": str(out_path),
+            "image": str(image_path),
+            "camera": origin,
+            "layout": gs.layout,
+            "sh_degree": out.sh_degree,
+            "dropped_invalid": n_bad,
+            **report,
+            "gaussians_before": n_in,
+            "floats_per_gaussian_before": c_in,
+            "floats_per_gaussian_after": c_out,
+            "float32_bytes_before": f32_before,
+            "float32_bytes_after": f32_after,
+            "file_bytes_before": file_before,
+            "file_bytes_after": file_bytes_after,
+            "reduction_float32": 1.0 - f32_after / f32_before,
+            "reduction_file": 1.0 - file_bytes_after / file_before,
+        }
+        full["timings_s"] = {
+            "read": t_read,
+            **report["timings_s"],
+            "write": t_write,
+            "total": time.perf_counter() - t0,
+        }
+        if tmp_rep is not None:
+            _write_report(tmp_rep, full, report_path)
     return full

@@ -150,8 +150,6 @@ def compact(
                 ply, image, opts, camera_path=camera, output=output, force=force,
                 report_path=report, stage=stage,
             )  # fmt: skip
-        if report is not None:
-            _write_json(report, rep, force)
         if json_out:
             print_json(rep)
         elif not quiet:
