@@ -53,13 +53,17 @@ def remove_stale(path: str | Path) -> list[Path]:
         The files removed.
     """
     path = Path(path)
+    stem = _stem(path)
     removed = []
-    for name in glob.glob(glob.escape(str(path.parent / _stem(path))) + "*"):
-        pid = Path(name).name[len(_stem(path)) :].split("-", 1)[0]
-        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
-            with contextlib.suppress(OSError):
-                os.unlink(name)
-                removed.append(Path(name))
+    # ".NAME.phgs-tmp-PID-RAND", and "..NAME.phgs-tmp-PID-RAND.phgs-tmp-PID-RAND" that a
+    # writer given the temporary name (write_gaussians inside staged) makes beside it.
+    for prefix in (stem, "." + stem):
+        for name in glob.glob(glob.escape(str(path.parent / prefix)) + "*"):
+            pid = Path(name).name[len(prefix) :].split("-", 1)[0]
+            if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                with contextlib.suppress(OSError):
+                    os.unlink(name)
+                    removed.append(Path(name))
     return removed
 
 

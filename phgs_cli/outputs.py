@@ -61,7 +61,8 @@ def check_output_path(path: str | Path, force: bool, label: str = "output") -> P
     parent = out.parent
     if not parent.is_dir():
         raise OutputError(f"{label} folder {str(parent)!r} does not exist", out)
-    if st is not None and not force:
+    # A dangling symlink is a name that exists too: publishing would fail on it after the work.
+    if (st is not None or out.is_symlink()) and not force:
         raise OutputError(f"{label} exists (pass --force to overwrite)", out)
     _probe_writable(out, label)
     return out

@@ -160,14 +160,15 @@ def test_a_checkpoint_round_trips_model_adam_and_rng(tmp_path):
     assert opt2.param_groups[0]["lr"] == 3e-4
 
 
-def _vgg(tmp_path) -> Path:
+def _vgg(tmp_path, name="vgg.safetensors", conv1=64, nan=False) -> Path:
     import torch
     from safetensors.torch import save_file
 
-    f = tmp_path / "vgg.safetensors"
+    f = tmp_path / name
     save_file({
-        "features.0.weight": torch.zeros(64, 3, 3, 3), "features.0.bias": torch.zeros(64),
-        "features.2.weight": torch.zeros(64, 64, 3, 3), "features.2.bias": torch.zeros(64),
+        "features.0.weight": torch.zeros(conv1, 3, 3, 3), "features.0.bias": torch.zeros(conv1),
+        "features.2.weight": torch.zeros(64, 64, 3, 3),
+        "features.2.bias": torch.full((64,), float("nan") if nan else 0.0),
     }, str(f))  # fmt: skip
     return f
 
@@ -189,6 +190,11 @@ def test_vgg_text_truncated_and_wrong_files_are_one_line(example_dir, tmp_path, 
         cut: f"truncated or corrupt VGG-16 weights file: tensor {last!r} {shape} "
         "does not fit the file",
         tmp_path / "none.safetensors": "no such VGG-16 weights file",
+        _vgg(tmp_path, "narrow.safetensors", conv1=32): "VGG-16 weights do not fit the encoder: "
+        "features.0.weight is [32, 3, 3, 3] in the file, the encoder needs [64, 3, 3, 3]",
+        _vgg(
+            tmp_path, "nan.safetensors", nan=True
+        ): "VGG-16 weights hold NaN or Inf values (in features.2.bias)",
         example_dir / "dense.ply": "not a safetensors VGG-16 weights file (bad header length)",
     }
     for f, message in cases.items():
@@ -323,11 +329,13 @@ def test_stale_temporaries_of_dead_processes_are_removed(scene, capsys):
     dead = proc.pid  # reaped: no process has this id now
     stale = scene / f".good.compact.ply.phgs-tmp-{dead}-0badf00d"
     alive = scene / ".good.compact.ply.phgs-tmp-1-0badf00d"  # pid 1 always runs
+    nested = scene / f"..good.compact.ply.phgs-tmp-{dead}-0badf00d.phgs-tmp-{dead}-1badf00d"
     stale.write_bytes(b"left by a killed run")
+    nested.write_bytes(b"left by the writer it staged")
     alive.write_bytes(b"another run, still writing")
     code, _, err = run(capsys, *compact_args(scene, "--quiet"))
     assert (code, err) == (0, "")
-    assert not stale.exists() and alive.exists()
+    assert not stale.exists() and not nested.exists() and alive.exists()
     assert (scene / "good.compact.ply").exists()
 
 

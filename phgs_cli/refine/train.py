@@ -336,10 +336,14 @@ def _init_model(path: str | Path, cfg: RefinerConfig) -> tuple[RefinerModel, dic
     return loaded, meta
 
 
-VGG_TENSORS = ("features.0.weight", "features.0.bias", "features.2.weight", "features.2.bias")
+# torchvision's VGG-16 conv1_1 / conv1_2 -> the encoder's layers.
+VGG_TENSORS = {
+    "features.0.weight": "encoder.conv1.weight", "features.0.bias": "encoder.conv1.bias",
+    "features.2.weight": "encoder.conv2.weight", "features.2.bias": "encoder.conv2.bias",
+}  # fmt: skip
 
 
-def load_state(path: str | Path, names=VGG_TENSORS) -> dict[str, torch.Tensor]:
+def load_state(path: str | Path, names=tuple(VGG_TENSORS)) -> dict[str, torch.Tensor]:
     """The tensors ``names`` of a .safetensors file (user-supplied VGG-16 weights).
 
     Only those tensors are read, so a whole VGG-16 file costs no more than its first layers.
@@ -354,20 +358,26 @@ def load_state(path: str | Path, names=VGG_TENSORS) -> dict[str, torch.Tensor]:
 
 
 def _load_vgg(model: RefinerModel, path: str | Path) -> None:
-    """Initialise the encoder from VGG-16 conv1_1 / conv1_2.
+    """Initialise the encoder from VGG-16 conv1_1 / conv1_2, shapes checked from the header.
 
     Raises:
-        PhgsError: the file cannot be read or its tensors have other shapes or NaN / Inf.
+        PhgsError: the file cannot be read, or its tensors have other shapes or NaN / Inf.
     """
+    from phgs_cli.refine.weights import check_finite
+    from phgs_cli.tensorfile import read_header, shapes
+
+    got = shapes(read_header(path, "VGG-16 weights file"))
+    want = model.cfg.state_shapes()
+    for name, layer in VGG_TENSORS.items():
+        if name in got and got[name] != want[layer]:
+            raise PhgsError(
+                f"VGG-16 weights do not fit the encoder: {name} is {got[name]} in the file, "
+                f"the encoder needs {want[layer]}",
+                path,
+            )
     state = load_state(path)
-    for k, v in state.items():
-        if not torch.isfinite(v).all():
-            raise PhgsError(f"VGG-16 weights file: {k} holds NaN or Inf", path)
-    try:
-        model.encoder.load_vgg_conv1(state)
-    except RuntimeError as exc:
-        first = str(exc).splitlines()[-1].strip()
-        raise PhgsError(f"VGG-16 weights do not fit the encoder: {first}", path) from None
+    check_finite(state, "VGG-16 weights", path)
+    model.encoder.load_vgg_conv1(state)
 
 
 def _open_log(path, append: bool):
