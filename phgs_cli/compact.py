@@ -15,10 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
+from phgs_cli.atomic import staged
 from phgs_cli.camera import Camera, camera_from_ply, load_camera
 from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, UsageError
 from phgs_cli.gaussians import GaussianSet
-from phgs_cli.image import fit_long_side, load_image
+from phgs_cli.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
 from phgs_cli.ply import read_gaussians, write_gaussians
 from phgs_cli.sampling import keep_count
 from phgs_cli.scores import ScoreContext, laplacian_edges, score_names, select
@@ -47,6 +48,7 @@ class CompactOptions:
     # (a SHARP-size file with a 1536x1024 image: 18.5 s and 3.3 GB at full size, 6 s and
     # 1.0 GB at 512). None or 0: full size.
     refine_size: int | None = 512
+    max_image_megapixels: float = DEFAULT_MAX_MEGAPIXELS  # checked from the image's header
 
 
 Stage = Callable[[str], None]
@@ -63,26 +65,25 @@ def default_output(ply_path: str | Path) -> Path:
     return p.with_name(f"{p.stem}.compact{p.suffix or '.ply'}")
 
 
-def check_output(ply_path: str | Path, out_path: str | Path, force: bool) -> Path:
-    """Refuse an output before any work: same as the input, folder missing, or exists.
+def check_output(
+    ply_path: str | Path,
+    out_path: str | Path,
+    force: bool,
+    *,
+    inputs: tuple = (),
+    report: str | Path | None = None,
+) -> Path:
+    """Refuse the outputs of one scene before any work (see :func:`phgs_cli.outputs.check_outputs`):
+    the output .ply and ``report`` against the input .ply, ``inputs`` (image, camera, weights)
+    and each other.
 
     Raises:
-        OutputError: the output cannot or may not be written.
+        OutputError: an output cannot or may not be written.
     """
-    out = Path(out_path)
-    src = Path(ply_path)
-    same = out.resolve() == src.resolve()
-    if not same and out.exists() and src.exists():
-        same = os.path.samefile(out, src)
-    if same:
-        raise OutputError("output is the input file; the input is never modified", out)
-    if not out.parent.is_dir():
-        raise OutputError(f"output folder {str(out.parent)!r} does not exist", out)
-    if out.is_dir():
-        raise OutputError("output is a folder", out)
-    if out.exists() and not force:
-        raise OutputError("output exists (pass --force to overwrite)", out)
-    return out
+    from phgs_cli.outputs import check_outputs
+
+    outs = check_outputs([ply_path, *inputs], [(out_path, "output"), (report, "report")], force)
+    return outs[0]
 
 
 def resolve_camera(
@@ -373,6 +374,54 @@ def _layer_counts(layers: np.ndarray) -> dict[str, int]:
     return {str(k): int(c) for k, c in zip(labels.tolist(), counts.tolist(), strict=True)}
 
 
+def _finite_or_unrefined(gs, image, camera, options, stage, out, report):
+    """``out`` if every value is finite, else the unrefined set at the same seed, warned.
+
+    The input was checked finite and pruning only selects rows, so a NaN or Inf can only come
+    from the refiner (extreme positions overflowing its normalisation, bad weights); no output
+    ever carries one.
+    """
+    from dataclasses import replace
+
+    bad = int(out.invalid_mask().sum())
+    if bad == 0 or report["refine_steps"] == 0:
+        return out, report
+    out, again = compact_gaussians(gs, image, camera, replace(options, refine_steps=0), stage)
+    again["refine_steps_default"] = report["refine_steps_default"]
+    warning = (
+        f"refinement gave {bad} of {len(out)} Gaussians NaN or Inf parameters; "
+        "wrote the unrefined (pruned) set instead"
+    )
+    again["warnings"] = [*report.get("warnings", []), warning]
+    return out, again
+
+
+def _write_ply(gs: GaussianSet, tmp: Path, path: Path) -> int:
+    """Write ``gs`` to the temporary ``tmp``; errors name the output ``path``."""
+    try:
+        return write_gaussians(gs, tmp)
+    except OutputError as exc:  # it names the temporary file
+        raise OutputError(exc.message, path) from None
+
+
+def _report_stage(path: str | Path | None, force: bool):
+    """A temporary path for the report (published on success), or None without one."""
+    import contextlib
+
+    return contextlib.nullcontext() if path is None else staged(path, overwrite=force)
+
+
+def _write_report(tmp: Path, doc: dict, path: str | Path) -> None:
+    from phgs_cli.atomic import atomic_output
+
+    try:
+        with atomic_output(tmp, "w", overwrite=False) as fh:
+            json.dump(doc, fh, indent=2)
+            fh.write("\n")
+    except OutputError as exc:
+        raise OutputError(exc.message, path) from None
+
+
 def compact_file(
     ply_path: str | Path,
     image_path: str | Path,
@@ -381,63 +430,88 @@ def compact_file(
     camera_path: str | Path | None = None,
     output: str | Path | None = None,
     force: bool = False,
+    report_path: str | Path | None = None,
     stage: Stage = _noop,
 ) -> dict:
     """Compact one .ply file and write the result; return the storage report.
 
-    The output is checked before any work, written to a temporary file and renamed; the
-    input is only read.
+    The output and ``report_path`` (the returned report as JSON) are checked before any work
+    against the inputs and each other, written to temporary files and published together,
+    without replacing an existing file unless ``force``. The input is only read.
 
     Raises:
         PhgsError: bad input (file, image, camera, parameters) or output.
     """
     t0 = time.perf_counter()
     ply_path = str(ply_path)
-    out_path = check_output(ply_path, output or default_output(ply_path), force)
+    out_path = check_output(
+        ply_path,
+        output or default_output(ply_path),
+        force,
+        inputs=(image_path, camera_path, options.weights),
+        report=report_path,
+    )
     check_options(options)
     if options.sh_degree is not None and options.sh_degree not in (0, 1, 2, 3):
         raise UsageError(f"--sh-degree must be 0, 1, 2 or 3, got {options.sh_degree}")
     # Ratio errors are usage errors: report them before reading a large file.
     keep_count(10**9, keep=options.keep, count=options.count, max_mb=options.max_mb)
+    if not (options.max_image_megapixels > 0):  # NaN too
+        raise UsageError(
+            f"--max-megapixels must be a positive number, got {options.max_image_megapixels}"
+        )
+    if options.weights is not None:
+        # A pickle, a broken file or absurd sizes: refused before the work, from the header.
+        from phgs_cli.refine.weights import check_weights, read_metadata
+
+        if options.refine_steps == 0:
+            read_metadata(options.weights)
+        else:
+            check_weights(options.weights)
     stage("read")
     t = time.perf_counter()
     gs = read_gaussians(ply_path)
-    image = load_image(image_path)
+    image = load_image(image_path, options.max_image_megapixels)
     camera, origin = resolve_camera(gs, camera_path, image, ply_path)
     gs, n_bad = check_valid(gs, ply_path, options.drop_invalid)
     t_read = time.perf_counter() - t
     out, report = compact_gaussians(gs, image, camera, options, stage)
+    out, report = _finite_or_unrefined(gs, image, camera, options, stage, out, report)
     stage("write")
     t = time.perf_counter()
-    file_bytes_after = write_gaussians(out, out_path)
-    t_write = time.perf_counter() - t
-    c_in, c_out = gs.stored_floats, out.stored_floats
-    n_in = len(gs) + n_bad
-    f32_before, f32_after = n_in * c_in * 4, len(out) * c_out * 4
-    file_before = os.path.getsize(ply_path)
-    full = {
-        "input": ply_path,
-        "output": str(out_path),
-        "image": str(image_path),
-        "camera": origin,
-        "layout": gs.layout,
-        "sh_degree": out.sh_degree,
-        "dropped_invalid": n_bad,
-        **report,
-        "gaussians_before": n_in,
-        "floats_per_gaussian_before": c_in,
-        "floats_per_gaussian_after": c_out,
-        "float32_bytes_before": f32_before,
-        "float32_bytes_after": f32_after,
-        "file_bytes_before": file_before,
-        "file_bytes_after": file_bytes_after,
-        "reduction_float32": 1.0 - f32_after / f32_before,
-        "reduction_file": 1.0 - file_bytes_after / file_before,
-    }
-    full["timings_s"] = {
-        "read": t_read,
-        **report["timings_s"],
-        "write": t_write,
-        "total": time.perf_counter() - t0,
-    }
+    # The .ply and the report are published together: a failure writing either leaves neither.
+    with staged(out_path, overwrite=force) as tmp, _report_stage(report_path, force) as tmp_rep:
+        file_bytes_after = _write_ply(out, tmp, out_path)
+        t_write = time.perf_counter() - t
+        c_in, c_out = gs.stored_floats, out.stored_floats
+        n_in = len(gs) + n_bad
+        f32_before, f32_after = n_in * c_in * 4, len(out) * c_out * 4
+        file_before = os.path.getsize(ply_path)
+        full = {
+            "input": ply_path,
+            "output": str(out_path),
+            "image": str(image_path),
+            "camera": origin,
+            "layout": gs.layout,
+            "sh_degree": out.sh_degree,
+            "dropped_invalid": n_bad,
+            **report,
+            "gaussians_before": n_in,
+            "floats_per_gaussian_before": c_in,
+            "floats_per_gaussian_after": c_out,
+            "float32_bytes_before": f32_before,
+            "float32_bytes_after": f32_after,
+            "file_bytes_before": file_before,
+            "file_bytes_after": file_bytes_after,
+            "reduction_float32": 1.0 - f32_after / f32_before,
+            "reduction_file": 1.0 - file_bytes_after / file_before,
+        }
+        full["timings_s"] = {
+            "read": t_read,
+            **report["timings_s"],
+            "write": t_write,
+            "total": time.perf_counter() - t0,
+        }
+        if tmp_rep is not None:
+            _write_report(tmp_rep, full, report_path)
     return full

@@ -101,6 +101,14 @@ def compact(
         float | None,
         typer.Option("--eps2d", help="Rasterizer 2D dilation (default 0 for SHARP, else 0.3)."),
     ] = None,
+    max_megapixels: Annotated[
+        float,
+        typer.Option(
+            "--max-megapixels",
+            help="Refuse source images with more pixels than this (10^6; read from the "
+            "image's header before decoding).",
+        ),
+    ] = 100.0,
     report: Annotated[
         Path | None, typer.Option("--report", help="Also write the report as JSON here.")
     ] = None,
@@ -120,7 +128,7 @@ def compact(
     Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25
     """
     from phgs_cli.compact import CompactOptions, compact_file, default_refine_steps
-    from phgs_cli.manifest import read_manifest
+    from phgs_cli.manifest import check_manifest_report, mark_conflicts, read_manifest
 
     planned = refine_steps
     if planned is None and keep is not None and manifest is None:
@@ -146,23 +154,21 @@ def compact(
         check=check,
         eps2d=eps2d,
         refine_size=refine_size,
+        max_image_megapixels=max_megapixels,
     )
     if manifest is None:
         if ply is None or image is None:
             raise UsageError("give IN.ply and --image SRC.png (or --manifest FILE)")
         if keep is None and count is None and max_mb is None:
             raise UsageError("give one of --keep R, --count M or --max-mb X")
-        if report is not None:
-            _check_report_path(report, force)
         refines = planned is None or planned > 0
         # read, score, sample, write; + refine and check; + fit (and check)
         n_stages = (6 if refines else 4 + (opts.check or fit_steps > 0)) + (fit_steps > 0)
         with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(
-                ply, image, opts, camera_path=camera, output=output, force=force, stage=stage
-            )
-        if report is not None:
-            _write_json(report, rep)
+                ply, image, opts, camera_path=camera, output=output, force=force,
+                report_path=report, stage=stage,
+            )  # fmt: skip
         if json_out:
             print_json(rep)
         elif not quiet:
@@ -175,9 +181,19 @@ def compact(
     if ply is not None or image is not None:
         raise UsageError("--manifest runs the scenes it lists; give no IN.ply or --image with it")
     rows = read_manifest(manifest)
+    if report is not None:
+        check_manifest_report(manifest, rows, report, force)
+    mark_conflicts(rows)
     results, failed = [], 0
     with stages(not (quiet or json_out), len(rows), "compact") as stage:
         for row in rows:
+            if row.get("error"):
+                failed += 1
+                results.append({"row": row["row"], "ok": False, "ply": row.get("ply"),
+                                "error": row["error"]})  # fmt: skip
+                if not json_out:
+                    sys.stderr.write(f"phgs: {manifest}: row {row['row']}: {row['error']}\n")
+                continue
             stage(Path(row["ply"]).name)
             row_opts = opts
             if row.get("keep") is not None:
@@ -204,11 +220,11 @@ def compact(
                 results.append(
                     {"row": row["row"], "ok": False, "ply": row["ply"], "error": str(exc)}
                 )
-                if not json_out:
-                    err.print(f"phgs: {manifest}: row {row['row']}: {exc}", markup=False)
+                if not json_out:  # one line, never wrapped
+                    sys.stderr.write(f"phgs: {manifest}: row {row['row']}: {exc}\n")
     doc = {"manifest": str(manifest), "scenes": len(rows), "failed": failed, "results": results}
     if report is not None:
-        _write_json(report, doc)
+        _write_json(report, doc, force)
     if json_out:
         print_json(doc)
     elif not quiet:
@@ -216,19 +232,10 @@ def compact(
     return 1 if failed else 0
 
 
-def _check_report_path(path: Path, force: bool) -> None:
-    from phgs_cli.errors import OutputError
-
-    if not path.parent.is_dir():
-        raise OutputError(f"report folder {str(path.parent)!r} does not exist", path)
-    if path.exists() and not force:
-        raise OutputError("report exists (pass --force to overwrite)", path)
-
-
-def _write_json(path: Path, doc: dict) -> None:
+def _write_json(path: Path, doc: dict, force: bool) -> None:
     from phgs_cli.atomic import atomic_output
 
-    with atomic_output(path, "w") as fh:
+    with atomic_output(path, "w", overwrite=force) as fh:
         json.dump(doc, fh, indent=2)
         fh.write("\n")
 

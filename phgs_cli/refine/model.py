@@ -8,33 +8,19 @@ refined; they pass through unchanged.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import torch
 from torch import nn
 
-# G: position (3), opacity logit (1), log-scale (3), quaternion (4), SH DC (3).
-PARAM_DIM = 14
-POS, OPA, SCL, ROT, DC = slice(0, 3), slice(3, 4), slice(4, 7), slice(7, 11), slice(11, 14)
-# Per-step bounds L (paper Sec. 3.2 / App.): 0.5 opacity logit, 0.2 log-scale, 0.1 the rest.
-STEP_BOUNDS = [0.1] * 3 + [0.5] + [0.2] * 3 + [0.1] * 4 + [0.1] * 3
-
-
-@dataclass(frozen=True)
-class RefinerConfig:
-    """Architecture hyper-parameters (stored in the weights' metadata)."""
-
-    feat_dim: int = 64  # encoder channels = hidden-state size (VGG-16 relu1_2 has 64)
-    hidden: int = 128  # width of f_theta's hidden layer
-    use_hidden_state: bool = True  # ablation: Z fixed to 0
-    use_error: bool = True  # ablation: E fixed to 0
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @property
-    def local_dim(self) -> int:
-        return PARAM_DIM + self.feat_dim + (3 + self.feat_dim)
+from phgs_cli.refine.config import (  # noqa: F401 - re-exported: the model's shapes
+    DC,
+    OPA,
+    PARAM_DIM,
+    POS,
+    ROT,
+    SCL,
+    STEP_BOUNDS,
+    RefinerConfig,
+)
 
 
 class Encoder(nn.Module):
