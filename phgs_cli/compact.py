@@ -36,7 +36,9 @@ class CompactOptions:
     score: str = "im"  # the prune method's sampling criterion
     seed: int = 0
     refine_steps: int | None = None  # None: the weights' default for the keep ratio
-    fit_steps: int = 0  # Adam steps on colour, opacity and scales at the source view
+    # Adam steps on colour, opacity and scales at the source view after the reduction: on
+    # train scenes +0.2 dB at r = 0.5 and +1 dB at r = 0.25 over merging alone.
+    fit_steps: int = 20
     sh_degree: int | None = None
     drop_normals: bool = False
     drop_invalid: bool = False

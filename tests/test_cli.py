@@ -111,6 +111,9 @@ def test_compact_merge_keeps_or_merges_every_row(example_dir, tmp_path, capsys):
     n = len(dense)
     assert len(merged) == int(0.3 * n) == rep["gaussians_after"]
     assert rep["method"] == "merge" and rep["refine_steps"] == 0
+    assert 0 <= rep["fit_step_kept"] <= 20
+    sv = rep["source_view"]
+    assert sv["psnr_output_vs_source"] >= sv["psnr_pruned_vs_source"]
     # Rows not merged are input rows, bit for bit; each merged one absorbed at least one
     # other input, so there are between 1 and n - m of them.
     rows = {r.tobytes() for r in dense.means}
@@ -256,11 +259,11 @@ def test_stats_json_counts_and_side_by_side(example_dir, tmp_path, capsys):
         ["--help"],
         ["stats", "{ply}"],
         ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}", "--keep", "0.5", "-T", "0",
-         "-o", "{out}"],
-        # Above the ratios where the bundled weights' default refines: pruning only, decided
-        # from the weights' metadata alone.
+         "--fit-steps", "0", "-o", "{out}"],
+        # Above the ratios where the bundled weights' default refines pruned sets: pruning
+        # only, decided from the weights' metadata alone.
         ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}", "--keep", "0.9",
-         "-o", "{out}"],
+         "--method", "prune", "--fit-steps", "0", "-o", "{out}"],
     ],
 )  # fmt: skip
 def test_torch_is_not_imported(example_dir, tmp_path, args):

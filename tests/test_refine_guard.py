@@ -90,3 +90,23 @@ def test_compact_reports_the_guard_and_writes_the_unrefined_set(
     assert sv["psnr_output_vs_source"] == pytest.approx(sv["psnr_pruned_vs_source"])
     assert main([*base, "-T", "0", "-o", str(tmp_path / "p.ply")]) == 0
     assert (tmp_path / "r.ply").read_bytes() == (tmp_path / "p.ply").read_bytes()
+
+
+def test_the_fit_pulls_a_shifted_set_back_and_never_ends_worse(example_dir):
+    from phgs_cli.errors import UsageError
+    from phgs_cli.refine.fit import FitOptions, fit_source_view
+
+    gs, img, cam = _scene(example_dir)
+    truth = render(gs, cam, 0.3)
+    shifted = replace(gs, sh_dc=gs.sh_dc + 0.3, opacity_logits=gs.opacity_logits - 1.0)
+    res = fit_source_view(shifted, truth, cam, FitOptions(iterations=15))
+    assert len(res.psnr_by_iteration) == 16
+    assert res.psnr_by_iteration[res.iteration_kept] == max(res.psnr_by_iteration)
+    assert res.psnr_by_iteration[res.iteration_kept] > res.psnr_by_iteration[0] + 3.0
+    # Means and rotations are never fitted.
+    np.testing.assert_array_equal(res.gaussians.means, gs.means)
+    np.testing.assert_array_equal(res.gaussians.quats, gs.quats)
+    # Zero iterations hand the set back as given.
+    assert fit_source_view(gs, truth, cam, FitOptions(iterations=0)).gaussians is gs
+    with pytest.raises(UsageError, match="cannot fit 'means'"):
+        FitOptions(rates=(("means", 0.1),))

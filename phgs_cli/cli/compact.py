@@ -62,9 +62,10 @@ def compact(
         typer.Option(
             "--fit-steps",
             help="Adam steps on the kept Gaussians' colour, opacity and scales at the source "
-            "view (the best iterate is kept; 0 = none).",
+            "view after the reduction (the iterate closest to the source image is kept; "
+            "0 = none).",
         ),
-    ] = 0,
+    ] = 20,
     sh_degree: Annotated[
         int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")
     ] = None,
@@ -133,7 +134,7 @@ def compact(
     planned = refine_steps
     if planned is None and keep is not None and manifest is None:
         planned = default_refine_steps(keep, weights, method)
-    if planned == 0 and not check:
+    if planned == 0 and not check and fit_steps == 0:
         # Pruning only: numpy-sized temporaries, where peak memory is the figure that counts.
         # torch's allocations would pay page faults for every returned block.
         return_freed_memory()

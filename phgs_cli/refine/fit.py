@@ -99,7 +99,7 @@ def fit_source_view(
         current = {**p, **fitted}
         img = render(current)
         err = torch.mean((img.clamp(0.0, 1.0) - target) ** 2)
-        e = float(err)
+        e = float(err.detach())
         history.append(float("inf") if e == 0 else -10.0 * float(np.log10(e)))
         if first is None:
             first = img.detach().numpy()
