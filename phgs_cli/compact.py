@@ -256,11 +256,11 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
     extra: dict = {"eps2d": eps2d}
     pruned_render = out_render = None
     if steps > 0:
-        from phgs_cli.refine import load_refiner, refine_gaussians
+        from phgs_cli.refine import load_refiner_shared, refine_gaussians
 
         stage("refine")
         t = time.perf_counter()
-        model, meta = load_refiner(options.weights)
+        model, meta = load_refiner_shared(options.weights)  # once a process for a batch
         timings["load_refiner"] = time.perf_counter() - t
         t = time.perf_counter()
         renders: dict = {}

@@ -11,7 +11,7 @@ import typer
 
 from phgs_cli.cli.console import err, human_bytes, print_json, return_freed_memory, stages
 from phgs_cli.cli.options import CameraOpt, ForceOpt, JsonOpt, QuietOpt, SeedOpt
-from phgs_cli.errors import PhgsError, UsageError
+from phgs_cli.errors import UsageError
 
 
 def compact(
@@ -95,6 +95,32 @@ def compact(
             help="CSV or JSONL with columns ply, image, camera, output, keep: run many scenes.",
         ),
     ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            "--workers", help="With --manifest: run rows on N local worker processes (Dask)."
+        ),
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            "--scheduler", help="With --manifest: run rows on the Dask cluster at tcp://HOST:8786."
+        ),
+    ] = None,
+    skip_existing: Annotated[
+        bool,
+        typer.Option(
+            "--skip-existing",
+            help="With --manifest: skip rows whose output is already a complete file of the "
+            "expected count.",
+        ),
+    ] = False,
+    results: Annotated[
+        Path | None,
+        typer.Option(
+            "--results", help="With --manifest: append one JSON line per row here as rows finish."
+        ),
+    ] = None,
     json_out: JsonOpt = False,
     quiet: QuietOpt = False,
     force: ForceOpt = False,
@@ -104,7 +130,6 @@ def compact(
     Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25
     """
     from phgs_cli.compact import CompactOptions, compact_file, default_refine_steps
-    from phgs_cli.manifest import read_manifest
 
     planned = refine_steps
     if planned is None and keep is not None and manifest is None:
@@ -130,6 +155,8 @@ def compact(
         refine_size=refine_size,
     )
     if manifest is None:
+        if workers is not None or scheduler is not None or skip_existing or results is not None:
+            raise UsageError("--workers, --scheduler, --skip-existing, --results need --manifest")
         if ply is None or image is None:
             raise UsageError("give IN.ply and --image SRC.png (or --manifest FILE)")
         if keep is None and count is None and max_mb is None:
@@ -155,46 +182,22 @@ def compact(
 
     if ply is not None or image is not None:
         raise UsageError("--manifest runs the scenes it lists; give no IN.ply or --image with it")
-    rows = read_manifest(manifest)
-    results, failed = [], 0
-    with stages(not (quiet or json_out), len(rows), "compact") as stage:
-        for row in rows:
-            stage(Path(row["ply"]).name)
-            row_opts = opts
-            if row.get("keep") is not None:
-                row_opts = CompactOptions(
-                    **{**opts.__dict__, "keep": row["keep"], "count": None, "max_mb": None}
-                )
-            try:
-                rep = compact_file(
-                    row["ply"],
-                    row["image"],
-                    row_opts,
-                    camera_path=row.get("camera"),
-                    output=row.get("output"),
-                    force=force,
-                )
-                results.append({"row": row["row"], "ok": True, **rep})
-                if not (quiet or json_out):
-                    err.print(
-                        f"{row['ply']} -> {rep['output']}: {rep['gaussians_before']:,} -> "
-                        f"{rep['gaussians_after']:,} Gaussians"
-                    )
-            except PhgsError as exc:
-                failed += 1
-                results.append(
-                    {"row": row["row"], "ok": False, "ply": row["ply"], "error": str(exc)}
-                )
-                if not json_out:
-                    err.print(f"phgs: {manifest}: row {row['row']}: {exc}", markup=False)
-    doc = {"manifest": str(manifest), "scenes": len(rows), "failed": failed, "results": results}
+    from phgs_cli.cli.batch import run_manifest
+
+    doc, code = run_manifest(
+        manifest,
+        opts,
+        workers=workers,
+        scheduler=scheduler,
+        skip_existing=skip_existing,
+        results=results,
+        force=force,
+        quiet=quiet,
+        json_out=json_out,
+    )
     if report is not None:
         _write_json(report, doc)
-    if json_out:
-        print_json(doc)
-    elif not quiet:
-        err.print(f"{len(rows) - failed} of {len(rows)} scenes compacted")
-    return 1 if failed else 0
+    return code
 
 
 def _check_report_path(path: Path, force: bool) -> None:

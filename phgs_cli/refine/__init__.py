@@ -14,6 +14,7 @@ _EXPORTS = {
     "default_steps_for": "weights",
     "default_weights_path": "weights",
     "load_refiner": "weights",
+    "load_refiner_shared": "weights",
     "read_metadata": "weights",
     "save_refiner": "weights",
 }

@@ -150,3 +150,26 @@ def load_refiner(path: str | Path | None = None) -> tuple[RefinerModel, dict[str
     for prm in model.parameters():
         prm.requires_grad_(False)
     return model, meta
+
+
+_SHARED: dict[tuple, tuple] = {}
+
+
+def load_refiner_shared(path: str | Path | None = None) -> tuple[RefinerModel, dict[str, str]]:
+    """:func:`load_refiner`, memoised per process for inference only.
+
+    A batch process (a Dask worker, a sequential manifest run) compacts many scenes with one
+    refiner; the cache key holds the file's size and mtime so edited weights are read again.
+    The model is frozen: callers must not train it (``train`` loads its own with
+    :func:`load_refiner`).
+
+    Raises:
+        WeightsError: as :func:`load_refiner`.
+    """
+    resolved = resolve_weights_path(path)
+    st = resolved.stat()
+    key = (str(resolved.resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _SHARED:
+        _SHARED.clear()  # one refiner a process: the weights are small, a batch uses one
+        _SHARED[key] = load_refiner(resolved)
+    return _SHARED[key]
