@@ -36,6 +36,7 @@ class RowResult:
     error: str | None = None
     seconds: float = 0.0
     worker: str = LOCAL
+    started: float | None = None  # Unix time the row began, on the worker's clock
 
     def to_json(self) -> dict:
         """The row's line of a ``--results`` file."""
@@ -47,6 +48,8 @@ class RowResult:
             "seconds": round(self.seconds, 3),
             "worker": self.worker,
         }
+        if self.started is not None:
+            doc["started"] = round(self.started, 3)
         if self.report is not None:
             doc["report"] = self.report
         if self.error is not None:
@@ -141,7 +144,7 @@ def _run_row(row, options, force, before_row) -> RowResult:
     """Run and time one row. Only a ``PhgsError`` becomes a failed row; anything else (a
     bug, memory, a lost file system) is raised: here as ``phgs compact`` always raised it,
     on a worker for Dask to retry."""
-    worker = _worker_name()
+    worker, started = _worker_name(), time.time()
     t0 = time.perf_counter()
     if before_row is not None:
         before_row(row)
@@ -149,10 +152,9 @@ def _run_row(row, options, force, before_row) -> RowResult:
         report = compact_row(row, options, force)
     except PhgsError as exc:
         seconds = time.perf_counter() - t0
-        return RowResult(row, row_output(row), "failed", error=str(exc), seconds=seconds,
-                         worker=worker)  # fmt: skip
-    return RowResult(row, report["output"], "ok", report=report,
-                     seconds=time.perf_counter() - t0, worker=worker)  # fmt: skip
+        return RowResult(row, row_output(row), "failed", None, str(exc), seconds, worker, started)
+    seconds = time.perf_counter() - t0
+    return RowResult(row, report["output"], "ok", report, None, seconds, worker, started)
 
 
 def _worker_name() -> str:

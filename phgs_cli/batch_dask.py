@@ -169,8 +169,8 @@ def local_client(n_workers: int, retries: int = 1):
         raise UsageError(f"--workers must be at least 1, got {n_workers}")
     dask, distributed = import_dask()
     threads = max(1, usable_cores() // n_workers)
-    env = {k: str(threads) for k in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "MKL_NUM_THREADS",
-                                     "OPENBLAS_NUM_THREADS")}  # fmt: skip
+    names = ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+    env = {k: str(threads) for k in names}
     # Saturation 1.0: a worker holds only the row it runs, so one that dies takes no queued
     # row down with it (each death counts against every row on the worker).
     config = {
@@ -196,13 +196,14 @@ def connect(address: str):
     """A Dask client for the scheduler at ``address`` (``tcp://HOST:8786``).
 
     Raises:
-        UsageError: Dask is not installed, or no scheduler answers there.
+        UsageError: Dask is not installed.
+        PhgsError: no scheduler answers there.
     """
     _, distributed = import_dask()
     try:
         return distributed.Client(address, timeout="20s")
     except (OSError, TimeoutError) as exc:
-        raise UsageError(f"no Dask scheduler at {address}: {exc}") from None
+        raise PhgsError(f"no Dask scheduler answers at {address}: {exc}") from None
 
 
 def import_dask():

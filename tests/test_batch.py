@@ -280,3 +280,41 @@ def test_a_sequential_batch_does_not_import_dask(scenes, tmp_path):
     )
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
     assert len(list((tmp_path / "out").glob("r*.ply"))) == 2
+
+
+def on_terminal(args: list[str]) -> tuple[int, str]:
+    """Run ``python -m phgs_cli ARGS`` with stderr on a pseudo-terminal; its code and stderr."""
+    import subprocess
+
+    master, slave = os.openpty()
+    root = Path(__file__).resolve().parent.parent
+    cmd = [sys.executable, "-m", "phgs_cli", *args]
+    env = {**os.environ, "COLUMNS": "100"}
+    proc = subprocess.Popen(cmd, cwd=root, stderr=slave, stdout=subprocess.DEVNULL, env=env)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 4096)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    return proc.wait(), b"".join(chunks).decode(errors="replace")
+
+
+def test_progress_bars_draw_on_a_terminal(scenes, tmp_path):
+    m = write_manifest(tmp_path / "m.csv", scenes, tmp_path / "out", 2)
+    code, text = on_terminal(["compact", "--manifest", str(m), "--keep", "0.5", "-T", "0"])
+    assert code == 0, text
+    assert "2/2" in text and "0 failed" in text and "ETA" in text
+    assert "2 of 2 scenes compacted" in text
+    s = scenes[0]
+    one = ["compact", s / "dense.ply", "-i", s / "source.png", "-c", s / "camera.json",
+           "--keep", "0.5", "-T", "0", "-o", tmp_path / "one.ply"]  # fmt: skip
+    one = [str(a) for a in one]
+    code, text = on_terminal(one)
+    assert code == 0, text
+    assert "compact: read" in text and (tmp_path / "one.ply").exists()

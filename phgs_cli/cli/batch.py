@@ -6,7 +6,7 @@ import contextlib
 import json
 from pathlib import Path
 
-from phgs_cli.cli.console import _default, _finite, err, print_json
+from phgs_cli.cli.console import _default, _finite, err, print_json, stderr_console
 from phgs_cli.errors import OutputError, UsageError
 
 
@@ -81,8 +81,13 @@ def _summary(res) -> dict:
     if res.status == "ok":
         return {"row": row, "ok": True, **res.report}
     if res.status == "skipped":
-        return {"row": row, "ok": True, "skipped": True, "ply": res.row["ply"],
-                "output": res.output}  # fmt: skip
+        return {
+            "row": row,
+            "ok": True,
+            "skipped": True,
+            "ply": res.row["ply"],
+            "output": res.output,
+        }
     return {"row": row, "ok": False, "ply": res.row["ply"], "error": res.error}
 
 
@@ -136,7 +141,7 @@ def _progress(enabled: bool, total: int):
         TimeElapsedColumn(),
         TextColumn("ETA"),
         TimeRemainingColumn(),
-        console=err,
+        console=stderr_console(),
         transient=True,
     ) as progress:
         task = progress.add_task("rows", total=total, failed=0)

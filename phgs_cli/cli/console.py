@@ -27,6 +27,13 @@ class _Stderr:
 err = _Stderr()
 
 
+def stderr_console():
+    """The rich Console behind ``err``: rich's Progress enters it as a context manager, which
+    a proxy that forwards only attribute look-ups cannot be."""
+    err.is_terminal  # noqa: B018 - creates the console
+    return _Stderr._console
+
+
 def print_json(doc) -> None:
     """Exactly one JSON document on stdout (NaN and infinities, e.g. the PSNR of identical
     images, become null: strict JSON has no such numbers)."""
@@ -79,7 +86,7 @@ def stages(enabled: bool, total: int, label: str = "phgs"):
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         TimeElapsedColumn(),
-        console=err,
+        console=stderr_console(),
         transient=True,
     ) as progress:
         task = progress.add_task(label, total=total)

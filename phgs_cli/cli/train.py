@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from phgs_cli.cli.console import err, print_json
+from phgs_cli.cli.console import err, print_json, stderr_console
 from phgs_cli.cli.options import ForceOpt, JsonOpt, QuietOpt, SeedOpt
 
 
@@ -100,7 +100,8 @@ def train(
 
         progress = Progress(
             TextColumn("train"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("loss {task.fields[loss]:.4f}"), TimeRemainingColumn(), console=err,
+            TextColumn("loss {task.fields[loss]:.4f}"), TimeRemainingColumn(),
+            console=stderr_console(),
         )  # fmt: skip
         task = progress.add_task("train", total=steps, loss=float("nan"))
         progress.start()
