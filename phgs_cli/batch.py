@@ -37,6 +37,7 @@ class RowResult:
     seconds: float = 0.0
     worker: str = LOCAL
     started: float | None = None  # Unix time the row began, on the worker's clock
+    cpu_seconds: float | None = None  # CPU time of the process (all its threads) on the row
 
     def to_json(self) -> dict:
         """The row's line of a ``--results`` file."""
@@ -50,6 +51,8 @@ class RowResult:
         }
         if self.started is not None:
             doc["started"] = round(self.started, 3)
+        if self.cpu_seconds is not None:
+            doc["cpu_seconds"] = round(self.cpu_seconds, 3)
         if self.report is not None:
             doc["report"] = self.report
         if self.error is not None:
@@ -145,16 +148,16 @@ def _run_row(row, options, force, before_row) -> RowResult:
     bug, memory, a lost file system) is raised: here as ``phgs compact`` always raised it,
     on a worker for Dask to retry."""
     worker, started = _worker_name(), time.time()
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     if before_row is not None:
         before_row(row)
     try:
         report = compact_row(row, options, force)
+        status, out, error = "ok", report["output"], None
     except PhgsError as exc:
-        seconds = time.perf_counter() - t0
-        return RowResult(row, row_output(row), "failed", None, str(exc), seconds, worker, started)
-    seconds = time.perf_counter() - t0
-    return RowResult(row, report["output"], "ok", report, None, seconds, worker, started)
+        status, out, report, error = "failed", row_output(row), None, str(exc)
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    return RowResult(row, out, status, report, error, seconds, worker, started, cpu)
 
 
 def _worker_name() -> str:

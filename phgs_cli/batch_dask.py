@@ -156,11 +156,17 @@ def usable_cores() -> int:
 
 
 @contextlib.contextmanager
-def local_client(n_workers: int, retries: int = 1):
+def local_client(n_workers: int, retries: int = 1, log_level: str | None = None):
     """A Dask client on a LocalCluster of ``n_workers`` processes on this machine.
 
     Each worker runs one row at a time with ``cores // n_workers`` (at least 1) threads for
     numba, torch and OpenMP, so the workers together do not oversubscribe the cores.
+
+    Args:
+        n_workers: worker processes.
+        retries: how often a row may lose its worker and be run again.
+        log_level: Dask's log level here and in the workers (``"error"``: the CLI's, whose
+            rows report their own failures); None keeps Dask's configuration.
 
     Raises:
         UsageError: ``n_workers`` below 1, or Dask is not installed.
@@ -171,6 +177,11 @@ def local_client(n_workers: int, retries: int = 1):
     threads = max(1, usable_cores() // n_workers)
     names = ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
     env = {k: str(threads) for k in names}
+    if log_level is not None:
+        import logging
+
+        logging.getLogger("distributed").setLevel(log_level.upper())
+        env["DASK_LOGGING__DISTRIBUTED"] = log_level
     # Saturation 1.0: a worker holds only the row it runs, so one that dies takes no queued
     # row down with it (each death counts against every row on the worker).
     config = {

@@ -43,10 +43,13 @@ def run_manifest(
         if workers is not None:
             from phgs_cli.batch_dask import local_client
 
-            client = stack.enter_context(local_client(workers))
+            client = stack.enter_context(local_client(workers, log_level="error"))
         elif scheduler is not None:
+            import logging
+
             from phgs_cli.batch_dask import connect
 
+            logging.getLogger("distributed").setLevel(logging.ERROR)  # rows report failures
             client = stack.enter_context(connect(scheduler))
         log = stack.enter_context(open(results, "a")) if results is not None else None
         bar = stack.enter_context(_progress(not (quiet or json_out), len(rows)))
