@@ -317,4 +317,19 @@ def test_progress_bars_draw_on_a_terminal(scenes, tmp_path):
     one = [str(a) for a in one]
     code, text = on_terminal(one)
     assert code == 0, text
-    assert "compact: read" in text and (tmp_path / "one.ply").exists()
+    # The bar (its stage names may come and go between refreshes), then the report table.
+    assert "\u2501" in text and "Gaussians" in text and (tmp_path / "one.ply").exists()
+
+
+def test_the_largest_inputs_start_first(scenes, client, tmp_path):
+    from phgs_cli.synth.generate import generate_scene
+
+    big = tmp_path / "big"
+    generate_scene(big, 7, size=(64, 96), n_targets=1, fit_steps=0)
+    m = write_manifest(tmp_path / "m.csv", [scenes[0], scenes[1], big, big], tmp_path / "out", 4)
+    got = list(compact_many(read_manifest(m), T0, client))
+    assert {r.status for r in got} == {"ok"}
+    by_start = sorted(got, key=lambda r: r.started)
+    # Two workers take the two largest rows (manifest rows 4 and 5) before the small ones.
+    assert {r.row["row"] for r in by_start[:2]} == {4, 5}
+    assert os.path.getsize(big / "dense.ply") > os.path.getsize(scenes[0] / "dense.ply")
