@@ -63,6 +63,14 @@ def record_and_kill(row: dict, log: str, kill_rows: tuple, times: int) -> None:
             os._exit(1)
 
 
+def record_and_raise(row: dict, log: str, bad_row: int) -> None:
+    """Runs on the worker before a row: log the attempt; a bug (not bad input) in one row."""
+    with open(log, "a") as fh:
+        fh.write(f"{row['row']} {os.getpid()}\n")
+    if row["row"] == bad_row:
+        raise RuntimeError("a bug in this row")
+
+
 def attempts(log: Path) -> dict[int, int]:
     counts: dict[int, int] = {}
     for ln in log.read_text().splitlines():
@@ -152,6 +160,17 @@ def test_a_row_that_kills_its_worker_twice_fails_alone(scenes, client, tmp_path)
     assert "died 2 times" in got[2].error
     assert attempts(log)[2] == 2  # retries=1: two tries, then given up
     assert not (tmp_path / "out" / "r0.ply").exists()
+
+
+def test_an_unexpected_error_is_retried_once_then_the_row_fails(scenes, client, tmp_path):
+    rows = read_manifest(write_manifest(tmp_path / "m.csv", scenes, tmp_path / "out", 3))
+    log = tmp_path / "tries.log"
+    hook = functools.partial(record_and_raise, log=str(log), bad_row=3)
+    got = {r.row["row"]: r for r in compact_many(rows, T0, client, _before_row=hook)}
+    assert {k: r.status for k, r in got.items()} == {2: "ok", 3: "failed", 4: "ok"}
+    assert got[3].error.startswith("RuntimeError: a bug in this row")
+    assert "after 2 tries" in got[3].error
+    assert attempts(log) == {2: 1, 3: 2, 4: 1}
 
 
 def test_resume_skips_complete_outputs_and_redoes_partial_ones(scenes, tmp_path, capsys):
