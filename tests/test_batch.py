@@ -352,3 +352,41 @@ def test_the_largest_inputs_start_first(scenes, client, tmp_path):
     # Two workers take the two largest rows (manifest rows 4 and 5) before the small ones.
     assert {r.row["row"] for r in by_start[:2]} == {4, 5}
     assert os.path.getsize(big / "dense.ply") > os.path.getsize(scenes[0] / "dense.ply")
+
+
+def test_a_batch_killed_outright_resumes_with_only_the_rest(scenes, tmp_path):
+    """SIGKILL a sequential batch once some rows are in its results file; the rerun with
+    --skip-existing runs exactly the rows not finished, and every output is a full run's."""
+    import signal
+    import subprocess
+    import time
+
+    n = 12
+    full = write_manifest(tmp_path / "full.csv", scenes, tmp_path / "full", n)
+    assert main(["compact", "--manifest", str(full), "--keep", "0.5", "-T", "0", "-q"]) == 0
+    m = write_manifest(tmp_path / "m.csv", scenes, tmp_path / "out", n)
+    results = tmp_path / "r.jsonl"
+    args = ["compact", "--manifest", str(m), "--keep", "0.5", "-T", "0", "-q", "--skip-existing",
+            "--results", str(results)]  # fmt: skip
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen([sys.executable, "-m", "phgs_cli", *args], cwd=root)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        if results.exists() and len(results.read_text().splitlines()) >= 3:
+            break
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done_first = {json.loads(ln)["row"] for ln in results.read_text().splitlines()}
+    assert 3 <= len(done_first) < n, "the batch ended before it could be killed"
+    assert main(args) == 0
+    lines = [json.loads(ln) for ln in results.read_text().splitlines()]
+    second = {ln["row"]: ln["status"] for ln in lines[len(done_first) :]}
+    skipped = {r for r, st in second.items() if st == "skipped"}
+    redone = {r for r, st in second.items() if st == "ok"}
+    # The killed row may have renamed its output into place before its results line.
+    assert done_first <= skipped and len(skipped - done_first) <= 1
+    assert skipped | redone == set(range(2, n + 2)) and not skipped & redone
+    for k in range(n):
+        got = (tmp_path / "out" / f"r{k}.ply").read_bytes()
+        assert got == (tmp_path / "full" / f"r{k}.ply").read_bytes()
