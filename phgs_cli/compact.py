@@ -385,6 +385,9 @@ def compact_file(
         "reduction_float32": 1.0 - f32_after / f32_before,
         "reduction_file": 1.0 - file_bytes_after / file_before,
     }
+    read_warnings = gs.header.warnings if gs.header is not None else []
+    if read_warnings:
+        full["warnings"] = [*read_warnings, *full.get("warnings", [])]
     full["timings_s"] = {
         "read": t_read,
         **report["timings_s"],

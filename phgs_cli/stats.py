@@ -259,4 +259,6 @@ def file_stats(path: str | Path) -> dict:
             {"name": e.name, "count": e.count} for e in header.elements if e.name != "vertex"
         ],
         "comments": header.comments,
+        # What reading changed, e.g. +inf opacity logits read as the largest finite one.
+        "warnings": list(header.warnings),
     }

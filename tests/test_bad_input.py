@@ -266,7 +266,7 @@ def test_bad_output(scene, capsys, case):
 
 def test_stats_bad_file_is_one_line(tmp_path, capsys):
     p = tmp_path / "x.ply"
-    p.write_bytes(b"plyx\nformat ascii 1.0\nelement vertex 3\nproperty float x\n")
+    p.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n")
     got, out, err = run(capsys, "stats", p)
     assert got == 1 and out == ""
     assert err == f"phgs: {p}: no 'end_header' line found: not a PLY file or a truncated header\n"

@@ -43,6 +43,10 @@ def stats(
         _render(good, parameters=len(good) > 1)
         if len(good) == 1:
             _render_parameters(good[0])
+    if not quiet:
+        for d in docs:
+            for w in d.get("warnings", []):
+                err.print(f"phgs: warning: {w}", markup=False, soft_wrap=True)
     return 1 if failed else 0
 
 

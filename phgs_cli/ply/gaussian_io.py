@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -12,10 +13,11 @@ from phgs_cli.atomic import atomic_output
 from phgs_cli.errors import PlyError
 from phgs_cli.gaussians import SH_REST_COUNTS, GaussianSet
 from phgs_cli.ply import properties as P
-from phgs_cli.ply.body import read_body, write_body, write_element
+from phgs_cli.ply.body import read_ascii, read_binary, write_body, write_element
 from phgs_cli.ply.header import (
     FORMATS,
     MAX_HEADER_BYTES,
+    PLY_TYPES,
     PlyElement,
     PlyHeader,
     PlyProperty,
@@ -28,25 +30,72 @@ VERTEX = "vertex"
 def read_ply(path: str | Path) -> PlyHeader:
     """Read any PLY file into a header whose elements hold their data.
 
+    Binary bodies are memory-mapped copy-on-write: arrays are writable, and the input file
+    is never changed. Big-endian records are swapped to native order in place (in the private
+    copy), so later passes need no second, swapped copy.
+
     Raises:
         PlyError: the file is missing, not a PLY file, or malformed or truncated.
     """
     path = str(path)
     try:
         with open(path, "rb") as fh:
-            # A writable numpy buffer: arrays viewing it stay writable, and numpy backs large
-            # allocations with huge pages, which halves the time to read a 66 MB file.
-            buf = np.empty(os.fstat(fh.fileno()).st_size, dtype=np.uint8)
-            fh.readinto(memoryview(buf))
+            st = os.fstat(fh.fileno())
+            if not stat.S_ISREG(st.st_mode):
+                raise PlyError("is not a regular file", path)
+            header, offset = parse_header(fh.read(MAX_HEADER_BYTES), path)
+            if header.format == "ascii":
+                fh.seek(offset)
+                body = fh.read()
+            else:
+                buf = np.memmap(fh, dtype=np.uint8, mode="c")
     except FileNotFoundError:
         raise PlyError("no such file", path) from None
     except IsADirectoryError:
         raise PlyError("is a folder, not a PLY file", path) from None
     except OSError as exc:
         raise PlyError(f"cannot read: {exc.strerror}", path) from None
-    header, offset = parse_header(bytes(buf[:MAX_HEADER_BYTES]), path)
-    read_body(header, buf, offset, path)
+    if header.format == "ascii":
+        read_ascii(header, body, path)
+        del body
+    else:
+        read_binary(header, path, buf, offset)
+        for el in header.elements:
+            if el.data is not None and el.data.dtype.names and el.count:
+                el.data = _native(el.data)
+    _check_sharp_elements(header, path)
     return header
+
+
+def _native(data: np.ndarray) -> np.ndarray:
+    """``data`` in native byte order, swapped in place where it is not."""
+    native = np.dtype([(f, data.dtype.fields[f][0].newbyteorder("=")) for f in data.dtype.names])
+    if native == data.dtype:
+        return data
+    data.byteswap(inplace=True)
+    return data.view(native)
+
+
+# SHARP elements the camera is read from: their values must be finite numbers.
+_CAMERA_ELEMENTS = ("intrinsic", "extrinsic", "image_size")
+
+
+def _check_sharp_elements(header: PlyHeader, path: str) -> None:
+    for name in P.SHARP_ELEMENTS:
+        el = header.element(name)
+        if el is None or el.count == 0:
+            continue
+        if len(el.properties) != 1 or el.has_lists:
+            raise PlyError(
+                "a SHARP element holds one number per row: expected one property that is "
+                f"not a list, found {len(el.properties)}",
+                path,
+                element=name,
+            )
+        col = el.data[el.properties[0].name]
+        if name in _CAMERA_ELEMENTS and col.dtype.kind == "f" and not np.isfinite(col).all():
+            row = int(np.flatnonzero(~np.isfinite(col))[0])
+            raise PlyError(f"{col[row]} is not a finite number", path, element=name, row=row)
 
 
 def _column(data, name: str) -> np.ndarray:
@@ -83,6 +132,14 @@ def gaussians_from_ply(header: PlyHeader, path: str = "") -> GaussianSet:
         raise PlyError(f"missing required properties: {', '.join(missing)}", path, element=VERTEX)
     if vertex.count == 0:
         raise PlyError("the file holds zero Gaussians", path, element=VERTEX)
+    for p in vertex.properties:
+        if P.is_gaussian_property(p.name) and PLY_TYPES[p.type][0] != "f":
+            raise PlyError(
+                f"is {p.type}: Gaussian parameters must be float or double",
+                path,
+                element=VERTEX,
+                prop=p.name,
+            )
     rest_idx = sorted(i for i in (P.f_rest_index(n) for n in names) if i is not None)
     n_rest = len(rest_idx)
     if n_rest % 3 or n_rest // 3 not in SH_REST_COUNTS.values() or rest_idx != list(range(n_rest)):
@@ -94,6 +151,7 @@ def gaussians_from_ply(header: PlyHeader, path: str = "") -> GaussianSet:
         )
     k = n_rest // 3
     data = vertex.data
+    _clamp_opaque(header, data, path)
 
     matrix = as_matrix(data)
 
@@ -124,6 +182,30 @@ def gaussians_from_ply(header: PlyHeader, path: str = "") -> GaussianSet:
         header=header,
         layout=P.detect_layout([e.name for e in header.elements], n_rest),
     )
+
+
+# Stored for fully opaque splats by converters that write sigmoid^-1(1) = +inf.
+OPAQUE_LOGIT = float(np.finfo(np.float32).max)
+
+
+def _clamp_opaque(header: PlyHeader, data: np.ndarray, path: str) -> None:
+    """Read a +inf opacity logit as the largest finite float32 one, and say so.
+
+    Changed in the (private, writable) records, so stats, compact and a write all see the
+    same finite value.
+    """
+    col = data[P.OPACITY]
+    with np.errstate(invalid="ignore", over="ignore"):
+        if np.isfinite(col.sum(dtype=np.float64)):
+            return
+    opaque = np.isposinf(col)
+    n = int(opaque.sum())
+    if n:
+        col[opaque] = OPAQUE_LOGIT
+        header.warnings.append(
+            f"{path}: {n} opacity logits are +inf (fully opaque); read as {OPAQUE_LOGIT:.9g}, "
+            "the largest finite float32"
+        )
 
 
 def read_gaussians(path: str | Path) -> GaussianSet:
@@ -199,7 +281,7 @@ def vertex_rows(gs: GaussianSet, vertex: PlyElement, start: int, stop: int, orde
 def _update_counts(header: PlyHeader, n: int) -> None:
     """Counts that extra elements carry: SHARP's ``frame`` element is ``[1, N]``."""
     frame = header.element("frame")
-    if frame is not None and not frame.has_lists and frame.count == 2:
+    if frame is not None and frame.data is not None and not frame.has_lists and frame.count == 2:
         data = np.array(frame.data, copy=True)
         field = frame.properties[0].name
         data[field][1] = n

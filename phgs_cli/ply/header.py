@@ -58,14 +58,18 @@ class PlyProperty:
 class PlyElement:
     """An element: its properties and its rows.
 
-    ``data`` is a numpy structured array (fields named like the properties, in the file's byte
-    order) when no property is a list; otherwise a dict of property name to object array.
+    ``data`` is a numpy structured array [count], fields named like the properties; a list
+    property whose rows all hold L values is a field of shape [L] after its count field
+    ``"<name>\\nlen"``. Lists whose lengths vary are kept as the element's bytes instead:
+    ``raw`` in ``raw_format`` (the file's format), with ``data`` None.
     """
 
     name: str
     count: int
     properties: list[PlyProperty]
     data: object = None
+    raw: object = None
+    raw_format: str = ""
 
     @property
     def has_lists(self) -> bool:
@@ -92,6 +96,8 @@ class PlyHeader:
     # Entries are ("raw", text) for comment/obj_info lines or ("element", index).
     layout: list[tuple[str, object]] = field(default_factory=list)
     newline: str = "\n"
+    # What reading changed or found worth saying (one line each), e.g. clamped values.
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def comments(self) -> list[str]:
@@ -124,6 +130,44 @@ class PlyHeader:
 MAX_HEADER_BYTES = 1 << 20
 
 
+def _split_header_lines(buf: bytes, path: str) -> tuple[list[str], int, str]:
+    """The header's lines (newlines removed), the body's offset and the newline sequence.
+
+    The header ends at the first line that is exactly ``end_header``: a comment that merely
+    contains the word does not end it, and no byte after that line belongs to the header.
+    """
+    if not buf.startswith(b"ply"):
+        raise PlyError("not a PLY file (it does not start with 'ply')", path)
+    if buf[3:5] == b"\r\n":
+        newline = "\r\n"
+    elif buf[3:4] in (b"\n", b"\r"):
+        newline = buf[3:4].decode()
+    else:
+        raise PlyError("not a PLY file (first line is not 'ply')", path)
+    nl = newline.encode()
+    lines: list[str] = []
+    pos = 3 + len(nl)
+    while True:
+        stop = buf.find(nl, pos, MAX_HEADER_BYTES)
+        if stop < 0:
+            raise PlyError("no 'end_header' line found: not a PLY file or a truncated header", path)
+        raw = buf[pos:stop]
+        pos = stop + len(nl)
+        try:
+            line = raw.decode("ascii")
+        except UnicodeDecodeError:
+            raise PlyError(
+                f"no 'end_header' line before non-ASCII bytes on header line {len(lines) + 2}: "
+                "a corrupt or truncated header",
+                path,
+            ) from None
+        if "\r" in line or "\n" in line:
+            raise PlyError(f"header line {len(lines) + 2} mixes line endings", path)
+        if line == "end_header":
+            return lines, pos, newline
+        lines.append(line)
+
+
 def parse_header(buf: bytes, path: str) -> tuple[PlyHeader, int]:
     """Parse the header at the start of ``buf``.
 
@@ -133,32 +177,11 @@ def parse_header(buf: bytes, path: str) -> tuple[PlyHeader, int]:
     Raises:
         PlyError: not a PLY file, or a malformed header.
     """
-    if not buf.startswith(b"ply"):
-        raise PlyError("not a PLY file (it does not start with 'ply')", path)
-    end = buf.find(b"end_header", 0, MAX_HEADER_BYTES)
-    if end < 0:
-        raise PlyError("no 'end_header' line found: not a PLY file or a truncated header", path)
-    # The body starts after the newline (\n or \r\n) that ends the end_header line.
-    stop = end + len(b"end_header")
-    if buf[stop : stop + 2] == b"\r\n":
-        body, newline = stop + 2, "\r\n"
-    elif buf[stop : stop + 1] in (b"\n", b"\r"):
-        body, newline = stop + 1, "\n" if buf[stop : stop + 1] == b"\n" else "\r"
-    else:
-        raise PlyError("'end_header' is not followed by a line break", path)
-    try:
-        text = buf[:end].decode("ascii")
-    except UnicodeDecodeError as exc:
-        raise PlyError("the header is not ASCII text", path) from exc
-    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
-    if lines and lines[-1] == "":
-        lines.pop()
-    if not lines or lines[0].strip() != "ply":
-        raise PlyError("not a PLY file (first line is not 'ply')", path)
+    lines, body, newline = _split_header_lines(buf, path)
     fmt = version = None
     elements: list[PlyElement] = []
     layout: list[tuple[str, object]] = []
-    for lineno, line in enumerate(lines[1:], start=2):
+    for lineno, line in enumerate(lines, start=2):
         words = line.split()
         if not words:
             continue
@@ -166,22 +189,29 @@ def parse_header(buf: bytes, path: str) -> tuple[PlyHeader, int]:
         if key in ("comment", "obj_info"):
             layout.append(("raw", line))
         elif key == "format":
+            if fmt is not None:
+                raise PlyError(f"header line {lineno}: a second 'format' line", path)
             if len(words) != 3 or words[1] not in FORMATS:
                 raise PlyError(f"header line {lineno}: unknown format {line!r}", path)
+            if words[2] != "1.0":
+                raise PlyError(f"header line {lineno}: PLY version {words[2]!r} is not 1.0", path)
             fmt, version = words[1], words[2]
         elif key == "element":
+            if fmt is None:
+                raise PlyError(f"header line {lineno}: 'element' before the 'format' line", path)
             if len(words) != 3:
                 raise PlyError(f"header line {lineno}: malformed element line {line!r}", path)
-            try:
-                count = int(words[2])
-            except ValueError:
+            if not words[2].isdigit():
                 raise PlyError(
-                    f"header line {lineno}: element count {words[2]!r} is not an integer", path
-                ) from None
-            if count < 0:
-                raise PlyError(f"header line {lineno}: negative element count {count}", path)
+                    f"header line {lineno}: element count {words[2]!r} is not a "
+                    "non-negative integer",
+                    path,
+                )
+            if any(e.name == words[1] for e in elements):
+                raise PlyError(f"header line {lineno}: a second element {words[1]!r}", path)
+            _check_has_properties(elements, path)
             layout.append(("element", len(elements)))
-            elements.append(PlyElement(words[1], count, []))
+            elements.append(PlyElement(words[1], int(words[2]), []))
         elif key == "property":
             if not elements:
                 raise PlyError(f"header line {lineno}: property before any element", path)
@@ -193,6 +223,7 @@ def parse_header(buf: bytes, path: str) -> tuple[PlyHeader, int]:
                 and words[1] == "list"
                 and words[2] in PLY_TYPES
                 and words[3] in PLY_TYPES
+                and PLY_TYPES[words[2]][0] in "iu"
             ):
                 prop = PlyProperty(words[4], words[3], words[2])
             else:
@@ -206,4 +237,12 @@ def parse_header(buf: bytes, path: str) -> tuple[PlyHeader, int]:
             raise PlyError(f"header line {lineno}: unexpected keyword {key!r}", path)
     if fmt is None:
         raise PlyError("the header has no 'format' line", path)
+    _check_has_properties(elements, path)
     return PlyHeader(fmt, version, elements, layout, newline), body
+
+
+def _check_has_properties(elements: list[PlyElement], path: str) -> None:
+    """Rows without properties hold nothing, so no file size bounds their count: refused."""
+    if elements and elements[-1].count and not elements[-1].properties:
+        el = elements[-1]
+        raise PlyError(f"declares {el.count} rows but no properties", path, element=el.name)
