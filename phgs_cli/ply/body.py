@@ -229,6 +229,9 @@ def read_ascii(header: PlyHeader, body: bytes, path: str) -> None:
     pos = 0
     for el in header.elements:
         pos = _read_ascii_element(el, body, pos, path)
+    if declared and not body[:pos].endswith(b"\n"):
+        # A cut inside the last row leaves a shorter number that still parses.
+        raise PlyError("the last row has no line break: a truncated file?", path)
     if body[pos:].strip():
         last = header.elements[-1].name if header.elements else "header"
         raise PlyError(

@@ -1,0 +1,106 @@
+"""Mutations of valid PLY files, shared by tests/test_ply_fuzz.py (Hypothesis draws the
+choices) and benchmarks/fuzz_cli.py (a seeded ``random.Random`` does).
+
+Each mutant says whether it must be refused: a change a reader can always detect
+(a count, a truncation, a structural header line, a binary type or body size change) as
+opposed to one that yields another valid file (a flipped float bit, a new comment).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+
+HEADER_LINES = [
+    b"comment end_header",
+    b"comment x",
+    b"obj_info y",
+    b"end_header",
+    b"element vertex 3",
+    b"element extra 1000000000000",
+    b"element face 2",
+    b"property float x",
+    b"property uchar opacity",
+    b"property double q",
+    b"property list uchar int vertex_indices",
+    b"property list float float bad",
+    b"format ascii 1.0",
+    b"format binary_big_endian 1.0",
+    b"",
+    b"   ",
+    b"element",
+    b"property",
+]
+TYPES = [b"float", b"double", b"uchar", b"char", b"int", b"uint", b"short", b"float64", b"int8"]
+SIZES = {b"float": 4, b"float32": 4, b"double": 8, b"float64": 8, b"uchar": 1, b"char": 1,
+         b"int8": 1, b"uint8": 1, b"short": 2, b"ushort": 2, b"int": 4, b"uint": 4}  # fmt: skip
+KINDS = ["flip", "truncate", "insert", "remove", "dup", "count", "type", "splice"]
+COUNTS = [0, 1, 2, 5, 7, 10**12, -1]  # -1: twice the old count
+
+
+def _benign(line: bytes) -> bool:
+    """A header line whose insertion or removal leaves the data as it was."""
+    return not line.strip() or line.split()[0] in (b"comment", b"obj_info")
+
+
+def mutate(seed: bytes, pick: Callable[[int, int], int]) -> tuple[bytes, bool]:
+    """One to three mutations of ``seed``; ``pick(a, b)`` returns an int in ``[a, b]``.
+
+    Returns:
+        The mutant and whether a correct reader must refuse it (or read it unchanged).
+    """
+    data = bytearray(seed)
+    split = seed.index(b"end_header") + len(b"end_header\n")
+    binary = b"format ascii" not in seed[:split]
+    must = False
+    for _ in range(pick(1, 3)):
+        kind = KINDS[pick(0, len(KINDS) - 1)]
+        lines = bytes(data[:split]).split(b"\n")
+        if kind == "flip" and data:
+            i = pick(0, len(data) - 1)
+            data[i] ^= 1 << pick(0, 7)
+        elif kind == "truncate":
+            cut = pick(0, len(data))
+            must |= cut < len(data)
+            data = data[:cut]
+            split = min(split, cut)
+        elif kind in ("insert", "remove", "dup") and len(lines) > 2:
+            i = pick(1, len(lines) - 2)
+            if kind == "insert":
+                line = HEADER_LINES[pick(0, len(HEADER_LINES) - 1)]
+                lines.insert(i, line)
+            elif kind == "remove":
+                line = lines.pop(i)
+            else:
+                line = lines[i]
+                lines.insert(i, line)
+            must |= not _benign(line)
+            head = b"\n".join(lines)
+            data = bytearray(head) + data[split:]
+            split = len(head)
+        elif kind == "count":
+            counts = list(re.finditer(rb"element \S+ (\d+)", bytes(data[:split])))
+            if counts:
+                m = counts[pick(0, len(counts) - 1)]
+                new = COUNTS[pick(0, len(COUNTS) - 1)]
+                old = int(m.group(1))
+                new = new if new >= 0 else 2 * old
+                must |= new != old
+                text = str(new).encode()
+                data[m.start(1) : m.end(1)] = text
+                split += len(text) - (m.end(1) - m.start(1))
+        elif kind == "type":
+            props = list(re.finditer(rb"property (\w+) ", bytes(data[:split])))
+            if props:
+                m = props[pick(0, len(props) - 1)]
+                new = TYPES[pick(0, len(TYPES) - 1)]
+                must |= binary and SIZES.get(m.group(1)) != SIZES[new]
+                data[m.start(1) : m.end(1)] = new
+                split += len(new) - (m.end(1) - m.start(1))
+        elif kind == "splice" and data:
+            i = pick(0, len(data))
+            n = pick(1, 16)
+            data[i:i] = bytes(pick(0, 255) for _ in range(n))
+            must |= binary and i >= split
+            split += n if i < split else 0
+    return bytes(data), must
