@@ -147,10 +147,22 @@ def main() -> None:
         src = read_gaussians(files["flash3d"])
         src_header = read_ply(files["flash3d"])
         rec = src_header.element("vertex").data
+        src_names = [p.name for p in read_ply(files["sharp"]).element("vertex").properties]
         dt = np.dtype([(f, "<f8" if f == "opacity" else "<f4") for f in rec.dtype.names])
         mixed.write_bytes(raw[:hdr_end] + rec.astype(dt).tobytes())
         del src, src_header, rec
         variants["flash3d mixed f4/f8"] = mixed
+        # The shortest ASCII rows there are: each value 2 bytes of text, 4 in memory.
+        zeros = root / "zeros_ascii.ply"
+        n = 1_179_648
+        zeros.write_bytes(
+            b"ply\nformat ascii 1.0\n"
+            + f"element vertex {n}\n".encode()
+            + b"".join(f"property float {p}\n".encode() for p in src_names)
+            + b"end_header\n"
+            + b"0 0 0 0 0 0 0 0 0 0 0 0 0 0\n" * n
+        )
+        variants["SHARP-size ascii zeros"] = zeros
         phgs = [sys.executable, "-m", "phgs_cli", "stats", "--json"]
         print(f"\n{'stats on':22} {'file MB':>8} {'peak MB':>8} {'limit MB':>9}")
         for name, p in variants.items():

@@ -102,9 +102,11 @@ class GaussianSet:
         """[N] bool: rows with a NaN or Inf in any Gaussian parameter."""
         bad = np.zeros(len(self), dtype=bool)
         for arr in self.param_arrays().values():
-            # A float64 sum of finite float32 values is finite: one fast pass in the usual case.
-            if arr.size == 0 or np.isfinite(arr.sum(dtype=np.float64)):
-                continue
+            # A float64 sum of finite float32 values is finite: one fast pass in the usual case
+            # (inf - inf in the sum is expected here, not worth a warning line).
+            with np.errstate(invalid="ignore", over="ignore"):
+                if arr.size == 0 or np.isfinite(arr.sum(dtype=np.float64)):
+                    continue
             bad |= ~np.isfinite(arr.reshape(len(self), -1)).all(axis=1)
         return bad
 

@@ -1,9 +1,13 @@
 """Mutations of valid PLY files, shared by tests/test_ply_fuzz.py (Hypothesis draws the
 choices) and benchmarks/fuzz_cli.py (a seeded ``random.Random`` does).
 
-Each mutant says whether it must be refused: a change a reader can always detect
-(a count, a truncation, a structural header line, a binary type or body size change) as
-opposed to one that yields another valid file (a flipped float bit, a new comment).
+Each mutant says whether it must be refused: one change a reader can always detect (a
+count, a truncation, a structural header line, a binary type or body size change) as
+opposed to one that yields another valid file (a flipped float bit, a new comment). Two
+such changes can cancel out (a 3-byte splice into the vertex rows and a ``uchar`` -> ``int``
+change of a later property make a valid file), and a flipped or spliced header byte can
+change a count, so only a mutant with exactly one structural change and no other change
+(but flipped bits in a binary body) must be refused.
 """
 
 from __future__ import annotations
@@ -52,16 +56,17 @@ def mutate(seed: bytes, pick: Callable[[int, int], int]) -> tuple[bytes, bool]:
     data = bytearray(seed)
     split = seed.index(b"end_header") + len(b"end_header\n")
     binary = b"format ascii" not in seed[:split]
-    must = False
+    structural, other = 0, False
     for _ in range(pick(1, 3)):
         kind = KINDS[pick(0, len(KINDS) - 1)]
         lines = bytes(data[:split]).split(b"\n")
         if kind == "flip" and data:
             i = pick(0, len(data) - 1)
             data[i] ^= 1 << pick(0, 7)
+            other |= not binary or i < split
         elif kind == "truncate":
             cut = pick(0, len(data))
-            must |= cut < len(data)
+            structural += cut < len(data)
             data = data[:cut]
             split = min(split, cut)
         elif kind in ("insert", "remove", "dup") and len(lines) > 2:
@@ -74,7 +79,7 @@ def mutate(seed: bytes, pick: Callable[[int, int], int]) -> tuple[bytes, bool]:
             else:
                 line = lines[i]
                 lines.insert(i, line)
-            must |= not _benign(line)
+            structural += not _benign(line)
             head = b"\n".join(lines)
             data = bytearray(head) + data[split:]
             split = len(head)
@@ -85,7 +90,7 @@ def mutate(seed: bytes, pick: Callable[[int, int], int]) -> tuple[bytes, bool]:
                 new = COUNTS[pick(0, len(COUNTS) - 1)]
                 old = int(m.group(1))
                 new = new if new >= 0 else 2 * old
-                must |= new != old
+                structural += new != old
                 text = str(new).encode()
                 data[m.start(1) : m.end(1)] = text
                 split += len(text) - (m.end(1) - m.start(1))
@@ -94,13 +99,16 @@ def mutate(seed: bytes, pick: Callable[[int, int], int]) -> tuple[bytes, bool]:
             if props:
                 m = props[pick(0, len(props) - 1)]
                 new = TYPES[pick(0, len(TYPES) - 1)]
-                must |= binary and SIZES.get(m.group(1)) != SIZES[new]
+                resized = binary and SIZES.get(m.group(1)) != SIZES[new]
+                structural += resized
+                other |= not resized and m.group(1) != new  # the values read change
                 data[m.start(1) : m.end(1)] = new
                 split += len(new) - (m.end(1) - m.start(1))
         elif kind == "splice" and data:
             i = pick(0, len(data))
             n = pick(1, 16)
             data[i:i] = bytes(pick(0, 255) for _ in range(n))
-            must |= binary and i >= split
+            structural += binary and i >= split
+            other |= not binary or i < split
             split += n if i < split else 0
-    return bytes(data), must
+    return bytes(data), structural == 1 and not other

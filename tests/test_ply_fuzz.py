@@ -10,6 +10,7 @@ element counts and property types, spliced bytes. Bounded to about a minute in a
 
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
@@ -19,6 +20,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from ply_mutants import mutate
 
+from phgs_cli.cli import main
 from phgs_cli.errors import PhgsError
 from phgs_cli.ply import read_gaussians, write_gaussians
 from phgs_cli.ply.sharp import sharp_header
@@ -129,3 +131,23 @@ def test_seeds_are_valid(seeds, tmp_path):
         p = tmp_path / f"{name}.ply"
         p.write_bytes(data)
         assert len(read_gaussians(p)) > 0, name
+
+
+@pytest.mark.parametrize("name", ["sharp", "ascii"])
+def test_mutants_through_the_stats_command(seeds, tmp_path_factory, capsys, name):
+    """The CLI entry: exit 0 with one JSON document, or exit 1 with one stderr line."""
+    path = tmp_path_factory.mktemp("cli") / "m.ply"
+
+    @settings(FUZZ, max_examples=max(20, FUZZ.max_examples // 5))
+    @given(mutant=mutants(seeds[name]))
+    def run(mutant):
+        path.write_bytes(mutant[0])
+        code = main(["stats", "--json", str(path)])
+        cap = capsys.readouterr()
+        if code == 0:
+            assert json.loads(cap.out)["gaussians"] > 0
+        else:
+            assert code == 1 and cap.out == ""
+            assert cap.err.startswith(f"phgs: {path}: ") and cap.err.count("\n") == 1
+
+    run()
