@@ -80,15 +80,16 @@ def face_file(path: Path, src: Path, faces: int) -> None:
     path.write_bytes(head + raw[end:] + bytes(faces))
 
 
-def peak_mb(cmd: list[str]) -> float:
-    """Peak RSS (MB) of ``cmd``, measured by /usr/bin/time: a child forked from this large
-    process would count this process's pages in its own peak."""
+def wall_and_peak(cmd: list[str]) -> tuple[float, float]:
+    """Wall seconds and peak RSS (MB) of ``cmd``, measured by /usr/bin/time: a child forked
+    from this large process would count this process's pages in its own peak."""
     res = subprocess.run(
-        ["/usr/bin/time", "-f", "%M", *cmd], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        ["/usr/bin/time", "-f", "%e %M", *cmd], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )
     if res.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed: {res.stderr.decode()}")
-    return int(res.stderr.decode().split()[-1]) * 1024 / 1e6
+    wall, kib = res.stderr.decode().split()[-2:]
+    return float(wall), int(kib) * 1024 / 1e6
 
 
 def main() -> None:
@@ -164,13 +165,15 @@ def main() -> None:
         )
         variants["SHARP-size ascii zeros"] = zeros
         phgs = [sys.executable, "-m", "phgs_cli", "stats", "--json"]
-        print(f"\n{'stats on':22} {'file MB':>8} {'peak MB':>8} {'limit MB':>9}")
+        print(f"\n{'stats on':22} {'file MB':>8} {'median s':>9} {'peak MB':>8} {'limit MB':>9}")
         for name, p in variants.items():
             size = p.stat().st_size / 1e6
-            peak = max(peak_mb(phgs + [str(p)]) for _ in range(3))
+            runs = [wall_and_peak(phgs + [str(p)]) for _ in range(3)]
+            wall = statistics.median(r[0] for r in runs)
+            peak = max(r[1] for r in runs)
             limit = 2 * size + 200
             flag = "" if peak <= limit else "  OVER"
-            print(f"{name:22} {size:8.1f} {peak:8.0f} {limit:9.0f}{flag}")
+            print(f"{name:22} {size:8.1f} {wall:9.2f} {peak:8.0f} {limit:9.0f}{flag}")
 
 
 if __name__ == "__main__":

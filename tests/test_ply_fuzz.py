@@ -96,8 +96,8 @@ def assert_same_values(gs, ref) -> None:
 
 
 FUZZ = settings(
-    # PHGS_FUZZ_EXAMPLES=5000 for a longer hunt; 150 per seed keeps CI near 10 s.
-    max_examples=int(os.environ.get("PHGS_FUZZ_EXAMPLES", "150")),
+    # PHGS_FUZZ_EXAMPLES=5000 for a longer hunt; 300 per seed keeps CI near 30 s.
+    max_examples=int(os.environ.get("PHGS_FUZZ_EXAMPLES", "300")),
     deadline=2000,  # ms per example: a mutant that makes the reader crawl fails the test
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
     # The same mutants on every run, so CI cannot flake; PHGS_FUZZ_RANDOM=1 for new ones.

@@ -259,3 +259,17 @@ def test_infinite_opacity_logit_is_read_as_the_largest_finite(tmp_path, capsys):
     cap = capsys.readouterr()
     assert f"phgs: warning: {warning}\n" in cap.err
     assert "0 / 0" in cap.err  # NaN / Inf row
+
+
+def test_a_megabyte_of_comments_reads_and_round_trips(tmp_path):
+    # Past the size phgs hands to plyfile (whose header parser reads a byte at a time).
+    comments = "\n".join(["comment " + "x" * 90] * 10000)
+    v = values()
+    raw = head(comment=comments) + v.tobytes()
+    p = tmp_path / "long_header.ply"
+    p.write_bytes(raw)
+    gs = read_gaussians(p)
+    np.testing.assert_array_equal(gs.log_scales, v[:, 7:10])
+    out = tmp_path / "out.ply"
+    write_gaussians(gs, out)
+    assert out.read_bytes() == raw

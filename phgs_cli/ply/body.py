@@ -26,6 +26,8 @@ from phgs_cli.ply.header import FORMATS, PLY_TYPES, PlyElement, PlyHeader
 
 # Lines of an ASCII element parsed per loadtxt call: bounds its temporary token storage.
 ASCII_CHUNK = 65536
+# Longer headers are not handed to plyfile (see read_binary).
+PLYFILE_MAX_HEADER = 65536
 # Bytes at the start of a binary body tested for being plain text.
 TEXT_PROBE = 4096
 _TEXT_BYTES = np.zeros(256, dtype=bool)
@@ -95,9 +97,10 @@ def read_binary(header: PlyHeader, path: str, buf: np.ndarray, offset: int) -> N
             f"element {last!r}): a row count does not match the data",
             path,
         )
-    # plyfile drops a list's count field, which a verbatim write needs: own mapping there.
+    # plyfile drops a list's count field, which a verbatim write needs, and reads a header
+    # a byte at a time (0.6 s for 1 MB of comments): own mapping there.
     lists = any(e.has_lists for e in header.elements)
-    arrays = None if lists else _plyfile_arrays(path, header)
+    arrays = None if lists or offset > PLYFILE_MAX_HEADER else _plyfile_arrays(path, header)
     for el, dt, start in mapped:
         if arrays is not None:
             el.data = arrays[el.name]
