@@ -273,3 +273,15 @@ def test_a_megabyte_of_comments_reads_and_round_trips(tmp_path):
     out = tmp_path / "out.ply"
     write_gaussians(gs, out)
     assert out.read_bytes() == raw
+
+
+def test_printable_uchar_element_before_the_vertex_is_not_taken_for_text(tmp_path):
+    v = values()
+    text = b"written by a tool " * 300  # 5,400 printable bytes, more than the text probe
+    raw = head().replace(
+        b"element vertex", f"element note {len(text)}\nproperty uchar c\nelement vertex".encode()
+    )
+    raw += text + v.tobytes()
+    p = tmp_path / "note.ply"
+    p.write_bytes(raw)
+    np.testing.assert_array_equal(read_gaussians(p).means, v[:, :3])

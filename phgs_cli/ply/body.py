@@ -74,10 +74,14 @@ def read_binary(header: PlyHeader, path: str, buf: np.ndarray, offset: int) -> N
     """
     order = FORMATS[header.format]
     total = len(buf)
-    _refuse_text_body(header, buf, offset, path)
     pos = offset
     mapped: list[tuple[PlyElement, np.dtype, int]] = []
+    probed = False
     for el in header.elements:
+        if not probed and el.count and any(PLY_TYPES[p.type][1] != "1" for p in el.properties):
+            # Bytes of 1-byte properties may all be printable; wider values practically never.
+            _refuse_text_body(header, buf, pos, path)
+            probed = True
         lengths = _first_row_lengths(el, buf, pos, order) if el.has_lists else {}
         dt = list_dtype(el, order, lengths) if lengths is not None else None
         if dt is not None and (not el.has_lists or _lists_have_lengths(el, buf, pos, dt, lengths)):
