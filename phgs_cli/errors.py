@@ -68,3 +68,7 @@ class UsageError(PhgsError):
 
 class OutputError(PhgsError):
     """An output path cannot be written (exists, folder missing, equals the input)."""
+
+
+class FormatError(PhgsError):
+    """A compressed Gaussian file (.splat, .spz, .sog, .compressed.ply) is malformed."""
