@@ -19,7 +19,6 @@ from phgs_cli.camera import Camera, camera_from_ply, load_camera
 from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, UsageError
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.image import fit_long_side, load_image
-from phgs_cli.ply import read_gaussians, write_gaussians
 from phgs_cli.sampling import keep_count
 from phgs_cli.scores import ScoreContext, score_names, select
 
@@ -45,6 +44,10 @@ class CompactOptions:
     # (a SHARP-size file with a 1536x1024 image: 18.5 s and 3.3 GB at full size, 6 s and
     # 1.0 GB at 512). None or 0: full size.
     refine_size: int | None = 512
+    # Output file format (phgs_cli.formats name); None: from the output's extension.
+    out_format: str | None = None
+    spz_version: int = 4
+    ply_format: str | None = None  # "binary_little_endian" etc.; None: the input's
 
 
 Stage = Callable[[str], None]
@@ -55,9 +58,16 @@ def _noop(_: str) -> None:
 
 
 def default_output(ply_path: str | Path) -> Path:
-    """``scene.ply`` -> ``scene.compact.ply`` beside the input."""
+    """``scene.ply`` -> ``scene.compact.ply`` beside the input (``scene.spz`` ->
+    ``scene.compact.spz``: the input's format)."""
+    from phgs_cli.formats import detect_format
+
     p = Path(ply_path)
-    return p.with_name(f"{p.stem}.compact{p.suffix or '.ply'}")
+    ext = next(
+        (e for e in detect_format(p).extensions if p.name.lower().endswith(e)), p.suffix or ".ply"
+    )
+    stem = p.name[: len(p.name) - len(ext)] if p.name.lower().endswith(ext) else p.stem
+    return p.with_name(f"{stem}.compact{ext}")
 
 
 def check_output(ply_path: str | Path, out_path: str | Path, force: bool) -> Path:
@@ -342,9 +352,16 @@ def compact_file(
     Raises:
         PhgsError: bad input (file, image, camera, parameters) or output.
     """
+    from phgs_cli.formats import check_write_options, format_for_output, losses, read_any, write_any
+    from phgs_cli.formats.sidecar import check_sidecar, sidecar_document, write_sidecar
+    from phgs_cli.formats.sidecar import sidecar_path as sidecar_path_of
+
     t0 = time.perf_counter()
     ply_path = str(ply_path)
     out_path = check_output(ply_path, output or default_output(ply_path), force)
+    # An extension phgs cannot write is refused before any work, as is a bad --format.
+    fmt = format_for_output(out_path, options.out_format)
+    check_write_options(fmt, spz_version=options.spz_version, ply_format=options.ply_format)
     check_options(options)
     if options.sh_degree is not None and options.sh_degree not in (0, 1, 2, 3):
         raise UsageError(f"--sh-degree must be 0, 1, 2 or 3, got {options.sh_degree}")
@@ -352,7 +369,15 @@ def compact_file(
     keep_count(10**9, keep=options.keep, count=options.count, max_mb=options.max_mb)
     stage("read")
     t = time.perf_counter()
-    gs = read_gaussians(ply_path)
+    gs = read_any(ply_path)
+    if options.sh_degree is not None and options.sh_degree > gs.sh_degree:
+        raise UsageError(
+            f"--sh-degree {options.sh_degree} keeps more bands than the input has "
+            f"(SH degree {gs.sh_degree}); phgs never adds bands"
+        )
+    needs_sidecar = fmt.name != "ply" and sidecar_document(gs) is not None
+    if needs_sidecar:
+        check_sidecar(out_path, force)
     image = load_image(image_path)
     camera, origin = resolve_camera(gs, camera_path, image, ply_path)
     gs, n_bad = check_valid(gs, ply_path, options.drop_invalid)
@@ -360,7 +385,11 @@ def compact_file(
     out, report = compact_gaussians(gs, image, camera, options, stage)
     stage("write")
     t = time.perf_counter()
-    file_bytes_after = write_gaussians(out, out_path)
+    format_warnings = losses(out, fmt, sidecar=sidecar_path_of(out_path))
+    file_bytes_after = write_any(
+        out, out_path, fmt, spz_version=options.spz_version, ply_format=options.ply_format
+    )
+    sidecar = write_sidecar(out, out_path) if needs_sidecar else None
     t_write = time.perf_counter() - t
     c_in, c_out = gs.stored_floats, out.stored_floats
     n_in = len(gs) + n_bad
@@ -382,9 +411,14 @@ def compact_file(
         "float32_bytes_after": f32_after,
         "file_bytes_before": file_before,
         "file_bytes_after": file_bytes_after,
+        "format": fmt.name,
+        "bytes_per_gaussian_after": file_bytes_after / len(out),
+        "sidecar": None if sidecar is None else str(sidecar),
         "reduction_float32": 1.0 - f32_after / f32_before,
         "reduction_file": 1.0 - file_bytes_after / file_before,
     }
+    if format_warnings:
+        full["warnings"] = full.get("warnings", []) + format_warnings
     full["timings_s"] = {
         "read": t_read,
         **report["timings_s"],

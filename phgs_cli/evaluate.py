@@ -197,13 +197,13 @@ def evaluate(
     Raises:
         PhgsError: a missing or malformed scene folder or .ply.
     """
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.formats import read_any
 
     views = load_targets(scene_dir)
     available, detail = lpips_status()
     results = []
     for p in plys:
-        gs = read_gaussians(p)
+        gs = read_any(p)
         res = evaluate_gaussians(
             gs, views, crop=crop, eps2d=eps2d, with_lpips=available, background=background
         )

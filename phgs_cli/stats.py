@@ -197,15 +197,30 @@ def _map_threads(fn, items: list) -> list:
     return out
 
 
+def _format_fields(fmt, path: str, n: int) -> dict:
+    """The file format, its bytes per Gaussian and how it quantises each parameter."""
+    from phgs_cli.formats.describe import format_fields
+
+    return format_fields(fmt, path, n)
+
+
 def file_stats(path: str | Path) -> dict:
     """Everything ``phgs stats`` shows about one Gaussian file.
 
     Raises:
         PhgsError: the file cannot be read as a Gaussian splatting .ply.
     """
+    from phgs_cli.formats import detect_format
+
     path = str(path)
-    header = read_ply(path)
-    gs = gaussians_from_ply(header, path)
+    fmt = detect_format(path)
+    if fmt.name == "ply":
+        header = read_ply(path)
+        gs = gaussians_from_ply(header, path)
+    else:
+        from phgs_cli.formats.describe import as_ply
+
+        header, gs = as_ply(path, fmt)
     layout_id, layout = describe_layout(gs)
     params, rest, raw_finite = _param_block(gs, header.element("vertex"))
     opac = params[3].copy()
@@ -259,4 +274,5 @@ def file_stats(path: str | Path) -> dict:
             {"name": e.name, "count": e.count} for e in header.elements if e.name != "vertex"
         ],
         "comments": header.comments,
+        **_format_fields(fmt, path, len(gs)),
     }

@@ -123,7 +123,7 @@ def test_stats_shows_sharp_camera_and_grid(tmp_path, capsys):
     p = tmp_path / "sharp.ply"
     write_gaussians(gs, p)
     code, out, _ = run(capsys, "stats", p, "--json")
-    d = json.loads(out)
+    (d,) = json.loads(out)["files"]
     assert code == 0 and d["layout_id"] == "sharp" and d["floats_per_gaussian"] == 14
     cam = d["camera"]
     assert (cam["width"], cam["height"], cam["fx"], cam["cx"], cam["cy"]) == (
@@ -205,7 +205,7 @@ def test_stats_json_counts_and_side_by_side(example_dir, tmp_path, capsys):
     write_gaussians(gs, p)
     code, out, _ = run(capsys, "stats", p, "--json")
     assert code == 0
-    d = json.loads(out)
+    (d,) = json.loads(out)["files"]
     assert d["gaussians"] == 200 and d["floats_per_gaussian"] == 23
     assert d["float32_bytes"] == 200 * 23 * 4 and d["file_bytes"] == p.stat().st_size
     assert d["layout"] == "INRIA SH degree 1"

@@ -29,7 +29,31 @@ def compact(
         ),
     ] = None,
     output: Annotated[
-        Path | None, typer.Option("--output", "-o", help="Output .ply (default IN.compact.ply).")
+        Path | None,
+        typer.Option(
+            "--output",
+            "-o",
+            help="Output file; its extension picks the format (.ply, .compressed.ply, .spz, "
+            ".sog, .splat). Default IN.compact.EXT.",
+        ),
+    ] = None,
+    out_format: Annotated[
+        str | None,
+        typer.Option(
+            "--format",
+            help="Output format whatever the extension: ply, compressed.ply, spz, sog, splat.",
+        ),
+    ] = None,
+    spz_version: Annotated[
+        int, typer.Option("--spz-version", help="SPZ version to write: 4 (zstd) or 3 (gzip).")
+    ] = 4,
+    ply_format: Annotated[
+        str | None,
+        typer.Option(
+            "--ply-format",
+            help="Write .ply as binary_little_endian, binary_big_endian or ascii "
+            "(default: the input's; splat-transform refuses ASCII, SHARP big-endian).",
+        ),
     ] = None,
     score: Annotated[
         str,
@@ -128,6 +152,9 @@ def compact(
         check=check,
         eps2d=eps2d,
         refine_size=refine_size,
+        out_format=out_format,
+        spz_version=spz_version,
+        ply_format=ply_format,
     )
     if manifest is None:
         if ply is None or image is None:
@@ -239,8 +266,14 @@ def _print_report(rep: dict) -> None:
     t.add_row(
         "file size",
         human_bytes(rep["file_bytes_before"]),
-        human_bytes(rep["file_bytes_after"]),
+        f"{human_bytes(rep['file_bytes_after'])} ({rep['format']})",
         f"{rep['reduction_file']:.1%}",
+    )
+    t.add_row(
+        "bytes per Gaussian",
+        f"{rep['file_bytes_before'] / ng0:.1f}",
+        f"{rep['bytes_per_gaussian_after']:.1f}",
+        "",
     )
     for layer, n0 in rep["layers_before"].items():
         n1 = rep["layers_after"].get(layer, 0)
@@ -256,6 +289,8 @@ def _print_report(rep: dict) -> None:
             "source-view PSNR vs the source image: " + ", ".join(parts)
             + f"; output vs dense {sv['psnr_output_vs_dense']:.2f} dB"
         )  # fmt: skip
+    if rep.get("sidecar"):
+        err.print(f"the camera and extra elements the format cannot hold: {rep['sidecar']}")
     steps = rep["refine_steps"]
     how = f"refined {steps} steps" if steps else "pruned only"
     if rep["refine_steps_default"]:

@@ -47,8 +47,8 @@ def render(
 
     from phgs_cli.camera import camera_from_ply, load_camera
     from phgs_cli.errors import CameraError, OutputError, UsageError
+    from phgs_cli.formats import read_any
     from phgs_cli.image import save_image
-    from phgs_cli.ply import read_gaussians
 
     try:
         bg = [float(x) for x in background.split(",")]
@@ -57,8 +57,8 @@ def render(
     except ValueError:
         raise UsageError(f"--background must be r,g,b, got {background!r}") from None
     out = output or ply.with_suffix(".png")
-    gs = read_gaussians(ply)
-    other = read_gaussians(compare) if compare is not None else None
+    gs = read_any(ply)
+    other = read_any(compare) if compare is not None else None
     if camera:
         cams = [(str(c), load_camera(c)) for c in camera]
     else:

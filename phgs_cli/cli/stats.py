@@ -15,11 +15,16 @@ BARS = " ▁▂▃▄▅▆▇█"
 
 
 def stats(
-    files: Annotated[list[Path], typer.Argument(help="Gaussian .ply files.")],
+    files: Annotated[
+        list[Path],
+        typer.Argument(help="Gaussian files (.ply, .compressed.ply, .spz, .sog, .splat)."),
+    ],
     json_out: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> int:
-    """Show layout, count, storage, parameter ranges, opacity histogram and embedded camera.
+    """Show format, layout, count, storage, parameter ranges, opacity histogram and camera.
+
+    Reads .ply, .compressed.ply, .spz, .sog and .splat. --json prints {"files": [...]}.
 
     Example: phgs stats dense.ply dense.compact.ply
     """
@@ -30,14 +35,15 @@ def stats(
         try:
             docs.append(file_stats(f))
         except PhgsError as exc:
-            if len(files) == 1:
+            if len(files) == 1 and not json_out:
                 raise
             failed += 1
             docs.append({"file": str(f), "error": str(exc)})
-            if not json_out:
+            if not quiet:
                 err.print(f"phgs: {exc}", markup=False)
     if json_out:
-        print_json(docs[0] if len(files) == 1 else {"files": docs})
+        # One shape for one file or many, a bad file an "error" entry either way.
+        print_json({"files": docs})
     elif not quiet:
         good = [d for d in docs if "error" not in d]
         _render(good, parameters=len(good) > 1)
@@ -77,6 +83,7 @@ def _render(docs: list[dict], parameters: bool) -> None:
     row("floats per Gaussian (C)", lambda d: str(d["floats_per_gaussian"]))
     row("float32 storage n*C*4", lambda d: human_bytes(d["float32_bytes"]))
     row("file size", lambda d: human_bytes(d["file_bytes"]))
+    row("bytes per Gaussian", lambda d: f"{d['bytes_per_gaussian']:.2f}")
     for name in docs[0]["parameters"] if parameters else []:
         row(
             f"{name} min/median/max",
@@ -127,6 +134,10 @@ def _render_parameters(d: dict) -> None:
         )  # fmt: skip
     err.print(t)
     err.print("opacity is after the sigmoid, scales after exp; f_rest pools every coefficient")
+    if d.get("file_format") != "ply":
+        err.print(f"{d['format']} stores: " + "; ".join(
+            f"{k} {v}" for k, v in d["quantisation"].items()
+        ))  # fmt: skip
 
 
 def _nan_inf(d: dict) -> str:

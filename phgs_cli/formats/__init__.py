@@ -55,7 +55,25 @@ FORMATS: dict[str, Format] = {
 # Formats others use that phgs names but cannot write: a clear refusal, not a .ply in disguise.
 UNSUPPORTED = {".ksplat": "ksplat", ".glb": "glb", ".gltf": "gltf", ".lcc": "lcc"}
 
-WRITE_OPTIONS = {"spz": ("spz_version",)}
+PLY_FORMATS = ("binary_little_endian", "binary_big_endian", "ascii")
+
+
+def check_write_options(fmt: Format, spz_version: int = 4, ply_format: str | None = None) -> None:
+    """Refuse writer options that make no sense for ``fmt``.
+
+    Raises:
+        UsageError: an SPZ version other than 3 or 4, an unknown PLY format, or a PLY format
+            for a non-PLY output.
+    """
+    if spz_version not in (3, 4):
+        raise UsageError(f"--spz-version must be 3 or 4, got {spz_version}")
+    if ply_format is not None:
+        if ply_format not in PLY_FORMATS:
+            raise UsageError(
+                f"unknown PLY format {ply_format!r}; choose from {', '.join(PLY_FORMATS)}"
+            )
+        if fmt.name != "ply":
+            raise UsageError(f"--ply-format applies to .ply output, not {fmt.name}")
 
 
 def format_names() -> list[str]:

@@ -19,7 +19,13 @@ import numpy as np
 
 from phgs_cli.atomic import atomic_output
 from phgs_cli.errors import FormatError
-from phgs_cli.formats.packing import from_smallest_three, logit, morton_order, unpack_unorm
+from phgs_cli.formats.packing import (
+    from_smallest_three,
+    logit,
+    morton_order,
+    unit_quat_largest,
+    unpack_unorm,
+)
 from phgs_cli.gaussians import SH_C0, SH_REST_COUNTS, GaussianSet
 
 NAME = "compressed.ply"
@@ -100,22 +106,7 @@ def _pack(means, log_s, dc, opacity_logit, quats, order, table, packed):
                 q |= _unorm(log_s[g, a], table[c, 6 + a], table[c, 9 + a], bits) << shift
             packed[i, 0] = p
             packed[i, 2] = q
-            norm = 0.0
-            for a in range(4):
-                w[a] = quats[g, a]
-                norm += w[a] * w[a]
-            norm = np.sqrt(norm)
-            if norm > 0:
-                for a in range(4):
-                    w[a] /= norm
-            else:
-                w[:] = 0.0
-                w[0] = 1.0
-            largest = 0
-            for a in range(1, 4):
-                if abs(w[a]) > abs(w[largest]):
-                    largest = a
-            sign = -1.0 if w[largest] < 0 else 1.0
+            largest, sign = unit_quat_largest(quats[g], w, False)
             r = np.uint32(largest)
             for a in range(4):
                 if a != largest:

@@ -28,6 +28,36 @@ def _morton_codes(means, lo, scale):
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def unit_quat_largest(wxyz, out, xyzw):
+    """Normalise the w-first quaternion ``wxyz`` [4] into ``out`` [4] (identity if zero), in
+    x, y, z, w order if ``xyzw``, and return the index of its largest |component| and the
+    sign that makes that one positive."""
+    if xyzw:
+        a, b, c, d = (
+            np.float64(wxyz[1]),
+            np.float64(wxyz[2]),
+            np.float64(wxyz[3]),
+            np.float64(wxyz[0]),
+        )
+    else:
+        a, b, c, d = (
+            np.float64(wxyz[0]),
+            np.float64(wxyz[1]),
+            np.float64(wxyz[2]),
+            np.float64(wxyz[3]),
+        )
+    norm = np.sqrt(a * a + b * b + c * c + d * d)
+    if not norm > 0:
+        a, b, c, d, norm = (0.0, 0.0, 0.0, 1.0, 1.0) if xyzw else (1.0, 0.0, 0.0, 0.0, 1.0)
+    out[0], out[1], out[2], out[3] = a / norm, b / norm, c / norm, d / norm
+    largest = 0
+    for i in range(1, 4):
+        if abs(out[i]) > abs(out[largest]):
+            largest = i
+    return largest, (-1.0 if out[largest] < 0 else 1.0)
+
+
 def morton_order(means: np.ndarray) -> np.ndarray:
     """[N] permutation sorting [N, 3] centres along a 10-bit-per-axis Z-order curve.
 

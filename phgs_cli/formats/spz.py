@@ -23,12 +23,13 @@ import struct
 import zlib
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from phgs_cli.atomic import atomic_output
 from phgs_cli.errors import FormatError
-from phgs_cli.formats.packing import from_smallest_three, logit, smallest_three, u8
-from phgs_cli.gaussians import SH_REST_COUNTS, GaussianSet, sigmoid
+from phgs_cli.formats.packing import from_smallest_three, logit, unit_quat_largest
+from phgs_cli.gaussians import SH_REST_COUNTS, GaussianSet
 
 NAME = "spz"
 EXTENSIONS = (".spz",)
@@ -41,6 +42,7 @@ SH1_BUCKET = 1 << (8 - 5)
 SH_REST_BUCKET = 1 << (8 - 4)
 ZSTD_LEVEL = 12
 SQRT1_2 = np.float32(np.sqrt(0.5))
+SQRT1_2_F = float(np.sqrt(0.5))
 QUANTISATION = {
     "means": f"24-bit fixed point, step 1/{1 << FRACTIONAL_BITS}",
     "log_scales": "8 bits, step 1/16 over [-10, 5.94]",
@@ -58,25 +60,45 @@ def quantise_sh(v: np.ndarray, bucket: int) -> np.ndarray:
     return np.clip(q, 0, 255).astype(np.uint8)
 
 
+@numba.njit(cache=True, nogil=True)
+def _pack(means, log_s, dc, opacity_logit, quats, pos, alpha, colour, scale, rot):
+    """Fill the five fixed-size streams (byte arrays [9N], [N], [3N], [3N], u32 [N])."""
+    one = 1 << FRACTIONAL_BITS
+    q = np.empty(4)
+    for i in range(len(means)):
+        for a in range(3):
+            f = np.float64(means[i, a]) * one
+            f = min(max(np.rint(f), -8388608.0), 8388607.0)
+            v = np.int64(f) & 0xFFFFFF
+            pos[9 * i + 3 * a] = v & 0xFF
+            pos[9 * i + 3 * a + 1] = (v >> 8) & 0xFF
+            pos[9 * i + 3 * a + 2] = (v >> 16) & 0xFF
+            colour[3 * i + a] = min(max(np.rint(dc[i, a] * (COLOR_SCALE * 255.0) + 127.5), 0), 255)
+            scale[3 * i + a] = min(max(np.rint((log_s[i, a] + 10.0) * 16.0), 0), 255)
+        op = 1.0 / (1.0 + np.exp(-np.float64(opacity_logit[i])))
+        alpha[i] = min(max(np.rint(op * 255.0), 0), 255)
+        # xyzw order (the file's); phgs's quaternions are w first.
+        largest, sign = unit_quat_largest(quats[i], q, True)
+        word = np.uint32(largest)
+        for a in range(4):
+            if a != largest:
+                v = q[a] * sign
+                mag = np.uint32(min(np.rint(abs(v) / SQRT1_2_F * 511.0), 511.0))
+                word = (word << 10) | (np.uint32(1 << 9) if v < 0 else np.uint32(0)) | mag
+        rot[i] = word
+
+
 def encode_streams(gs: GaussianSet) -> list[bytes]:
     """The uncompressed attribute streams of ``gs`` (rotations as version 3/4 store them)."""
     n = len(gs)
-    fixed = np.rint(gs.means.astype(np.float64) * (1 << FRACTIONAL_BITS))
-    fixed = np.clip(fixed, -(1 << 23), (1 << 23) - 1).astype("<i4").reshape(-1)
-    positions = fixed.view(np.uint8).reshape(-1, 4)[:, :3]
-    streams = [
-        np.ascontiguousarray(positions).tobytes(),
-        u8(sigmoid(gs.opacity_logits.astype(np.float32)) * 255.0).tobytes(),
-        u8(gs.sh_dc * (COLOR_SCALE * 255.0) + 127.5).tobytes(),
-        u8((gs.log_scales + 10.0) * 16.0).tobytes(),
-    ]
-    largest, rest = smallest_three(gs.quats[:, [1, 2, 3, 0]])  # SPZ stores xyzw
-    mag = np.clip(np.rint(np.abs(rest) / SQRT1_2 * 511.0), 0, 511).astype(np.uint32)
-    words = largest.astype(np.uint32) << np.uint32(30)
-    for i in range(3):
-        comp = ((rest[:, i] < 0).astype(np.uint32) << np.uint32(9)) | mag[:, i]
-        words |= comp << np.uint32(10 * (2 - i))
-    streams.append(words.astype("<u4").tobytes())
+    pos = np.empty(9 * n, np.uint8)
+    alpha = np.empty(n, np.uint8)
+    colour = np.empty(3 * n, np.uint8)
+    scale = np.empty(3 * n, np.uint8)
+    rot = np.empty(n, "<u4")
+    _pack(gs.means, gs.log_scales, gs.sh_dc, gs.opacity_logits, gs.quats,
+          pos, alpha, colour, scale, rot)  # fmt: skip
+    streams = [pos.tobytes(), alpha.tobytes(), colour.tobytes(), scale.tobytes(), rot.tobytes()]
     k = gs.sh_rest.shape[1]
     if k:
         sh = gs.sh_rest.astype(np.float32).reshape(n, 3 * k)  # [N, K, 3]: RGB inner
@@ -88,10 +110,18 @@ def encode_streams(gs: GaussianSet) -> list[bytes]:
 
 
 def _zstd_frames(streams: list[bytes]) -> list[bytes]:
+    """One zstd frame per stream, compressed in parallel (zstd releases the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     import zstandard
 
-    cctx = zstandard.ZstdCompressor(level=ZSTD_LEVEL, threads=-1)
-    return [cctx.compress(s) for s in streams]
+    def frame(i: int) -> bytes:
+        # The rotation words are close to random: a low level packs them as small, faster.
+        level = 3 if i == 4 else ZSTD_LEVEL
+        return zstandard.ZstdCompressor(level=level).compress(streams[i])
+
+    with ThreadPoolExecutor(max_workers=len(streams)) as pool:
+        return list(pool.map(frame, range(len(streams))))
 
 
 def encode(gs: GaussianSet, version: int = 4) -> bytes:
