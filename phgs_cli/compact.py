@@ -385,6 +385,10 @@ def compact_file(
     out, report = compact_gaussians(gs, image, camera, options, stage)
     stage("write")
     t = time.perf_counter()
+    if out.layout == "sharp":
+        from phgs_cli.ply.sharp import with_sharp_disparity
+
+        out = with_sharp_disparity(out)  # SHARP's writer derives it from the set it writes
     format_warnings = losses(out, fmt, sidecar=sidecar_path_of(out_path))
     file_bytes_after = write_any(
         out, out_path, fmt, spz_version=options.spz_version, ply_format=options.ply_format

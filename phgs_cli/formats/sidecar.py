@@ -41,7 +41,11 @@ def normals_are_zero(gs: GaussianSet) -> bool:
 
 def sidecar_document(gs: GaussianSet) -> dict | None:
     """The sidecar for ``gs``, or None when the formats lose nothing it could keep."""
-    elements = [] if gs.header is None else [e for e in gs.header.elements if e.name != "vertex"]
+    from phgs_cli.ply import to_ply_header
+
+    # The header phgs would write for this set as .ply: counts (SHARP's ``frame``) follow it.
+    header = None if gs.header is None else to_ply_header(gs, fill=False)
+    elements = [] if header is None else [e for e in header.elements if e.name != "vertex"]
     zero_normals = any(n in gs.extra for n in NORMALS) and normals_are_zero(gs)
     if not elements and not zero_normals:
         return None
@@ -50,7 +54,7 @@ def sidecar_document(gs: GaussianSet) -> dict | None:
         from phgs_cli.camera import camera_from_ply
 
         try:
-            cam = camera_from_ply(gs.header)
+            cam = camera_from_ply(header)
         except CameraError:
             cam = None
         if cam is not None:

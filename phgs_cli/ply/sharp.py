@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from phgs_cli.ply.header import PlyElement, PlyHeader, PlyProperty
@@ -62,8 +64,34 @@ def sharp_header(
         _element("image_size", "uint", "u4", [width, height]),
         _element("frame", "int", "i4", [1, n]),
         _element("disparity", "float", "f4", list(disparity)),
-        _element("color_space", "uchar", "u1", [1]),
+        # 0 = sRGB: SHARP's save_ply converts its linear colours to sRGB and always writes 0.
+        _element("color_space", "uchar", "u1", [0]),
         _element("version", "uchar", "u1", [1, 5, 0]),
     ]
     layout = [("element", i) for i in range(len(elements))]
     return PlyHeader("binary_little_endian", "1.0", elements, layout)
+
+
+def sharp_disparity(means: np.ndarray) -> np.ndarray:
+    """SHARP's ``disparity`` element for [N, 3] centres: the 10% and 90% quantiles of 1 / z
+    (as its ``save_ply`` computes them), [2] float32."""
+    with np.errstate(divide="ignore"):
+        disparity = 1.0 / means[:, 2].astype(np.float64)
+    return np.quantile(disparity, [0.1, 0.9]).astype(np.float32)
+
+
+def with_sharp_disparity(gs):
+    """``gs`` with its header's ``disparity`` element recomputed from its own centres, so a
+    subset describes its own range, not its source's; unchanged if it has no such element."""
+    from dataclasses import replace
+
+    el = None if gs.header is None else gs.header.element("disparity")
+    if el is None or el.has_lists or el.count != 2 or len(el.properties) != 1 or len(gs) == 0:
+        return gs
+    header = copy.copy(gs.header)
+    data = np.array(el.data, copy=True)
+    data[el.properties[0].name] = sharp_disparity(gs.means)
+    header.elements = [copy.copy(e) if e is el else e for e in gs.header.elements]
+    new = header.element("disparity")
+    new.data = data
+    return replace(gs, header=header)
