@@ -17,7 +17,8 @@ Morton order, one texel each, in ``W x H`` RGBA lossless WebP images (``W = ceil
 
 ``meta.json`` holds the codebooks, the count and the file names. The codebooks here are
 1-D k-means (Lloyd's algorithm on the sorted values, exact per iteration), the SH palette
-k-means with a bounded number of iterations, both seeded, so a file is reproducible.
+k-means (two-level, see :func:`kmeans`) with a bounded number of iterations, both seeded, so a
+file is reproducible.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from phgs_cli.atomic import atomic_output
@@ -98,28 +100,97 @@ def codebook_1d(values: np.ndarray, k: int = 256, iterations: int = CODEBOOK_ITE
     return book, np.minimum(labels, k - 1).astype(np.uint8).reshape(values.shape)
 
 
-def kmeans(points: np.ndarray, k: int, iterations: int = SH_ITERATIONS, seed: int = 0):
-    """Lloyd's k-means of [N, D] ``points`` into ``k`` centroids (nearest by a k-d tree).
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _assign(points, centroids, labels):
+    """labels[i] = index of the nearest centroid to points[i] (squared Euclidean)."""
+    k, d = centroids.shape
+    for i in numba.prange(len(points)):
+        best, best_j = np.inf, 0
+        for j in range(k):
+            dist = 0.0
+            for a in range(d):
+                diff = points[i, a] - centroids[j, a]
+                dist += diff * diff
+            if dist < best:
+                best, best_j = dist, j
+        labels[i] = best_j
 
-    Empty clusters are reseeded from random points. Returns ([k, D] float32, [N] int64).
-    """
-    from scipy.spatial import cKDTree
 
-    rng = np.random.default_rng(seed)
-    pts = points.astype(np.float32)
-    n, d = pts.shape
-    centroids = pts[rng.choice(n, size=k, replace=False)].copy()
-    labels = np.zeros(n, np.int64)
-    for it in range(iterations + 1):
-        _, labels = cKDTree(centroids).query(pts, k=1, workers=-1)
-        if it == iterations:
-            break
-        counts = np.bincount(labels, minlength=k)
-        sums = np.stack([np.bincount(labels, weights=pts[:, j], minlength=k) for j in range(d)], 1)
+@numba.njit(cache=True, nogil=True)
+def _update(points, labels, centroids):
+    """Move each centroid to the mean of its points; returns the [k] counts."""
+    k, d = centroids.shape
+    sums = np.zeros((k, d))
+    counts = np.zeros(k, np.int64)
+    for i in range(len(points)):
+        c = labels[i]
+        counts[c] += 1
+        for a in range(d):
+            sums[c, a] += points[i, a]
+    for c in range(k):
+        if counts[c]:
+            for a in range(d):
+                centroids[c, a] = sums[c, a] / counts[c]
+    return counts
+
+
+def _lloyd(points: np.ndarray, k: int, iterations: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Plain k-means of [N, D] ``points`` into ``k <= N`` centroids; empty ones reseeded."""
+    n = len(points)
+    centroids = points[rng.choice(n, size=k, replace=False)].copy()
+    labels = np.empty(n, np.int64)
+    _assign(points, centroids, labels)
+    for _ in range(iterations):
+        counts = _update(points, labels, centroids)
         empty = counts == 0
-        centroids[~empty] = (sums[~empty] / counts[~empty, None]).astype(np.float32)
         if empty.any():
-            centroids[empty] = pts[rng.choice(n, size=int(empty.sum()), replace=False)]
+            centroids[empty] = points[rng.choice(n, size=int(empty.sum()), replace=False)]
+        _assign(points, centroids, labels)
+    return centroids, labels
+
+
+def kmeans(points: np.ndarray, k: int, iterations: int = SH_ITERATIONS, seed: int = 0):
+    """k-means of [N, D] ``points`` into ``k`` centroids, as a two-level tree.
+
+    A flat k-means with SOG's palette (up to 65,536 entries) costs N * k * D per iteration
+    (minutes on a CPU for a Flash3D file); here ``sqrt k`` coarse clusters are found first
+    and each is split into its share of the ``k`` entries by its own k-means, which costs
+    about ``N * 2 sqrt(k) * D`` per iteration.
+
+    Returns:
+        ([k, D] float32 centroids, [N] int64 labels).
+    """
+    rng = np.random.default_rng(seed)
+    pts = np.ascontiguousarray(points, dtype=np.float32)
+    n = len(pts)
+    k = min(k, n)
+    coarse_k = max(1, min(k, int(np.sqrt(k))))
+    _, coarse = _lloyd(pts, coarse_k, iterations, rng)
+    members = np.bincount(coarse, minlength=coarse_k)
+    # Each coarse cluster's share of the k entries, by largest remainder, at most its size.
+    share = members / n * k
+    alloc = np.minimum(np.floor(share).astype(np.int64), members)
+    for c in np.argsort(-(share - alloc)):
+        if alloc.sum() >= k:
+            break
+        if alloc[c] < members[c]:
+            alloc[c] += 1
+    while alloc.sum() < k:  # rare: fill wherever points remain
+        c = int(np.argmax(members - alloc))
+        alloc[c] += 1
+    centroids = np.zeros((k, pts.shape[1]), np.float32)
+    labels = np.empty(n, np.int64)
+    order = np.argsort(coarse, kind="stable")
+    bounds = np.concatenate([[0], np.cumsum(members)])
+    offset = 0
+    for c in range(coarse_k):
+        idx = order[bounds[c] : bounds[c + 1]]
+        if alloc[c] == 0:
+            continue
+        cen, lab = _lloyd(pts[idx], int(alloc[c]), iterations, rng)
+        centroids[offset : offset + alloc[c]] = cen
+        labels[idx] = lab + offset
+        offset += int(alloc[c])
     return centroids, labels
 
 
