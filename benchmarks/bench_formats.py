@@ -11,7 +11,8 @@ splat-transform writes no .splat. The dense file's PSNR is the reference.
 
 Usage:
     python -m phgs_cli synth DIR --preset sharp --scenes 1 --split test
-    python benchmarks/bench_formats.py DIR/test_20000 [...] --out benchmarks/results/formats
+    PYTHONPATH=. python benchmarks/bench_formats.py DIR/test_20000 [...] \
+        --out benchmarks/results/formats
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from phgs_cli.evaluate import evaluate_gaussians, load_targets
+from phgs_cli.evaluate import default_eps2d, evaluate_gaussians, load_targets
 from phgs_cli.formats import format_for_output, read_any, write_any
 
 FORMATS = ["compressed.ply", "spz", "sog", "splat"]
@@ -43,13 +44,16 @@ def timed(fn, runs: int) -> tuple[float, object]:
     return statistics.median(times), out
 
 
-def psnr_of(gs, views) -> float:
-    return evaluate_gaussians(gs, views, with_lpips=False)["psnr"]
+def psnr_of(gs, views, eps2d: float) -> float:
+    # One dilation for every file: a decoded file without its sidecar reads as INRIA layout,
+    # whose default (0.3) differs from SHARP's (0).
+    return evaluate_gaussians(gs, views, eps2d=eps2d, with_lpips=False)["psnr"]
 
 
 def bench_scene(scene: Path, args, tmp: Path) -> dict:
     dense = read_any(scene / "dense.ply")
     views = load_targets(scene)
+    eps2d = default_eps2d(dense)
     n = len(dense)
     rows = []
     out = {
@@ -57,7 +61,9 @@ def bench_scene(scene: Path, args, tmp: Path) -> dict:
         "gaussians": n,
         "sh_degree": dense.sh_degree,
         "float32_bytes": dense.float32_bytes(),
-        "dense_psnr": psnr_of(dense, views),
+        "eps2d": eps2d,
+        "load_average_start": os.getloadavg()[0],
+        "dense_psnr": psnr_of(dense, views, eps2d),
         "rows": rows,
     }
     for name in FORMATS:
@@ -72,10 +78,10 @@ def bench_scene(scene: Path, args, tmp: Path) -> dict:
             "phgs_read_s": t_read,
             "phgs_bytes": size,
             "phgs_bytes_per_gaussian": size / n,
-            "phgs_psnr": psnr_of(back, views),
+            "phgs_psnr": psnr_of(back, views, eps2d),
         }
         st_path = tmp / f"st.{name}"
-        if args.st and name in ST_WRITES:
+        if args.st and name in ST_WRITES and name in args.st_formats:
             cmd = ["node", args.st, "-q", "-w", "-g", "cpu", str(scene / "dense.ply"), str(st_path)]
             t_st, _ = timed(lambda c=cmd: subprocess.run(c, check=True, capture_output=True),
                             args.st_runs)  # fmt: skip
@@ -84,7 +90,7 @@ def bench_scene(scene: Path, args, tmp: Path) -> dict:
                 st_write_s=t_st,
                 st_bytes=st_size,
                 st_bytes_per_gaussian=st_size / n,
-                st_psnr=psnr_of(read_any(st_path), views),
+                st_psnr=psnr_of(read_any(st_path), views, eps2d),
             )
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -104,7 +110,8 @@ def markdown(results: list[dict], args) -> str:
     for r in results:
         lines += [
             f"## {r['scene']}: {r['gaussians']:,} Gaussians, SH degree {r['sh_degree']}, "
-            f"float32 {r['float32_bytes'] / 1e6:.2f} MB, dense PSNR {r['dense_psnr']:.2f} dB",
+            f"float32 {r['float32_bytes'] / 1e6:.2f} MB, dense PSNR {r['dense_psnr']:.4f} dB "
+            f"(eps2d {r['eps2d']}); load average {r['load_average_start']:.1f} at the start",
             "",
             "| format | phgs write s | phgs read s | phgs MB (B/G) | phgs PSNR | "
             "st write s | st MB (B/G) | st PSNR |",
@@ -113,14 +120,14 @@ def markdown(results: list[dict], args) -> str:
         for row in r["rows"]:
             st = (
                 f"{row['st_write_s']:.2f} | {row['st_bytes'] / 1e6:.3f} "
-                f"({row['st_bytes_per_gaussian']:.2f}) | {row['st_psnr']:.2f}"
+                f"({row['st_bytes_per_gaussian']:.2f}) | {row['st_psnr']:.4f}"
                 if "st_bytes" in row
                 else "- | - | -"
             )
             lines.append(
                 f"| {row['format']} | {row['phgs_write_s']:.2f} | {row['phgs_read_s']:.2f} | "
                 f"{row['phgs_bytes'] / 1e6:.3f} ({row['phgs_bytes_per_gaussian']:.2f}) | "
-                f"{row['phgs_psnr']:.2f} | {st} |"
+                f"{row['phgs_psnr']:.4f} | {st} |"
             )
         lines.append("")
     return "\n".join(lines)
@@ -136,8 +143,14 @@ def main() -> None:
         default=DEFAULT_ST if Path(DEFAULT_ST).exists() else None,
         help="splat-transform's cli.mjs (default: the pinned install if present)",
     )
+    ap.add_argument(
+        "--st-formats",
+        default=",".join(sorted(ST_WRITES)),
+        help="formats to run splat-transform for (its CPU SOG with SH takes minutes)",
+    )
     ap.add_argument("--out", type=Path, help="write OUT.json and OUT.md")
     args = ap.parse_args()  # fmt: skip
+    args.st_formats = set(args.st_formats.split(","))
     if args.st and shutil.which("node") is None:
         args.st = None
     tmp = Path(tempfile.mkdtemp(prefix="bench_formats_"))

@@ -44,7 +44,8 @@ app = typer.Typer(
     cls=LazyGroup,
     help="Compact the dense 3D Gaussian Splatting scenes of single-view feed-forward models.",
     no_args_is_help=True,
-    add_completion=False,
+    # --install-completion / --show-completion: Typer's shell completion for bash, zsh, fish.
+    add_completion=True,
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )

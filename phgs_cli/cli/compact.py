@@ -15,7 +15,10 @@ from phgs_cli.errors import PhgsError, UsageError
 
 
 def compact(
-    ply: Annotated[Path | None, typer.Argument(help="Dense Gaussian .ply to compact.")] = None,
+    ply: Annotated[
+        Path | None,
+        typer.Argument(help="Dense Gaussian file to compact (.ply or a compressed format)."),
+    ] = None,
     image: Annotated[Path | None, typer.Option("--image", "-i", help="Source image.")] = None,
     camera: CameraOpt = None,
     keep: Annotated[
@@ -123,9 +126,10 @@ def compact(
     quiet: QuietOpt = False,
     force: ForceOpt = False,
 ) -> int:
-    """Prune IN.ply to floor(r*N) Gaussians sampled by importance; write it in the input's layout.
+    """Prune IN to floor(r*N) Gaussians sampled by importance; write .ply in the input's layout
+    or a compressed format chosen by the output's extension.
 
-    Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25
+    Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25 -o scene.sog
     """
     from phgs_cli.compact import CompactOptions, compact_file, default_refine_steps
     from phgs_cli.manifest import read_manifest

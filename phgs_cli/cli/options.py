@@ -16,7 +16,8 @@ CameraOpt = Annotated[
     typer.Option(
         "--camera",
         "-c",
-        help='Camera JSON {"width","height","fx","fy","cx","cy"[,"world_to_camera"]}; '
-        "default: the camera embedded in the .ply (SHARP).",
+        help="Camera JSON with width, height, fx, fy, cx, cy (and optionally "
+        "world_to_camera); default: the camera embedded in the file (SHARP) or its "
+        "NAME.camera.json sidecar.",
     ),
 ]

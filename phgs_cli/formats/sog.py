@@ -16,7 +16,7 @@ Morton order, one texel each, in ``W x H`` RGBA lossless WebP images (``W = ceil
   ``(i % 64) * K + j`` for coefficient ``j``, RGB indices into ``meta.shN.codebook``).
 
 ``meta.json`` holds the codebooks, the count and the file names. The codebooks here are
-1-D k-means (Lloyd's algorithm on the sorted values, exact per iteration), the SH palette
+density-weighted 1-D k-means (:func:`codebook_1d`), the SH palette
 k-means (two-level, see :func:`kmeans`) with a bounded number of iterations, both seeded, so a
 file is reproducible.
 """
@@ -44,8 +44,8 @@ SH_ITERATIONS = 10
 CODEBOOK_ITERATIONS = 30
 QUANTISATION = {
     "means": "16 bits of sign(x) log(|x| + 1) over the scene's range per axis",
-    "log_scales": "256-entry codebook (1-D k-means over all three axes)",
-    "sh_dc": "256-entry codebook (1-D k-means over the three channels)",
+    "log_scales": "256-entry codebook (weighted 1-D k-means over all three axes)",
+    "sh_dc": "256-entry codebook (weighted 1-D k-means over the three channels)",
     "opacity": "8 bits after the sigmoid",
     "quats": "smallest three, 8 bits each over [-1/sqrt2, 1/sqrt2]",
     "sh_rest": "palette of up to 65,536 k-means centroids, each an 8-bit codebook index",
@@ -64,35 +64,54 @@ def palette_size(n: int) -> int:
     return int(min(size, n))
 
 
-def codebook_1d(values: np.ndarray, k: int = 256, iterations: int = CODEBOOK_ITERATIONS):
-    """A ``k``-entry codebook minimising the squared error of ``values``, and the labels.
+def codebook_1d(
+    values: np.ndarray, k: int = 256, alpha: float = 0.25, iterations: int = CODEBOOK_ITERATIONS
+):
+    """A ``k``-entry codebook for ``values`` and their labels.
 
-    Lloyd's algorithm on the sorted values: each step's cluster bounds are binary searches
-    and its means differences of prefix sums, so an iteration costs O(k log N).
+    Weighted Lloyd's algorithm on a fine histogram (``2^14`` bins, each at its values' mean),
+    a bin weighing ``count ** alpha``: ``alpha = 1`` minimises the squared error, smaller
+    values give sparse tails more entries and the dense middle fewer, so the label images
+    compress better (splat-transform weighs its codebook so too, with 0.5). 0.25, measured
+    on a SHARP-size scene: 12.41 MB at 17.040 dB (alpha 1: 12.97 MB; splat-transform 12.43 MB
+    at 17.038 dB, benchmarks/bench_formats.py). Cluster
+    bounds are binary searches and means differences of prefix sums, O(k log B) a step.
 
     Returns:
         (codebook [k] float32 ascending, labels with ``values``' shape, uint8).
     """
     flat = values.astype(np.float32).reshape(-1)
-    finite = np.isfinite(flat)
-    v = np.sort(flat[finite]) if not finite.all() else np.sort(flat)
+    v = flat[np.isfinite(flat)]
     if v.size == 0:
         return np.zeros(k, np.float32), np.zeros(values.shape, np.uint8)
-    prefix = np.concatenate([[0.0], np.cumsum(v, dtype=np.float64)])
-    centres = v[np.minimum((np.arange(k) + 0.5) / k * v.size, v.size - 1).astype(np.int64)]
-    centres = np.unique(centres).astype(np.float64)
+    lo, hi = float(v.min()), float(v.max())
+    bins = 1 << 14
+    if hi > lo:
+        idx = np.minimum(((v - lo) / (hi - lo) * bins).astype(np.int64), bins - 1)
+        count = np.bincount(idx, minlength=bins)
+        total = np.bincount(idx, weights=v, minlength=bins)
+        filled = count > 0
+        x = total[filled] / count[filled]
+        w = count[filled].astype(np.float64) ** alpha
+    else:
+        x, w = np.array([lo]), np.array([1.0])
+    pw = np.concatenate([[0.0], np.cumsum(w)])
+    pwx = np.concatenate([[0.0], np.cumsum(w * x)])
+    # Start from equal shares of the weight.
+    starts = np.searchsorted(pw[1:], (np.arange(k) + 0.5) / k * pw[-1])
+    centres = np.unique(x[np.minimum(starts, len(x) - 1)])
     for _ in range(iterations):
-        cuts = np.searchsorted(v, (centres[1:] + centres[:-1]) / 2)
-        lo = np.concatenate([[0], cuts])
-        hi = np.concatenate([cuts, [v.size]])
-        filled = hi > lo
+        cuts = np.searchsorted(x, (centres[1:] + centres[:-1]) / 2)
+        a = np.concatenate([[0], cuts])
+        b = np.concatenate([cuts, [len(x)]])
+        full = b > a
         new = centres.copy()
-        new[filled] = (prefix[hi[filled]] - prefix[lo[filled]]) / (hi - lo)[filled]
+        new[full] = (pwx[b[full]] - pwx[a[full]]) / (pw[b[full]] - pw[a[full]])
         new = np.unique(new)
-        if new.size == centres.size and np.allclose(new, centres, rtol=0, atol=1e-9):
-            centres = new
-            break
+        done = new.size == centres.size and np.allclose(new, centres, rtol=0, atol=1e-9)
         centres = new
+        if done:
+            break
     book = np.full(k, centres[-1], np.float32)
     book[: centres.size] = centres
     mids = (book[1:] + book[:-1]) / 2
