@@ -390,3 +390,15 @@ def test_ply_format_option_writes_little_endian(tmp_path, capsys):
         "--ply-format", "ascii",
     )  # fmt: skip
     assert code == 2 and "applies to .ply output" in err
+
+
+def test_render_uses_the_sidecar_camera_of_a_compressed_file(tmp_path, capsys):
+    ply, img = sharp_scene(tmp_path, n=600)
+    out = tmp_path / "c.spz"
+    assert run(capsys, "compact", ply, "-i", img, "-r", "0.5", "-T", "0", "-o", out)[0] == 0
+    png = tmp_path / "c.png"
+    code, _, err = run(capsys, "render", out, "-o", png)
+    assert code == 0, err
+    import cv2
+
+    assert cv2.imread(str(png)).shape[:2] == (32, 48)  # the embedded camera's image size

@@ -13,11 +13,13 @@ from phgs_cli.cli.options import ForceOpt, JsonOpt, QuietOpt
 
 
 def render(
-    ply: Annotated[Path, typer.Argument(help="Gaussian .ply to render.")],
+    ply: Annotated[
+        Path, typer.Argument(help="Gaussian file to render (.ply or a compressed format).")
+    ],
     camera: Annotated[
         list[Path] | None,
         typer.Option("--camera", "-c", help="Camera JSON (repeat for several views); "
-                     "default: the camera the .ply embeds."),
+                     "default: the camera the file embeds or its NAME.camera.json sidecar."),
     ] = None,
     output: Annotated[
         Path | None, typer.Option("--output", "-o", help="Output PNG (default IN.png).")
