@@ -390,6 +390,8 @@ def compact_file(
 
         out = with_sharp_disparity(out)  # SHARP's writer derives it from the set it writes
     format_warnings = losses(out, fmt, sidecar=sidecar_path_of(out_path))
+    if out.sh_degree > fmt.max_sh_degree:
+        out = out.with_sh_degree(fmt.max_sh_degree)  # so C and sh_degree report what is stored
     file_bytes_after = write_any(
         out, out_path, fmt, spz_version=options.spz_version, ply_format=options.ply_format
     )

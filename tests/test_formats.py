@@ -256,7 +256,7 @@ def test_sh_bands_a_format_cannot_store_are_reported(tmp_path):
     gs = scene(n=300, k=8)  # SH degree 2
     fmt = F.format_for_output("x.splat")
     warnings = F.losses(gs, fmt)
-    assert any("bands 1-2" in w for w in warnings)
+    assert any("SH degree 2 is reduced to 0" in w for w in warnings)
     F.write_any(gs, tmp_path / "x.splat")
     assert F.read_any(tmp_path / "x.splat").sh_degree == 0
     assert F.losses(gs, F.format_for_output("x.spz")) == []
@@ -319,16 +319,36 @@ def test_unwritable_extension_is_a_usage_error_before_work(tmp_path, capsys):
     assert not (tmp_path / "x.ksplat").exists()
 
 
-def test_sh_degree_above_the_input_is_refused(tmp_path, capsys):
-    gs = scene(n=400, k=3)  # SH degree 1
-    ply = tmp_path / "d.ply"
-    write_gaussians(gs, ply)
-    img = tmp_path / "i.png"
+def sh1_scene(tmp_path):
+    """An SH degree 1 .ply, a source image and a camera file."""
     import cv2
 
+    ply = tmp_path / "d.ply"
+    write_gaussians(scene(n=400, k=3), ply)
+    img = tmp_path / "i.png"
     cv2.imwrite(str(img), np.zeros((32, 48, 3), np.uint8))
     cam = tmp_path / "c.json"
     cam.write_text(json.dumps({"width": 48, "height": 32, "fx": 40, "fy": 40, "cx": 24, "cy": 16}))
+    return ply, img, cam
+
+
+def test_compact_to_splat_reports_the_dropped_bands_and_stored_size(tmp_path, capsys):
+    ply, img, cam = sh1_scene(tmp_path)
+    out = tmp_path / "o.splat"
+    code, stdout, err = run(
+        capsys, "compact", ply, "-i", img, "-c", cam, "-r", "0.5", "-T", "0", "-o", out, "--json"
+    )
+    assert code == 0, err
+    rep = json.loads(stdout)
+    assert rep["format"] == "splat" and rep["sh_degree"] == 0
+    assert rep["floats_per_gaussian_after"] == 14
+    assert rep["float32_bytes_after"] == 200 * 14 * 4
+    assert rep["file_bytes_after"] == 200 * 32 and rep["bytes_per_gaussian_after"] == 32
+    assert any("SH degree 1 is reduced to 0" in w for w in rep["warnings"])
+
+
+def test_sh_degree_above_the_input_is_refused(tmp_path, capsys):
+    ply, img, cam = sh1_scene(tmp_path)
     code, _, err = run(
         capsys, "compact", ply, "-i", img, "-c", cam, "-r", "0.5", "--sh-degree", "2",
         "-o", tmp_path / "o.ply",

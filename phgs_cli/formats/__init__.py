@@ -197,8 +197,8 @@ def losses(gs: GaussianSet, fmt: Format, sidecar: str | Path | None = None) -> l
     out = []
     if gs.sh_degree > fmt.max_sh_degree:
         out.append(
-            f"{fmt.name} stores SH up to degree {fmt.max_sh_degree}: bands "
-            f"{fmt.max_sh_degree + 1}-{gs.sh_degree} of the input are dropped"
+            f"{fmt.name} stores SH up to degree {fmt.max_sh_degree}: the input's SH degree "
+            f"{gs.sh_degree} is reduced to {fmt.max_sh_degree} (higher bands dropped)"
         )
     if fmt.keeps_extra:
         return out
