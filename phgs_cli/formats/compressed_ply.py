@@ -28,9 +28,6 @@ from phgs_cli.formats.packing import (
 )
 from phgs_cli.gaussians import SH_C0, SH_REST_COUNTS, GaussianSet
 
-NAME = "compressed.ply"
-EXTENSIONS = (".compressed.ply",)
-MAX_SH_DEGREE = 3
 CHUNK = 256
 CHUNK_PROPS = (
     "min_x", "min_y", "min_z", "max_x", "max_y", "max_z",

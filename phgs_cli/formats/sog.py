@@ -37,9 +37,6 @@ from phgs_cli.errors import FormatError
 from phgs_cli.formats.packing import from_smallest_three, logit, morton_order, smallest_three
 from phgs_cli.gaussians import SH_REST_COUNTS, GaussianSet, sigmoid
 
-NAME = "sog"
-EXTENSIONS = (".sog",)
-MAX_SH_DEGREE = 3
 SH_ITERATIONS = 10
 CODEBOOK_ITERATIONS = 30
 QUANTISATION = {

@@ -17,9 +17,6 @@ from phgs_cli.errors import FormatError
 from phgs_cli.formats.packing import logit, normalised_quats, u8
 from phgs_cli.gaussians import SH_C0, GaussianSet
 
-NAME = "splat"
-EXTENSIONS = (".splat",)
-MAX_SH_DEGREE = 0
 QUANTISATION = {
     "means": "float32",
     "log_scales": "float32 (stored after exp)",

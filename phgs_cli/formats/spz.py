@@ -31,9 +31,6 @@ from phgs_cli.errors import FormatError
 from phgs_cli.formats.packing import from_smallest_three, logit, unit_quat_largest
 from phgs_cli.gaussians import SH_REST_COUNTS, GaussianSet
 
-NAME = "spz"
-EXTENSIONS = (".spz",)
-MAX_SH_DEGREE = 3
 MAGIC = 0x5053474E  # "NGSP"
 VERSIONS = (2, 3, 4)
 FRACTIONAL_BITS = 12
