@@ -20,7 +20,6 @@ from phgs_cli.camera import Camera, camera_from_ply, load_camera
 from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, UsageError
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
-from phgs_cli.ply import read_gaussians, write_gaussians
 from phgs_cli.sampling import keep_count
 from phgs_cli.scores import ScoreContext, laplacian_edges, score_names, select
 
@@ -51,6 +50,10 @@ class CompactOptions:
     # 1.0 GB at 512). None or 0: full size.
     refine_size: int | None = 512
     max_image_megapixels: float = DEFAULT_MAX_MEGAPIXELS  # checked from the image's header
+    # Output file format (phgs_cli.formats name); None: from the output's extension.
+    out_format: str | None = None
+    spz_version: int = 4
+    ply_format: str | None = None  # "binary_little_endian" etc.; None: the input's
 
 
 Stage = Callable[[str], None]
@@ -62,9 +65,16 @@ def _noop(_: str) -> None:
 
 
 def default_output(ply_path: str | Path) -> Path:
-    """``scene.ply`` -> ``scene.compact.ply`` beside the input."""
+    """``scene.ply`` -> ``scene.compact.ply`` beside the input (``scene.spz`` ->
+    ``scene.compact.spz``: the input's format)."""
+    from phgs_cli.formats import detect_format
+
     p = Path(ply_path)
-    return p.with_name(f"{p.stem}.compact{p.suffix or '.ply'}")
+    ext = next(
+        (e for e in detect_format(p).extensions if p.name.lower().endswith(e)), p.suffix or ".ply"
+    )
+    stem = p.name[: len(p.name) - len(ext)] if p.name.lower().endswith(ext) else p.stem
+    return p.with_name(f"{stem}.compact{ext}")
 
 
 def check_output(
@@ -398,10 +408,14 @@ def _finite_or_unrefined(gs, image, camera, options, stage, out, report):
     return out, again
 
 
-def _write_ply(gs: GaussianSet, tmp: Path, path: Path) -> int:
-    """Write ``gs`` to the temporary ``tmp``; errors name the output ``path``."""
+def _write_out(gs: GaussianSet, tmp: Path, path: Path, fmt, options: CompactOptions) -> int:
+    """Write ``gs`` in ``fmt`` to the temporary ``tmp``; errors name the output ``path``."""
+    from phgs_cli.formats import write_any
+
     try:
-        return write_gaussians(gs, tmp)
+        return write_any(
+            gs, tmp, fmt, spz_version=options.spz_version, ply_format=options.ply_format
+        )
     except OutputError as exc:  # it names the temporary file
         raise OutputError(exc.message, path) from None
 
@@ -444,6 +458,10 @@ def compact_file(
     Raises:
         PhgsError: bad input (file, image, camera, parameters) or output.
     """
+    from phgs_cli.formats import check_write_options, format_for_output, losses, read_any
+    from phgs_cli.formats.sidecar import check_sidecar, sidecar_document, write_sidecar
+    from phgs_cli.formats.sidecar import sidecar_path as sidecar_path_of
+
     t0 = time.perf_counter()
     ply_path = str(ply_path)
     out_path = check_output(
@@ -453,6 +471,9 @@ def compact_file(
         inputs=(image_path, camera_path, options.weights),
         report=report_path,
     )
+    # An extension phgs cannot write is refused before any work, as is a bad --format.
+    fmt = format_for_output(out_path, options.out_format)
+    check_write_options(fmt, spz_version=options.spz_version, ply_format=options.ply_format)
     check_options(options)
     if options.sh_degree is not None and options.sh_degree not in (0, 1, 2, 3):
         raise UsageError(f"--sh-degree must be 0, 1, 2 or 3, got {options.sh_degree}")
@@ -472,7 +493,15 @@ def compact_file(
             check_weights(options.weights)
     stage("read")
     t = time.perf_counter()
-    gs = read_gaussians(ply_path)
+    gs = read_any(ply_path)
+    if options.sh_degree is not None and options.sh_degree > gs.sh_degree:
+        raise UsageError(
+            f"--sh-degree {options.sh_degree} keeps more bands than the input has "
+            f"(SH degree {gs.sh_degree}); phgs never adds bands"
+        )
+    needs_sidecar = fmt.name != "ply" and sidecar_document(gs) is not None
+    if needs_sidecar:
+        check_sidecar(out_path, force)
     image = load_image(image_path, options.max_image_megapixels)
     camera, origin = resolve_camera(gs, camera_path, image, ply_path)
     gs, n_bad = check_valid(gs, ply_path, options.drop_invalid)
@@ -481,9 +510,17 @@ def compact_file(
     out, report = _finite_or_unrefined(gs, image, camera, options, stage, out, report)
     stage("write")
     t = time.perf_counter()
+    if out.layout == "sharp":
+        from phgs_cli.ply.sharp import with_sharp_disparity
+
+        out = with_sharp_disparity(out)  # SHARP's writer derives it from the set it writes
+    format_warnings = losses(out, fmt, sidecar=sidecar_path_of(out_path))
+    if out.sh_degree > fmt.max_sh_degree:
+        out = out.with_sh_degree(fmt.max_sh_degree)  # so C and sh_degree report what is stored
     # The .ply and the report are published together: a failure writing either leaves neither.
     with staged(out_path, overwrite=force) as tmp, _report_stage(report_path, force) as tmp_rep:
-        file_bytes_after = _write_ply(out, tmp, out_path)
+        file_bytes_after = _write_out(out, tmp, out_path, fmt, options)
+        sidecar = write_sidecar(out, out_path) if needs_sidecar else None
         t_write = time.perf_counter() - t
         c_in, c_out = gs.stored_floats, out.stored_floats
         n_in = len(gs) + n_bad
@@ -505,12 +542,17 @@ def compact_file(
             "float32_bytes_after": f32_after,
             "file_bytes_before": file_before,
             "file_bytes_after": file_bytes_after,
+            "format": fmt.name,
+            "bytes_per_gaussian_after": file_bytes_after / max(len(out), 1),
+            "sidecar": None if sidecar is None else str(sidecar),
             "reduction_float32": 1.0 - f32_after / f32_before,
             "reduction_file": 1.0 - file_bytes_after / file_before,
         }
         read_warnings = gs.header.warnings if gs.header is not None else []
         if read_warnings:
             full["warnings"] = [*read_warnings, *full.get("warnings", [])]
+        if format_warnings:
+            full["warnings"] = full.get("warnings", []) + format_warnings
         full["timings_s"] = {
             "read": t_read,
             **report["timings_s"],

@@ -201,13 +201,13 @@ def evaluate(
         PhgsError: a missing or malformed scene folder or .ply, or NaN / Inf parameters.
     """
     from phgs_cli.compact import check_valid
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.formats import read_any
 
     views = load_targets(scene_dir)
     available, detail = lpips_status()
     results = []
     for p in plys:
-        gs, n_bad = check_valid(read_gaussians(p), str(p), drop_invalid)
+        gs, n_bad = check_valid(read_any(p), str(p), drop_invalid)
         res = evaluate_gaussians(
             gs, views, crop=crop, eps2d=eps2d, with_lpips=available, background=background
         )

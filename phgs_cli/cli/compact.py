@@ -15,7 +15,10 @@ from phgs_cli.errors import UsageError
 
 
 def compact(
-    ply: Annotated[Path | None, typer.Argument(help="Dense Gaussian .ply to compact.")] = None,
+    ply: Annotated[
+        Path | None,
+        typer.Argument(help="Dense Gaussian file to compact (.ply or a compressed format)."),
+    ] = None,
     image: Annotated[Path | None, typer.Option("--image", "-i", help="Source image.")] = None,
     camera: CameraOpt = None,
     keep: Annotated[
@@ -29,7 +32,31 @@ def compact(
         ),
     ] = None,
     output: Annotated[
-        Path | None, typer.Option("--output", "-o", help="Output .ply (default IN.compact.ply).")
+        Path | None,
+        typer.Option(
+            "--output",
+            "-o",
+            help="Output file; its extension picks the format (.ply, .compressed.ply, .spz, "
+            ".sog, .splat). Default IN.compact.EXT.",
+        ),
+    ] = None,
+    out_format: Annotated[
+        str | None,
+        typer.Option(
+            "--format",
+            help="Output format whatever the extension: ply, compressed.ply, spz, sog, splat.",
+        ),
+    ] = None,
+    spz_version: Annotated[
+        int, typer.Option("--spz-version", help="SPZ version to write: 4 (zstd) or 3 (gzip).")
+    ] = 4,
+    ply_format: Annotated[
+        str | None,
+        typer.Option(
+            "--ply-format",
+            help="Write .ply as binary_little_endian, binary_big_endian or ascii "
+            "(default: the input's; splat-transform refuses ASCII, SHARP big-endian).",
+        ),
     ] = None,
     method: Annotated[
         str,
@@ -150,9 +177,10 @@ def compact(
     quiet: QuietOpt = False,
     force: ForceOpt = False,
 ) -> int:
-    """Prune IN.ply to floor(r*N) Gaussians sampled by importance; write it in the input's layout.
+    """Prune IN to floor(r*N) Gaussians sampled by importance; write .ply in the input's layout
+    or a compressed format chosen by the output's extension.
 
-    Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25
+    Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25 -o scene.sog
     """
     from phgs_cli.compact import CompactOptions, compact_file, default_refine_steps
 
@@ -181,6 +209,9 @@ def compact(
         eps2d=eps2d,
         refine_size=refine_size,
         max_image_megapixels=max_megapixels,
+        out_format=out_format,
+        spz_version=spz_version,
+        ply_format=ply_format,
     )
     if manifest is None:
         if workers is not None or scheduler is not None or skip_existing or results is not None:
@@ -260,8 +291,14 @@ def _print_report(rep: dict) -> None:
     t.add_row(
         "file size",
         human_bytes(rep["file_bytes_before"]),
-        human_bytes(rep["file_bytes_after"]),
+        f"{human_bytes(rep['file_bytes_after'])} ({rep['format']})",
         f"{rep['reduction_file']:.1%}",
+    )
+    t.add_row(
+        "bytes per Gaussian",
+        f"{rep['file_bytes_before'] / ng0:.1f}",
+        f"{rep['bytes_per_gaussian_after']:.1f}",
+        "",
     )
     for layer, n0 in rep["layers_before"].items():
         n1 = rep["layers_after"].get(layer, 0)
@@ -277,6 +314,8 @@ def _print_report(rep: dict) -> None:
             "source-view PSNR vs the source image: " + ", ".join(parts)
             + f"; output vs dense {sv['psnr_output_vs_dense']:.2f} dB"
         )  # fmt: skip
+    if rep.get("sidecar"):
+        err.print(f"the camera and extra elements the format cannot hold: {rep['sidecar']}")
     steps = rep["refine_steps"]
     how = f"refined {steps} steps" if steps else "pruned only"
     if rep["refine_steps_default"]:

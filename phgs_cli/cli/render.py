@@ -17,11 +17,13 @@ DEFAULT_MAX_MEGAPIXELS = 64.0
 
 
 def render(
-    ply: Annotated[Path, typer.Argument(help="Gaussian .ply to render.")],
+    ply: Annotated[
+        Path, typer.Argument(help="Gaussian file to render (.ply or a compressed format).")
+    ],
     camera: Annotated[
         list[Path] | None,
         typer.Option("--camera", "-c", help="Camera JSON (repeat for several views); "
-                     "default: the camera the .ply embeds."),
+                     "default: the camera the file embeds or its NAME.camera.json sidecar."),
     ] = None,
     output: Annotated[
         Path | None, typer.Option("--output", "-o", help="Output PNG (default IN.png).")
@@ -60,9 +62,9 @@ def render(
     from phgs_cli.camera import camera_from_ply, load_camera
     from phgs_cli.compact import check_valid
     from phgs_cli.errors import CameraError, UsageError
+    from phgs_cli.formats import read_any
     from phgs_cli.image import megapixels, save_image
     from phgs_cli.outputs import check_outputs
-    from phgs_cli.ply import read_gaussians
 
     try:
         bg = [float(x) for x in background.split(",")]
@@ -85,10 +87,10 @@ def render(
         if alpha:
             planned.append((n.with_suffix(".alpha.png"), "alpha output"))
     check_outputs([ply, compare, *(camera or [])], planned, force)
-    gs, _ = check_valid(read_gaussians(ply), str(ply), drop_invalid)
+    gs, _ = check_valid(read_any(ply), str(ply), drop_invalid)
     other = None
     if compare is not None:
-        other, _ = check_valid(read_gaussians(compare), str(compare), drop_invalid)
+        other, _ = check_valid(read_any(compare), str(compare), drop_invalid)
     if camera:
         cams = [(str(c), load_camera(c)) for c in camera]
     else:
