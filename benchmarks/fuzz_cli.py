@@ -209,7 +209,8 @@ def main() -> None:
             runs = [
                 (["stats", "--json", str(mutant)], check),
                 (["compact", str(mutant), "--image", str(seed["image"]), *seed["camera"],
-                  "-T", "0", "--keep", "0.5", "-o", str(out), "--force", "--quiet"], None),
+                  "-T", "0", "--fit-steps", "0", "--keep", "0.5", "-o", str(out), "--force",
+                  "--quiet"], None),
             ]  # fmt: skip
             for argv, chk in runs:
                 code, sig, text, rss = run_child(argv, err, limit, args.timeout, chk)

@@ -317,9 +317,19 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
                 else f"step {renders['step_kept']} matched the source view best"
             )
             extra["refine_note"] = reason
+        warnings = []
+        bad = [t for t, p in enumerate(renders["psnr_by_step"]) if p == float("-inf")]
+        if bad:
+            word = "step" if len(bad) == 1 else "steps"
+            warnings.append(
+                f"refinement gave NaN or Inf parameters at {word} "
+                f"{', '.join(map(str, bad))}: they were not kept"
+            )
         warning = _outside_trained_ratios(len(pruned) / len(gs), meta)
         if warning:
-            extra["warnings"] = [warning]
+            warnings.append(warning)
+        if warnings:
+            extra["warnings"] = warnings
         # The refiner rendered the pruned and the refined set at the source view already;
         # clipped as evaluate.render clips.
         pruned_render = np.clip(renders["initial"].astype(np.float64), 0.0, 1.0)

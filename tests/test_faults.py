@@ -579,7 +579,9 @@ def test_nan_weights_and_a_runaway_default_steps_are_refused(example_dir, tmp_pa
             "--camera", example_dir / "camera.json", "--keep", "0.5"]  # fmt: skip
     code, _, err = run(capsys, *base, "-T", "1", "--weights", nan, "-o", tmp_path / "o.ply")
     assert (code, err) == (1, f"phgs: {nan}: weights hold NaN or Inf values (in update.fc2.bias)\n")
-    code, _, err = run(capsys, *base, "--weights", slow, "-o", tmp_path / "o.ply")
+    code, _, err = run(
+        capsys, *base, "--method", "prune", "--weights", slow, "-o", tmp_path / "o.ply"
+    )
     assert (code, err) == (
         1,
         f"phgs: {slow}: weights metadata default_steps asks for T = 100000 at r <= 0.5; "
@@ -743,22 +745,23 @@ def test_extreme_positions_never_give_a_non_finite_output(example_dir, tmp_path,
     out = tmp_path / "o.ply"
     code, stdout, err = run(capsys, "compact", far, "--image", example_dir / "source.png",
                             "--camera", example_dir / "camera.json", "--keep", "0.5",
-                            "-T", "2", "-o", out, "--json")  # fmt: skip
+                            "--method", "prune", "--fit-steps", "0", "-T", "2", "-o", out,
+                            "--json")  # fmt: skip
     assert code == 0
     res = read_gaussians(out)
     assert all(np.isfinite(v).all() for v in res.param_arrays().values())
     rep = json.loads(stdout)
-    # Every refined Gaussian overflowed: the pruned set was written instead, with a warning,
+    # Every refinement step overflowed: the guard kept step 0 and says so, and the file is
     # byte for byte what -T 0 writes.
-    n = len(res)
+    assert rep["refine_step_kept"] == 0
     assert rep["warnings"] == [
-        f"refinement gave {n} of {n} Gaussians NaN or Inf parameters; "
-        "wrote the unrefined (pruned) set instead"
+        "refinement gave NaN or Inf parameters at steps 1, 2: they were not kept"
     ]
     pruned = tmp_path / "p.ply"
     code, _, _ = run(capsys, "compact", far, "--image", example_dir / "source.png",
                      "--camera", example_dir / "camera.json", "--keep", "0.5",
-                     "-T", "0", "-o", pruned, "--quiet")  # fmt: skip
+                     "--method", "prune", "--fit-steps", "0", "-T", "0", "-o", pruned,
+                     "--quiet")  # fmt: skip
     assert code == 0 and pruned.read_bytes() == out.read_bytes()
 
 

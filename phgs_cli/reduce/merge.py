@@ -191,15 +191,22 @@ def _det_sym(xx, xy, xz, yy, yz, zz):
 
 
 @njit(cache=True, inline="always")
-def _overlap(sd_a, sd_b, xx, xy, xz, yy, yz, zz, dx, dy, dz):
-    """<G_a, G_b> of two unnormalised Gaussians, given sqrt|S_a|, sqrt|S_b|, S_a + S_b, d."""
+def _adjugate(xx, xy, xz, yy, yz, zz):
+    """Cofactors (xx xy xz yy yz zz) and determinant of a symmetric 3x3 matrix."""
     c00 = yy * zz - yz * yz
     c01 = xz * yz - xy * zz
     c02 = xy * yz - xz * yy
     c11 = xx * zz - xz * xz
     c12 = xy * xz - xx * yz
     c22 = xx * yy - xy * xy
-    det = max(xx * c00 + xy * c01 + xz * c02, 1e-30)
+    return c00, c01, c02, c11, c12, c22, xx * c00 + xy * c01 + xz * c02
+
+
+@njit(cache=True, inline="always")
+def _overlap(sd_a, sd_b, xx, xy, xz, yy, yz, zz, dx, dy, dz):
+    """<G_a, G_b> of two unnormalised Gaussians, given sqrt|S_a|, sqrt|S_b|, S_a + S_b, d."""
+    c00, c01, c02, c11, c12, c22, det = _adjugate(xx, xy, xz, yy, yz, zz)
+    det = max(det, 1e-30)
     quad = (
         c00 * dx * dx + c11 * dy * dy + c22 * dz * dz
         + 2.0 * (c01 * dx * dy + c02 * dx * dz + c12 * dy * dz)
@@ -233,6 +240,15 @@ def _merged_alpha(s, w):
     e0, e1, e2 = _sym_eigvals(s[0], s[1], s[2], s[3], s[4], s[5])
     area = _area(np.sqrt(max(e0, 1e-18)), np.sqrt(max(e1, 1e-18)), np.sqrt(max(e2, 1e-18)))
     return min(1.0, w / max(area, 1e-30))
+
+
+@njit(cache=True, inline="always")
+def _guided(cost, edge, depth, i, j, pi, edge_weight, depth_power):
+    """A pair's cost raised where the source image has edges (and divided by its depth)."""
+    cost *= 1.0 + edge_weight * max(edge[i], edge[j])
+    if depth_power != 0.0:
+        cost /= max(pi * depth[i] + (1.0 - pi) * depth[j], 1e-6) ** depth_power
+    return cost
 
 
 @njit(cache=True, parallel=True)
@@ -291,10 +307,7 @@ def pair_costs(mu, cov, alpha, mass, base, edge, depth, nbr, edge_weight, depth_
             e += 2.0 * (ai * aj * bij * cij - ai * am * bim * cim - aj * am * bjm * cjm)
             dc2 = max(bni + bnj - 2.0 * bij, 0.0)
             cost = max(e, 0.0) + COLOR_WEIGHT * dc2
-            cost *= 1.0 + edge_weight * max(edge[i], edge[j])
-            if depth_power != 0.0:
-                cost /= max(pi * depth[i] + pj * depth[j], 1e-6) ** depth_power
-            out[i, c] = cost
+            out[i, c] = _guided(cost, edge, depth, i, j, pi, edge_weight, depth_power)
     return out
 
 
@@ -318,13 +331,8 @@ def _chol_inv(cov):
         chol[i, 0], chol[i, 1], chol[i, 2] = l00, l10, l11
         chol[i, 3], chol[i, 4], chol[i, 5] = l20, l21, l22
         logdet[i] = 2.0 * (np.log(l00) + np.log(l11) + np.log(l22))
-        c00 = a11 * a22 - a12 * a12
-        c01 = a02 * a12 - a01 * a22
-        c02 = a01 * a12 - a02 * a11
-        c11 = a00 * a22 - a02 * a02
-        c12 = a01 * a02 - a00 * a12
-        c22 = a00 * a11 - a01 * a01
-        det = max(a00 * c00 + a01 * c01 + a02 * c02, 1e-300)
+        c00, c01, c02, c11, c12, c22, det = _adjugate(a00, a01, a02, a11, a12, a22)
+        det = max(det, 1e-300)
         inv[i, 0], inv[i, 1], inv[i, 2] = c00 / det, c01 / det, c02 / det
         inv[i, 3], inv[i, 4], inv[i, 5] = c11 / det, c12 / det, c22 / det
     return chol, inv, logdet
@@ -392,10 +400,7 @@ def kl_costs(mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power):
             cost = max(pi * ei + pj * ej + neg_log_q, 0.0)
             for a in range(d):
                 cost += (color[i, a] - color[j, a]) ** 2
-            cost *= 1.0 + edge_weight * max(edge[i], edge[j])
-            if depth_power != 0.0:
-                cost /= max(pi * depth[i] + pj * depth[j], 1e-6) ** depth_power
-            out[i, c] = cost
+            out[i, c] = _guided(cost, edge, depth, i, j, pi, edge_weight, depth_power)
     return out
 
 
