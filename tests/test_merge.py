@@ -164,3 +164,94 @@ def test_bad_options(kwargs, message):
 def test_bad_count():
     with pytest.raises(UsageError, match="cannot keep 11 of 10 Gaussians"):
         merge_reduce(random_scene(10), 11)
+
+
+def _pair(means, log_scales, alphas, dc, quats=None):
+    gs = make_set(means, log_scales, alphas, dc, quats=quats)
+    mu = gs.means.astype(np.float64)
+    cov = covariances(gs.quats, gs.log_scales)
+    alpha = gs.opacities.astype(np.float64)
+    sc = gs.scales.astype(np.float64)
+    mass = alpha * np.array([thomsen_area(*s) for s in sc])
+    color = gs.sh_dc.astype(np.float64)
+    nbr = np.array([[1], [0]], dtype=np.int64)
+    return gs, mu, cov, alpha, mass, color, nbr
+
+
+def _density(x, mean, cov):
+    d = x - mean
+    q = np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d)
+    return np.exp(-0.5 * q)  # unnormalised, as the emitted field is
+
+
+def test_l2_cost_matches_a_numerical_integral():
+    from phgs_cli.reduce.merge import pair_costs
+
+    rng = np.random.default_rng(7)
+    gs, mu, cov, alpha, mass, color, nbr = _pair(
+        [[0, 0, 0], [0.4, 0.1, -0.2]], [[-1.2, -1.0, -1.4], [-1.0, -1.3, -1.1]], [0.7, 0.4],
+        [[0.3, -0.2, 0.1], [-0.1, 0.4, 0.2]], quats=rng.normal(size=(2, 4)),
+    )  # fmt: skip
+    got = pair_costs(mu, cov, alpha, mass, 0.5 + 0.28209479177387814 * color, np.zeros(2),
+                     np.ones(2), nbr, 0.0, 0.0)[0, 0]  # fmt: skip
+    merged = merge_reduce(gs, 1).gaussians
+    m_mu, m_cov = merged.means[0].astype(np.float64), full_cov(merged, 0)
+    axis = np.linspace(-1.6, 2.0, 90)
+    x = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    base = 0.5 + 0.28209479177387814 * color
+    field = np.zeros((len(x), 3))
+    for k in range(2):
+        c = np.array([[cov[k, 0], cov[k, 1], cov[k, 2]], [cov[k, 1], cov[k, 3], cov[k, 4]],
+                      [cov[k, 2], cov[k, 4], cov[k, 5]]])  # fmt: skip
+        field += alpha[k] * base[k] * _density(x, mu[k], c)[:, None]
+    m_base = 0.5 + 0.28209479177387814 * merged.sh_dc[0].astype(np.float64)
+    field -= merged.opacities[0] * m_base * _density(x, m_mu, m_cov)[:, None]
+    integral = (field**2).sum() * (axis[1] - axis[0]) ** 3
+    colour = 4 * math.pi * 1e-6 * ((base[0] - base[1]) ** 2).sum()
+    assert got == pytest.approx(integral + colour, rel=2e-3)
+
+
+def test_kl_cost_is_zero_for_a_duplicate_and_near_monte_carlo_otherwise():
+    from phgs_cli.reduce.merge import kl_costs
+
+    gs, mu, cov, alpha, mass, color, nbr = _pair(
+        [[0, 0, 0], [0, 0, 0]], [[-1, -1, -1]] * 2, [0.5, 0.5], [[0.1, 0.1, 0.1]] * 2
+    )
+    z = np.zeros(2)
+    assert kl_costs(mu, cov, mass, color, z, z + 1, nbr, 0.0, 0.0)[0, 0] == pytest.approx(
+        0, abs=1e-9
+    )
+    gs, mu, cov, alpha, mass, color, nbr = _pair(
+        [[0, 0, 0], [0.8, 0.0, 0.0]], [[-1, -1, -1]] * 2, [0.5, 0.3], [[0.1, 0.1, 0.1]] * 2
+    )
+    got = kl_costs(mu, cov, mass, color, z, z + 1, nbr, 0.0, 0.0)[0, 0]
+    # Monte Carlo KL(p || q) for the mixture p and its moment match q.
+    rng = np.random.default_rng(0)
+    p = mass / mass.sum()
+    full = [np.diag(np.exp(2 * gs.log_scales[k].astype(np.float64))) for k in range(2)]
+    pick = rng.random(200_000) < p[0]
+    x = np.where(pick[:, None], rng.multivariate_normal(mu[0], full[0], 200_000),
+                 rng.multivariate_normal(mu[1], full[1], 200_000))  # fmt: skip
+
+    def logn(x, m, c):
+        d = x - m
+        return -0.5 * (np.einsum("ni,ij,nj->n", d, np.linalg.inv(c), d)
+                       + np.log(np.linalg.det(c)) + 3 * np.log(2 * np.pi))  # fmt: skip
+
+    log_p = np.logaddexp(
+        np.log(p[0]) + logn(x, mu[0], full[0]), np.log(p[1]) + logn(x, mu[1], full[1])
+    )
+    m = p[0] * mu[0] + p[1] * mu[1]
+    q = sum(p[k] * (full[k] + np.outer(mu[k] - m, mu[k] - m)) for k in range(2))
+    kl = float(np.mean(log_p - logn(x, m, q)))
+    assert kl > 0.01
+    # Six sigma points per component are exact for quadratics, not for the log of a mixture:
+    # the estimate is the right size, and it grows with the separation as the true KL does.
+    assert got == pytest.approx(kl, rel=0.5)
+    costs = []
+    for sep in (0.4, 0.8, 1.6):
+        _, mu2, cov2, _, mass2, color2, _ = _pair(
+            [[0, 0, 0], [sep, 0.0, 0.0]], [[-1, -1, -1]] * 2, [0.5, 0.3], [[0.1, 0.1, 0.1]] * 2
+        )
+        costs.append(kl_costs(mu2, cov2, mass2, color2, z, z + 1, nbr, 0.0, 0.0)[0, 0])
+    assert costs[0] < costs[1] < costs[2]
