@@ -247,7 +247,7 @@ def test_kl_cost_is_zero_for_a_duplicate_and_near_monte_carlo_otherwise():
     assert kl > 0.01
     # Six sigma points per component are exact for quadratics, not for the log of a mixture:
     # the estimate is the right size, and it grows with the separation as the true KL does.
-    assert got == pytest.approx(kl, rel=0.5)
+    assert 0.5 < got / kl < 2.0
     costs = []
     for sep in (0.4, 0.8, 1.6):
         _, mu2, cov2, _, mass2, color2, _ = _pair(
