@@ -137,7 +137,7 @@ def summarise(results: dict, ratios, tools) -> str:
             "| keep | tool | PSNR | diff vs ST | wins | SSIM | source PSNR | wall s | render ms |"
         )
         lines.append("|---|---|---|---|---|---|---|---|---|")
-        for r in ratios:
+        for r in sorted(ratios):
             key_st = f"splat-transform@{r}"
             if not all(key_st in x for x in rows):
                 continue
@@ -176,7 +176,7 @@ def plot(results: dict, ratios, tools, path: Path) -> None:
     for ax, (name, rows) in zip(axes[0], sets, strict=True):
         dense = np.mean([r["dense"]["psnr"] for r in rows])
         for tool in [*tools, "splat-transform"]:
-            xs = [r for r in ratios if all(f"{tool}@{r}" in x for x in rows)]
+            xs = sorted(r for r in ratios if all(f"{tool}@{r}" in x for x in rows))
             ys = [np.mean([x[f"{tool}@{r}"]["psnr"] for x in rows]) for r in xs]
             ax.plot(xs, ys, marker="o", label=tool)
         ax.axhline(dense, color="grey", ls="--", lw=1, label="dense")
@@ -203,14 +203,19 @@ def main() -> None:
     )
     ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="npm install folder")
     ap.add_argument("--out", type=Path, required=True, help="output prefix (.json, .md, .png)")
+    ap.add_argument("--report-only", action="store_true", help="table and plot from --out's JSON")
     args = ap.parse_args()
     configs = {"phgs": []}
     for c in args.config:
         name, _, extra = c.partition("=")
         configs[name] = shlex.split(extra)
-    st = splat_transform(args.cache)
     json_path = args.out.with_suffix(".json")
     results = json.loads(json_path.read_text()) if json_path.exists() else {"sets": {}}
+    if args.report_only:
+        args.out.with_suffix(".md").write_text(summarise(results, args.ratios, list(configs)))
+        plot(results, args.ratios, list(configs), args.out.with_suffix(".png"))
+        return
+    st = splat_transform(args.cache)
     results.update(
         splat_transform=ST_VERSION,
         ratios=args.ratios,

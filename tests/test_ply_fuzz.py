@@ -135,7 +135,8 @@ def test_seeds_are_valid(seeds, tmp_path):
 
 @pytest.mark.parametrize("name", ["sharp", "ascii"])
 def test_mutants_through_the_stats_command(seeds, tmp_path_factory, capsys, name):
-    """The CLI entry: exit 0 with one JSON document, or exit 1 with one stderr line."""
+    """The CLI entry: one JSON document always; exit 1 with its error entry and one stderr
+    line for a refused file."""
     path = tmp_path_factory.mktemp("cli") / "m.ply"
 
     @settings(FUZZ, max_examples=max(20, FUZZ.max_examples // 5))
@@ -144,10 +145,11 @@ def test_mutants_through_the_stats_command(seeds, tmp_path_factory, capsys, name
         path.write_bytes(mutant[0])
         code = main(["stats", "--json", str(path)])
         cap = capsys.readouterr()
+        (doc,) = json.loads(cap.out)["files"]
         if code == 0:
-            assert json.loads(cap.out)["gaussians"] > 0
+            assert doc["gaussians"] > 0
         else:
-            assert code == 1 and cap.out == ""
+            assert code == 1 and doc["error"].startswith(f"{path}: ")
             assert cap.err.startswith(f"phgs: {path}: ") and cap.err.count("\n") == 1
 
     run()

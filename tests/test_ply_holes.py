@@ -254,7 +254,7 @@ def test_infinite_opacity_logit_is_read_as_the_largest_finite(tmp_path, capsys):
     # The table and the JSON say the same.
     assert main(["stats", "--json", str(p)]) == 0
     cap = capsys.readouterr()
-    assert json.loads(cap.out)["warnings"] == [warning]
+    assert json.loads(cap.out)["files"][0]["warnings"] == [warning]
     assert main(["stats", str(p)]) == 0
     cap = capsys.readouterr()
     assert f"phgs: warning: {warning}\n" in cap.err

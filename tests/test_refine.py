@@ -433,7 +433,8 @@ def test_compact_without_T_uses_the_weights_default(example_dir, tmp_path, capsy
     _noisy_weights(w, default_steps=[[0.5, 2]])
     base = [
         "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
-        "--camera", str(example_dir / "camera.json"), "--weights", str(w), "--json",
+        "--camera", str(example_dir / "camera.json"),
+        "--method", "prune", "--fit-steps", "0", "--weights", str(w), "--json",
     ]  # fmt: skip
 
     def run(*extra):
@@ -457,7 +458,8 @@ def test_compact_says_how_many_steps_it_refined(example_dir, tmp_path, capsys):
     _noisy_weights(w, default_steps=[[0.5, 1]])
     code = main([
         "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
-        "--camera", str(example_dir / "camera.json"), "--weights", str(w), "--keep", "0.5",
+        "--camera", str(example_dir / "camera.json"),
+        "--method", "prune", "--fit-steps", "0", "--weights", str(w), "--keep", "0.5",
         "-o", str(tmp_path / "o.ply"),
     ])  # fmt: skip
     assert code == 0
@@ -472,7 +474,8 @@ def test_compact_refuses_weights_with_a_malformed_default(example_dir, tmp_path,
     out = tmp_path / "o.ply"
     code = main([
         "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
-        "--camera", str(example_dir / "camera.json"), "--weights", str(w), "--keep", "0.5",
+        "--camera", str(example_dir / "camera.json"),
+        "--method", "prune", "--fit-steps", "0", "--weights", str(w), "--keep", "0.5",
         "-o", str(out),
     ])  # fmt: skip
     err = capsys.readouterr().err
@@ -520,7 +523,8 @@ def test_compact_refines_at_the_downscaled_source_view(example_dir, tmp_path, ca
     _noisy_weights(w)
     base = [
         "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
-        "--camera", str(example_dir / "camera.json"), "--keep", "0.5", "--json",
+        "--camera", str(example_dir / "camera.json"),
+        "--method", "prune", "--fit-steps", "0", "--keep", "0.5", "--json",
     ]  # fmt: skip
     pruned = tmp_path / "p.ply"
     assert main([*base, "-T", "0", "-o", str(pruned)]) == 0

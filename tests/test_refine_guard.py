@@ -80,7 +80,8 @@ def test_compact_reports_the_guard_and_writes_the_unrefined_set(
     monkeypatch.setattr(refine_mod, "unroll", _fake_unroll(lambda p: [_dark(p)] * 2))
     base = [
         "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
-        "--camera", str(example_dir / "camera.json"), "--keep", "0.5", "--json",
+        "--camera", str(example_dir / "camera.json"), "--keep", "0.5", "--fit-steps", "0",
+        "--json",
     ]  # fmt: skip
     assert main([*base, "-T", "2", "-o", str(tmp_path / "r.ply")]) == 0
     rep = json.loads(capsys.readouterr().out)

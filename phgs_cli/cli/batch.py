@@ -95,7 +95,7 @@ def _summary(res) -> dict:
             "ply": res.row["ply"],
             "output": res.output,
         }
-    return {"row": row, "ok": False, "ply": res.row["ply"], "error": res.error}
+    return {"row": row, "ok": False, "ply": res.row.get("ply"), "error": res.error}
 
 
 def _say(res, manifest: Path, quiet: bool, json_out: bool) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -40,7 +41,7 @@ def stats(
             failed += 1
             docs.append({"file": str(f), "error": str(exc)})
             if not quiet:
-                err.print(f"phgs: {exc}", markup=False)
+                sys.stderr.write(f"phgs: {exc}\n")  # one line, never wrapped
     if json_out:
         # One shape for one file or many, a bad file an "error" entry either way.
         print_json({"files": docs})
