@@ -20,7 +20,9 @@ from phgs_cli.resume import output_complete
 
 distributed = pytest.importorskip("distributed")
 
-T0 = CompactOptions(keep=0.5, refine_steps=0)
+# No refinement and no fit: their float sums depend on the thread count, which differs
+# between this process and a 1-thread worker; the merge does not.
+T0 = CompactOptions(keep=0.5, refine_steps=0, fit_steps=0)
 
 
 @pytest.fixture(scope="module")
@@ -177,15 +179,58 @@ def test_resume_skips_complete_outputs_and_redoes_partial_ones(scenes, tmp_path,
     """A first run killed after two rows (and a torn third output); the second run with
     --skip-existing does only rows 3 and 4 and ends with every output as a full run's."""
     full = write_manifest(tmp_path / "full.csv", scenes, tmp_path / "full", 4)
-    assert main(["compact", "--manifest", str(full), "--keep", "0.5", "-T", "0", "-q"]) == 0
+    assert (
+        main(
+            [
+                "compact",
+                "--manifest",
+                str(full),
+                "--keep",
+                "0.5",
+                "-T",
+                "0",
+                "--fit-steps",
+                "0",
+                "-q",
+            ]
+        )
+        == 0
+    )
     m = write_manifest(tmp_path / "m.csv", scenes, tmp_path / "out", 4)
     first = tmp_path / "first.csv"
     first.write_text("\n".join(m.read_text().splitlines()[:3]) + "\n")
-    assert main(["compact", "--manifest", str(first), "--keep", "0.5", "-T", "0", "-q"]) == 0
+    assert (
+        main(
+            [
+                "compact",
+                "--manifest",
+                str(first),
+                "--keep",
+                "0.5",
+                "-T",
+                "0",
+                "--fit-steps",
+                "0",
+                "-q",
+            ]
+        )
+        == 0
+    )
     torn = (tmp_path / "full" / "r2.ply").read_bytes()
     (tmp_path / "out" / "r2.ply").write_bytes(torn[: len(torn) // 2])
     results = tmp_path / "results.jsonl"
-    args = ["compact", "--manifest", str(m), "--keep", "0.5", "-T", "0", "--skip-existing"]
+    args = [
+        "compact",
+        "--manifest",
+        str(m),
+        "--keep",
+        "0.5",
+        "-T",
+        "0",
+        "--fit-steps",
+        "0",
+        "--skip-existing",
+    ]
     assert main([*args, "--results", str(results), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["skipped"] == 2 and doc["failed"] == 0
@@ -224,7 +269,19 @@ def test_cli_workers_writes_results_and_exits_1_on_a_failed_row(scenes, tmp_path
     text = m.read_text().replace(f"{scenes[1]}/dense.ply", f"{scenes[1]}/nope.ply")
     m.write_text(text)
     results = tmp_path / "r.jsonl"
-    args = ["compact", "--manifest", str(m), "--keep", "0.5", "-T", "0", "--workers", "2"]
+    args = [
+        "compact",
+        "--manifest",
+        str(m),
+        "--keep",
+        "0.5",
+        "-T",
+        "0",
+        "--fit-steps",
+        "0",
+        "--workers",
+        "2",
+    ]
     assert main([*args, "--results", str(results)]) == 1
     err = capsys.readouterr().err
     assert f"row 3: {scenes[1]}/nope.ply: no such file" in err
@@ -291,7 +348,19 @@ def test_a_sequential_batch_does_not_import_dask(scenes, tmp_path):
     import subprocess
 
     m = write_manifest(tmp_path / "m.csv", scenes, tmp_path / "out", 2)
-    argv = ["compact", "--manifest", str(m), "--keep", "0.5", "-T", "0", "-q", "--skip-existing"]
+    argv = [
+        "compact",
+        "--manifest",
+        str(m),
+        "--keep",
+        "0.5",
+        "-T",
+        "0",
+        "--fit-steps",
+        "0",
+        "-q",
+        "--skip-existing",
+    ]
     code = (
         "import sys\nfrom phgs_cli.cli import main\n"
         f"assert main({argv!r}) == 0\n"
@@ -326,13 +395,15 @@ def on_terminal(args: list[str]) -> tuple[int, str]:
 
 def test_progress_bars_draw_on_a_terminal(scenes, tmp_path):
     m = write_manifest(tmp_path / "m.csv", scenes, tmp_path / "out", 2)
-    code, text = on_terminal(["compact", "--manifest", str(m), "--keep", "0.5", "-T", "0"])
+    code, text = on_terminal(
+        ["compact", "--manifest", str(m), "--keep", "0.5", "-T", "0", "--fit-steps", "0"]
+    )
     assert code == 0, text
     assert "2/2" in text and "0 failed" in text and "ETA" in text
     assert "2 of 2 scenes compacted" in text
     s = scenes[0]
     one = ["compact", s / "dense.ply", "-i", s / "source.png", "-c", s / "camera.json",
-           "--keep", "0.5", "-T", "0", "-o", tmp_path / "one.ply"]  # fmt: skip
+           "--keep", "0.5", "-T", "0", "--fit-steps", "0", "-o", tmp_path / "one.ply"]  # fmt: skip
     one = [str(a) for a in one]
     code, text = on_terminal(one)
     assert code == 0, text
@@ -363,10 +434,27 @@ def test_a_batch_killed_outright_resumes_with_only_the_rest(scenes, tmp_path):
 
     n = 12
     full = write_manifest(tmp_path / "full.csv", scenes, tmp_path / "full", n)
-    assert main(["compact", "--manifest", str(full), "--keep", "0.5", "-T", "0", "-q"]) == 0
+    assert (
+        main(
+            [
+                "compact",
+                "--manifest",
+                str(full),
+                "--keep",
+                "0.5",
+                "-T",
+                "0",
+                "--fit-steps",
+                "0",
+                "-q",
+            ]
+        )
+        == 0
+    )
     m = write_manifest(tmp_path / "m.csv", scenes, tmp_path / "out", n)
     results = tmp_path / "r.jsonl"
-    args = ["compact", "--manifest", str(m), "--keep", "0.5", "-T", "0", "-q", "--skip-existing",
+    args = ["compact", "--manifest", str(m), "--keep", "0.5", "-T", "0", "--fit-steps", "0", "-q",
+            "--skip-existing",
             "--results", str(results)]  # fmt: skip
     root = Path(__file__).resolve().parent.parent
     proc = subprocess.Popen([sys.executable, "-m", "phgs_cli", *args], cwd=root)
