@@ -1,4 +1,4 @@
-"""``phgs compact``: prune a dense Gaussian file with the importance mask."""
+"""``phgs compact``: reduce a dense Gaussian file to floor(r*N) and fit it to its source image."""
 
 from __future__ import annotations
 
@@ -177,8 +177,8 @@ def compact(
     quiet: QuietOpt = False,
     force: ForceOpt = False,
 ) -> int:
-    """Prune IN to floor(r*N) Gaussians sampled by importance; write .ply in the input's layout
-    or a compressed format chosen by the output's extension.
+    """Reduce IN to floor(r*N) Gaussians by image-guided merging, fit them to the source image,
+    and write .ply in the input's layout or a compressed format chosen by the extension.
 
     Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25 -o scene.sog
     """
