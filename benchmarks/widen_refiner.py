@@ -1,6 +1,6 @@
 """Widen a refiner checkpoint's hidden layer without changing what it computes.
 
-The capacity experiment of session 7 (``weights/README.md``, "What limits the gap"): f_theta's
+A capacity experiment for the refiner: f_theta's
 hidden layer grows from the checkpoint's width to ``--hidden``; the new units get freshly
 initialised input weights and zero output weights, so the widened model's updates equal the
 old model's exactly (checked here on random inputs before anything is written), and Adam's
