@@ -317,8 +317,11 @@ def _print_report(rep: dict) -> None:
     if rep.get("sidecar"):
         err.print(f"the camera and extra elements the format cannot hold: {rep['sidecar']}")
     steps = rep["refine_steps"]
-    how = f"refined {steps} steps" if steps else "pruned only"
+    how = f"refined {steps} steps" if steps else "not refined"
     if rep["refine_steps_default"]:
         how += f" (the weights' default at r = {rep['keep_ratio']:.2f}; -T N sets it)"
+    if "fit_step_kept" in rep:
+        how += f", fit step {rep['fit_step_kept']} kept"
+    method = "merge" if rep["method"] == "merge" else f"prune by {rep['score']}, seed {rep['seed']}"
     timings = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in rep["timings_s"].items())
-    err.print(f"score {rep['score']}, seed {rep['seed']}, camera {rep['camera']}, {how}; {timings}")
+    err.print(f"{method}, camera {rep['camera']}, {how}; {timings}")
