@@ -484,8 +484,8 @@ def merge_pairs(mu, cov, alpha, mass, color, edge, depth, rep, parts, partner):
     """Apply the pairing: the unpaired carry over, each pair becomes its moment match.
 
     Returns:
-        The new ``mu, cov, alpha, mass, color, edge, depth, rep, parts`` arrays and a [M] bool
-        that marks merged outputs.
+        The new ``mu, cov, alpha, mass, color, edge, depth, rep, parts`` arrays (an output
+        with ``parts > 1`` is a merge).
     """
     n = mu.shape[0]
     m = 0
@@ -502,7 +502,6 @@ def merge_pairs(mu, cov, alpha, mass, color, edge, depth, rep, parts, partner):
     depth2 = np.empty(m)
     rep2 = np.empty(m, dtype=np.int64)
     parts2 = np.empty(m, dtype=np.int64)
-    merged = np.zeros(m, dtype=np.bool_)
     o = 0
     for i in range(n):
         j = partner[i]
@@ -530,9 +529,8 @@ def merge_pairs(mu, cov, alpha, mass, color, edge, depth, rep, parts, partner):
             depth2[o] = pi * depth[i] + (1.0 - pi) * depth[j]
             rep2[o] = rep[i] if mass[i] >= mass[j] else rep[j]
             parts2[o] = parts[i] + parts[j]
-            merged[o] = True
             o += 1
-    return mu2, cov2, alpha2, mass2, color2, edge2, depth2, rep2, parts2, merged
+    return mu2, cov2, alpha2, mass2, color2, edge2, depth2, rep2, parts2
 
 
 def merge_reduce(
@@ -581,7 +579,6 @@ def merge_reduce(
     depth = np.ones(n) if depth is None else np.abs(np.asarray(depth, dtype=np.float64))
     rep = np.arange(n, dtype=np.int64)
     parts = np.ones(n, dtype=np.int64)
-    ever_merged = np.zeros(n, dtype=bool)
     passes = 0
     while len(mu) > m:
         cur = len(mu)
@@ -603,17 +600,13 @@ def merge_reduce(
         if not (partner >= 0).any():
             # Only coincident duplicates the tree returns as their own neighbours remain.
             raise UsageError(f"cannot merge {cur} Gaussians down to {m}: no mergeable pairs")
-        mu, cov, alpha, mass, color, edge, depth, rep, parts, merged = merge_pairs(
+        mu, cov, alpha, mass, color, edge, depth, rep, parts = merge_pairs(
             mu, cov, alpha, mass, color, edge, depth, rep, parts, partner
         )
-        carried = ever_merged[np.flatnonzero(partner < 0)]
-        ever_merged = np.zeros(len(mu), dtype=bool)
-        ever_merged[~merged] = carried
-        ever_merged |= merged
         passes += 1
     order = np.argsort(rep, kind="stable")
     return MergeResult(
-        _to_gaussians(gs, order, mu, cov, alpha, color, rep, ever_merged),
+        _to_gaussians(gs, order, mu, cov, alpha, color, rep, parts > 1),
         rep[order],
         parts[order],
         passes,

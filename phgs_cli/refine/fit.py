@@ -93,7 +93,7 @@ def fit_source_view(
     rates = dict(options.rates)
     fitted = {k: p[k].clone().requires_grad_(True) for k in rates}
     opt = torch.optim.Adam([{"params": [fitted[k]], "lr": r} for k, r in rates.items()])
-    best_err, best, best_render, first = float("inf"), None, None, None
+    best_err, best, best_render, first, kept = float("inf"), None, None, None, 0
     history: list[float] = []
     for it in range(options.iterations + 1):
         current = {**p, **fitted}
@@ -115,7 +115,7 @@ def fit_source_view(
         opt.step()
         if on_step is not None:
             on_step(it + 1)
-    if kept == 0:
+    if best is None or kept == 0:  # iterate 0 was best, or no iterate was finite
         return FitResult(gs, first, first, history, 0)
 
     def back(name):
