@@ -285,11 +285,11 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
     from phgs_cli.evaluate import default_eps2d, render
     from phgs_cli.metrics import psnr
 
-    if steps > 0 or options.fit_steps > 0:
-        import phgs_cli.refine.refine  # noqa: F401 - torch and the compiled kernels, timed on their own
-    import phgs_cli.raster  # noqa: F401
+    if steps > 0:
+        import phgs_cli.refine.refine  # noqa: F401 - torch, timed on its own
+    import phgs_cli.raster.numpy_api  # noqa: F401 - the compiled kernels
 
-    timings["import_torch_and_kernels"] = time.perf_counter() - t
+    timings["import_torch_and_kernels" if steps > 0 else "import_kernels"] = time.perf_counter() - t
     eps2d = default_eps2d(gs) if options.eps2d is None else options.eps2d
     image = fit_long_side(image, options.refine_size)
     h, w = image.shape[:2]

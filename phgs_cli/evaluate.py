@@ -110,18 +110,12 @@ def default_eps2d(gs) -> float:
 def render(
     gs, camera: Camera, eps2d: float | None = None, background=(0.0, 0.0, 0.0)
 ) -> np.ndarray:
-    """[H, W, 3] render of a GaussianSet at ``camera``, clipped to ``[0, 1]``."""
-    import torch
+    """[H, W, 3] render of a GaussianSet at ``camera``, clipped to ``[0, 1]`` (no torch)."""
+    from phgs_cli.raster.numpy_api import render_numpy
 
-    from phgs_cli.raster import rasterize_gaussians
-
-    out = rasterize_gaussians(
-        gs,
-        camera,
-        eps2d=default_eps2d(gs) if eps2d is None else eps2d,
-        background=torch.tensor(background, dtype=torch.float32),
-    )
-    return np.clip(out.image.numpy().astype(np.float64), 0.0, 1.0)
+    eps2d = default_eps2d(gs) if eps2d is None else eps2d
+    out = render_numpy(gs, camera, eps2d=eps2d, background=background)
+    return np.clip(out.astype(np.float64), 0.0, 1.0)
 
 
 def evaluate_gaussians(

@@ -260,6 +260,10 @@ def test_stats_json_counts_and_side_by_side(example_dir, tmp_path, capsys):
         ["stats", "{ply}"],
         ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}", "--keep", "0.5", "-T", "0",
          "--fit-steps", "0", "-o", "{out}"],
+        # The defaults: merge and the source-view fit, on the numpy kernels.
+        ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}", "--keep", "0.5",
+         "--fit-steps", "3", "-o", "{out}"],
+        ["render", "{ply}", "--camera", "{cam}", "-o", "{png}"],
         # Above the ratios where the bundled weights' default refines pruned sets: pruning
         # only, decided from the weights' metadata alone.
         ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}", "--keep", "0.9",
@@ -272,6 +276,7 @@ def test_torch_is_not_imported(example_dir, tmp_path, args):
         "img": example_dir / "source.png",
         "cam": example_dir / "camera.json",
         "out": tmp_path / "o.ply",
+        "png": tmp_path / "o.png",
     }
     argv = [a.format(**fill) for a in args]
     code = (

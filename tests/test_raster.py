@@ -343,6 +343,29 @@ def test_rasterize_gaussians_from_gaussian_set():
     np.testing.assert_allclose(out.image.double(), ref.image, atol=1e-5)
 
 
+def test_numpy_render_matches_the_torch_reference():
+    from conftest import random_gaussians
+
+    from phgs_cli.raster.numpy_api import render_layers
+
+    gs = random_gaussians(200, k=3, seed=4)
+    gs.means[:, :2] *= 0.5
+    cam = Camera(48, 32, 40.0, 40.0, 24.0, 16.0)
+    bg = (0.2, 0.5, 0.9)
+    out = render_layers(gs, cam, eps2d=0.3, background=bg)
+    sh = np.concatenate([gs.sh_dc[:, None], gs.sh_rest], axis=1)
+    ref = rasterize(
+        torch.tensor(gs.means).double(), torch.tensor(gs.quats).double(),
+        torch.tensor(gs.log_scales).double(), torch.tensor(gs.opacity_logits).double(),
+        torch.tensor(sh).double(), cam, backend="torch", background=torch.tensor(bg).double(),
+    )  # fmt: skip
+    covered = ref.alpha.numpy() > 0.05
+    assert covered.mean() > 0.2
+    np.testing.assert_allclose(out["image"], ref.image.numpy(), atol=1e-5)
+    np.testing.assert_allclose(out["alpha"], ref.alpha.numpy(), atol=1e-5)
+    np.testing.assert_allclose(out["depth"][covered], ref.depth.numpy()[covered], rtol=1e-4)
+
+
 def test_library_import_stays_torch_free():
     code = "import sys, phgs_cli, phgs_cli.gaussians; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)

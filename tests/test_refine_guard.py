@@ -111,3 +111,20 @@ def test_the_fit_pulls_a_shifted_set_back_and_never_ends_worse(example_dir):
     assert fit_source_view(gs, truth, cam, FitOptions(iterations=0)).gaussians is gs
     with pytest.raises(UsageError, match="cannot fit 'means'"):
         FitOptions(rates=(("means", 0.1),))
+
+
+def test_the_numpy_fit_matches_the_autograd_fit_and_leaves_its_input_alone(example_dir):
+    from phgs_cli.refine.fit import FitOptions, fit_source_view, fit_source_view_torch
+
+    gs, img, cam = _scene(example_dir)
+    shifted = replace(gs, sh_dc=gs.sh_dc + 0.2, opacity_logits=gs.opacity_logits - 0.5)
+    before = {k: getattr(shifted, k).copy() for k in ("sh_dc", "opacity_logits", "log_scales")}
+    fast = fit_source_view(shifted, img, cam, FitOptions(iterations=6))
+    slow = fit_source_view_torch(shifted, img, cam, FitOptions(iterations=6))
+    for k, v in before.items():
+        np.testing.assert_array_equal(getattr(shifted, k), v)
+    np.testing.assert_allclose(fast.psnr_by_iteration, slow.psnr_by_iteration, atol=1e-3)
+    assert fast.iteration_kept == slow.iteration_kept
+    for k in before:
+        np.testing.assert_allclose(getattr(fast.gaussians, k), getattr(slow.gaussians, k), atol=1e-4)
+    np.testing.assert_allclose(fast.render, slow.render, atol=1e-4)

@@ -106,27 +106,24 @@ def render(
                 None if origin == "embedded" else origin,
             )
 
-    import torch
-
     from phgs_cli.evaluate import default_eps2d
-    from phgs_cli.raster import rasterize_gaussians
+    from phgs_cli.raster.numpy_api import render_layers
     from phgs_cli.render_views import colorize_depth, comparison_sheet
 
-    bg_t = torch.tensor(bg, dtype=torch.float32)
     results = []
     for (origin, cam), name in zip(cams, names, strict=True):
         t = time.perf_counter()
         e = default_eps2d(gs) if eps2d is None else eps2d
-        r = rasterize_gaussians(gs, cam, eps2d=e, background=bg_t)
-        img = np.clip(r.image.numpy(), 0, 1)
+        r = render_layers(gs, cam, eps2d=e, background=bg)
+        img = np.clip(r["image"], 0, 1)
         entry = {"camera": origin, "output": str(name), "width": cam.width, "height": cam.height,
                  "gaussians": len(gs), "seconds": 0.0}  # fmt: skip
         if other is not None:
-            ro = rasterize_gaussians(
-                other, cam, eps2d=default_eps2d(other) if eps2d is None else eps2d, background=bg_t
+            ro = render_layers(
+                other, cam, eps2d=default_eps2d(other) if eps2d is None else eps2d, background=bg
             )
             sheet, p = comparison_sheet(
-                img, np.clip(ro.image.numpy(), 0, 1),
+                img, np.clip(ro["image"], 0, 1),
                 f"{ply.name}: {len(gs):,} Gaussians", f"{compare.name}: {len(other):,} Gaussians",
             )  # fmt: skip
             save_image(name, sheet, overwrite=force)
@@ -136,14 +133,14 @@ def render(
         if depth:
             save_image(
                 name.with_suffix(".depth.png"),
-                colorize_depth(r.depth.numpy(), r.alpha.numpy()),
+                colorize_depth(r["depth"], r["alpha"]),
                 overwrite=force,
             )
             entry["depth"] = str(name.with_suffix(".depth.png"))
         if alpha:
             save_image(
                 name.with_suffix(".alpha.png"),
-                np.repeat(r.alpha.numpy()[..., None], 3, 2),
+                np.repeat(r["alpha"][..., None], 3, 2),
                 overwrite=force,
             )
             entry["alpha"] = str(name.with_suffix(".alpha.png"))

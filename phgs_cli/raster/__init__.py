@@ -10,13 +10,28 @@ See ``DESIGN.md``, "Rasterizer conventions", for the exact rules both follow.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from phgs_cli.raster._consts import DEPTH_ALPHA_EPS
 
-__all__ = ["RenderOutput", "gaussian_tensors", "rasterize", "rasterize_gaussians"]
+if TYPE_CHECKING:  # torch is imported by the calls that take tensors, not by this package
+    import torch
+
+__all__ = [
+    "RenderOutput", "gaussian_arrays", "gaussian_tensors", "rasterize", "rasterize_gaussians",
+    "render_layers", "render_numpy",
+]  # fmt: skip
+
+
+def __getattr__(name):
+    # The torch-free entry points, without importing the kernels until they are asked for.
+    if name in ("gaussian_arrays", "render_layers", "render_numpy"):
+        from phgs_cli.raster import numpy_api
+
+        return getattr(numpy_api, name)
+    raise AttributeError(f"module 'phgs_cli.raster' has no attribute {name!r}")
 
 
 @dataclass
@@ -102,8 +117,11 @@ def rasterize(
     return RenderOutput(color, alpha, depth, radii, wsum)
 
 
-def gaussian_tensors(gs, dtype=torch.float32, device="cpu") -> dict[str, torch.Tensor]:
-    """A :class:`GaussianSet`'s parameters as the tensors ``rasterize`` takes."""
+def gaussian_tensors(gs, dtype=None, device="cpu") -> dict[str, torch.Tensor]:
+    """A :class:`GaussianSet`'s parameters as the tensors ``rasterize`` takes (float32 default)."""
+    import torch
+
+    dtype = torch.float32 if dtype is None else dtype
     sh = np.concatenate([gs.sh_dc[:, None, :], gs.sh_rest], axis=1)
 
     def t(a):
@@ -123,5 +141,7 @@ def rasterize_gaussians(gs, camera, **kw) -> RenderOutput:
 
     Runs without autograd; use :func:`gaussian_tensors` and :func:`rasterize` for gradients.
     """
+    import torch
+
     with torch.no_grad():
         return rasterize(**gaussian_tensors(gs), camera=camera, **kw)

@@ -29,24 +29,16 @@ from numba import njit
 from phgs_cli.raster import _consts as K
 from phgs_cli.raster.backward import N_GRAD
 from phgs_cli.raster.forward import reduce_pairs, tile_rows
-from phgs_cli.raster.function import Settings, forward_numpy
+from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays
 from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, EX, EY, MX, MY, OP, project_backward
 
 TILE = K.TILE
 _PUP_FLOOR = 1e-30
 
 
-def _params(gs):
-    sh = np.concatenate([gs.sh_dc[:, None, :], gs.sh_rest], axis=1)
-    return [
-        np.ascontiguousarray(a, dtype=np.float32)
-        for a in (gs.means, gs.quats, gs.log_scales, gs.opacity_logits, sh)
-    ]
-
-
 def _forward(gs, camera, eps2d, near, far):
     s = Settings.make(camera, gs.sh_degree, eps2d, near, far)
-    return forward_numpy(*_params(gs), s), s
+    return forward_numpy(*gaussian_arrays(gs), s), s
 
 
 def contribution_score(gs, camera, *, eps2d=0.3, near=0.01, far=1e10) -> np.ndarray:
@@ -210,7 +202,7 @@ def pup_score(gs, camera, *, eps2d=0.3, near=0.01, far=1e10) -> np.ndarray:
     visible = fwd["radii"][:, 0] > 0
     score = np.full(len(gs), 5 * math.log(_PUP_FLOOR))
     if visible.any():
-        jac = _param_jacobian(_params(gs), fwd, s)[visible]
+        jac = _param_jacobian(gaussian_arrays(gs), fwd, s)[visible]
         fisher = np.matmul(np.matmul(jac.transpose(0, 2, 1), m5[visible]), jac)
         top5 = np.linalg.eigvalsh(fisher)[:, 1:]  # ascending: drop the (near-)zero one
         score[visible] = np.log(np.maximum(top5, _PUP_FLOOR)).sum(axis=1)
