@@ -133,7 +133,7 @@ def warm_up(options: CompactOptions) -> None:
     import phgs_cli.scores  # noqa: F401 - numba kernels of the scores and pixel lookups
 
     if options.refine_steps == 0 and not options.check:
-        from phgs_cli.cli.console import return_freed_memory
+        from phgs_cli.memory import return_freed_memory
 
         return_freed_memory()  # as `phgs compact -T 0` does: peak memory is the figure there
         return

@@ -9,9 +9,10 @@ from typing import Annotated
 
 import typer
 
-from phgs_cli.cli.console import err, human_bytes, print_json, return_freed_memory, stages
+from phgs_cli.cli.console import err, human_bytes, print_json, stages
 from phgs_cli.cli.options import CameraOpt, ForceOpt, JsonOpt, QuietOpt, SeedOpt
 from phgs_cli.errors import UsageError
+from phgs_cli.memory import return_freed_memory
 
 
 def compact(

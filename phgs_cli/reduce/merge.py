@@ -390,6 +390,8 @@ def kl_costs(mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power):
             if j == i or j < 0:
                 out[i, c] = np.inf
                 continue
+            if j < i and _listed(nbr, j, i):
+                continue  # the cost is symmetric: filled in from j's row below
             pi, m, s, w = _pair_moments(mu, cov, mass, i, j)
             pi = min(max(pi, 1e-12), 1.0 - 1e-12)
             pj = 1.0 - pi
@@ -401,7 +403,21 @@ def kl_costs(mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power):
             for a in range(d):
                 cost += (color[i, a] - color[j, a]) ** 2
             out[i, c] = _guided(cost, edge, depth, i, j, pi, edge_weight, depth_power)
+    for i in prange(n):
+        for c in range(k):
+            j = nbr[i, c]
+            if 0 <= j < i and _listed(nbr, j, i):
+                out[i, c] = cost_of(out, nbr, j, i)
     return out
+
+
+@njit(cache=True, inline="always")
+def _listed(nbr, i, j):
+    """Whether j is among i's neighbours."""
+    for c in range(nbr.shape[1]):
+        if nbr[i, c] == j:
+            return True
+    return False
 
 
 @njit(cache=True)
