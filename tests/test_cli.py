@@ -264,6 +264,7 @@ def test_stats_json_counts_and_side_by_side(example_dir, tmp_path, capsys):
         ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}", "--keep", "0.5",
          "--fit-steps", "3", "-o", "{out}"],
         ["render", "{ply}", "--camera", "{cam}", "-o", "{png}"],
+        ["eval", "{scene}", "{ply}", "--json"],
         # Above the ratios where the bundled weights' default refines pruned sets: pruning
         # only, decided from the weights' metadata alone.
         ["compact", "{ply}", "--image", "{img}", "--camera", "{cam}", "--keep", "0.9",
@@ -277,6 +278,7 @@ def test_torch_is_not_imported(example_dir, tmp_path, args):
         "cam": example_dir / "camera.json",
         "out": tmp_path / "o.ply",
         "png": tmp_path / "o.png",
+        "scene": example_dir,
     }
     argv = [a.format(**fill) for a in args]
     code = (
