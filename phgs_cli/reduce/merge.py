@@ -236,6 +236,25 @@ def _pair_moments(mu, cov, mass, i, j):
 
 
 @njit(cache=True, inline="always")
+def _pair_share_det(mu, cov, mass, i, j):
+    """Weight share of i and |merged covariance| of the pair, as :func:`_pair_moments`
+    computes them, without its arrays (a heap allocation per pair in the hot loop)."""
+    w = mass[i] + mass[j]
+    pi = mass[i] / w if w > 0 else 0.5
+    pj = 1.0 - pi
+    # mu_i - m = pj (mu_i - mu_j), mu_j - m = -pi (mu_i - mu_j): the spread is pi pj d d^T.
+    d0, d1, d2 = mu[i, 0] - mu[j, 0], mu[i, 1] - mu[j, 1], mu[i, 2] - mu[j, 2]
+    f = pi * pj
+    xx = pi * cov[i, 0] + pj * cov[j, 0] + f * d0 * d0 + EPS_COV
+    xy = pi * cov[i, 1] + pj * cov[j, 1] + f * d0 * d1
+    xz = pi * cov[i, 2] + pj * cov[j, 2] + f * d0 * d2
+    yy = pi * cov[i, 3] + pj * cov[j, 3] + f * d1 * d1 + EPS_COV
+    yz = pi * cov[i, 4] + pj * cov[j, 4] + f * d1 * d2
+    zz = pi * cov[i, 5] + pj * cov[j, 5] + f * d2 * d2 + EPS_COV
+    return pi, _det_sym(xx, xy, xz, yy, yz, zz)
+
+
+@njit(cache=True, inline="always")
 def _merged_alpha(s, w):
     e0, e1, e2 = _sym_eigvals(s[0], s[1], s[2], s[3], s[4], s[5])
     area = _area(np.sqrt(max(e0, 1e-18)), np.sqrt(max(e1, 1e-18)), np.sqrt(max(e2, 1e-18)))
@@ -354,6 +373,9 @@ def _mixture_entropy_term(mu, chol, inv, logdet, i, j, pi, pj):
     quadratics, so exact when the pair coincides)."""
     acc = 0.0
     r3 = np.sqrt(3.0)
+    # Every sigma point lies at Mahalanobis distance sqrt(3) from mu_i: N_i is the same there.
+    a = np.log(pi) - 0.5 * (3.0 * np.log(2.0 * np.pi) + logdet[i] + 3.0)
+    log_pj = np.log(pj)
     for axis in range(3):
         if axis == 0:
             c0, c1, c2 = chol[i, 0], chol[i, 1], chol[i, 3]
@@ -365,10 +387,8 @@ def _mixture_entropy_term(mu, chol, inv, logdet, i, j, pi, pj):
             x0 = mu[i, 0] + sign * r3 * c0
             x1 = mu[i, 1] + sign * r3 * c1
             x2 = mu[i, 2] + sign * r3 * c2
-            a = np.log(pi) + _log_gauss(x0, x1, x2, mu, inv, logdet, i)
-            b = np.log(pj) + _log_gauss(x0, x1, x2, mu, inv, logdet, j)
-            m = max(a, b)
-            acc += m + np.log(np.exp(a - m) + np.exp(b - m))
+            b = log_pj + _log_gauss(x0, x1, x2, mu, inv, logdet, j)
+            acc += max(a, b) + np.log1p(np.exp(-abs(a - b)))
     return acc / 6.0
 
 
@@ -392,10 +412,10 @@ def kl_costs(mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power):
                 continue
             if j < i and _listed(nbr, j, i):
                 continue  # the cost is symmetric: filled in from j's row below
-            pi, m, s, w = _pair_moments(mu, cov, mass, i, j)
+            pi, detm = _pair_share_det(mu, cov, mass, i, j)
             pi = min(max(pi, 1e-12), 1.0 - 1e-12)
             pj = 1.0 - pi
-            detm = max(_det_sym(s[0], s[1], s[2], s[3], s[4], s[5]), 1e-300)
+            detm = max(detm, 1e-300)
             neg_log_q = 0.5 * (3.0 * np.log(2.0 * np.pi) + np.log(detm) + 3.0)
             ei = _mixture_entropy_term(mu, chol, inv, logdet, i, j, pi, pj)
             ej = _mixture_entropy_term(mu, chol, inv, logdet, j, i, pj, pi)
