@@ -114,10 +114,11 @@ def fwd_bwd(scene, cam, backend="numba", **kw):
 
 
 def count_pairs(scene, cam, **kw):
-    from phgs_cli.raster.function import Settings, _f32, forward_numpy, sh_degree_of
+    from phgs_cli.raster.function import Settings, forward_numpy, sh_degree_of
 
     s = Settings.make(cam, sh_degree_of(scene["sh"], None), kw.get("eps2d", 0.3), 0.01, 1e10)
-    f = forward_numpy(*(_f32(scene[k]) for k in scene), s)
+    arrays = (np.ascontiguousarray(v.detach().numpy(), np.float32) for v in scene.values())
+    f = forward_numpy(*arrays, s)
     return int(f["ids"].shape[0])
 
 

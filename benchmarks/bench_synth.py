@@ -29,7 +29,7 @@ from phgs_cli.camera import load_camera
 from phgs_cli.evaluate import evaluate_gaussians, load_source, load_targets
 from phgs_cli.ply import read_gaussians
 from phgs_cli.scores import ScoreContext, select
-from phgs_cli.synth.generate import DEFAULT_FIT_STEPS, generate_scene, scene_name
+from phgs_cli.synth.generate import DEFAULT_FIT_STEPS, generate_split
 from phgs_cli.synth.splits import split_seeds
 
 TABLE3 = ["im", "random", "opacity", "edge", "entropy", "contribution", "lightgaussian", "pup"]
@@ -52,14 +52,14 @@ def log(msg: str) -> None:
 
 
 def ensure_scenes(root: Path, n: int, fit_steps: int, preset: str) -> list[Path]:
-    dirs = []
-    for i, seed in enumerate(split_seeds("test", n)):
-        d = root / scene_name("test", seed)
-        if not (d / "dense.ply").exists():
-            meta = generate_scene(d, seed, preset, fit_steps=fit_steps)
-            log(f"generated {d.name} ({i + 1}/{n}) in {meta['timings_s']['total']:.1f} s")
-        dirs.append(d)
-    return dirs
+    def progress(i, total, meta):
+        log(f"{meta['name']} ({i}/{total}) ready, made in {meta['timings_s']['total']:.1f} s")
+
+    metas = generate_split(
+        root, split_seeds("test", n), preset=preset, skip_existing=True, info={"split": "test"},
+        progress=progress, fit_steps=fit_steps,
+    )  # fmt: skip
+    return [root / m["name"] for m in metas]
 
 
 def evaluate_scene(d: Path, seed: int = 0) -> dict:

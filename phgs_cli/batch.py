@@ -134,14 +134,14 @@ def compact_many(
             todo.append((row, force or os.path.isfile(row_output(row))))
     if client is None:
         for row, overwrite in todo:
-            yield _run_row(row, options, overwrite, _before_row)
+            yield run_row(row, options, overwrite, _before_row)
     else:
         from phgs_cli.batch_dask import run_on_dask
 
         yield from run_on_dask(todo, options, client, retries, _before_row)
 
 
-def _run_row(row, options, force, before_row) -> RowResult:
+def run_row(row, options, force, before_row) -> RowResult:
     """Run and time one row. Only a ``PhgsError`` becomes a failed row; anything else (a
     bug, memory, a lost file system) is raised: here as ``phgs compact`` always raised it,
     on a worker for Dask to retry."""
@@ -169,7 +169,7 @@ def _worker_name() -> str:
         return LOCAL
 
 
-def _input_size(row: dict) -> int:
+def input_size(row: dict) -> int:
     try:
         return os.path.getsize(row["ply"])
     except OSError:

@@ -12,7 +12,7 @@ import traceback
 from collections.abc import Iterator
 from pathlib import Path
 
-from phgs_cli.batch import RowResult, _input_size, _run_row, row_output
+from phgs_cli.batch import RowResult, input_size, row_output, run_row
 from phgs_cli.compact import CompactOptions
 from phgs_cli.errors import OutputError, PhgsError, UsageError
 
@@ -33,11 +33,11 @@ def run_on_dask(todo, options, client, retries, before_row) -> Iterator[RowResul
     client.register_plugin(WarmWorker(options), name="phgs-warm-worker")
     rows, refused = _claim_outputs(todo)
     yield from refused
-    order = sorted(rows, key=_input_size, reverse=True)
+    order = sorted(rows, key=input_size, reverse=True)
     futures = {}
     for rank, row in enumerate(order):
         fut = client.submit(
-            _run_row,
+            run_row,
             row,
             options,
             True,  # _claim_outputs checked them; a rerun must overwrite its own output

@@ -24,6 +24,22 @@ SH_C0 = 0.28209479177387814
 SH_REST_COUNTS = {0: 0, 1: 3, 2: 8, 3: 15}
 
 
+def quat_to_rotmat(quats: np.ndarray) -> np.ndarray:
+    """[N, 4] w-first quaternions (any norm) -> [N, 3, 3] float64 rotation matrices."""
+    q = np.asarray(quats, dtype=np.float64)
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    r = np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    )  # fmt: skip
+    return r.reshape(-1, 3, 3)
+
+
 def sigmoid(x: np.ndarray) -> np.ndarray:
     with np.errstate(over="ignore"):
         return 1.0 / (1.0 + np.exp(-x))

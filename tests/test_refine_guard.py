@@ -126,5 +126,7 @@ def test_the_numpy_fit_matches_the_autograd_fit_and_leaves_its_input_alone(examp
     np.testing.assert_allclose(fast.psnr_by_iteration, slow.psnr_by_iteration, atol=1e-3)
     assert fast.iteration_kept == slow.iteration_kept
     for k in before:
-        np.testing.assert_allclose(getattr(fast.gaussians, k), getattr(slow.gaussians, k), atol=1e-4)
+        np.testing.assert_allclose(
+            getattr(fast.gaussians, k), getattr(slow.gaussians, k), atol=1e-4
+        )
     np.testing.assert_allclose(fast.render, slow.render, atol=1e-4)

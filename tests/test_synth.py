@@ -247,6 +247,25 @@ def test_existing_scene_is_refused(small_scene):
         generate_scene(small_scene[0], 20000, "flash3d", (48, 64))
 
 
+def test_generate_split_writes_the_manifest_and_keeps_existing_scenes(tmp_path):
+    from phgs_cli.synth import generate_split
+
+    seeds = [20000, 5000]  # a test seed and a train seed: named by their own split
+    kw = {"size": (24, 32), "n_targets": 1, "fit_steps": 0}
+    calls = []
+    metas = generate_split(tmp_path, seeds, progress=lambda i, n, m: calls.append((i, n)), **kw)
+    assert [m["name"] for m in metas] == ["test_20000", "train_05000"]
+    assert calls == [(1, 2), (2, 2)]
+    doc = json.loads((tmp_path / "manifest.json").read_text())
+    assert doc["scenes"] == ["test_20000", "train_05000"] and doc["size"] == [24, 32]
+    ply = tmp_path / "test_20000" / "dense.ply"
+    before = ply.stat().st_mtime_ns
+    again = generate_split(tmp_path, seeds[:1], skip_existing=True, info={"split": "x"}, **kw)
+    assert ply.stat().st_mtime_ns == before  # kept, not regenerated
+    assert again[0]["seed"] == 20000
+    assert json.loads((tmp_path / "manifest.json").read_text())["split"] == "x"
+
+
 def test_sharp_layout_round_trips(tmp_path):
     from phgs_cli.ply import write_gaussians
 

@@ -6,7 +6,7 @@ import contextlib
 import json
 from pathlib import Path
 
-from phgs_cli.cli.console import _default, _finite, err, print_json, stderr_console
+from phgs_cli.cli.console import err, finite_json, json_default, print_json, stderr_console
 from phgs_cli.errors import OutputError, UsageError
 
 
@@ -61,7 +61,7 @@ def run_manifest(
         for res in compact_many(rows, opts, client, force=force, skip_existing=skip_existing):
             done.append(res)
             if log is not None:
-                log.write(json.dumps(_finite(res.to_json()), default=_default) + "\n")
+                log.write(json.dumps(finite_json(res.to_json()), default=json_default) + "\n")
                 log.flush()
             bar(res.status)
             _say(res, manifest, quiet, json_out)

@@ -37,7 +37,7 @@ def stderr_console():
 def print_json(doc) -> None:
     """Exactly one JSON document on stdout (NaN and infinities, e.g. the PSNR of identical
     images, become null: strict JSON has no such numbers)."""
-    write_stdout(json.dumps(_finite(doc), indent=2, default=_default) + "\n")
+    write_stdout(json.dumps(finite_json(doc), indent=2, default=json_default) + "\n")
 
 
 def write_stdout(text: str) -> None:
@@ -67,19 +67,19 @@ def silence_stdout() -> None:
         os.close(devnull)
 
 
-def _finite(o):
+def finite_json(o):
     import math
 
     if isinstance(o, float):
         return o if math.isfinite(o) else None
     if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
+        return {k: finite_json(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
+        return [finite_json(v) for v in o]
     return o
 
 
-def _default(o):
+def json_default(o):
     import numpy as np
 
     if isinstance(o, np.generic):

@@ -59,9 +59,8 @@ def synth(
     from phgs_cli.synth.generate import (
         DEFAULT_FIT_STEPS,
         PRESETS,
-        generate_scene,
+        generate_split,
         scene_name,
-        write_manifest,
     )
     from phgs_cli.synth.splits import SPLITS, split_of
 
@@ -93,27 +92,27 @@ def synth(
             )
     out_dir.mkdir(parents=True, exist_ok=True)
     steps = DEFAULT_FIT_STEPS if fit_steps is None else fit_steps
-    metas = []
-    for i, (s, name) in enumerate(zip(seeds, names, strict=True)):
-        meta = generate_scene(
-            out_dir / name, s, preset, hw, n_targets=targets, fit_steps=steps, force=True
+
+    def progress(i: int, n: int, meta: dict) -> None:
+        if quiet or json_out:
+            return
+        fit = meta["fit"]
+        fit_txt = (
+            f", fit {fit['source_psnr_before']:.1f} -> {fit['source_psnr_after']:.1f} dB"
+            if fit
+            else ""
         )
-        metas.append({"name": name, **meta})
-        if not quiet and not json_out:
-            fit = meta["fit"]
-            fit_txt = (
-                f", fit {fit['source_psnr_before']:.1f} -> {fit['source_psnr_after']:.1f} dB"
-                if fit
-                else ""
-            )
-            err.print(
-                f"[{i + 1}/{scenes}] {name}: {meta['gaussians']:,} Gaussians, "
-                f"{meta['timings_s']['total']:.1f} s{fit_txt}",
-                markup=False,
-            )
-    manifest = write_manifest(
-        out_dir, names, {"preset": preset, "size": list(hw), "split": split, "fit_steps": steps}
-    )
+        err.print(
+            f"[{i}/{n}] {meta['name']}: {meta['gaussians']:,} Gaussians, "
+            f"{meta['timings_s']['total']:.1f} s{fit_txt}",
+            markup=False,
+        )
+
+    metas = generate_split(
+        out_dir, seeds, preset=preset, size=hw, info={"split": split, "fit_steps": steps},
+        progress=progress, n_targets=targets, fit_steps=steps, force=True,
+    )  # fmt: skip
+    manifest = out_dir / "manifest.json"
     doc = {"out_dir": str(out_dir), "manifest": str(manifest), "scenes": metas}
     if json_out:
         print_json(doc)

@@ -30,11 +30,6 @@ SHARP_ELEMENTS = (
 _F_REST = re.compile(r"^f_rest_(\d+)$")
 
 
-def f_rest_name(coeff: int, channel: int, k: int) -> str:
-    """Name of the property holding SH coefficient ``coeff`` (0-based, after DC) of ``channel``."""
-    return f"f_rest_{channel * k + coeff}"
-
-
 def f_rest_index(name: str) -> int | None:
     m = _F_REST.match(name)
     return int(m.group(1)) if m else None

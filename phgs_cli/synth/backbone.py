@@ -162,15 +162,15 @@ def _smooth_field(shape: tuple[int, int], cells: float, seed: int) -> np.ndarray
     return (fbm(jj.ravel() / cells, ii.ravel() / cells, seed, octaves=3).reshape(h, w) - 0.5) * 2
 
 
-def _layer_noise(rng, m, style, sh_std):
-    """The random draws of one layer, in the order :func:`_layer` uses them."""
+def layer_noise(rng, m, style, sh_std):
+    """The random draws of one layer, in the order :func:`layer_params` uses them."""
     rot = rng.normal(0, style.rotation_noise, (m, 3))
     foot = rng.normal(0, 0.08, m)
     return rot, foot, rng.normal(0, sh_std, (m, 3, 3))
 
 
-def _layer(noise, z, dirs, normal, colour, opacity, scale_factor, style, fx):
-    """Gaussian parameters for one layer of M cells, given its :func:`_layer_noise`."""
+def layer_params(noise, z, dirs, normal, colour, opacity, scale_factor, style, fx):
+    """Gaussian parameters for one layer of M cells, given its :func:`layer_noise`."""
     rot_noise, foot_noise, sh_rest = noise
     means = dirs * z[:, None]
     frames, cos = surfel_frames(normal, dirs)
@@ -284,13 +284,22 @@ def simulate_grid(
     sh0, sh1 = style.sh_noise if sh_degree else (0.0, 0.0)
     # Draw both layers' noise in order, then build the layers concurrently (numpy releases
     # the GIL): the same numbers as building them one after the other.
-    noise0 = _layer_noise(rng, len(z0), style, sh0)
-    noise1 = _layer_noise(rng, len(z1), style, sh1)
+    noise0 = layer_noise(rng, len(z0), style, sh0)
+    noise1 = layer_noise(rng, len(z1), style, sh1)
     with ThreadPoolExecutor(max_workers=1) as pool:
         job1 = pool.submit(
-            _layer, noise1, z1, dirs, normal1, colour1, opacity1, style.scale_factor1, style, fx
+            layer_params,
+            noise1,
+            z1,
+            dirs,
+            normal1,
+            colour1,
+            opacity1,
+            style.scale_factor1,
+            style,
+            fx,
         )
-        l0 = _layer(
+        l0 = layer_params(
             noise0, z0, dirs, first.normal, colour0, opacity0, style.scale_factor0, style, fx
         )
         l1 = job1.result()

@@ -23,14 +23,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from phgs_cli.camera import Camera, save_camera
+from phgs_cli.camera import save_camera
 from phgs_cli.errors import OutputError
 from phgs_cli.ply import write_gaussians
 from phgs_cli.synth.backbone import BackboneStyle, simulate_flash3d, simulate_sharp
 from phgs_cli.synth.cameras import camera_at, source_camera, target_cameras
 from phgs_cli.synth.raycast import prepare, render_view
 from phgs_cli.synth.scene import random_scene
-from phgs_cli.synth.splits import split_of, split_seeds
+from phgs_cli.synth.splits import split_of
 
 PRESETS = ("flash3d", "sharp")
 DEFAULT_SIZE = (256, 384)  # (height, width), RealEstate10K as Flash3D evaluates it
@@ -60,16 +60,6 @@ def quantise(img: np.ndarray) -> np.ndarray:
 def write_png(path: Path, img: np.ndarray) -> None:
     if not cv2.imwrite(str(path), cv2.cvtColor(to_uint8(img), cv2.COLOR_RGB2BGR)):
         raise OutputError("cannot write image", path)
-
-
-def read_png(path: str | Path) -> np.ndarray:
-    """[H, W, 3] float image in ``[0, 1]``, RGB."""
-    from phgs_cli.errors import ImageError
-
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ImageError("cannot read image (missing or not an image)", path)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB).astype(np.float64) / 255.0
 
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
@@ -250,41 +240,47 @@ def scene_name(split: str | None, seed: int) -> str:
 
 def generate_split(
     out_root: str | Path,
-    split: str = "test",
-    n: int = 30,
+    seeds: list[int],
     *,
     preset: str = "flash3d",
     size: tuple[int, int] = DEFAULT_SIZE,
-    start: int = 0,
+    skip_existing: bool = False,
+    info: dict | None = None,
     progress=None,
     **kwargs,
 ) -> list[dict]:
-    """Generate the first ``n`` scenes of a split under ``out_root`` and a ``manifest.json``.
+    """Generate one scene per seed under ``out_root`` and its ``manifest.json``.
+
+    Scene folders are named ``<split>_<seed>`` by the split each seed belongs to.
 
     Args:
-        out_root: folder for the scene folders (``<split>_<seed>``) and the manifest.
-        split: ``train``, ``val`` or ``test`` (see :mod:`phgs_cli.synth.splits`).
-        n: number of scenes.
+        out_root: folder for the scene folders and the manifest.
+        seeds: the scenes' seeds.
         preset, size: as for :func:`generate_scene`.
-        start: index of the first seed within the split.
+        skip_existing: keep a scene folder that already holds a scene (its ``meta.json``
+            is returned) instead of overwriting it.
+        info: extra manifest fields (preset and size are always recorded).
         progress: optional callable ``(i, n, meta)`` after each scene.
         **kwargs: passed to :func:`generate_scene`.
 
     Returns:
-        The scenes' metadata.
+        Each scene's metadata with its folder ``name``.
     """
     root = Path(out_root)
     root.mkdir(parents=True, exist_ok=True)
     metas = []
-    for i, seed in enumerate(split_seeds(split, n, start)):
-        meta = generate_scene(root / scene_name(split, seed), seed, preset, size, **kwargs)
-        metas.append(meta)
+    for i, seed in enumerate(seeds):
+        name = scene_name(split_of(seed), seed)
+        d = root / name
+        if skip_existing and (d / "dense.ply").exists() and (d / "meta.json").exists():
+            meta = json.loads((d / "meta.json").read_text())
+        else:
+            meta = generate_scene(d, seed, preset, size, **kwargs)
+        metas.append({"name": name, **meta})
         if progress is not None:
-            progress(i + 1, n, meta)
+            progress(i + 1, len(seeds), metas[-1])
     write_manifest(
-        root,
-        [scene_name(split, m["seed"]) for m in metas],
-        {"split": split, "preset": preset, "size": list(size)},
+        root, [m["name"] for m in metas], {"preset": preset, "size": list(size), **(info or {})}
     )
     return metas
 
@@ -294,9 +290,3 @@ def write_manifest(root: Path, scenes: list[str], info: dict) -> Path:
     path = Path(root) / "manifest.json"
     path.write_text(json.dumps({**info, "scenes": scenes}, indent=2) + "\n")
     return path
-
-
-def load_scene_camera(path: str | Path) -> Camera:
-    from phgs_cli.camera import load_camera
-
-    return load_camera(path)

@@ -18,7 +18,7 @@ import numpy as np
 
 from phgs_cli.camera import Camera
 from phgs_cli.gaussians import GaussianSet
-from phgs_cli.synth.backbone import BackboneStyle, _layer, _layer_noise, flash3d_grid
+from phgs_cli.synth.backbone import BackboneStyle, flash3d_grid, layer_noise, layer_params
 from phgs_cli.synth.raycast import camera_rays
 
 
@@ -49,13 +49,11 @@ def load_7scenes_frame(stem: str | Path) -> tuple[np.ndarray, np.ndarray, np.nda
 
 def pose_from_quaternion(t: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
     """[4, 4] rigid transform from a translation [3] and a Hamilton quaternion [4], scalar last."""
-    import torch
-
-    from phgs_cli.raster._torch_impl import quat_to_rotmat
+    from phgs_cli.gaussians import quat_to_rotmat
 
     x, y, z, w = np.asarray(q_xyzw, dtype=np.float64)
     m = np.eye(4)
-    m[:3, :3] = quat_to_rotmat(torch.tensor([[w, x, y, z]], dtype=torch.float64))[0].numpy()
+    m[:3, :3] = quat_to_rotmat(np.array([[w, x, y, z]]))[0]
     m[:3, 3] = t
     return m
 
@@ -195,8 +193,8 @@ def rgbd_gaussians(
     opacity1 = rng.normal(*style.opacity1_empty, m)
     fx = camera.fx
     sh0, sh1 = style.sh_noise
-    noise0 = _layer_noise(rng, m, style, sh0)
-    noise1 = _layer_noise(rng, m, style, sh1)
-    l0 = _layer(noise0, z0, dirs, normal, colour0, opacity0, style.scale_factor0, style, fx)
-    l1 = _layer(noise1, z1, dirs, normal, colour1, opacity1, style.scale_factor1, style, fx)
+    noise0 = layer_noise(rng, m, style, sh0)
+    noise1 = layer_noise(rng, m, style, sh1)
+    l0 = layer_params(noise0, z0, dirs, normal, colour0, opacity0, style.scale_factor0, style, fx)
+    l1 = layer_params(noise1, z1, dirs, normal, colour1, opacity1, style.scale_factor1, style, fx)
     return GaussianSet(**{k: np.concatenate([l0[k], l1[k]]).astype(np.float32) for k in l0})
