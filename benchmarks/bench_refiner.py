@@ -36,11 +36,11 @@ from phgs_cli.evaluate import (
     scenes_of,
 )
 from phgs_cli.ply import read_gaussians
+from phgs_cli.reduce.prune import prune
 from phgs_cli.refine import load_refiner
 from phgs_cli.refine.refine import make_renderer, pixel_index, unroll
 from phgs_cli.refine.train import tensors
-from phgs_cli.sampling import keep_count
-from phgs_cli.scores import ScoreContext, select
+from phgs_cli.scores import ScoreContext
 
 RATIOS = (0.25, 0.5, 0.75)
 CRITERIA = ("im", "random")
@@ -85,7 +85,7 @@ def evaluate_scene(d: Path, model) -> dict:
     ctx = ScoreContext(gs, src.camera, src.image)
     for crit in CRITERIA:
         for r in RATIOS:
-            kept = gs.subset(select(crit, ctx, keep_count(len(gs), keep=r), 0))
+            kept = prune(gs, src.image, src.camera, r, score=crit, ctx=ctx)
             for t, s in enumerate(refined_sets(model, kept, src, eps2d)):
                 m = evaluate_gaussians(s, views, with_lpips=False)
                 row[f"{crit}@{r}@T{t}"] = {"psnr": m["psnr"], "ssim": m["ssim"], "n": len(s)}

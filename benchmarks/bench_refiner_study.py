@@ -38,9 +38,9 @@ from phgs_cli.evaluate import (
     scenes_of,
 )
 from phgs_cli.ply import read_gaussians
+from phgs_cli.reduce.prune import prune
 from phgs_cli.refine import load_refiner
-from phgs_cli.sampling import keep_count
-from phgs_cli.scores import ScoreContext, select
+from phgs_cli.scores import ScoreContext
 
 
 def log(msg: str) -> None:
@@ -103,7 +103,7 @@ def evaluate_scene(d: Path, models: dict, model_ratios: dict, all_steps: bool) -
     row = {"scene": d.name, "dense": evaluate_gaussians(gs, views, with_lpips=False)["psnr"]}
     ctx = ScoreContext(gs, src.camera, src.image)
     for r in all_ratios(model_ratios):
-        kept = gs.subset(select("im", ctx, keep_count(len(gs), keep=r), 0))
+        kept = prune(gs, src.image, src.camera, r, ctx=ctx)
         row[f"T0@{r}"] = evaluate_gaussians(kept, views, with_lpips=False)["psnr"]
         for name, model in models.items():
             if r not in model_ratios[name]:

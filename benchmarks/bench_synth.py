@@ -28,6 +28,7 @@ import numpy as np
 from phgs_cli.camera import load_camera
 from phgs_cli.evaluate import evaluate_gaussians, load_source, load_targets
 from phgs_cli.ply import read_gaussians
+from phgs_cli.sampling import keep_count
 from phgs_cli.scores import ScoreContext, select
 from phgs_cli.synth.generate import DEFAULT_FIT_STEPS, generate_split
 from phgs_cli.synth.splits import split_seeds
@@ -73,13 +74,13 @@ def evaluate_scene(d: Path, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     res["uniform_random"] = {}
     for r in (0.5, 0.25):
-        idx = np.sort(rng.choice(len(gs), int(np.floor(r * len(gs))), replace=False))
+        idx = np.sort(rng.choice(len(gs), keep_count(len(gs), keep=r), replace=False))
         res["uniform_random"][str(r)] = evaluate_gaussians(
             gs.subset(idx), targets, with_lpips=False
         )["psnr"]
     res["methods"] = {}
     for r in RATIOS:
-        m = int(np.floor(r * len(gs)))
+        m = keep_count(len(gs), keep=r)
         names = TABLE3 if r == 0.5 else ["im", "random"]
         for name in names:
             t = time.perf_counter()

@@ -23,13 +23,12 @@ import torch
 from phgs_cli.errors import PhgsError, UsageError
 from phgs_cli.evaluate import load_source, load_targets, scenes_of
 from phgs_cli.ply import read_gaussians
+from phgs_cli.reduce.prune import prune
 from phgs_cli.refine.checkpoint import load_checkpoint, save_checkpoint
 from phgs_cli.refine.losses import view_loss
 from phgs_cli.refine.model import RefinerConfig, RefinerModel
 from phgs_cli.refine.refine import make_renderer, pixel_index, unroll
 from phgs_cli.refine.refine import refinable_tensors as tensors
-from phgs_cli.sampling import keep_count
-from phgs_cli.scores import ScoreContext, select
 
 KEEP_RATIOS = (0.25, 0.5, 0.75)
 GAMMA = 0.9
@@ -87,10 +86,7 @@ def scene_loss(
     lam: float, seed: int,
 ) -> torch.Tensor:  # fmt: skip
     """The unrolled, step-weighted loss of one scene at one keep ratio."""
-    gs = scene.gs
-    m = keep_count(len(gs), keep=keep)
-    ctx = ScoreContext(gs, scene.camera, scene.image.numpy())
-    kept = gs.subset(select("im", ctx, m, seed))
+    kept = prune(scene.gs, scene.image.numpy(), scene.camera, keep, seed=seed)
     p, sh_rest = tensors(kept)
     idx, inside = pixel_index(kept.means, scene.camera)
     render_src = make_renderer(scene.camera, sh_rest, scene.eps2d)
@@ -263,8 +259,7 @@ def validate(model: RefinerModel, scenes: list[Scene], keep: float = 0.5, steps_
     p0, p1 = [], []
     with torch.no_grad():
         for s in scenes:
-            m = keep_count(len(s.gs), keep=keep)
-            kept = s.gs.subset(select("im", ScoreContext(s.gs, s.camera, s.image.numpy()), m, 0))
+            kept = prune(s.gs, s.image.numpy(), s.camera, keep)
             p, sh_rest = tensors(kept)
             idx, inside = pixel_index(kept.means, s.camera)
             outs = unroll(model, p, s.image, s.camera, idx, inside, steps_t,
