@@ -26,9 +26,7 @@ from phgs_cli.camera import Camera, load_camera
 from phgs_cli.errors import PhgsError
 from phgs_cli.image import load_image
 from phgs_cli.metrics import DEFAULT_CROP, psnr, ssim
-
-SHARP_EPS2D = 0.0  # SHARP renders without the 2D dilation
-DEFAULT_EPS2D = 0.3
+from phgs_cli.raster import DEFAULT_EPS2D, SHARP_EPS2D
 
 
 @dataclass

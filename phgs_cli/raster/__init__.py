@@ -14,14 +14,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from phgs_cli.raster._consts import DEPTH_ALPHA_EPS
+from phgs_cli.raster._consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS, SHARP_EPS2D
 
 if TYPE_CHECKING:  # torch is imported by the calls that take tensors, not by this package
     import torch
 
 __all__ = [
-    "RenderOutput", "gaussian_arrays", "gaussian_tensors", "rasterize", "rasterize_gaussians",
-    "render_layers", "render_numpy",
+    "DEFAULT_EPS2D", "SHARP_EPS2D", "RenderOutput", "gaussian_arrays", "gaussian_tensors",
+    "rasterize", "rasterize_gaussians", "render_layers", "render_numpy",
 ]  # fmt: skip
 
 
@@ -69,7 +69,7 @@ def rasterize(
     *,
     sh_degree: int | None = None,
     background: torch.Tensor | None = None,
-    eps2d: float = 0.3,
+    eps2d: float = DEFAULT_EPS2D,
     near: float = 0.01,
     far: float = 1e10,
     backend: str = "auto",

@@ -21,3 +21,8 @@ SH_C3_C1 = 2.285228997322329
 SH_C3_C0 = 0.4570457994644658
 SH_C3_D1 = 1.865881662950577
 SH_C3_D0 = 1.119528997770346
+
+# 2D dilation added to every projected covariance (pixels^2): 3DGS and gsplat use 0.3;
+# SHARP renders without it.
+DEFAULT_EPS2D = 0.3
+SHARP_EPS2D = 0.0

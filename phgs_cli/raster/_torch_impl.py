@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 
 from phgs_cli.raster import _consts as K
+from phgs_cli.raster._consts import DEFAULT_EPS2D
 
 
 def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
@@ -136,7 +137,7 @@ def rasterize_torch(
     *,
     sh_degree=None,
     background=None,
-    eps2d=0.3,
+    eps2d=DEFAULT_EPS2D,
     near=0.01,
     far=1e10,
 ):

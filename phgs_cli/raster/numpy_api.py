@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from phgs_cli.raster._consts import DEPTH_ALPHA_EPS
+from phgs_cli.raster._consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS
 from phgs_cli.raster.backward import N_GRAD, raster_backward
 from phgs_cli.raster.forward import raster_forward, reduce_pairs
 from phgs_cli.raster.project import PROJ_COLS, project_backward, project_forward
@@ -121,7 +121,7 @@ def gaussian_arrays(gs) -> list[np.ndarray]:
 
 
 def render_layers(
-    gs, camera, *, eps2d: float = 0.3, background=(0.0, 0.0, 0.0), near=0.01, far=1e10
+    gs, camera, *, eps2d: float = DEFAULT_EPS2D, background=(0.0, 0.0, 0.0), near=0.01, far=1e10
 ) -> dict[str, np.ndarray]:
     """A GaussianSet's render at ``camera``, as :func:`phgs_cli.raster.rasterize` makes it.
 
@@ -138,7 +138,7 @@ def render_layers(
 
 
 def render_numpy(
-    gs, camera, *, eps2d: float = 0.3, background=(0.0, 0.0, 0.0), near=0.01, far=1e10
+    gs, camera, *, eps2d: float = DEFAULT_EPS2D, background=(0.0, 0.0, 0.0), near=0.01, far=1e10
 ) -> np.ndarray:
     """[H, W, 3] float32 render of a GaussianSet over ``background`` (not clipped)."""
     layers = render_layers(gs, camera, eps2d=eps2d, background=background, near=near, far=far)

@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit
 
 from phgs_cli.raster import _consts as K
+from phgs_cli.raster._consts import DEFAULT_EPS2D
 from phgs_cli.raster.backward import N_GRAD
 from phgs_cli.raster.forward import reduce_pairs, tile_rows
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays
@@ -41,7 +42,7 @@ def _forward(gs, camera, eps2d, near, far):
     return forward_numpy(*gaussian_arrays(gs), s), s
 
 
-def contribution_score(gs, camera, *, eps2d=0.3, near=0.01, far=1e10) -> np.ndarray:
+def contribution_score(gs, camera, *, eps2d=DEFAULT_EPS2D, near=0.01, far=1e10) -> np.ndarray:
     """[N] float64 sum over the pixels of ``camera`` of each Gaussian's blending weight."""
     fwd, _ = _forward(gs, camera, eps2d, near, far)
     return fwd["weight_sum"].astype(np.float64)
@@ -92,7 +93,9 @@ def _pair_hits(proj, offsets, ids, width, height, last, out):
             out[k] = n
 
 
-def lightgaussian_score(gs, camera, *, v_pow=0.1, eps2d=0.3, near=0.01, far=1e10) -> np.ndarray:
+def lightgaussian_score(
+    gs, camera, *, v_pow=0.1, eps2d=DEFAULT_EPS2D, near=0.01, far=1e10
+) -> np.ndarray:
     """[N] float64 ``hits * opacity * (V / V_ref) ** v_pow`` at this view (see module doc)."""
     fwd, s = _forward(gs, camera, eps2d, near, far)
     hits_pair = np.zeros(fwd["ids"].shape[0], np.float32)
@@ -185,7 +188,7 @@ def _param_jacobian(params, fwd, settings) -> np.ndarray:
     return jac
 
 
-def pup_score(gs, camera, *, eps2d=0.3, near=0.01, far=1e10) -> np.ndarray:
+def pup_score(gs, camera, *, eps2d=DEFAULT_EPS2D, near=0.01, far=1e10) -> np.ndarray:
     """[N] float64 log pseudo-determinant of the Fisher over mean and log-scale (module doc)."""
     fwd, s = _forward(gs, camera, eps2d, near, far)
     pair = np.zeros((fwd["ids"].shape[0], 15), np.float64)

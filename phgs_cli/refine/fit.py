@@ -22,6 +22,7 @@ import numpy as np
 from phgs_cli.camera import Camera
 from phgs_cli.errors import UsageError
 from phgs_cli.gaussians import GaussianSet
+from phgs_cli.raster import DEFAULT_EPS2D
 
 # Adam rates per parameter for a few dozen steps (3DGS trains for 30,000 at 0.0025 / 0.05 /
 # 0.005; a short fit takes larger steps on the same scale).
@@ -75,7 +76,7 @@ def fit_source_view(
     image: np.ndarray,
     camera: Camera,
     options: FitOptions | None = None,
-    eps2d: float = 0.3,
+    eps2d: float = DEFAULT_EPS2D,
     on_step: Callable[[int], None] | None = None,
 ) -> FitResult:
     """Fit colour, opacity and scales of ``gs`` to its source image.
@@ -176,7 +177,7 @@ def fit_source_view_torch(
     image: np.ndarray,
     camera: Camera,
     options: FitOptions | None = None,
-    eps2d: float = 0.3,
+    eps2d: float = DEFAULT_EPS2D,
     on_step: Callable[[int], None] | None = None,
 ) -> FitResult:
     """:func:`fit_source_view` through ``torch.autograd`` and ``torch.optim.Adam`` (slower)."""

@@ -17,6 +17,7 @@ import torch
 from phgs_cli.camera import Camera
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.pixels import source_pixels
+from phgs_cli.raster import DEFAULT_EPS2D
 from phgs_cli.refine.model import DC, OPA, POS, ROT, SCL, RefinerModel
 
 
@@ -76,7 +77,7 @@ def gather(fmap: torch.Tensor, idx: torch.Tensor, inside: torch.Tensor) -> torch
 Renderer = Callable[[dict[str, torch.Tensor]], torch.Tensor]  # params -> [H, W, 3] image
 
 
-def make_renderer(camera: Camera, sh_rest: torch.Tensor, eps2d: float = 0.3) -> Renderer:
+def make_renderer(camera: Camera, sh_rest: torch.Tensor, eps2d: float = DEFAULT_EPS2D) -> Renderer:
     """Render parameters at ``camera`` with the bundled rasterizer; SH rest is held fixed."""
     from phgs_cli.raster import rasterize
 
@@ -159,7 +160,7 @@ def refine_gaussians(
     camera: Camera,
     model: RefinerModel,
     steps: int = 4,
-    eps2d: float = 0.3,
+    eps2d: float = DEFAULT_EPS2D,
     on_step: Callable[[int], None] | None = None,
     renders: dict | None = None,
 ) -> tuple[GaussianSet, np.ndarray]:

@@ -17,6 +17,7 @@ from dataclasses import replace
 import numpy as np
 
 from phgs_cli.metrics import psnr
+from phgs_cli.raster import DEFAULT_EPS2D
 
 DEFAULT_STEPS = 24
 LR_COLOUR = 0.1  # SH DC units (colour = 0.282 * dc)
@@ -37,7 +38,7 @@ def fit_gaussians(
     views: list,
     steps: int = DEFAULT_STEPS,
     rng=None,
-    eps2d: float = 0.3,
+    eps2d: float = DEFAULT_EPS2D,
     lr: tuple[float, float, float] = (LR_COLOUR, LR_OPACITY, LR_SCALE),
 ):
     """Fit colour (SH DC), opacity and scale of ``gs`` to views with the rasterizer's gradients.

@@ -26,6 +26,7 @@ import numpy as np
 from phgs_cli.camera import save_camera
 from phgs_cli.errors import OutputError
 from phgs_cli.ply import write_gaussians
+from phgs_cli.raster import DEFAULT_EPS2D, SHARP_EPS2D
 from phgs_cli.synth.backbone import BackboneStyle, simulate_flash3d, simulate_sharp
 from phgs_cli.synth.cameras import camera_at, source_camera, target_cameras
 from phgs_cli.synth.raycast import prepare, render_view
@@ -200,7 +201,11 @@ def generate_scene(
         views += [(cam, img) for cam, (img, _) in zip(extra_cams, extra_done, strict=True)]
         timings["raycast_fit_views"] = sum(dt for _, dt in extra_done)
         gs, fit_info = fit_gaussians(
-            gs, views, steps=fit_steps, rng=rng["fit"], eps2d=0.0 if preset == "sharp" else 0.3
+            gs,
+            views,
+            steps=fit_steps,
+            rng=rng["fit"],
+            eps2d=SHARP_EPS2D if preset == "sharp" else DEFAULT_EPS2D,
         )
         fit_info["extra_view_frames"] = extra_frames
         timings["fit"] = time.perf_counter() - t
