@@ -87,7 +87,7 @@ def synth(
         if existing:
             raise OutputError(
                 f"already holds {existing[0]} (and {len(existing) - 1} more); "
-                "use --force to overwrite",
+                "pass --force to overwrite",
                 out_dir,
             )
     out_dir.mkdir(parents=True, exist_ok=True)

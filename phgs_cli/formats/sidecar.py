@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phgs_cli.errors import CameraError, OutputError
+from phgs_cli.errors import CameraError
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.ply.properties import NORMALS
 
@@ -76,14 +76,11 @@ def check_sidecar(out_path: str | Path, force: bool) -> Path:
     """Refuse an existing sidecar for ``out_path`` before any work, like the output itself.
 
     Raises:
-        OutputError: the sidecar exists and ``force`` is not set.
+        OutputError: the sidecar exists and ``force`` is not set, or cannot be written.
     """
-    path = sidecar_path(out_path)
-    if path.is_dir():
-        raise OutputError("sidecar camera path is a folder", path)
-    if path.exists() and not force:
-        raise OutputError("sidecar camera file exists (pass --force to overwrite)", path)
-    return path
+    from phgs_cli.outputs import check_output_path
+
+    return check_output_path(sidecar_path(out_path), force, "sidecar camera file")
 
 
 def write_sidecar(gs: GaussianSet, out_path: str | Path) -> Path | None:
