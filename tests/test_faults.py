@@ -118,7 +118,7 @@ def test_the_bundled_checkpoint_is_safetensors_and_holds_the_bundled_weights():
 
     from phgs_cli.refine.checkpoint import load_checkpoint
 
-    path = ROOT / "weights" / "refiner.ckpt"
+    path = ROOT / "checkpoints" / "refiner.ckpt"
     assert path.read_bytes()[8:9] == b"{"  # a safetensors header, no pickle
     state = load_checkpoint(path)
     assert state["step"] == 2180 and state["config"]["hidden"] == 128
@@ -457,7 +457,7 @@ def test_a_failing_report_leaves_no_ply_either(scene, capsys, monkeypatch):
 )  # fmt: skip
 def test_train_bad_arguments_are_one_line(example_dir, tmp_path, capsys, extra, code, message):
     (tmp_path / "old.csv").write_text("step\n")
-    fmt = {"tmp": tmp_path, "bundled": ROOT / "weights" / "refiner.ckpt"}
+    fmt = {"tmp": tmp_path, "bundled": ROOT / "checkpoints" / "refiner.ckpt"}
     args = [a.format(**fmt) for a in extra]
     got, out, err = run(capsys, "train", example_dir, "--out", tmp_path / "w.safetensors", *args)
     assert (got, out, err) == (code, "", f"phgs: {message.format(**fmt)}\n")
@@ -486,7 +486,7 @@ def test_train_out_paths(example_dir, tmp_path, capsys, case):
 def test_a_checkpoint_with_a_hostile_config_is_one_line(example_dir, tmp_path, capsys):
     from phgs_cli.refine.checkpoint import load_checkpoint, write_checkpoint
 
-    state = load_checkpoint(ROOT / "weights" / "refiner.ckpt")
+    state = load_checkpoint(ROOT / "checkpoints" / "refiner.ckpt")
     for config, why in [
         ({"feat_dim": 64, "hidden": -3}, "config hidden must be an integer in 1..8192, got -3"),
         ({"feat_dim": "64", "hidden": 128},
