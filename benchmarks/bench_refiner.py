@@ -172,7 +172,7 @@ def markdown(s: dict, rt: dict | None, meta: dict) -> str:
     lines = [
         f"# Refiner on the test split ({s['scenes']} scenes)",
         "",
-        f"Weights: `{meta.get('weights')}` ({meta.get('steps')} training steps). "
+        f"Weights: `{meta.get('weights')}` ({meta.get('train_steps')} training steps). "
         "PSNR/SSIM at the target views, 5% border crop.",
         "",
         f"Dense: {s['dense']['psnr']:.2f} dB / {s['dense']['ssim']:.4f}",
@@ -247,7 +247,7 @@ def main(argv=None) -> int:
             args.runtime_scene or dirs[0], args.weights or Path("weights/refiner.safetensors")
         )
     )
-    meta = {"weights": str(weights), "steps": meta.get("steps")}
+    meta = {"weights": str(weights), "train_steps": meta.get("train_steps")}
     md = markdown(s, rt, meta)
     print(md)
     args.out.parent.mkdir(parents=True, exist_ok=True)

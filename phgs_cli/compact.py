@@ -246,7 +246,7 @@ def compact_gaussians(
 def default_refine_steps(
     ratio: float, weights: str | Path | None = None, method: str = "merge"
 ) -> int:
-    """T when none is asked: the weights' ``default_steps`` at this keep ratio.
+    """T when none is asked: the weights' ``default_refine_steps`` at this keep ratio.
 
     0 (reduce only) where refining measured no better than reducing alone, for weights that
     record no default, for weights trained on another reduction than ``method`` (their
@@ -307,7 +307,9 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         renders: dict = {}
         refined, _ = refine_gaussians(pruned, image, camera, model, steps, eps2d, renders=renders)
         timings["refine"] = time.perf_counter() - t
-        extra["refiner"] = {k: meta.get(k) for k in ("architecture", "format_version", "steps")}
+        extra["refiner"] = {
+            k: meta.get(k) for k in ("architecture", "format_version", "train_steps")
+        }
         extra["refine_step_kept"] = renders["step_kept"]
         extra["refine_psnr_by_step"] = renders["psnr_by_step"]
         if renders["step_kept"] < steps:

@@ -301,7 +301,8 @@ def test_debug_shows_traceback(tmp_path):
             "files (they can run code): convert a file you trust with "
             "benchmarks/convert_checkpoint.py",
         ),
-        (["--steps", "0"], "--steps and --batch must be at least 1"),
+        (["--train-steps", "0"], "--train-steps and --batch must be at least 1"),
+        (["--steps", "0"], "--train-steps and --batch must be at least 1"),
         (["--keep", "1.5"], "--keep ratios must be in (0, 1]"),
     ],
 )

@@ -509,7 +509,7 @@ def test_resume_at_the_checkpoints_step_writes_its_weights(example_dir, tmp_path
     ckpt = tmp_path / "w.ckpt"
     code, out, err = run(capsys, "train", example_dir, "--out", w2, "--resume", ckpt,
                          "--steps", "1")  # fmt: skip
-    assert (code, out, err) == (0, "", f"wrote {w2}: 1 steps, no steps this run\n")
+    assert (code, out, err) == (0, "", f"wrote {w2}: 1 training steps, no steps this run\n")
     a, _ = load_refiner(w)
     b, _ = load_refiner(w2)
     for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
@@ -529,7 +529,7 @@ def _weights(tmp_path, name="w.safetensors", config=None, default_steps=None, na
         with torch.no_grad():
             model.update.fc2.bias[3] = float("nan")
     path = tmp_path / name
-    info = {} if default_steps is None else {"default_steps": default_steps}
+    info = {} if default_steps is None else {"default_refine_steps": default_steps}
     save_refiner(model, path, **info)
     if config is not None:  # rewrite the metadata's config, keep the tensors
         from safetensors.torch import load_file, save_file
@@ -584,7 +584,7 @@ def test_nan_weights_and_a_runaway_default_steps_are_refused(example_dir, tmp_pa
     )
     assert (code, err) == (
         1,
-        f"phgs: {slow}: weights metadata default_steps asks for T = 100000 at r <= 0.5; "
+        f"phgs: {slow}: weights metadata default_refine_steps asks for T = 100000 at r <= 0.5; "
         "at most 64 (pass -T N to choose the steps)\n",
     )
     assert not (tmp_path / "o.ply").exists()

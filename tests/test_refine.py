@@ -89,7 +89,7 @@ def test_weights_round_trip_and_checks(tmp_path):
     p = tmp_path / "w.safetensors"
     save_refiner(model, p, steps=12, training_data="unit test")
     back, meta = load_refiner(p)
-    assert back.cfg.hidden == 32 and meta["steps"] == "12"
+    assert back.cfg.hidden == 32 and meta["train_steps"] == "12"
     for (k, a), (_, b) in zip(model.state_dict().items(), back.state_dict().items(), strict=True):
         assert torch.equal(a, b), k
     from safetensors.torch import load_file, save_file
@@ -139,7 +139,7 @@ def test_training_resumes_where_it_stopped(example_dir, tmp_path):
     train(example_dir, tmp_path / "b.safetensors", opts, resume=tmp_path / "a.ckpt")
     full, meta = load_refiner(tmp_path / "full.safetensors")
     resumed, _ = load_refiner(tmp_path / "b.safetensors")
-    assert meta["steps"] == "4"
+    assert meta["train_steps"] == "4"
     assert torch.count_nonzero(full.update.fc2.bias) > 0
     for (k, a), (_, b) in zip(full.state_dict().items(), resumed.state_dict().items(), strict=True):
         # Parallel gradient sums may round differently between runs: near-equal, not equal.
@@ -178,7 +178,7 @@ def test_a_resumed_run_keeps_the_checkpoints_layer_sizes(example_dir, tmp_path):
     train(example_dir, tmp_path / "b.safetensors", rest, resume=tmp_path / "a.ckpt")
     model, meta = load_refiner(tmp_path / "b.safetensors")
     assert model.cfg.hidden == 16 and model.update.fc1.weight.shape[0] == 16
-    assert json.loads(meta["config"])["hidden"] == 16 and meta["steps"] == "2"
+    assert json.loads(meta["config"])["hidden"] == 16 and meta["train_steps"] == "2"
 
 
 def test_ctrl_c_saves_the_last_finished_step_and_resumes_exactly(
@@ -211,7 +211,7 @@ def test_ctrl_c_saves_the_last_finished_step_and_resumes_exactly(
     )
     saved = load_checkpoint(tmp_path / "a.ckpt")["model"]
     at_2, meta = load_refiner(tmp_path / "a.safetensors")
-    assert meta["steps"] == "2"
+    assert meta["train_steps"] == "2"
     for k, v in at_2.state_dict().items():
         torch.testing.assert_close(v, saved[k], rtol=0, atol=0, msg=k)
     monkeypatch.setattr(T, "scene_loss", real)
@@ -297,7 +297,7 @@ def test_bundled_weights_load_and_refine_the_example(example_dir):
     if not path.is_file():
         pytest.skip("no bundled weights")
     model, meta = load_refiner()
-    assert meta["architecture"] == "phgs-recurrent-refiner" and int(meta["steps"]) > 0
+    assert meta["architecture"] == "phgs-recurrent-refiner" and int(meta["train_steps"]) > 0
     gs = read_gaussians(example_dir / "dense.ply").subset(np.arange(0, 40960, 2))
     cam = load_camera(example_dir / "camera.json")
     out, render = refine_gaussians(gs, load_image(example_dir / "source.png"), cam, model, 2)
@@ -379,7 +379,7 @@ def test_training_from_init_weights_starts_where_they_are(example_dir, tmp_path)
     for (k, a), (_, b) in zip(model.state_dict().items(), again.state_dict().items(), strict=True):
         assert torch.equal(a, b), k
     assert meta["initialised_from"] == str(tmp_path / "init.safetensors")
-    assert meta["initial_steps"] == "7"
+    assert meta["initial_train_steps"] == "7"
     # An ablation switch applies on top of the architecture read from the file.
     opts = TrainOptions(steps=1, batch=1, lr=1e-3, checkpoint_every_s=1e9)
     opts.config = RefinerConfig(use_error=False)
@@ -409,7 +409,7 @@ def test_training_from_init_weights_starts_where_they_are(example_dir, tmp_path)
 def test_default_steps_follow_the_metadata_table(raw, ratio, steps):
     from phgs_cli.refine.weights import default_steps_for
 
-    meta = {} if raw is None else {"default_steps": raw}
+    meta = {} if raw is None else {"default_refine_steps": raw}
     assert default_steps_for(ratio, meta) == steps
 
 
@@ -417,8 +417,10 @@ def test_default_steps_follow_the_metadata_table(raw, ratio, steps):
 def test_malformed_default_steps_are_refused(raw):
     from phgs_cli.refine.weights import default_steps_for
 
-    with pytest.raises(WeightsError, match=r"^w\.st: weights metadata default_steps is not "):
-        default_steps_for(0.5, {"default_steps": raw}, "w.st")
+    with pytest.raises(
+        WeightsError, match=r"^w\.st: weights metadata default_refine_steps is not "
+    ):
+        default_steps_for(0.5, {"default_refine_steps": raw}, "w.st")
 
 
 def _noisy_weights(path, **info):
@@ -480,7 +482,9 @@ def test_compact_refuses_weights_with_a_malformed_default(example_dir, tmp_path,
     ])  # fmt: skip
     err = capsys.readouterr().err
     assert code == 1 and not out.exists()
-    assert err.startswith(f"phgs: {w}: weights metadata default_steps is not [[ratio, T], ...]")
+    assert err.startswith(
+        f"phgs: {w}: weights metadata default_refine_steps is not [[ratio, T], ...]"
+    )
     assert err.count("\n") == 1
 
 

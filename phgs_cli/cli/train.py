@@ -18,7 +18,12 @@ def train(
         Path, typer.Argument(help="Scene folder, folder with manifest.json, or manifest.")
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Weights to write (.safetensors).")],
-    steps: Annotated[int, typer.Option("--steps", help="Optimiser steps in all.")] = 2000,
+    steps: Annotated[
+        int,
+        typer.Option(
+            "--train-steps", "--steps", help="Optimiser steps in all (--steps: the same)."
+        ),
+    ] = 2000,
     batch: Annotated[int, typer.Option("--batch", help="Scenes per step.")] = 2,
     run_steps: Annotated[
         int | None,
@@ -66,7 +71,7 @@ def train(
 ) -> int:
     """Train the refiner (krMix, T from 1..4, MSE + 0.5 D-SSIM at source and target views).
 
-    Example: phgs train bench/train --out weights/refiner.safetensors --steps 2000 --log train.csv
+    Example: phgs train bench/train --out my.safetensors --train-steps 2000 --log train.csv
     """
     from phgs_cli.errors import UsageError
     from phgs_cli.refine.model import RefinerConfig
@@ -76,7 +81,7 @@ def train(
     if init is not None and resume is not None:
         raise UsageError("--init and --resume exclude each other (a checkpoint holds the weights)")
     if steps < 1 or batch < 1:
-        raise UsageError("--steps and --batch must be at least 1")
+        raise UsageError("--train-steps and --batch must be at least 1")
     if run_steps is not None and run_steps < 1:
         raise UsageError(f"--run-steps must be at least 1, got {run_steps}")
     if not (math.isfinite(lr) and lr > 0):
@@ -140,7 +145,7 @@ def train(
     elif not quiet:
         loss = summary["final_loss"]
         how = "no steps this run" if loss is None else f"final loss {loss:.4f}"
-        err.print(f"wrote {out}: {summary['steps']} steps, {how}")
+        err.print(f"wrote {out}: {summary['train_steps']} training steps, {how}")
         for v in summary["validation"]:
             err.print(f"  step {v['step']}: validation gain {v['gain_db']:+.3f} dB")
     return 0

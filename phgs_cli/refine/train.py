@@ -219,7 +219,7 @@ def train(
     info = {
         "training_data": str(data),
         "training_scenes": len(scenes),
-        "steps": stop,
+        "train_steps": stop,
         "batch": opts.batch,
         "lr": opts.lr,
         "keep_ratios": list(opts.keep_ratios),
@@ -227,7 +227,7 @@ def train(
     }
     if init is not None:
         info["initialised_from"] = str(init)
-        info["initial_steps"] = init_meta.get("steps", "unknown")
+        info["initial_train_steps"] = init_meta.get("train_steps", "unknown")
     save_refiner(model, out, overwrite=force or resume is not None, **info)
     if log is not None:
         log[0].close()

@@ -22,6 +22,8 @@ WEIGHTS_NAME = "refiner.safetensors"
 # A default T above this is no measured default (the bundled refiner was trained at T <= 4);
 # each step costs a render, so 100000 would run for days.
 MAX_DEFAULT_STEPS = 64
+# Metadata names of files written before training and refinement steps had names of their own.
+LEGACY_KEYS = {"steps": "train_steps", "default_steps": "default_refine_steps"}
 
 
 class WeightsError(PhgsError):
@@ -58,7 +60,7 @@ def resolve_weights_path(path: str | Path | None) -> Path:
 def default_steps_for(ratio: float, meta: dict[str, str], path: str | Path | None = None) -> int:
     """The refinement steps ``phgs compact`` uses at keep ratio ``ratio`` when none are asked.
 
-    The weights' ``default_steps`` metadata is a JSON list of ``[max_ratio, T]`` pairs, in
+    The weights' ``default_refine_steps`` metadata is a JSON list of ``[max_ratio, T]`` pairs, in
     increasing ``max_ratio``: the first pair with ``ratio <= max_ratio`` gives T. Ratios above
     every pair, and weights without the entry (a user's own, never measured), get 0: prune
     only. The bundled weights record the ratios where refining measured better than pruning
@@ -67,20 +69,21 @@ def default_steps_for(ratio: float, meta: dict[str, str], path: str | Path | Non
     Raises:
         WeightsError: the entry is not such a list.
     """
-    raw = meta.get("default_steps")
+    raw = meta.get("default_refine_steps")
     if raw is None:
         return 0
     try:
         pairs = [(float(r), int(t)) for r, t in json.loads(raw)]
     except (TypeError, ValueError) as exc:
         raise WeightsError(
-            f"weights metadata default_steps is not [[ratio, T], ...] ({exc})", path
+            f"weights metadata default_refine_steps is not [[ratio, T], ...] ({exc})", path
         ) from None
     for max_ratio, steps in pairs:
         if ratio <= max_ratio + 1e-9:
             if steps > MAX_DEFAULT_STEPS:
                 raise WeightsError(
-                    f"weights metadata default_steps asks for T = {steps} at r <= {max_ratio:g}; "
+                    "weights metadata default_refine_steps asks for "
+                    f"T = {steps} at r <= {max_ratio:g}; "
                     f"at most {MAX_DEFAULT_STEPS} (pass -T N to choose the steps)",
                     path,
                 )
@@ -89,7 +92,7 @@ def default_steps_for(ratio: float, meta: dict[str, str], path: str | Path | Non
 
 
 def save_refiner(model: RefinerModel, path: str | Path, overwrite: bool = False, **info) -> None:
-    """Write ``model`` with its config and ``info`` (training data, steps, ...) as metadata;
+    """Write ``model`` with its config and ``info`` (training data, train_steps, ...) as metadata;
     an existing ``path`` is replaced only with ``overwrite``."""
     from safetensors.torch import save
 
@@ -113,7 +116,16 @@ def read_metadata(path: str | Path) -> dict[str, str]:
     Raises:
         WeightsError: missing, a pickle, or not a safetensors file.
     """
-    return metadata(_header(path))
+    return weights_metadata(_header(path))
+
+
+def weights_metadata(header: dict) -> dict[str, str]:
+    """A weights header's metadata, with the names of older files read as today's."""
+    meta = metadata(header)
+    for old, new in LEGACY_KEYS.items():
+        if old in meta and new not in meta:
+            meta[new] = meta.pop(old)
+    return meta
 
 
 def _header(path: str | Path) -> dict:
@@ -159,7 +171,7 @@ def check_weights(path: str | Path) -> tuple[RefinerConfig, dict[str, str]]:
     from phgs_cli.refine.config import RefinerConfig
 
     header = _header(path)
-    meta = metadata(header)
+    meta = weights_metadata(header)
     if meta.get("architecture") != ARCHITECTURE:
         raise WeightsError(
             f"weights are for {meta.get('architecture')!r}, expected {ARCHITECTURE!r}", path
