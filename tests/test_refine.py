@@ -550,3 +550,14 @@ def test_compact_refines_at_the_downscaled_source_view(example_dir, tmp_path, ca
     assert main([*base, "-T", "1", "--weights", str(w), "--refine-size", "0", "-o", str(full)]) == 0
     assert json.loads(capsys.readouterr().out)["source_view"]["view_size"] == [96, 64]
     assert not np.allclose(read_gaussians(full).means, got.means)
+
+
+def test_older_weights_metadata_names_read_as_todays():
+    from phgs_cli.refine.weights import default_steps_for, weights_metadata
+
+    old = {"__metadata__": {"steps": "2180", "default_steps": "[[0.5, 3]]", "batch": "2"}}
+    meta = weights_metadata(old)
+    assert meta == {"train_steps": "2180", "default_refine_steps": "[[0.5, 3]]", "batch": "2"}
+    assert default_steps_for(0.25, meta) == 3 and default_steps_for(0.75, meta) == 0
+    both = {"__metadata__": {"steps": "1", "train_steps": "5"}}
+    assert weights_metadata(both)["train_steps"] == "5"  # today's name wins
