@@ -193,7 +193,7 @@ def evaluate(
         PhgsError: a missing or malformed scene folder or .ply, or NaN / Inf parameters.
     """
     from phgs_cli.compact import check_valid
-    from phgs_cli.formats import read_any
+    from phgs_cli.formats import detect_format, read_any
 
     views = load_targets(scene_dir)
     available, detail = lpips_status()
@@ -204,7 +204,14 @@ def evaluate(
             gs, views, crop=crop, eps2d=eps2d, with_lpips=available, background=background
         )
         results.append(
-            {"ply": str(p), "file_bytes": os.path.getsize(p), "dropped_invalid": n_bad, **res}
+            {
+                "ply": str(p),
+                "format": detect_format(p).name,
+                "file_bytes": os.path.getsize(p),
+                "bytes_per_gaussian": os.path.getsize(p) / max(len(gs), 1),
+                "dropped_invalid": n_bad,
+                **res,
+            }  # fmt: skip
         )
     return {
         "scene": str(scene_dir),
@@ -267,10 +274,12 @@ def evaluate_many(scene_or_manifest: str | Path, plys: list[str], **kw) -> dict:
         summary.append(
             {
                 "ply": str(name),
+                "format": rows[0]["format"],
                 "scenes": len(rows),
                 "gaussians": float(np.mean([r["gaussians"] for r in rows])),
                 "float32_bytes": float(np.mean([r["float32_bytes"] for r in rows])),
                 "file_bytes": float(np.mean([r["file_bytes"] for r in rows])),
+                "bytes_per_gaussian": float(np.mean([r["bytes_per_gaussian"] for r in rows])),
                 "psnr": float(np.mean([r["psnr"] for r in rows])),
                 "ssim": float(np.mean([r["ssim"] for r in rows])),
                 "lpips": None if any(v is None for v in lp) else float(np.mean(lp)),

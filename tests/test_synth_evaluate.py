@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -126,3 +127,21 @@ def test_cli_synth_then_eval(tmp_path, capsys):
 
 def test_cli_rejects_bad_size(tmp_path, capsys):
     assert main(["synth", str(tmp_path), "--size", "big"]) == 2
+
+
+def test_eval_reports_each_files_format_and_bytes(example_dir, tmp_path):
+    from phgs_cli.formats import write_any
+    from phgs_cli.ply import read_gaussians
+
+    gs = read_gaussians(example_dir / "dense.ply").subset(np.arange(0, 40960, 4))
+    files = [tmp_path / "s.spz", tmp_path / "s.compressed.ply", tmp_path / "s.ply"]
+    for f in files:
+        write_any(gs, f)
+    doc = evaluate_many(example_dir, [str(f) for f in files])
+    got = {Path(r["ply"]).name: r for r in doc["summary"]}
+    assert [got[f.name]["format"] for f in files] == ["spz", "compressed.ply", "ply"]
+    for f in files:
+        assert got[f.name]["file_bytes"] == f.stat().st_size
+        assert got[f.name]["bytes_per_gaussian"] == f.stat().st_size / len(gs)
+    # The same set in three formats scores within each format's quantisation.
+    assert max(r["psnr"] for r in got.values()) - min(r["psnr"] for r in got.values()) < 0.5

@@ -61,14 +61,16 @@ def _render(doc: dict) -> None:
         title=f"phgs eval: {n} scene(s), {views} target view(s), crop {doc['crop']:.0%}",
         title_justify="left",
     )
-    for col in ("file", "PSNR", "SSIM", "LPIPS", "#G", "float32 n*C*4", "file size", "render s"):
-        t.add_column(col, justify="left" if col == "file" else "right")
+    cols = ("file", "format", "PSNR", "SSIM", "LPIPS", "#G", "float32 n*C*4", "file size", "B/G",
+            "render s")  # fmt: skip
+    for col in cols:
+        t.add_column(col, justify="left" if col in ("file", "format") else "right")
     for r in doc["summary"]:
         t.add_row(
-            Path(r["ply"]).name, f"{r['psnr']:.2f}", f"{r['ssim']:.4f}",
+            Path(r["ply"]).name, r["format"], f"{r['psnr']:.2f}", f"{r['ssim']:.4f}",
             "n/a" if r["lpips"] is None else f"{r['lpips']:.4f}",
             f"{r['gaussians']:,.0f}", human_bytes(r["float32_bytes"]),
-            human_bytes(r["file_bytes"]), f"{r['render_s']:.1f}",
+            human_bytes(r["file_bytes"]), f"{r['bytes_per_gaussian']:.1f}", f"{r['render_s']:.1f}",
         )  # fmt: skip
     err.print(t)
     if not doc["lpips"]["available"]:
