@@ -425,6 +425,7 @@ def test_the_largest_inputs_start_first(scenes, client, tmp_path):
     assert os.path.getsize(big / "dense.ply") > os.path.getsize(scenes[0] / "dense.ply")
 
 
+@pytest.mark.slow
 def test_a_batch_killed_outright_resumes_with_only_the_rest(scenes, tmp_path):
     """SIGKILL a sequential batch once some rows are in its results file; the rerun with
     --skip-existing runs exactly the rows not finished, and every output is a full run's."""

@@ -136,6 +136,7 @@ def test_gradcheck_reference_float64():
     assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-5, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_fast_gradient_matches_finite_differences_of_reference():
     """The hand-written backward against central differences of the float64 twin."""
     params, cam = make_scene(n=6, w=24, h=20, seed=6, degree=2, spread=0.4)

@@ -128,6 +128,7 @@ def test_vgg_weights_load_into_the_encoder(tmp_path):
         RefinerModel().encoder.load_vgg_conv1({"features.0.weight": vgg["features.0.weight"]})
 
 
+@pytest.mark.slow
 def test_training_resumes_where_it_stopped(example_dir, tmp_path):
     from phgs_cli.refine.train import TrainOptions, train
 
@@ -181,6 +182,7 @@ def test_a_resumed_run_keeps_the_checkpoints_layer_sizes(example_dir, tmp_path):
     assert json.loads(meta["config"])["hidden"] == 16 and meta["train_steps"] == "2"
 
 
+@pytest.mark.slow
 def test_ctrl_c_saves_the_last_finished_step_and_resumes_exactly(
     example_dir, tmp_path, monkeypatch
 ):
