@@ -117,10 +117,16 @@ def plot(results: dict, path: Path) -> None:
     except ImportError:
         return
     fig, ax = plt.subplots(figsize=(7, 4.5))
+    colours = {f: f"C{i}" for i, f in enumerate(PHGS_FORMATS)}  # one colour per format
     for name, by_r in curves(results).items():
         rs = sorted(by_r)
-        style = "-" if name.startswith("phgs") else "--"
-        ax.plot([by_r[r][0] for r in rs], [by_r[r][1] for r in rs], style, marker="o", label=name)
+        tool, _, fmt = name.rpartition(" ")
+        style = "-" if tool == "phgs" else "--"
+        xs, ys = [by_r[r][0] for r in rs], [by_r[r][1] for r in rs]
+        ax.plot(xs, ys, style, marker="o", color=colours[fmt], label=name)
+    rows = [row for s in results["sets"].values() for row in s.values()]
+    ax.axhline(np.mean([row["dense"]["psnr"] for row in rows]), color="k", lw=0.8, ls=":",
+               label="dense .ply")  # fmt: skip
     ax.set_xscale("log")
     ax.set_xlabel("file size (MB, log scale)")
     ax.set_ylabel("target-view PSNR (dB)")
@@ -137,9 +143,14 @@ def main() -> None:
     ap.add_argument("--ratios", type=float, nargs="+", default=[0.1, 0.25, 0.5])
     ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="npm install folder")
     ap.add_argument("--out", type=Path, required=True, help="output prefix (.json, .md, .png)")
+    ap.add_argument("--report-only", action="store_true", help="table and plot from --out's JSON")
     args = ap.parse_args()
     json_path = args.out.with_suffix(".json")
     results = json.loads(json_path.read_text()) if json_path.exists() else {"sets": {}}
+    if args.report_only:
+        args.out.with_suffix(".md").write_text(summarise(results))
+        plot(results, args.out.with_suffix(".png"))
+        return
     results.update(ratios=args.ratios, machine=f"{os.cpu_count()} CPUs")
     st = splat_transform(args.cache)
     for spec in args.set:
