@@ -1,0 +1,73 @@
+"""Render cost of phgs's output beside splat-transform's at the same keep ratio.
+
+For each scene folder: ``phgs compact --keep R`` (defaults) and ``splat-transform -g cpu -d P%``
+on the same dense.ply, then both outputs rendered at every target view with the bundled
+rasterizer. Prints the Gaussian-tile pairs the rasterizer composites (the work of a render,
+the same on any machine) and the median wall time of rendering all target views (``--runs``
+times, the two sets alternated).
+
+Usage::
+
+    python benchmarks/bench_render_cost.py SCENE_DIR [...] --keep 0.5 --cache /work/st
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_peers import DEFAULT_CACHE, phgs_cmd, splat_transform, timed  # noqa: E402
+
+from phgs_cli.evaluate import default_eps2d, load_targets  # noqa: E402
+from phgs_cli.ply import read_gaussians  # noqa: E402
+from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays  # noqa: E402
+
+
+def render_all(gs, views) -> int:
+    """Render every view; the Gaussian-tile pairs composited in all."""
+    arrays, pairs = gaussian_arrays(gs), 0
+    for v in views:
+        s = Settings.make(v.camera, gs.sh_degree, default_eps2d(gs), 0.01, 1e10)
+        pairs += forward_numpy(*arrays, s)["ids"].shape[0]
+    return pairs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("scenes", type=Path, nargs="+")
+    ap.add_argument("--keep", type=float, default=0.5)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="npm install folder")
+    args = ap.parse_args()
+    st = splat_transform(args.cache)
+    for scene in args.scenes:
+        with tempfile.TemporaryDirectory() as tmp:
+            timed(phgs_cmd(scene, args.keep, Path(tmp) / "p.ply", []))
+            pct = f"{round(args.keep * 100, 4):g}%"
+            dense = str(scene / "dense.ply")
+            timed([*st, "-g", "cpu", "-q", "-w", dense, "-d", pct, f"{tmp}/s.ply"])
+            sets = {"phgs": read_gaussians(Path(tmp) / "p.ply")}
+            sets["splat-transform"] = read_gaussians(Path(tmp) / "s.ply")
+        views = load_targets(scene)
+        pairs = {k: render_all(gs, views) for k, gs in sets.items()}  # also compiles
+        times: dict[str, list[float]] = {k: [] for k in sets}
+        for _ in range(args.runs):
+            for k, gs in sets.items():
+                t = time.perf_counter()
+                render_all(gs, views)
+                times[k].append(time.perf_counter() - t)
+        for k in sets:
+            print(
+                f"{scene.name} keep {args.keep} {k:>15}: {len(sets[k]):,} Gaussians, "
+                f"{pairs[k]:,} tile pairs over {len(views)} views, "
+                f"{statistics.median(times[k]):.3f} s to render them (median of {args.runs})"
+            )
+
+
+if __name__ == "__main__":
+    main()
