@@ -26,7 +26,7 @@ from phgs_cli.camera import Camera, load_camera
 from phgs_cli.errors import PhgsError
 from phgs_cli.image import load_image
 from phgs_cli.metrics import DEFAULT_CROP, psnr, ssim
-from phgs_cli.raster import DEFAULT_EPS2D, SHARP_EPS2D
+from phgs_cli.raster import default_eps2d  # noqa: F401 - its home is the raster package
 
 
 @dataclass
@@ -101,19 +101,11 @@ class _Lpips:
             return float(cls.model(t(pred), t(target)).item())
 
 
-def default_eps2d(gs) -> float:
-    return SHARP_EPS2D if getattr(gs, "layout", "inria") == "sharp" else DEFAULT_EPS2D
+def render(gs, camera: Camera, eps2d: float | None = None, background=(0.0, 0.0, 0.0)):
+    """:func:`phgs_cli.raster.numpy_api.render_image` (kept here for existing callers)."""
+    from phgs_cli.raster.numpy_api import render_image
 
-
-def render(
-    gs, camera: Camera, eps2d: float | None = None, background=(0.0, 0.0, 0.0)
-) -> np.ndarray:
-    """[H, W, 3] render of a GaussianSet at ``camera``, clipped to ``[0, 1]`` (no torch)."""
-    from phgs_cli.raster.numpy_api import render_numpy
-
-    eps2d = default_eps2d(gs) if eps2d is None else eps2d
-    out = render_numpy(gs, camera, eps2d=eps2d, background=background)
-    return np.clip(out.astype(np.float64), 0.0, 1.0)
+    return render_image(gs, camera, eps2d, background)
 
 
 def evaluate_gaussians(

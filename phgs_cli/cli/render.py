@@ -106,7 +106,7 @@ def render(
                 None if origin == "embedded" else origin,
             )
 
-    from phgs_cli.evaluate import default_eps2d
+    from phgs_cli.raster import default_eps2d
     from phgs_cli.raster.numpy_api import render_layers
     from phgs_cli.render_views import colorize_depth, comparison_sheet
 

@@ -20,14 +20,20 @@ if TYPE_CHECKING:  # torch is imported by the calls that take tensors, not by th
     import torch
 
 __all__ = [
-    "DEFAULT_EPS2D", "SHARP_EPS2D", "RenderOutput", "gaussian_arrays", "gaussian_tensors",
-    "rasterize", "rasterize_gaussians", "render_layers", "render_numpy",
+    "DEFAULT_EPS2D", "SHARP_EPS2D", "RenderOutput", "default_eps2d", "gaussian_arrays",
+    "gaussian_tensors", "rasterize", "rasterize_gaussians", "render_image", "render_layers",
+    "render_numpy",
 ]  # fmt: skip
+
+
+def default_eps2d(gs) -> float:
+    """The 2D dilation a set is rendered with: 0 for SHARP-layout sets, 0.3 otherwise."""
+    return SHARP_EPS2D if getattr(gs, "layout", "inria") == "sharp" else DEFAULT_EPS2D
 
 
 def __getattr__(name):
     # The torch-free entry points, without importing the kernels until they are asked for.
-    if name in ("gaussian_arrays", "render_layers", "render_numpy"):
+    if name in ("gaussian_arrays", "render_image", "render_layers", "render_numpy"):
         from phgs_cli.raster import numpy_api
 
         return getattr(numpy_api, name)

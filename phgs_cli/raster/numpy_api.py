@@ -143,3 +143,15 @@ def render_numpy(
     """[H, W, 3] float32 render of a GaussianSet over ``background`` (not clipped)."""
     layers = render_layers(gs, camera, eps2d=eps2d, background=background, near=near, far=far)
     return layers["image"]
+
+
+def render_image(gs, camera, eps2d: float | None = None, background=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """[H, W, 3] float64 render of a GaussianSet clipped to ``[0, 1]``, as metrics take it.
+
+    ``eps2d`` None: the set's own default (:func:`phgs_cli.raster.default_eps2d`).
+    """
+    from phgs_cli.raster import default_eps2d
+
+    eps2d = default_eps2d(gs) if eps2d is None else eps2d
+    out = render_numpy(gs, camera, eps2d=eps2d, background=background)
+    return np.clip(out.astype(np.float64), 0.0, 1.0)

@@ -61,7 +61,7 @@ class Scene:
 
 def load_scenes(data: str | Path) -> list[Scene]:
     """Every scene under ``data`` (a scene folder, a folder with manifest.json, or a manifest)."""
-    from phgs_cli.evaluate import default_eps2d
+    from phgs_cli.raster import default_eps2d
 
     scenes = []
     for d in scenes_of(data):
