@@ -1,9 +1,10 @@
 """Per-Gaussian importance scores and the selectors that turn them into a kept set.
 
 A score maps a :class:`ScoreContext` to [N] non-negative weights; the kept set is then drawn
-by weighted sampling without replacement (:func:`phgs_cli.sampling.weighted_sample`). New
-scores register with :func:`register_score`; render-based ones import the rasterizer inside
-their function so image-only scores never import torch.
+by weighted sampling without replacement (:func:`phgs_cli.sampling.weighted_sample`). Every
+criterion registers with :func:`register_score` (a score) or :func:`register_selector` (a rule
+that picks the kept set itself, like RM); render-based scores load the rasterizer's kernels
+only when they run, so listing the choices stays cheap.
 
 Edge normalisation: ``E = |Laplacian(gray)| / max |Laplacian(gray)|`` over the image (its
 minimum is 0 on any image with a flat patch, so this is min-max). Dividing by the maximum
@@ -19,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from phgs_cli.camera import Camera
+from phgs_cli.errors import UsageError
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.image import grayscale
 from phgs_cli.pixels import SourcePixels, source_pixels
@@ -53,7 +55,9 @@ class ScoreContext:
 
 
 ScoreFn = Callable[[ScoreContext], np.ndarray]
+SelectFn = Callable[[ScoreContext, int, int], np.ndarray]  # (ctx, m, seed) -> kept indices
 SCORES: dict[str, ScoreFn] = {}
+SELECTORS: dict[str, SelectFn] = {}
 DESCRIPTIONS: dict[str, str] = {}
 
 
@@ -62,6 +66,17 @@ def register_score(name: str, description: str):
 
     def deco(fn: ScoreFn) -> ScoreFn:
         SCORES[name] = fn
+        DESCRIPTIONS[name] = description
+        return fn
+
+    return deco
+
+
+def register_selector(name: str, description: str):
+    """Decorator: make ``fn(ctx, m, seed) -> [m] sorted indices`` available as ``--score name``."""
+
+    def deco(fn: SelectFn) -> SelectFn:
+        SELECTORS[name] = fn
         DESCRIPTIONS[name] = description
         return fn
 
@@ -145,31 +160,41 @@ def entropy_score(ctx: ScoreContext) -> np.ndarray:
     return ctx.gather(local_entropy(ctx.image))
 
 
-# "random" is a selector, not a score: the paper's RM baseline keeps, in each layer, as many
-# Gaussians as IM keeps there, chosen uniformly, so it isolates *which* Gaussians IM picks.
-DESCRIPTIONS["random"] = "RM: uniform within each layer, as many per layer as IM keeps"
+# RM, the paper's baseline, is a selector: in each layer it keeps as many Gaussians as IM keeps
+# there, chosen uniformly, so it isolates *which* Gaussians IM picks.
+@register_selector("random", "RM: uniform within each layer, as many per layer as IM keeps")
+def random_selector(ctx: ScoreContext, m: int, seed: int) -> np.ndarray:
+    kept_im = select("im", ctx, m, seed)
+    layers = ctx.pixels.layer
+    labels, counts = np.unique(layers[kept_im], return_counts=True)
+    return stratified_uniform_sample(
+        layers, dict(zip(labels.tolist(), counts.tolist(), strict=True)), seed + 1
+    )
 
 
-# Render-based scores live beside the rasterizer (torch); they are named here so that listing
-# the choices never imports it. Each is ``phgs_cli.raster.scores.<name>_score(gs, camera)``.
-RENDER_SCORES = {
+def _render_score(name: str) -> ScoreFn:
+    """The score ``phgs_cli.raster.scores.<name>_score(gs, camera)`` as a ScoreFn."""
+
+    def score(ctx: ScoreContext) -> np.ndarray:
+        from phgs_cli.raster import scores as render_scores  # noqa: PLC0415 - the kernels
+
+        fn = getattr(render_scores, f"{name}_score")
+        w = np.asarray(fn(ctx.gaussians, ctx.camera), dtype=np.float64)
+        return w if not w.size or w.min() >= 0 else rank_weights(w)
+
+    return score
+
+
+for _name, _description in {
     "contribution": "sum of blending weights at the source view",
     "lightgaussian": "LightGaussian global significance at the source view",
     "pup": "PUP 3D-GS Fisher sensitivity at the source view",
-}
-DESCRIPTIONS.update(RENDER_SCORES)
+}.items():
+    register_score(_name, _description)(_render_score(_name))
 
 
 def score_names() -> list[str]:
     return list(DESCRIPTIONS)
-
-
-def _render_score(name: str, ctx: ScoreContext) -> np.ndarray:
-    from phgs_cli.raster import scores as render_scores  # noqa: PLC0415 - imports torch
-
-    fn = getattr(render_scores, f"{name}_score")
-    w = np.asarray(fn(ctx.gaussians, ctx.camera), dtype=np.float64)
-    return w if not w.size or w.min() >= 0 else rank_weights(w)
 
 
 def rank_weights(score: np.ndarray) -> np.ndarray:
@@ -191,14 +216,10 @@ def select(name: str, ctx: ScoreContext, m: int, seed: int = 0) -> np.ndarray:
     """Sorted indices of the ``m`` Gaussians kept by criterion ``name``.
 
     Raises:
-        KeyError: unknown criterion.
+        UsageError: unknown criterion.
     """
-    if name == "random":
-        kept_im = select("im", ctx, m, seed)
-        layers = ctx.pixels.layer
-        labels, counts = np.unique(layers[kept_im], return_counts=True)
-        return stratified_uniform_sample(
-            layers, dict(zip(labels.tolist(), counts.tolist(), strict=True)), seed + 1
-        )
-    weights = _render_score(name, ctx) if name in RENDER_SCORES else SCORES[name](ctx)
-    return weighted_sample(weights, m, seed)
+    if name in SELECTORS:
+        return SELECTORS[name](ctx, m, seed)
+    if name not in SCORES:
+        raise UsageError(f"unknown score {name!r}; choose from {', '.join(score_names())}")
+    return weighted_sample(SCORES[name](ctx), m, seed)

@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from phgs_cli.camera import Camera
-from phgs_cli.errors import UsageError
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.sampling import keep_count
-from phgs_cli.scores import ScoreContext, score_names, select
+from phgs_cli.scores import ScoreContext, select
 
 
 def prune(
@@ -39,8 +38,6 @@ def prune(
     Raises:
         UsageError: an unknown criterion or a ratio outside (0, 1].
     """
-    if score not in score_names():
-        raise UsageError(f"unknown score {score!r}; choose from {', '.join(score_names())}")
     m = keep_count(len(gs), keep=keep)
     ctx = ScoreContext(gs, camera, image) if ctx is None else ctx
     return gs.subset(select(score, ctx, m, seed))
