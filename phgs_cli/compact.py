@@ -139,7 +139,8 @@ def check_options(options: CompactOptions) -> None:
     """Refuse options that no input can make valid.
 
     Raises:
-        UsageError: an unknown score, negative steps, or a refine size below 16 pixels.
+        UsageError: an unknown method or score, negative steps, a refine size below 16
+            pixels or an SH degree outside 0..3.
     """
     if options.method not in METHODS:
         raise UsageError(f"unknown method {options.method!r}; choose from {', '.join(METHODS)}")
@@ -153,6 +154,8 @@ def check_options(options: CompactOptions) -> None:
         raise UsageError(
             f"--refine-size must be 0 (full size) or at least 16 pixels, got {options.refine_size}"
         )
+    if options.sh_degree is not None and options.sh_degree not in (0, 1, 2, 3):
+        raise UsageError(f"--sh-degree must be 0, 1, 2 or 3, got {options.sh_degree}")
 
 
 def compact_gaussians(
@@ -488,8 +491,6 @@ def compact_file(
     fmt = format_for_output(out_path, options.out_format)
     check_write_options(fmt, spz_version=options.spz_version, ply_format=options.ply_format)
     check_options(options)
-    if options.sh_degree is not None and options.sh_degree not in (0, 1, 2, 3):
-        raise UsageError(f"--sh-degree must be 0, 1, 2 or 3, got {options.sh_degree}")
     # Ratio errors are usage errors: report them before reading a large file.
     keep_count(10**9, keep=options.keep, count=options.count, max_mb=options.max_mb)
     if not (options.max_image_megapixels > 0):  # NaN too

@@ -137,7 +137,15 @@ class GaussianSet:
         return out
 
     def with_sh_degree(self, degree: int) -> GaussianSet:
-        """Drop SH bands above ``degree`` (never adds bands)."""
+        """Drop SH bands above ``degree`` (never adds bands).
+
+        Raises:
+            UsageError: ``degree`` outside 0..3.
+        """
+        if degree not in SH_REST_COUNTS:
+            from phgs_cli.errors import UsageError
+
+            raise UsageError(f"SH degree must be 0, 1, 2 or 3, got {degree}")
         k = SH_REST_COUNTS[degree]
         if k >= self.sh_rest.shape[1]:
             return self

@@ -317,3 +317,43 @@ def test_train_bad_options(example_dir, tmp_path, capsys, extra, message):
     assert got != 0 and stdout == ""
     assert err.strip().endswith(message.format(tmp=tmp_path)) and err.count("\n") == 1
     assert not out.exists()
+
+
+def _library_calls():
+    """(call, message) pairs: public library calls with bad options."""
+    from phgs_cli.compact import CompactOptions, compact_gaussians
+    from phgs_cli.reduce import MergeOptions, merge_reduce, prune
+    from phgs_cli.refine.fit import FitOptions
+
+    def compact(**kw):
+        return lambda gs, img, cam: compact_gaussians(gs, img, cam, CompactOptions(**kw))
+
+    return [
+        (compact(keep=0.5, sh_degree=5), "--sh-degree must be 0, 1, 2 or 3, got 5"),
+        (compact(keep=0.5, score="x"), "unknown score 'x'; choose from im, "),
+        (compact(keep=0.5, method="y"), "unknown method 'y'; choose from merge, prune"),
+        (compact(keep=2.0), "keep ratio must be in (0, 1], got 2.0"),
+        (compact(keep=0.5, fit_steps=-1), "--fit-steps must be 0..10000, got -1"),
+        (compact(keep=0.5, refine_steps=-1), "--refine-steps must be >= 0"),
+        (lambda gs, img, cam: merge_reduce(gs, len(gs) + 1), "cannot keep 40961 of 40960"),
+        (lambda gs, img, cam: MergeOptions(neighbours=0), "merge neighbours must be 1..64"),
+        (lambda gs, img, cam: FitOptions(iterations=-2), "fit iterations must be 0..10000"),
+        (lambda gs, img, cam: prune(gs, img, cam, 0.5, score="z"), "unknown score 'z'"),
+        (lambda gs, img, cam: gs.with_sh_degree(4), "SH degree must be 0, 1, 2 or 3, got 4"),
+    ]
+
+
+@pytest.mark.parametrize("case", range(11))
+def test_library_calls_refuse_bad_options_with_usage_errors(example_dir, case):
+    from phgs_cli.camera import load_camera
+    from phgs_cli.errors import UsageError
+    from phgs_cli.image import load_image
+    from phgs_cli.ply import read_gaussians
+
+    call, message = _library_calls()[case]
+    gs = read_gaussians(example_dir / "dense.ply")
+    img = load_image(example_dir / "source.png")
+    cam = load_camera(example_dir / "camera.json").scaled_to(img.shape[1], img.shape[0])
+    with pytest.raises(UsageError) as exc:
+        call(gs, img, cam)
+    assert str(exc.value).startswith(message)
