@@ -14,7 +14,16 @@ from numba import njit, prange
 
 from phgs_cli.raster import _consts as K
 from phgs_cli.raster._fastmath import exp_neg
-from phgs_cli.raster.forward import F_AMAX, F_AMIN, F_FAR, F_HALF, F_ONE, F_ZERO, tile_rows
+from phgs_cli.raster.forward import (
+    F_AMAX,
+    F_AMIN,
+    F_FAR,
+    F_HALF,
+    F_ONE,
+    F_ZERO,
+    tile_box,
+    tile_rows,
+)
 from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP
 
 TILE = K.TILE
@@ -108,12 +117,7 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
     pxc = np.empty(n, np.float32)
     pyc = np.empty(n, np.float32)
     for t in range(first, n_tiles, step):
-        ty = t // tiles_x
-        tx = t - ty * tiles_x
-        x0 = tx * TILE
-        y0 = ty * TILE
-        tw = min(TILE, width - x0)
-        th = min(TILE, height - y0)
+        x0, y0, tw, th = tile_box(t, tiles_x, width, height)
         start = offsets[t]
         if offsets[t + 1] == start:
             continue

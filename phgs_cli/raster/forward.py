@@ -29,6 +29,15 @@ F_FAR = np.float32(1e6)
 
 
 @njit(cache=True, inline="always")
+def tile_box(t, tiles_x, width, height):
+    """Tile ``t``'s top-left pixel and size: ``x0, y0, tw, th`` (edge tiles are cut)."""
+    ty = t // tiles_x
+    x0 = (t - ty * tiles_x) * K.TILE
+    y0 = ty * K.TILE
+    return x0, y0, min(K.TILE, width - x0), min(K.TILE, height - y0)
+
+
+@njit(cache=True, inline="always")
 def tile_rows(my, ey, y0, th):
     """Tile-local rows [r0, r1] whose pixel centres the Gaussian's ellipse reaches."""
     r0 = max(0, int(math.ceil(my - ey - 0.5)) - y0)
@@ -84,12 +93,7 @@ def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans,
     pxc = np.empty(npx, np.float32)
     pyc = np.empty(npx, np.float32)
     for t in range(first, n_tiles, step):
-        ty = t // tiles_x
-        tx = t - ty * tiles_x
-        x0 = tx * TILE
-        y0 = ty * TILE
-        tw = min(TILE, width - x0)
-        th = min(TILE, height - y0)
+        x0, y0, tw, th = tile_box(t, tiles_x, width, height)
         start = offsets[t]
         end = offsets[t + 1]
         tp = np.ones(npx, np.float32)

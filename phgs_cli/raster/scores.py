@@ -29,7 +29,7 @@ from numba import njit
 from phgs_cli.raster import _consts as K
 from phgs_cli.raster._consts import DEFAULT_EPS2D
 from phgs_cli.raster.backward import N_GRAD
-from phgs_cli.raster.forward import reduce_pairs, tile_rows
+from phgs_cli.raster.forward import reduce_pairs, tile_box, tile_rows
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays
 from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, EX, EY, MX, MY, OP, project_backward
 
@@ -67,11 +67,7 @@ def _pair_hits(proj, offsets, ids, width, height, last, out):
     passing gsplat's sigma and alpha tests (the forward composited exactly those)."""
     tiles_x = (width + TILE - 1) // TILE
     for t in range(offsets.shape[0] - 1):
-        ty = t // tiles_x
-        x0 = (t - ty * tiles_x) * TILE
-        y0 = ty * TILE
-        tw = min(TILE, width - x0)
-        th = min(TILE, height - y0)
+        x0, y0, tw, th = tile_box(t, tiles_x, width, height)
         for k in range(offsets[t], offsets[t + 1]):
             g = ids[k]
             kk = k - offsets[t]
@@ -114,11 +110,7 @@ def _pair_fisher(proj, offsets, ids, width, height, trans, last, out):
     """
     tiles_x = (width + TILE - 1) // TILE
     for t in range(offsets.shape[0] - 1):
-        ty = t // tiles_x
-        x0 = (t - ty * tiles_x) * TILE
-        y0 = ty * TILE
-        tw = min(TILE, width - x0)
-        th = min(TILE, height - y0)
+        x0, y0, tw, th = tile_box(t, tiles_x, width, height)
         start = offsets[t]
         if offsets[t + 1] == start:
             continue
