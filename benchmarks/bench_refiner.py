@@ -37,10 +37,10 @@ from phgs_cli.evaluate import (
 )
 from phgs_cli.ply import read_gaussians
 from phgs_cli.reduce.prune import prune
+from phgs_cli.reduce.scores import ScoreContext
 from phgs_cli.refine import load_refiner
 from phgs_cli.refine.refine import make_renderer, pixel_index, unroll
 from phgs_cli.refine.train import tensors
-from phgs_cli.scores import ScoreContext
 
 RATIOS = (0.25, 0.5, 0.75)
 CRITERIA = ("im", "random")

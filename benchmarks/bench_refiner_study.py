@@ -39,8 +39,8 @@ from phgs_cli.evaluate import (
 )
 from phgs_cli.ply import read_gaussians
 from phgs_cli.reduce.prune import prune
+from phgs_cli.reduce.scores import ScoreContext
 from phgs_cli.refine import load_refiner
-from phgs_cli.scores import ScoreContext
 
 
 def log(msg: str) -> None:

@@ -28,8 +28,8 @@ import numpy as np
 from phgs_cli.camera import load_camera
 from phgs_cli.evaluate import evaluate_gaussians, load_source, load_targets
 from phgs_cli.ply import read_gaussians
-from phgs_cli.sampling import keep_count
-from phgs_cli.scores import ScoreContext, select
+from phgs_cli.reduce.sampling import keep_count
+from phgs_cli.reduce.scores import ScoreContext, select
 from phgs_cli.synth.generate import DEFAULT_FIT_STEPS, generate_split
 from phgs_cli.synth.splits import split_seeds
 

@@ -20,8 +20,8 @@ from phgs_cli.camera import Camera, camera_from_ply, load_camera
 from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, UsageError
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
-from phgs_cli.sampling import keep_count
-from phgs_cli.scores import ScoreContext, laplacian_edges, score_names, select
+from phgs_cli.reduce.sampling import keep_count
+from phgs_cli.reduce.scores import ScoreContext, laplacian_edges, score_names, select
 
 
 @dataclass

@@ -13,7 +13,7 @@ from pathlib import Path
 from phgs_cli.compact import CompactOptions, default_output
 from phgs_cli.errors import PhgsError
 from phgs_cli.ply.header import MAX_HEADER_BYTES, PlyHeader, parse_header
-from phgs_cli.sampling import keep_count
+from phgs_cli.reduce.sampling import keep_count
 
 
 def output_complete(row: dict, options: CompactOptions) -> bool:

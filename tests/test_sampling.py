@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from phgs_cli.errors import UsageError
-from phgs_cli.sampling import keep_count, stratified_uniform_sample, weighted_sample
+from phgs_cli.reduce.sampling import keep_count, stratified_uniform_sample, weighted_sample
 
 
 def exact_inclusion(w: np.ndarray, m: int) -> np.ndarray:

@@ -8,7 +8,7 @@ from conftest import random_gaussians
 
 from phgs_cli.camera import Camera
 from phgs_cli.pixels import grid_layers, source_pixels
-from phgs_cli.scores import (
+from phgs_cli.reduce.scores import (
     ScoreContext,
     edge_score,
     im_score,
@@ -115,7 +115,7 @@ def test_every_criterion_keeps_exactly_m_distinct_gaussians(example_dir, name):
     from phgs_cli.camera import load_camera
     from phgs_cli.image import load_image
     from phgs_cli.ply import read_gaussians
-    from phgs_cli.scores import score_names
+    from phgs_cli.reduce.scores import score_names
 
     assert name in score_names()
     gs = read_gaussians(example_dir / "dense.ply")
@@ -127,7 +127,7 @@ def test_every_criterion_keeps_exactly_m_distinct_gaussians(example_dir, name):
 
 
 def test_rank_weights_keep_order_and_zero_the_floor():
-    from phgs_cli.scores import rank_weights
+    from phgs_cli.reduce.scores import rank_weights
 
     s = np.array([-345.0, -20.0, -345.0, -5.0, -19.0])
     w = rank_weights(s)

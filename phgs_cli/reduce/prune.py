@@ -6,8 +6,8 @@ import numpy as np
 
 from phgs_cli.camera import Camera
 from phgs_cli.gaussians import GaussianSet
-from phgs_cli.sampling import keep_count
-from phgs_cli.scores import ScoreContext, select
+from phgs_cli.reduce.sampling import keep_count
+from phgs_cli.reduce.scores import ScoreContext, select
 
 
 def prune(
@@ -27,7 +27,7 @@ def prune(
         image: [H, W, 3] source image in [0, 1].
         camera: the source camera at the image's size.
         keep: the keep ratio in (0, 1].
-        score: a criterion of :func:`phgs_cli.scores.score_names` (``im``: the paper's
+        score: a criterion of :func:`phgs_cli.reduce.scores.score_names` (``im``: the paper's
             ``2 E + opacity`` importance mask).
         seed: sampling seed.
         ctx: a :class:`ScoreContext` of ``gs`` at this view to reuse (built when None).
