@@ -314,8 +314,16 @@ with atomic_output({str(tmp_path / "out.ply")!r}) as fh:
     os.kill(os.getpid(), {int(sig)})
     time.sleep(10)
 """
-    p = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE,
-                         stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+
+    # A shell that starts jobs in the background sets SIGINT to ignored; the child here must
+    # see the signal as a terminal would deliver it.
+    def default_sigint():
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    p = subprocess.Popen(
+        [sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL, text=True, preexec_fn=default_sigint,
+    )  # fmt: skip
     stdout, _ = p.communicate()
     assert p.returncode != 0
     during = eval(stdout.strip().splitlines()[0])  # noqa: S307 - our own list literal

@@ -145,7 +145,8 @@ def train(
     elif not quiet:
         loss = summary["final_loss"]
         how = "no steps this run" if loss is None else f"final loss {loss:.4f}"
-        err.print(f"wrote {out}: {summary['train_steps']} training steps, {how}")
+        # One line however long the path: logs and tests read it whole.
+        err.print(f"wrote {out}: {summary['train_steps']} training steps, {how}", soft_wrap=True)
         for v in summary["validation"]:
             err.print(f"  step {v['step']}: validation gain {v['gain_db']:+.3f} dB")
     return 0
