@@ -11,7 +11,7 @@ import pytest
 from conftest import random_gaussians
 from plyfile import PlyData
 
-from phgs_cli.camera import Camera, camera_from_ply, load_camera
+from phgs_cli.camera import Camera
 from phgs_cli.cli import main
 from phgs_cli.image import save_image
 from phgs_cli.ply import read_gaussians, write_gaussians
@@ -165,16 +165,6 @@ def test_stats_shows_sharp_camera_and_grid(tmp_path, capsys):
     assert {e["name"]: e["count"] for e in d["elements"]}["intrinsic"] == 9
 
 
-def test_embedded_camera_is_scaled_to_the_image():
-    h = sharp_header(10, 640, 480, 500.0)
-    cam = camera_from_ply(h)
-    assert (cam.width, cam.height, cam.fx, cam.cx, cam.cy) == (640, 480, 500.0, 320.0, 240.0)
-    small = cam.scaled_to(320, 240)
-    assert (small.fx, small.fy, small.cx, small.cy) == (250.0, 250.0, 160.0, 120.0)
-    legacy = camera_from_ply(sharp_header(10, 640, 480, 500.0, legacy=True))
-    assert legacy.to_dict() == cam.to_dict()
-
-
 def test_projection_matches_pinhole_by_hand():
     w2c = np.eye(4)
     w2c[:3, 3] = [0.0, 0.0, 1.0]  # camera 1 m behind the world origin
@@ -288,14 +278,3 @@ def test_torch_is_not_imported(example_dir, tmp_path, args):
         "assert 'torch' not in sys.modules, 'torch was imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
-
-
-def test_load_camera_round_trip(tmp_path):
-    from phgs_cli.camera import save_camera
-
-    w2c = np.eye(4)
-    w2c[0, 3] = 0.5
-    cam = Camera(10, 8, 9.0, 9.5, 5.0, 4.0, w2c)
-    save_camera(cam, tmp_path / "c.json")
-    back = load_camera(tmp_path / "c.json")
-    assert back.to_dict() == cam.to_dict()

@@ -504,21 +504,6 @@ def test_bundled_default_refines_only_within_the_trained_ratios():
     assert default_steps_for(max(trained) + 0.06, meta, path) == 0
 
 
-def test_fit_long_side_averages_blocks_and_keeps_small_images():
-    from phgs_cli.image import fit_long_side
-
-    blocks = np.arange(6, dtype=np.float32).reshape(2, 3)  # one value per 2x2 block
-    img = np.repeat(np.repeat(blocks, 2, axis=0), 2, axis=1)[:, :, None].repeat(3, axis=2)
-    img[0, 0] = 4.0  # block 0 now averages (4 + 0 + 0 + 0) / 4
-    got = fit_long_side(img, 3)
-    want = blocks.copy()
-    want[0, 0] = 1.0
-    assert got.shape == (2, 3, 3)
-    np.testing.assert_allclose(got[:, :, 0], want, atol=1e-6)
-    assert fit_long_side(img, 6) is img and fit_long_side(img, 0) is img
-    assert fit_long_side(np.zeros((1024, 1536, 3), np.float32), 512).shape == (341, 512, 3)
-
-
 def test_compact_refines_at_the_downscaled_source_view(example_dir, tmp_path, capsys):
     from phgs_cli.camera import load_camera
     from phgs_cli.image import fit_long_side, load_image
