@@ -80,9 +80,13 @@ def timed(cmd: list[str]) -> float:
     return dt
 
 
-def score(gs, views, src) -> dict:
-    """Target-view PSNR / SSIM, render time per target view, source-view PSNR."""
-    eps2d = default_eps2d(gs)
+def score(gs, views, src, eps2d: float) -> dict:
+    """Target-view PSNR / SSIM, render time per target view, source-view PSNR.
+
+    Every file of a scene is rendered with the dense file's dilation: splat-transform writes a
+    SHARP-layout input as a plain 3DGS .ply, whose own default (0.3 instead of SHARP's 0)
+    would render it through a different filter than the dense file and phgs's output.
+    """
     m = evaluate_gaussians(gs, views, with_lpips=False, eps2d=eps2d)
     s = psnr(render(gs, src.camera, eps2d), src.image, crop=0.0)
     return {
@@ -103,19 +107,24 @@ def phgs_cmd(scene: Path, ratio: float, out: Path, extra: list[str]) -> list[str
 def run_scene(scene: Path, ratios, configs: dict[str, list[str]], st: list[str]) -> dict:
     dense = read_gaussians(scene / "dense.ply")
     views, src = load_targets(scene), load_source(scene)
-    row = {"scene": scene.name, "dense": score(dense, views, src)}
+    eps2d = default_eps2d(dense)
+    row = {"scene": scene.name, "eps2d": eps2d, "dense": score(dense, views, src, eps2d)}
     with tempfile.TemporaryDirectory() as tmp:
         for r in ratios:
             for name, extra in configs.items():
                 out = Path(tmp) / f"{name}.ply"
                 wall = timed(phgs_cmd(scene, r, out, extra))
-                row[f"{name}@{r}"] = {**score(read_gaussians(out), views, src), "wall_s": wall}
+                row[f"{name}@{r}"] = {
+                    **score(read_gaussians(out), views, src, eps2d),
+                    "wall_s": wall,
+                }
             out = Path(tmp) / "st.ply"
             pct = f"{round(r * 100, 4):g}%"
             wall = timed(
                 [*st, "-g", "cpu", "-q", "-w", str(scene / "dense.ply"), "-d", pct, str(out)]
             )
-            row[f"splat-transform@{r}"] = {**score(read_gaussians(out), views, src), "wall_s": wall}
+            st_set = read_gaussians(out)
+            row[f"splat-transform@{r}"] = {**score(st_set, views, src, eps2d), "wall_s": wall}
     return row
 
 

@@ -40,15 +40,18 @@ PHGS_FORMATS = ["ply", "compressed.ply", "spz", "sog", "splat"]
 ST_FORMATS = ["ply", "compressed.ply", "spz"]
 
 
-def score(path: Path, views) -> dict:
+def score(path: Path, views, eps2d: float) -> dict:
+    # Every file with the dense file's dilation: a SHARP-layout set written in another format
+    # (or by splat-transform) loses the layout and with it SHARP's 0.
     gs = read_any(path)
-    m = evaluate_gaussians(gs, views, with_lpips=False, eps2d=default_eps2d(gs))
+    m = evaluate_gaussians(gs, views, with_lpips=False, eps2d=eps2d)
     return {"psnr": m["psnr"], "bytes": path.stat().st_size, "n": len(gs)}
 
 
 def run_scene(scene: Path, ratios, st: list[str]) -> dict:
     views = load_targets(scene)
-    row: dict = {"scene": scene.name, "dense": score(scene / "dense.ply", views)}
+    eps2d = default_eps2d(read_any(scene / "dense.ply"))
+    row: dict = {"scene": scene.name, "dense": score(scene / "dense.ply", views, eps2d)}
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
         for r in ratios:
@@ -59,7 +62,7 @@ def run_scene(scene: Path, ratios, st: list[str]) -> dict:
                 out = base if fmt == "ply" else t / f"phgs.{fmt}"
                 if fmt != "ply":
                     write_any(gs, out)
-                row[f"phgs {fmt}@{r}"] = score(out, views)
+                row[f"phgs {fmt}@{r}"] = score(out, views, eps2d)
             st_base = t / "st.ply"
             pct = f"{round(r * 100, 4):g}%"
             timed([*st, "-g", "cpu", "-q", "-w", str(scene / "dense.ply"), "-d", pct, str(st_base)])
@@ -67,7 +70,7 @@ def run_scene(scene: Path, ratios, st: list[str]) -> dict:
                 out = st_base if fmt == "ply" else t / f"st.{fmt}"
                 if fmt != "ply":
                     timed([*st, "-g", "cpu", "-q", "-w", str(st_base), str(out)])
-                row[f"splat-transform {fmt}@{r}"] = score(out, views)
+                row[f"splat-transform {fmt}@{r}"] = score(out, views, eps2d)
     return row
 
 

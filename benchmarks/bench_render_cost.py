@@ -28,11 +28,11 @@ from phgs_cli.ply import read_gaussians  # noqa: E402
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays  # noqa: E402
 
 
-def render_all(gs, views) -> int:
+def render_all(gs, views, eps2d: float) -> int:
     """Render every view; the Gaussian-tile pairs composited in all."""
     arrays, pairs = gaussian_arrays(gs), 0
     for v in views:
-        s = Settings.make(v.camera, gs.sh_degree, default_eps2d(gs), 0.01, 1e10)
+        s = Settings.make(v.camera, gs.sh_degree, eps2d, 0.01, 1e10)
         pairs += forward_numpy(*arrays, s)["ids"].shape[0]
     return pairs
 
@@ -54,12 +54,13 @@ def main() -> None:
             sets = {"phgs": read_gaussians(Path(tmp) / "p.ply")}
             sets["splat-transform"] = read_gaussians(Path(tmp) / "s.ply")
         views = load_targets(scene)
-        pairs = {k: render_all(gs, views) for k, gs in sets.items()}  # also compiles
+        eps2d = default_eps2d(read_gaussians(scene / "dense.ply"))  # one filter for both
+        pairs = {k: render_all(gs, views, eps2d) for k, gs in sets.items()}  # also compiles
         times: dict[str, list[float]] = {k: [] for k in sets}
         for _ in range(args.runs):
             for k, gs in sets.items():
                 t = time.perf_counter()
-                render_all(gs, views)
+                render_all(gs, views, eps2d)
                 times[k].append(time.perf_counter() - t)
         for k in sets:
             print(
