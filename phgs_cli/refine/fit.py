@@ -99,7 +99,6 @@ def fit_source_view(
     options = options or FitOptions()
     params = gaussian_arrays(gs)  # means, quats, log_scales, opacity_logits, sh
     params[2], params[3] = params[2].copy(), params[3].copy()  # may share gs's memory
-    slot = {"log_scales": 2, "opacity_logits": 3, "sh_dc": 4}
     s = Settings.make(camera, gs.sh_degree, eps2d, 0.01, 1e10)
     target = np.ascontiguousarray(image, dtype=np.float32)
     rates = dict(options.rates)
@@ -124,18 +123,18 @@ def fit_source_view(
         v_color = (2.0 / diff.size) * diff  # d mean((img - target)^2) / d img
         grads = backward_numpy(params, fwd, v_color, zeros_a, zeros_a, s)
         for k, opt in adam.items():
-            g = grads[slot[k]][:, 0, :] if k == "sh_dc" else grads[slot[k]]
-            opt.step(_view(params, k), g)
+            opt.step(_view(params, k), _view(grads, k))
         if on_step is not None:
             on_step(it + 1)
     return _result(gs, best, best_render, first, history, kept)
 
 
-def _view(params: list[np.ndarray], name: str) -> np.ndarray:
-    """The array of ``params`` (gaussian_arrays order) that holds ``name``, as a view."""
+def _view(arrays: list[np.ndarray], name: str) -> np.ndarray:
+    """The part of ``arrays`` (gaussian_arrays order, or gradients shaped alike) that holds
+    ``name``, as a view: SH DC is coefficient 0 of the SH array."""
     if name == "sh_dc":
-        return params[4][:, 0, :]
-    return params[{"log_scales": 2, "opacity_logits": 3}[name]]
+        return arrays[4][:, 0, :]
+    return arrays[{"log_scales": 2, "opacity_logits": 3}[name]]
 
 
 class _Adam:
