@@ -22,6 +22,7 @@ from phgs_cli.gaussians import GaussianSet
 from phgs_cli.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
 from phgs_cli.reduce.sampling import keep_count
 from phgs_cli.reduce.scores import ScoreContext, laplacian_edges, score_names, select
+from phgs_cli.refine.fit import MAX_NEARBY_VIEWS
 
 
 @dataclass
@@ -35,9 +36,11 @@ class CompactOptions:
     score: str = "im"  # the prune method's sampling criterion
     seed: int = 0
     refine_steps: int | None = None  # None: the weights' default for the keep ratio
-    # Adam steps on colour, opacity and scales at the source view after the reduction: on
-    # train scenes +0.2 dB at r = 0.5 and +1 dB at r = 0.25 over merging alone.
+    # Adam steps on colour, opacity and scales after the reduction, at the source view and at
+    # ``fit_views`` cameras beside it whose targets are the dense set's renders
+    # (phgs_cli.refine.fit says why both).
     fit_steps: int = 20
+    fit_views: int = 4
     sh_degree: int | None = None
     drop_normals: bool = False
     drop_invalid: bool = False
@@ -150,6 +153,8 @@ def check_options(options: CompactOptions) -> None:
         raise UsageError("--refine-steps must be >= 0")
     if not 0 <= options.fit_steps <= 10_000:
         raise UsageError(f"--fit-steps must be 0..10000, got {options.fit_steps}")
+    if not 0 <= options.fit_views <= MAX_NEARBY_VIEWS:
+        raise UsageError(f"--fit-views must be 0..{MAX_NEARBY_VIEWS}, got {options.fit_views}")
     if options.refine_size is not None and 0 < options.refine_size < 16:
         raise UsageError(
             f"--refine-size must be 0 (full size) or at least 16 pixels, got {options.refine_size}"
@@ -346,12 +351,14 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
 
         stage("fit")
         t = time.perf_counter()
-        fit = fit_source_view(pruned, image, camera, FitOptions(options.fit_steps), eps2d)
+        fit_options = FitOptions(options.fit_steps, nearby_views=options.fit_views)
+        fit = fit_source_view(pruned, image, camera, fit_options, eps2d, dense=gs)
         timings["fit"] = time.perf_counter() - t
         if pruned_render is None:
             pruned_render = np.clip(fit.initial_render.astype(np.float64), 0.0, 1.0)
         out_render = np.clip(fit.render.astype(np.float64), 0.0, 1.0)
         extra["fit_step_kept"] = fit.iteration_kept
+        extra["fit_views"] = fit.views
         pruned = fit.gaussians
     # The check always runs here: with refinement, or because it was asked for.
     stage("check")

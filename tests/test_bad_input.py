@@ -338,12 +338,15 @@ def _library_calls():
         (lambda gs, img, cam: merge_reduce(gs, len(gs) + 1), "cannot keep 40961 of 40960"),
         (lambda gs, img, cam: MergeOptions(neighbours=0), "merge neighbours must be 1..64"),
         (lambda gs, img, cam: FitOptions(iterations=-2), "fit iterations must be 0..10000"),
+        (compact(keep=0.5, fit_views=7), "--fit-views must be 0..6, got 7"),
+        (lambda gs, img, cam: FitOptions(nearby_views=-1), "fit nearby views must be 0..6"),
+        (lambda gs, img, cam: FitOptions(baseline=0.0), "fit baseline must be in (0, 1]"),
         (lambda gs, img, cam: prune(gs, img, cam, 0.5, score="z"), "unknown score 'z'"),
         (lambda gs, img, cam: gs.with_sh_degree(4), "SH degree must be 0, 1, 2 or 3, got 4"),
     ]
 
 
-@pytest.mark.parametrize("case", range(11))
+@pytest.mark.parametrize("case", range(len(_library_calls())))
 def test_library_calls_refuse_bad_options_with_usage_errors(example_dir, case):
     from phgs_cli.camera import load_camera
     from phgs_cli.errors import UsageError

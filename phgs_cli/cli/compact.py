@@ -89,11 +89,19 @@ def compact(
         int,
         typer.Option(
             "--fit-steps",
-            help="Adam steps on the kept Gaussians' colour, opacity and scales at the source "
-            "view after the reduction (the iterate closest to the source image is kept; "
-            "0 = none).",
+            help="Adam steps on the kept Gaussians' colour, opacity and scales after the "
+            "reduction, at the source view and beside it (the iterate closest to the source "
+            "image is kept; 0 = none).",
         ),
     ] = 20,
+    fit_views: Annotated[
+        int,
+        typer.Option(
+            "--fit-views",
+            help="Cameras beside the source where the fit matches the dense file's own "
+            "render (0..6; 0 = the source view alone).",
+        ),
+    ] = 4,
     sh_degree: Annotated[
         int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")
     ] = None,
@@ -202,6 +210,7 @@ def compact(
         seed=seed,
         refine_steps=refine_steps,
         fit_steps=fit_steps,
+        fit_views=fit_views,
         sh_degree=sh_degree,
         drop_normals=drop_normals,
         drop_invalid=drop_invalid,

@@ -1,11 +1,20 @@
-"""Test-time fitting: a few Adam steps on the reduced set at the source view.
+"""Test-time fitting: a few Adam steps on the reduced set at the source view and beside it.
 
 The training-free counterpart of the learned refiner: the rasterizer's backward gives the
-gradient of the source-view error with respect to every kept Gaussian's colour, opacity and
-scales, and a few dozen Adam steps pull the reduced set back towards the source image. Means
-and rotations stay fixed: one view cannot tell a move along the ray from a change of size, so
-they are where a single-view fit overfits first. As with the refiner, the iterate kept is
-the one closest to the source image, the set as given included.
+gradient of the image error with respect to every kept Gaussian's colour, opacity and scales,
+and a few dozen Adam steps pull the reduced set back towards its targets. Means and rotations
+stay fixed: one view cannot tell a move along the ray from a change of size.
+
+The targets are the source image at the source camera and, at a few cameras moved a short way
+beside it, the dense set's own renders. Fitted to the source view alone, the reduced set learns
+that one view (on SHARP-layout scenes it then scores below the unfitted merge at novel views);
+the dense set's renders beside it say what the reduction should still look like off the
+source view, which it must not trade away for the last fraction of a dB at the source. The
+steps visit the views in turn, so a step costs one render whatever the number of views.
+
+The iterate kept is the one closest to the source image among those rendered at the source
+view, the set as given included, so the fit never writes a set that matches the source image
+worse than the reduction it started from.
 
 The loop runs on the numpy kernels and a numpy Adam (torch's update rule), so the default
 ``phgs compact`` never imports torch; :func:`fit_source_view_torch` is the same fit through
@@ -27,20 +36,30 @@ from phgs_cli.raster import DEFAULT_EPS2D
 # Adam rates per parameter for a few dozen steps (3DGS trains for 30,000 at 0.0025 / 0.05 /
 # 0.005; a short fit takes larger steps on the same scale).
 DEFAULT_RATES = {"sh_dc": 0.01, "opacity_logits": 0.05, "log_scales": 0.005}
+# Directions (camera frame) of the views beside the source: right, left, down, up, back,
+# forward. Four sideways views see round every edge the source view sees.
+_NEARBY_DIRECTIONS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
+MAX_NEARBY_VIEWS = len(_NEARBY_DIRECTIONS)
 
 
 @dataclass(frozen=True)
 class FitOptions:
-    """How the source-view fit runs.
+    """How the fit runs.
 
     Attributes:
         iterations: Adam steps (0: no fit).
         rates: Adam learning rate per fitted parameter (``sh_dc``, ``opacity_logits``,
             ``log_scales``); a parameter left out stays fixed.
+        nearby_views: cameras beside the source whose target is the dense set's render
+            (0..6; 0 fits the source view alone).
+        baseline: how far those cameras move, as a share of the dense set's median depth
+            in the source camera.
     """
 
     iterations: int = 20
     rates: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES.items())
+    nearby_views: int = 4
+    baseline: float = 0.1
 
     def __post_init__(self):
         if not 0 <= self.iterations <= 10_000:
@@ -50,6 +69,25 @@ class FitOptions:
                 raise UsageError(f"cannot fit {name!r}; choose from {', '.join(DEFAULT_RATES)}")
             if not (np.isfinite(rate) and rate > 0):
                 raise UsageError(f"fit rate for {name} must be > 0, got {rate}")
+        if not 0 <= self.nearby_views <= MAX_NEARBY_VIEWS:
+            raise UsageError(
+                f"fit nearby views must be 0..{MAX_NEARBY_VIEWS}, got {self.nearby_views}"
+            )
+        if not (np.isfinite(self.baseline) and 0 < self.baseline <= 1):
+            raise UsageError(f"fit baseline must be in (0, 1], got {self.baseline}")
+
+
+@dataclass
+class FitView:
+    """One target of the fit: an image and the camera it is seen from.
+
+    Attributes:
+        image: [H, W, 3] target in [0, 1].
+        camera: its camera, at the image's size.
+    """
+
+    image: np.ndarray
+    camera: Camera
 
 
 @dataclass
@@ -60,15 +98,79 @@ class FitResult:
         gaussians: the set at the iterate kept.
         render: [H, W, 3] its source-view render.
         initial_render: [H, W, 3] the source-view render of the set as given.
-        psnr_by_iteration: source-view PSNR before each step and after the last.
-        iteration_kept: index into ``psnr_by_iteration``.
+        psnr_by_iteration: source-view PSNR of each iterate rendered at the source view,
+            the set as given first and the last iterate last.
+        iterations_evaluated: the iterate each entry of ``psnr_by_iteration`` belongs to.
+        iteration_kept: the iterate kept (0: the set as given).
+        views: how many views the fit used, the source view included.
     """
 
     gaussians: GaussianSet
     render: np.ndarray
     initial_render: np.ndarray
     psnr_by_iteration: list[float]
+    iterations_evaluated: list[int]
     iteration_kept: int
+    views: int
+
+
+def nearby_cameras(camera: Camera, depth: float, n: int, baseline: float) -> list[Camera]:
+    """``n`` cameras moved ``baseline * depth`` beside ``camera``, looking the same way.
+
+    Args:
+        camera: the source camera.
+        depth: the scene's typical depth in that camera (world units).
+        n: how many (0..6): right, left, down, up, back, forward in that order.
+        baseline: the move as a share of ``depth``.
+    """
+    out = []
+    for d in _NEARBY_DIRECTIONS[:n]:
+        w2c = np.array(camera.world_to_camera, dtype=np.float64)
+        # Moving the camera by +d (camera frame) moves every point by -d in its frame.
+        w2c[:3, 3] -= baseline * depth * np.asarray(d, np.float64)
+        out.append(replace(camera, world_to_camera=w2c))
+    return out
+
+
+def median_depth(gs: GaussianSet, camera: Camera) -> float:
+    """The median depth of ``gs``'s centres in front of ``camera`` (1.0 when none are)."""
+    z = camera.to_camera_frame(gs.means)[:, 2]
+    z = z[z > 1e-6]
+    return float(np.median(z)) if z.size else 1.0
+
+
+def fit_views(
+    dense: GaussianSet | None,
+    image: np.ndarray,
+    camera: Camera,
+    options: FitOptions,
+    eps2d: float = DEFAULT_EPS2D,
+) -> list[FitView]:
+    """The fit's targets: the source image, then the dense set's renders beside it.
+
+    Args:
+        dense: the set the reduction started from (None: the source view only).
+        image: [H, W, 3] source image in [0, 1].
+        camera: the source camera at the image's size.
+        options: how many nearby views and how far.
+        eps2d: rasterizer dilation.
+    """
+    from phgs_cli.raster.numpy_api import render_image
+
+    views = [FitView(np.ascontiguousarray(image, dtype=np.float32), camera)]
+    if dense is None or options.nearby_views == 0 or options.iterations == 0:
+        return views
+    depth = median_depth(dense, camera)
+    for cam in nearby_cameras(camera, depth, options.nearby_views, options.baseline):
+        target = np.clip(render_image(dense, cam, eps2d), 0.0, 1.0).astype(np.float32)
+        views.append(FitView(target, cam))
+    return views
+
+
+def view_schedule(iterations: int, n_views: int) -> list[int]:
+    """Which view each of the ``iterations + 1`` renders uses: in turn, the last one at the
+    source view (index 0) so the final iterate is always judged."""
+    return [it % n_views for it in range(iterations)] + [0]
 
 
 def fit_source_view(
@@ -78,16 +180,19 @@ def fit_source_view(
     options: FitOptions | None = None,
     eps2d: float = DEFAULT_EPS2D,
     on_step: Callable[[int], None] | None = None,
+    dense: GaussianSet | None = None,
 ) -> FitResult:
-    """Fit colour, opacity and scales of ``gs`` to its source image.
+    """Fit colour, opacity and scales of ``gs`` to its source image (and ``dense`` beside it).
 
     Args:
         gs: the reduced set.
         image: [H, W, 3] source image in [0, 1].
         camera: the source camera at the image's size.
-        options: iterations and rates.
+        options: iterations, rates and nearby views.
         eps2d: rasterizer dilation.
         on_step: called with the iteration number after each step.
+        dense: the set ``gs`` was reduced from, rendered at the nearby views as their
+            targets (None: the source view alone).
     """
     from phgs_cli.raster.numpy_api import (
         Settings,
@@ -97,36 +202,69 @@ def fit_source_view(
     )
 
     options = options or FitOptions()
+    views = fit_views(dense, image, camera, options, eps2d)
     params = gaussian_arrays(gs)  # means, quats, log_scales, opacity_logits, sh
     params[2], params[3] = params[2].copy(), params[3].copy()  # may share gs's memory
-    s = Settings.make(camera, gs.sh_degree, eps2d, 0.01, 1e10)
-    target = np.ascontiguousarray(image, dtype=np.float32)
+    settings = [Settings.make(v.camera, gs.sh_degree, eps2d, 0.01, 1e10) for v in views]
     rates = dict(options.rates)
     adam = {k: _Adam(_view(params, k), r) for k, r in rates.items()}
-    best_err, best, best_render, first, kept = float("inf"), None, None, None, 0
-    history: list[float] = []
-    zeros_a = np.zeros(target.shape[:2], np.float32)
-    for it in range(options.iterations + 1):
-        fwd = forward_numpy(*params, s)
+    track = _Best()
+    zeros = [np.zeros(v.image.shape[:2], np.float32) for v in views]
+    for it, j in enumerate(view_schedule(options.iterations, len(views))):
+        fwd = forward_numpy(*params, settings[j])
         img = fwd["color"]
-        diff = img - target
-        e = float(np.mean(np.square(np.clip(img, 0.0, 1.0) - target, dtype=np.float64)))
-        history.append(float("inf") if e == 0 else -10.0 * float(np.log10(e)))
-        if first is None:
-            first = img.copy()
-        finite = all(np.isfinite(_view(params, k)).all() for k in rates)
-        if finite and e < best_err:
-            best_err, best_render, kept = e, img.copy(), it
-            best = {k: _view(params, k).copy() for k in rates}
+        if j == 0:
+            finite = all(np.isfinite(_view(params, k)).all() for k in rates)
+            track.see(it, img, views[0].image, finite, lambda: {k: _view(params, k) for k in rates})
         if it == options.iterations:
             break
+        diff = img - views[j].image
         v_color = (2.0 / diff.size) * diff  # d mean((img - target)^2) / d img
-        grads = backward_numpy(params, fwd, v_color, zeros_a, zeros_a, s)
+        grads = backward_numpy(params, fwd, v_color, zeros[j], zeros[j], settings[j])
         for k, opt in adam.items():
             opt.step(_view(params, k), _view(grads, k))
         if on_step is not None:
             on_step(it + 1)
-    return _result(gs, best, best_render, first, history, kept)
+    return track.result(gs, len(views))
+
+
+class _Best:
+    """The source-view iterates seen so far and the best of them."""
+
+    def __init__(self):
+        self.err, self.params, self.render, self.first, self.kept = (
+            float("inf"),
+            None,
+            None,
+            None,
+            0,
+        )
+        self.history: list[float] = []
+        self.evaluated: list[int] = []
+
+    def see(self, it: int, img: np.ndarray, target: np.ndarray, finite: bool, params) -> None:
+        """Record iterate ``it`` rendered at the source view (``params`` copied if best)."""
+        e = float(np.mean(np.square(np.clip(img, 0.0, 1.0) - target, dtype=np.float64)))
+        self.history.append(float("inf") if e == 0 else -10.0 * float(np.log10(e)))
+        self.evaluated.append(it)
+        if self.first is None:
+            self.first = np.array(img)
+        if finite and e < self.err:
+            self.err, self.render, self.kept = e, np.array(img), it
+            self.params = {k: np.array(v) for k, v in params().items()}
+
+    def result(self, gs: GaussianSet, n_views: int) -> FitResult:
+        """The FitResult: ``gs`` itself unless an iterate after the first was best."""
+        if self.params is None or self.kept == 0:  # iterate 0 was best, or none was finite
+            return FitResult(gs, self.first, self.first, self.history, self.evaluated, 0, n_views)
+
+        def back(name):
+            return np.asarray(self.params[name]).astype(getattr(gs, name).dtype, copy=False)
+
+        out = replace(gs, **{k: back(k) for k in self.params})
+        return FitResult(
+            out, self.render, self.first, self.history, self.evaluated, self.kept, n_views
+        )
 
 
 def _view(arrays: list[np.ndarray], name: str) -> np.ndarray:
@@ -159,18 +297,6 @@ class _Adam:
         p -= np.float32(self.lr / c1) * (self.m / denom)
 
 
-def _result(gs, best, best_render, first, history, kept) -> FitResult:
-    """The FitResult of a run: ``gs`` itself unless an iterate after the first was best."""
-    if best is None or kept == 0:  # iterate 0 was best, or no iterate was finite
-        return FitResult(gs, first, first, history, 0)
-
-    def back(name):
-        return np.asarray(best[name]).astype(getattr(gs, name).dtype, copy=False)
-
-    out = replace(gs, **{k: back(k) for k in best})
-    return FitResult(out, best_render, first, history, kept)
-
-
 def fit_source_view_torch(
     gs: GaussianSet,
     image: np.ndarray,
@@ -178,6 +304,7 @@ def fit_source_view_torch(
     options: FitOptions | None = None,
     eps2d: float = DEFAULT_EPS2D,
     on_step: Callable[[int], None] | None = None,
+    dense: GaussianSet | None = None,
 ) -> FitResult:
     """:func:`fit_source_view` through ``torch.autograd`` and ``torch.optim.Adam`` (slower)."""
     import torch
@@ -185,33 +312,27 @@ def fit_source_view_torch(
     from phgs_cli.refine.refine import make_renderer, refinable_tensors
 
     options = options or FitOptions()
+    views = fit_views(dense, image, camera, options, eps2d)
     p, sh_rest = refinable_tensors(gs)
-    render = make_renderer(camera, sh_rest, eps2d)
-    target = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))
+    renders = [make_renderer(v.camera, sh_rest, eps2d) for v in views]
+    targets = [torch.from_numpy(v.image) for v in views]
     rates = dict(options.rates)
     fitted = {k: p[k].clone().requires_grad_(True) for k in rates}
     opt = torch.optim.Adam([{"params": [fitted[k]], "lr": r} for k, r in rates.items()])
-    best_err, best, best_render, first, kept = float("inf"), None, None, None, 0
-    history: list[float] = []
-    for it in range(options.iterations + 1):
-        current = {**p, **fitted}
-        img = render(current)
-        err = torch.mean((img.clamp(0.0, 1.0) - target) ** 2)
-        e = float(err.detach())
-        history.append(float("inf") if e == 0 else -10.0 * float(np.log10(e)))
-        if first is None:
-            first = img.detach().numpy()
-        finite = all(bool(torch.isfinite(v).all()) for v in fitted.values())
-        if finite and e < best_err:
-            best_err, best_render = e, img.detach().numpy()
-            best = {k: v.detach().clone() for k, v in fitted.items()}
-            kept = it
+    track = _Best()
+    for it, j in enumerate(view_schedule(options.iterations, len(views))):
+        img = renders[j]({**p, **fitted})
+        if j == 0:
+            finite = all(bool(torch.isfinite(v).all()) for v in fitted.values())
+            track.see(
+                it, img.detach().numpy(), views[0].image, finite,
+                lambda: {k: v.detach().numpy() for k, v in fitted.items()},
+            )  # fmt: skip
         if it == options.iterations:
             break
         opt.zero_grad(set_to_none=True)
-        torch.mean((img - target) ** 2).backward()
+        torch.mean((img - targets[j]) ** 2).backward()
         opt.step()
         if on_step is not None:
             on_step(it + 1)
-    best = None if best is None else {k: v.numpy() for k, v in best.items()}
-    return _result(gs, best, best_render, first, history, kept)
+    return track.result(gs, len(views))

@@ -1,0 +1,135 @@
+"""The test-time fit: source view and nearby views, the numpy loop against its autograd twin."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from phgs_cli.camera import Camera, load_camera
+from phgs_cli.evaluate import render
+from phgs_cli.image import load_image
+from phgs_cli.ply import read_gaussians
+from phgs_cli.refine.fit import (
+    FitOptions,
+    fit_source_view,
+    fit_source_view_torch,
+    median_depth,
+    nearby_cameras,
+    view_schedule,
+)
+
+
+def _scene(example_dir, n=4000):
+    gs = read_gaussians(example_dir / "dense.ply")
+    gs = gs.subset(np.arange(0, len(gs), len(gs) // n)[:n])  # spread over the whole image
+    img = load_image(example_dir / "source.png")
+    cam = load_camera(example_dir / "camera.json").scaled_to(img.shape[1], img.shape[0])
+    return gs, img, cam
+
+
+def _shifted(gs, dc=0.3, logit=-1.0):
+    return replace(gs, sh_dc=gs.sh_dc + dc, opacity_logits=gs.opacity_logits + logit)
+
+
+def test_nearby_cameras_move_by_the_baseline_and_keep_the_orientation():
+    cam = Camera(64, 48, 50.0, 50.0, 32.0, 24.0)  # at the origin, looking down +z
+    right, left, down, up, back = nearby_cameras(cam, depth=2.0, n=5, baseline=0.1)
+    for c, centre in [
+        (right, (0.2, 0, 0)), (left, (-0.2, 0, 0)), (down, (0, 0.2, 0)), (up, (0, -0.2, 0)),
+        (back, (0, 0, 0.2)),
+    ]:  # fmt: skip
+        w2c = np.asarray(c.world_to_camera)
+        np.testing.assert_allclose(w2c[:3, :3], np.eye(3))
+        np.testing.assert_allclose(-w2c[:3, :3].T @ w2c[:3, 3], centre, atol=1e-12)
+    # A point 2 in front of the source: 0.2 to the camera's right it sits 5 pixels left.
+    u, _, _ = right.project(np.array([[0.0, 0.0, 2.0]]))
+    assert u[0] == pytest.approx(32.0 - 50.0 * 0.2 / 2.0)
+    assert nearby_cameras(cam, 2.0, 0, 0.1) == []
+
+
+def test_median_depth_counts_only_what_is_in_front(example_dir):
+    gs, _, cam = _scene(example_dir, n=5)
+    w2c = np.asarray(cam.world_to_camera)
+    # Centres at depths 1, 2, 3, 7 and one behind the camera, built in camera space.
+    cam_pts = np.array([[0, 0, 1], [0.1, 0, 2], [0, 0.1, 3], [0, 0, 7], [0, 0, -5]], float)
+    world = (cam_pts - w2c[:3, 3]) @ w2c[:3, :3]  # inverse of R x + t, R orthonormal
+    assert median_depth(replace(gs, means=world), cam) == pytest.approx(2.5)
+
+
+def test_the_schedule_visits_the_views_in_turn_and_ends_at_the_source():
+    assert view_schedule(7, 3) == [0, 1, 2, 0, 1, 2, 0, 0]
+    assert view_schedule(3, 1) == [0, 0, 0, 0]
+    assert view_schedule(0, 5) == [0]
+
+
+def test_the_fit_pulls_a_shifted_set_back_and_never_ends_worse(example_dir):
+    from phgs_cli.errors import UsageError
+
+    gs, img, cam = _scene(example_dir)
+    truth = render(gs, cam, 0.3)
+    shifted = replace(gs, sh_dc=gs.sh_dc + 0.3, opacity_logits=gs.opacity_logits - 1.0)
+    res = fit_source_view(shifted, truth, cam, FitOptions(iterations=15))
+    assert len(res.psnr_by_iteration) == 16
+    assert res.psnr_by_iteration[res.iteration_kept] == max(res.psnr_by_iteration)
+    assert res.psnr_by_iteration[res.iteration_kept] > res.psnr_by_iteration[0] + 3.0
+    # Means and rotations are never fitted.
+    np.testing.assert_array_equal(res.gaussians.means, gs.means)
+    np.testing.assert_array_equal(res.gaussians.quats, gs.quats)
+    # Zero iterations hand the set back as given.
+    assert fit_source_view(gs, truth, cam, FitOptions(iterations=0)).gaussians is gs
+    with pytest.raises(UsageError, match="cannot fit 'means'"):
+        FitOptions(rates=(("means", 0.1),))
+
+
+def test_the_numpy_fit_matches_the_autograd_fit_and_leaves_its_input_alone(example_dir):
+
+    gs, img, cam = _scene(example_dir)
+    shifted = replace(gs, sh_dc=gs.sh_dc + 0.2, opacity_logits=gs.opacity_logits - 0.5)
+    before = {k: getattr(shifted, k).copy() for k in ("sh_dc", "opacity_logits", "log_scales")}
+    fast = fit_source_view(shifted, img, cam, FitOptions(iterations=6))
+    slow = fit_source_view_torch(shifted, img, cam, FitOptions(iterations=6))
+    for k, v in before.items():
+        np.testing.assert_array_equal(getattr(shifted, k), v)
+    np.testing.assert_allclose(fast.psnr_by_iteration, slow.psnr_by_iteration, atol=1e-3)
+    assert fast.iteration_kept == slow.iteration_kept
+    for k in before:
+        np.testing.assert_allclose(
+            getattr(fast.gaussians, k), getattr(slow.gaussians, k), atol=1e-4
+        )
+    np.testing.assert_allclose(fast.render, slow.render, atol=1e-4)
+
+
+def test_nearby_views_pull_the_set_towards_the_dense_renders_beside_the_source(example_dir):
+    gs, _, cam = _scene(example_dir)
+    truth = render(gs, cam, 0.3)
+    start = _shifted(gs)
+    opts = FitOptions(iterations=15, nearby_views=2, baseline=0.05)
+    res = fit_source_view(start, truth, cam, opts, dense=gs)
+    assert res.views == 3
+    assert res.iterations_evaluated == [0, 3, 6, 9, 12, 15]
+    assert res.psnr_by_iteration[-1] > res.psnr_by_iteration[0] + 3.0
+    side = nearby_cameras(cam, median_depth(gs, cam), 2, 0.05)[1]
+
+    def err(g):
+        return float(np.mean((render(g, side, 0.3) - render(gs, side, 0.3)) ** 2))
+
+    assert err(res.gaussians) < 0.25 * err(start)
+    # Without the dense set there is nothing to render beside the source.
+    assert fit_source_view(start, truth, cam, opts).views == 1
+
+
+def test_the_numpy_fit_matches_the_autograd_fit_with_nearby_views(example_dir):
+    gs, img, cam = _scene(example_dir)
+    start = _shifted(gs, 0.2, -0.5)
+    opts = FitOptions(iterations=7, nearby_views=3, baseline=0.08)
+    fast = fit_source_view(start, img, cam, opts, dense=gs)
+    slow = fit_source_view_torch(start, img, cam, opts, dense=gs)
+    assert fast.iterations_evaluated == slow.iterations_evaluated == [0, 4, 7]
+    np.testing.assert_allclose(fast.psnr_by_iteration, slow.psnr_by_iteration, atol=1e-3)
+    assert fast.iteration_kept == slow.iteration_kept
+    for k in ("sh_dc", "opacity_logits", "log_scales"):
+        np.testing.assert_allclose(
+            getattr(fast.gaussians, k), getattr(slow.gaussians, k), atol=1e-4
+        )
