@@ -27,8 +27,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from phgs_cli.evaluate import default_eps2d, evaluate_gaussians, load_targets
-from phgs_cli.formats import format_for_output, read_any, write_any
+from phgs_cli.evaluate import evaluate_gaussians
+from phgs_cli.io.formats import format_for_output, read_any, write_any
+from phgs_cli.io.scene import load_targets
+from phgs_cli.raster import default_eps2d
 
 FORMATS = ["compressed.ply", "spz", "sog", "splat"]
 ST_WRITES = {"compressed.ply", "spz", "sog"}

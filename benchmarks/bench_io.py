@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 from _installed import byte_compile  # noqa: E402 - benchmarks/ is on sys.path
 
-from phgs_cli.camera import Camera, save_camera
 from phgs_cli.gaussians import GaussianSet
-from phgs_cli.image import save_image
-from phgs_cli.ply import write_gaussians
-from phgs_cli.ply.sharp import sharp_header
+from phgs_cli.io.camera import Camera, save_camera
+from phgs_cli.io.image import save_image
+from phgs_cli.io.ply import write_gaussians
+from phgs_cli.io.ply.sharp import sharp_header
 
 
 def grid_scene(h, w, k, pad, cam: Camera, sh_k: int, seed=0) -> GaussianSet:

@@ -34,16 +34,12 @@ from pathlib import Path
 
 import numpy as np
 
-from phgs_cli.evaluate import (
-    default_eps2d,
-    evaluate_gaussians,
-    load_source,
-    load_targets,
-    render,
-    scenes_of,
-)
+from phgs_cli.evaluate import evaluate_gaussians
+from phgs_cli.io.ply import read_gaussians
+from phgs_cli.io.scene import load_source, load_targets, scenes_of
 from phgs_cli.metrics import psnr
-from phgs_cli.ply import read_gaussians
+from phgs_cli.raster import default_eps2d
+from phgs_cli.raster import render_image as render
 
 ST_VERSION = "3.10.2"
 ST_PACKAGE = f"@playcanvas/splat-transform@{ST_VERSION}"

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 from plyfile import PlyData
 
-from phgs_cli.ply import read_gaussians, read_ply, write_gaussians
+from phgs_cli.io.ply import read_gaussians, read_ply, write_gaussians
 from phgs_cli.stats import file_stats
 
 

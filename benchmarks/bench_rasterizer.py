@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from _installed import byte_compile  # noqa: E402 - benchmarks/ is on sys.path
 
-from phgs_cli.camera import Camera
+from phgs_cli.io.camera import Camera
 
 
 def backbone_scene(grid_h, grid_w, width, height, degree, seed=0, k=2):
@@ -157,7 +157,7 @@ def main():
     # Fresh process: import + one tiny render, i.e. the start cost with the on-disk JIT cache.
     code = (
         "import time; t=time.perf_counter(); import torch; from phgs_cli.raster import rasterize;"
-        "from phgs_cli.camera import Camera; c=Camera(16,16,10.,10.,8.,8.);"
+        "from phgs_cli.io.camera import Camera; c=Camera(16,16,10.,10.,8.,8.);"
         "z=torch.zeros; rasterize(torch.tensor([[0.,0.,2.]]), torch.tensor([[1.,0,0,0]]),"
         "z(1,3)-3, z(1), z(1,1,3), c); print(time.perf_counter()-t)"
     )
@@ -175,7 +175,7 @@ def main():
         # The same start with an empty cache: what the first `phgs` run after install pays.
         code_cold = (
             "import time; t=time.perf_counter(); import torch; from phgs_cli.raster import "
-            "rasterize; from phgs_cli.camera import Camera; c=Camera(16,16,10.,10.,8.,8.);"
+            "rasterize; from phgs_cli.io.camera import Camera; c=Camera(16,16,10.,10.,8.,8.);"
             "z=torch.zeros; m=torch.tensor([[0.,0.,2.]], requires_grad=True);"
             "rasterize(m, torch.tensor([[1.,0,0,0]]), z(1,3)-3, z(1), z(1,1,3), c).image.sum()"
             ".backward(); print(time.perf_counter()-t)"

@@ -30,8 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from phgs_cli.evaluate import default_eps2d, evaluate_gaussians, load_targets, scenes_of
-from phgs_cli.formats import read_any, write_any
+from phgs_cli.evaluate import evaluate_gaussians
+from phgs_cli.io.formats import read_any, write_any
+from phgs_cli.io.scene import load_targets, scenes_of
+from phgs_cli.raster import default_eps2d
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_peers import DEFAULT_CACHE, phgs_cmd, splat_transform, timed  # noqa: E402

@@ -28,14 +28,10 @@ import numpy as np
 import torch
 from _installed import byte_compile  # noqa: E402 - benchmarks/ is on sys.path
 
-from phgs_cli.evaluate import (
-    default_eps2d,
-    evaluate_gaussians,
-    load_source,
-    load_targets,
-    scenes_of,
-)
-from phgs_cli.ply import read_gaussians
+from phgs_cli.evaluate import evaluate_gaussians
+from phgs_cli.io.ply import read_gaussians
+from phgs_cli.io.scene import load_source, load_targets, scenes_of
+from phgs_cli.raster import default_eps2d
 from phgs_cli.reduce.prune import prune
 from phgs_cli.reduce.scores import ScoreContext
 from phgs_cli.refine import load_refiner
@@ -145,7 +141,7 @@ def runtime(scene: Path, weights: Path, runs: int = 3) -> dict:
         small = read_gaussians(out)
         dense = read_gaussians(ply)
         cam = load_targets(scene)[0].camera
-        from phgs_cli.evaluate import render
+        from phgs_cli.raster import render_image as render
 
         def med(gs):
             render(gs, cam)

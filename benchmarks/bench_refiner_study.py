@@ -30,14 +30,10 @@ from pathlib import Path
 import numpy as np
 from bench_refiner import STEPS, refined_sets  # benchmarks/ is on sys.path
 
-from phgs_cli.evaluate import (
-    default_eps2d,
-    evaluate_gaussians,
-    load_source,
-    load_targets,
-    scenes_of,
-)
-from phgs_cli.ply import read_gaussians
+from phgs_cli.evaluate import evaluate_gaussians
+from phgs_cli.io.ply import read_gaussians
+from phgs_cli.io.scene import load_source, load_targets, scenes_of
+from phgs_cli.raster import default_eps2d
 from phgs_cli.reduce.prune import prune
 from phgs_cli.reduce.scores import ScoreContext
 from phgs_cli.refine import load_refiner

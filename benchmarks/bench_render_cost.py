@@ -23,8 +23,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_peers import DEFAULT_CACHE, phgs_cmd, splat_transform, timed  # noqa: E402
 
-from phgs_cli.evaluate import default_eps2d, load_targets  # noqa: E402
-from phgs_cli.ply import read_gaussians  # noqa: E402
+from phgs_cli.io.ply import read_gaussians  # noqa: E402
+from phgs_cli.io.scene import load_targets  # noqa: E402
+from phgs_cli.raster import default_eps2d  # noqa: E402
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays  # noqa: E402
 
 

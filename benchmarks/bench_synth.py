@@ -25,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from phgs_cli.camera import load_camera
-from phgs_cli.evaluate import evaluate_gaussians, load_source, load_targets
-from phgs_cli.ply import read_gaussians
+from phgs_cli.evaluate import evaluate_gaussians
+from phgs_cli.io.camera import load_camera
+from phgs_cli.io.ply import read_gaussians
+from phgs_cli.io.scene import load_source, load_targets
 from phgs_cli.reduce.sampling import keep_count
 from phgs_cli.reduce.scores import ScoreContext, select
 from phgs_cli.synth.generate import DEFAULT_FIT_STEPS, generate_split

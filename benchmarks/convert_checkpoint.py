@@ -46,7 +46,7 @@ def convert_state_dict(src: Path, dst: Path) -> int:
     """Rewrite a plain tensor dict (``state_dict`` key or the dict itself) as safetensors."""
     from safetensors.torch import save
 
-    from phgs_cli.atomic import atomic_output
+    from phgs_cli.io.atomic import atomic_output
 
     state = torch.load(src, weights_only=True, map_location="cpu")
     state = state.get("state_dict", state)

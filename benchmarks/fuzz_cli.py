@@ -54,12 +54,12 @@ import phgs_cli.cli.compact  # noqa: E402, F401 - imported once, before the fork
 import phgs_cli.cli.stats  # noqa: E402, F401
 import phgs_cli.compact  # noqa: E402, F401
 import phgs_cli.stats  # noqa: E402, F401
-from phgs_cli.camera import Camera, save_camera  # noqa: E402
 from phgs_cli.cli import main as phgs_main  # noqa: E402
 from phgs_cli.cli.app import app  # noqa: E402
-from phgs_cli.image import save_image  # noqa: E402
-from phgs_cli.ply import read_gaussians, write_gaussians  # noqa: E402
-from phgs_cli.ply.sharp import sharp_header  # noqa: E402
+from phgs_cli.io.camera import Camera, save_camera  # noqa: E402
+from phgs_cli.io.image import save_image  # noqa: E402
+from phgs_cli.io.ply import read_gaussians, write_gaussians  # noqa: E402
+from phgs_cli.io.ply.sharp import sharp_header  # noqa: E402
 
 CORRUPT, TRACEBACK, OOM = 100, 101, 102
 OUTCOMES = ["valid", "refused", "traceback", "hang", "crash", "memory", "accepted-corrupt",

@@ -37,8 +37,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from phgs_cli.camera import Camera, save_camera
-from phgs_cli.ply import write_gaussians
+from phgs_cli.io.camera import Camera, save_camera
+from phgs_cli.io.ply import write_gaussians
 from phgs_cli.synth.fit import fit_gaussians
 from phgs_cli.synth.generate import quantise, write_manifest, write_png
 from phgs_cli.synth.rgbd import (

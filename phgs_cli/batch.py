@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 
 from phgs_cli.compact import CompactOptions, check_options, compact_file
 from phgs_cli.errors import PhgsError
-from phgs_cli.manifest import row_output
+from phgs_cli.io.manifest import row_output
 
 LOCAL = "local"  # the worker name of rows run in this process
 
@@ -97,7 +97,7 @@ def compact_many(
     """Compact manifest rows, yielding one :class:`RowResult` per row as each finishes.
 
     Args:
-        rows: rows as :func:`phgs_cli.manifest.read_manifest` returns them (``row``, ``ply``,
+        rows: rows as :func:`phgs_cli.io.manifest.read_manifest` returns them (``row``, ``ply``,
             ``image``, ``camera``, ``output``, ``keep``).
         options: the options every row shares (a row's ``keep`` overrides the target).
         client: a ``distributed.Client``; None runs the rows here in manifest order.

@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from phgs_cli.atomic import staged
-from phgs_cli.camera import Camera, camera_from_ply, load_camera
 from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, UsageError
 from phgs_cli.gaussians import GaussianSet
-from phgs_cli.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
+from phgs_cli.io.atomic import staged
+from phgs_cli.io.camera import Camera, camera_from_ply, load_camera
+from phgs_cli.io.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
 from phgs_cli.reduce.sampling import keep_count
 from phgs_cli.reduce.scores import ScoreContext, laplacian_edges, score_names, select
 
@@ -50,7 +50,7 @@ class CompactOptions:
     # 1.0 GB at 512). None or 0: full size.
     refine_size: int | None = 512
     max_image_megapixels: float = DEFAULT_MAX_MEGAPIXELS  # checked from the image's header
-    # Output file format (phgs_cli.formats name); None: from the output's extension.
+    # Output file format (phgs_cli.io.formats name); None: from the output's extension.
     out_format: str | None = None
     spz_version: int = 4
     ply_format: str | None = None  # "binary_little_endian" etc.; None: the input's
@@ -67,7 +67,7 @@ def _noop(_: str) -> None:
 def default_output(ply_path: str | Path) -> Path:
     """``scene.ply`` -> ``scene.compact.ply`` beside the input (``scene.spz`` ->
     ``scene.compact.spz``: the input's format)."""
-    from phgs_cli.formats import detect_format
+    from phgs_cli.io.formats import detect_format
 
     p = Path(ply_path)
     ext = next(
@@ -85,14 +85,14 @@ def check_output(
     inputs: tuple = (),
     report: str | Path | None = None,
 ) -> Path:
-    """Refuse the outputs of one scene before any work (see :func:`phgs_cli.outputs.check_outputs`):
+    """Refuse the outputs of one scene before any work (:func:`phgs_cli.io.outputs.check_outputs`):
     the output .ply and ``report`` against the input .ply, ``inputs`` (image, camera, weights)
     and each other.
 
     Raises:
         OutputError: an output cannot or may not be written.
     """
-    from phgs_cli.outputs import check_outputs
+    from phgs_cli.io.outputs import check_outputs
 
     outs = check_outputs([ply_path, *inputs], [(out_path, "output"), (report, "report")], force)
     return outs[0]
@@ -426,7 +426,7 @@ def _finite_or_unrefined(gs, image, camera, options, stage, out, report):
 
 def _write_out(gs: GaussianSet, tmp: Path, path: Path, fmt, options: CompactOptions) -> int:
     """Write ``gs`` in ``fmt`` to the temporary ``tmp``; errors name the output ``path``."""
-    from phgs_cli.formats import write_any
+    from phgs_cli.io.formats import write_any
 
     try:
         return write_any(
@@ -444,7 +444,7 @@ def _report_stage(path: str | Path | None, force: bool):
 
 
 def _write_report(tmp: Path, doc: dict, path: str | Path) -> None:
-    from phgs_cli.atomic import atomic_output
+    from phgs_cli.io.atomic import atomic_output
 
     try:
         with atomic_output(tmp, "w", overwrite=False) as fh:
@@ -474,9 +474,9 @@ def compact_file(
     Raises:
         PhgsError: bad input (file, image, camera, parameters) or output.
     """
-    from phgs_cli.formats import check_write_options, format_for_output, losses, read_any
-    from phgs_cli.formats.sidecar import check_sidecar, sidecar_document, write_sidecar
-    from phgs_cli.formats.sidecar import sidecar_path as sidecar_path_of
+    from phgs_cli.io.formats import check_write_options, format_for_output, losses, read_any
+    from phgs_cli.io.formats.sidecar import check_sidecar, sidecar_document, write_sidecar
+    from phgs_cli.io.formats.sidecar import sidecar_path as sidecar_path_of
 
     t0 = time.perf_counter()
     ply_path = str(ply_path)
@@ -525,7 +525,7 @@ def compact_file(
     stage("write")
     t = time.perf_counter()
     if out.layout == "sharp":
-        from phgs_cli.ply.sharp import with_sharp_disparity
+        from phgs_cli.io.ply.sharp import with_sharp_disparity
 
         out = with_sharp_disparity(out)  # SHARP's writer derives it from the set it writes
     format_warnings = losses(out, fmt, sidecar=sidecar_path_of(out_path))

@@ -56,7 +56,7 @@ class GaussianSet:
     sh_dc: np.ndarray
     sh_rest: np.ndarray
     extra: dict[str, np.ndarray] = field(default_factory=dict)
-    header: object = None  # phgs_cli.ply.header.PlyHeader of the source file, or None
+    header: object = None  # phgs_cli.io.ply.header.PlyHeader of the source file, or None
     layout: str = "inria"  # "inria" or "sharp"
 
     def __post_init__(self):

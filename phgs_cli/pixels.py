@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phgs_cli.camera import Camera
+from phgs_cli.io.camera import Camera
 
 
 @dataclass

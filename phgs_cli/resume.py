@@ -12,7 +12,7 @@ from pathlib import Path
 
 from phgs_cli.compact import CompactOptions, default_output
 from phgs_cli.errors import PhgsError
-from phgs_cli.ply.header import MAX_HEADER_BYTES, PlyHeader, parse_header
+from phgs_cli.io.ply.header import MAX_HEADER_BYTES, PlyHeader, parse_header
 from phgs_cli.reduce.sampling import keep_count
 
 

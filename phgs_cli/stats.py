@@ -10,13 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
-from phgs_cli.camera import camera_from_ply
 from phgs_cli.errors import CameraError
 from phgs_cli.gaussians import GaussianSet
+from phgs_cli.io.camera import camera_from_ply
+from phgs_cli.io.ply import gaussians_from_ply, read_ply
+from phgs_cli.io.ply.gaussian_io import as_matrix
+from phgs_cli.io.ply.properties import NORMALS
 from phgs_cli.pixels import grid_shape
-from phgs_cli.ply import gaussians_from_ply, read_ply
-from phgs_cli.ply.gaussian_io import as_matrix
-from phgs_cli.ply.properties import NORMALS
 
 LOW_OPACITY = 1.0 / 255.0
 HIST_BINS = 10
@@ -199,7 +199,7 @@ def _map_threads(fn, items: list) -> list:
 
 def _format_fields(fmt, path: str, n: int) -> dict:
     """The file format, its bytes per Gaussian and how it quantises each parameter."""
-    from phgs_cli.formats.describe import format_fields
+    from phgs_cli.io.formats.describe import format_fields
 
     return format_fields(fmt, path, n)
 
@@ -210,7 +210,7 @@ def file_stats(path: str | Path) -> dict:
     Raises:
         PhgsError: the file cannot be read as a Gaussian splatting .ply.
     """
-    from phgs_cli.formats import detect_format
+    from phgs_cli.io.formats import detect_format
 
     path = str(path)
     fmt = detect_format(path)
@@ -218,7 +218,7 @@ def file_stats(path: str | Path) -> dict:
         header = read_ply(path)
         gs = gaussians_from_ply(header, path)
     else:
-        from phgs_cli.formats.describe import as_ply
+        from phgs_cli.io.formats.describe import as_ply
 
         header, gs = as_ply(path, fmt)
     layout_id, layout = describe_layout(gs)

@@ -345,10 +345,10 @@ def _library_calls():
 
 @pytest.mark.parametrize("case", range(11))
 def test_library_calls_refuse_bad_options_with_usage_errors(example_dir, case):
-    from phgs_cli.camera import load_camera
     from phgs_cli.errors import UsageError
-    from phgs_cli.image import load_image
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.io.camera import load_camera
+    from phgs_cli.io.image import load_image
+    from phgs_cli.io.ply import read_gaussians
 
     call, message = _library_calls()[case]
     gs = read_gaussians(example_dir / "dense.ply")

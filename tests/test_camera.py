@@ -1,11 +1,11 @@
-"""phgs_cli.camera: cameras from JSON and from SHARP's PLY elements."""
+"""phgs_cli.io.camera: cameras from JSON and from SHARP's PLY elements."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from phgs_cli.camera import Camera, camera_from_ply, load_camera
-from phgs_cli.ply.sharp import sharp_header
+from phgs_cli.io.camera import Camera, camera_from_ply, load_camera
+from phgs_cli.io.ply.sharp import sharp_header
 
 
 def test_embedded_camera_is_scaled_to_the_image():
@@ -19,7 +19,7 @@ def test_embedded_camera_is_scaled_to_the_image():
 
 
 def test_load_camera_round_trip(tmp_path):
-    from phgs_cli.camera import save_camera
+    from phgs_cli.io.camera import save_camera
 
     w2c = np.eye(4)
     w2c[0, 3] = 0.5

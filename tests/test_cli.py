@@ -11,11 +11,11 @@ import pytest
 from conftest import random_gaussians
 from plyfile import PlyData
 
-from phgs_cli.camera import Camera
 from phgs_cli.cli import main
-from phgs_cli.image import save_image
-from phgs_cli.ply import read_gaussians, write_gaussians
-from phgs_cli.ply.sharp import sharp_header
+from phgs_cli.io.camera import Camera
+from phgs_cli.io.image import save_image
+from phgs_cli.io.ply import read_gaussians, write_gaussians
+from phgs_cli.io.ply.sharp import sharp_header
 
 
 def run(capsys, *args):

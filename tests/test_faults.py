@@ -268,8 +268,8 @@ def test_an_unwritable_output_folder_is_refused_before_the_work(scene, capsys, t
 
 
 def test_publishing_never_replaces_a_file_that_appeared_meanwhile(tmp_path):
-    from phgs_cli.atomic import atomic_output
     from phgs_cli.errors import OutputError
+    from phgs_cli.io.atomic import atomic_output
 
     target = tmp_path / "out.ply"
     with pytest.raises(OutputError) as exc:
@@ -305,7 +305,7 @@ def test_two_runs_racing_for_one_new_output_never_both_succeed(scene):
 def test_a_signal_while_writing_removes_the_temporary_file(tmp_path, sig):
     code = f"""
 import os, signal, sys, time
-from phgs_cli.atomic import atomic_output, install_signal_cleanup
+from phgs_cli.io.atomic import atomic_output, install_signal_cleanup
 install_signal_cleanup()
 with atomic_output({str(tmp_path / "out.ply")!r}) as fh:
     fh.write(b"half")
@@ -406,7 +406,7 @@ def test_closed_stdout_is_quiet(scene):
     proc.stdout.close()  # `phgs compact --json | true`
     err = proc.stderr.read()
     assert proc.wait() == 1 and err == ""
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.io.ply import read_gaussians
 
     assert len(read_gaussians(scene / "good.compact.ply")) == 20  # written whole before
 
@@ -644,7 +644,7 @@ def test_huge_images_are_refused_from_their_header(scene, capsys):
 def test_image_headers_cut_anywhere_never_raise():
     import cv2
 
-    from phgs_cli.image import header_size
+    from phgs_cli.io.image import header_size
 
     for ext in (".png", ".jpg", ".tiff", ".bmp"):
         ok, enc = cv2.imencode(ext, np.zeros((37, 53, 3), np.uint8))
@@ -739,11 +739,11 @@ def test_render_and_eval_refuse_non_finite_input_like_compact(example_dir, tmp_p
 
 
 def test_extreme_positions_never_give_a_non_finite_output(example_dir, tmp_path, capsys):
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.io.ply import read_gaussians
 
     gs = read_gaussians(example_dir / "dense.ply")
     far = tmp_path / "far.ply"
-    from phgs_cli.ply import write_gaussians
+    from phgs_cli.io.ply import write_gaussians
 
     means = gs.means.copy()
     means[::2] = 3e38  # finite float32, but any arithmetic on them overflows

@@ -3,7 +3,7 @@ splat-transform 3.10.2's files read back, phgs's files read by splat-transform, 
 and the sidecar camera.
 
 Quantisation bounds are derived from each format's layout (the docstrings of
-``phgs_cli.formats.*``), never from phgs's own output.
+``phgs_cli.io.formats.*``), never from phgs's own output.
 """
 
 from __future__ import annotations
@@ -18,14 +18,14 @@ import numpy as np
 import pytest
 from conftest import random_gaussians
 
-from phgs_cli import formats as F
-from phgs_cli.camera import camera_from_ply
 from phgs_cli.cli import main
-from phgs_cli.formats import compressed_ply, sog, spz
-from phgs_cli.formats.sidecar import sidecar_path
 from phgs_cli.gaussians import SH_C0, sigmoid
-from phgs_cli.ply import read_gaussians, write_gaussians
-from phgs_cli.ply.sharp import sharp_header
+from phgs_cli.io import formats as F
+from phgs_cli.io.camera import camera_from_ply
+from phgs_cli.io.formats import compressed_ply, sog, spz
+from phgs_cli.io.formats.sidecar import sidecar_path
+from phgs_cli.io.ply import read_gaussians, write_gaussians
+from phgs_cli.io.ply.sharp import sharp_header
 
 DATA = Path(__file__).parent / "data" / "formats"
 ST_CLI = Path(
@@ -371,7 +371,7 @@ def test_stats_names_the_format_and_json_has_one_shape(tmp_path, capsys):
 
 
 def test_sigmoid_helper_matches_logit_inverse():
-    from phgs_cli.formats.packing import logit
+    from phgs_cli.io.formats.packing import logit
 
     p = np.linspace(0.01, 0.99, 50, dtype=np.float32)
     np.testing.assert_allclose(sigmoid(logit(p)), p, atol=1e-6)

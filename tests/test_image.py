@@ -1,15 +1,15 @@
-"""phgs_cli.image: reading pixels as float RGB, grey, and downscaling."""
+"""phgs_cli.io.image: reading pixels as float RGB, grey, and downscaling."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
-from phgs_cli.image import grayscale, load_image
+from phgs_cli.io.image import grayscale, load_image
 
 
 def test_fit_long_side_averages_blocks_and_keeps_small_images():
-    from phgs_cli.image import fit_long_side
+    from phgs_cli.io.image import fit_long_side
 
     blocks = np.arange(6, dtype=np.float32).reshape(2, 3)  # one value per 2x2 block
     img = np.repeat(np.repeat(blocks, 2, axis=0), 2, axis=1)[:, :, None].repeat(3, axis=2)

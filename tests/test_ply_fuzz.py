@@ -22,8 +22,8 @@ from ply_mutants import mutate
 
 from phgs_cli.cli import main
 from phgs_cli.errors import PhgsError
-from phgs_cli.ply import read_gaussians, write_gaussians
-from phgs_cli.ply.sharp import sharp_header
+from phgs_cli.io.ply import read_gaussians, write_gaussians
+from phgs_cli.io.ply.sharp import sharp_header
 from phgs_cli.stats import file_stats
 
 

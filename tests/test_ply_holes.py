@@ -12,7 +12,7 @@ from plyfile import PlyData
 
 from phgs_cli.cli import main
 from phgs_cli.errors import PlyError
-from phgs_cli.ply import read_gaussians, read_ply, write_gaussians
+from phgs_cli.io.ply import read_gaussians, read_ply, write_gaussians
 from phgs_cli.stats import file_stats
 
 F32_MAX = float(np.finfo(np.float32).max)

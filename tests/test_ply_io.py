@@ -8,8 +8,8 @@ from conftest import BASE_PROPS as BASE
 from conftest import random_gaussians
 from plyfile import PlyData
 
-from phgs_cli.ply import read_gaussians, read_ply, write_gaussians
-from phgs_cli.ply.sharp import sharp_header
+from phgs_cli.io.ply import read_gaussians, read_ply, write_gaussians
+from phgs_cli.io.ply.sharp import sharp_header
 
 
 def _hand_file(path, props, rows, fmt="binary_little_endian", extra_header="", types=None):

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from phgs_cli.camera import load_camera
 from phgs_cli.errors import UsageError
-from phgs_cli.image import load_image
-from phgs_cli.ply import read_gaussians
+from phgs_cli.io.camera import load_camera
+from phgs_cli.io.image import load_image
+from phgs_cli.io.ply import read_gaussians
 from phgs_cli.reduce import prune
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from phgs_cli.camera import Camera
+from phgs_cli.io.camera import Camera
 from phgs_cli.raster import rasterize, rasterize_gaussians
 from phgs_cli.raster._torch_impl import project as torch_project
 

@@ -9,8 +9,8 @@ import pytest
 import torch
 from conftest import random_gaussians
 
-from phgs_cli.camera import Camera
 from phgs_cli.gaussians import GaussianSet
+from phgs_cli.io.camera import Camera
 from phgs_cli.raster import gaussian_tensors, rasterize
 from phgs_cli.raster.scores import contribution_score, lightgaussian_score, pup_score
 

@@ -28,7 +28,7 @@ def _params(n=50, seed=0):
 
 
 def test_normalise_round_trip_with_a_posed_camera():
-    from phgs_cli.camera import Camera
+    from phgs_cli.io.camera import Camera
 
     a = 0.3
     w2c = np.eye(4)
@@ -259,7 +259,7 @@ def test_compact_with_refinement_reports_the_source_view(example_dir, tmp_path, 
     sv = rep["source_view"]
     assert {"psnr_dense_vs_source", "psnr_pruned_vs_source", "psnr_output_vs_source"} <= set(sv)
     assert rep["refiner"]["architecture"] == "phgs-recurrent-refiner"
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.io.ply import read_gaussians
 
     got = read_gaussians(out)
     assert len(got) == rep["gaussians_after"]
@@ -290,9 +290,9 @@ def test_compact_warns_when_refining_above_the_trained_ratios(
 
 
 def test_bundled_weights_load_and_refine_the_example(example_dir):
-    from phgs_cli.camera import load_camera
-    from phgs_cli.image import load_image
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.io.camera import load_camera
+    from phgs_cli.io.image import load_image
+    from phgs_cli.io.ply import read_gaussians
     from phgs_cli.refine import default_weights_path, refine_gaussians
 
     path = default_weights_path()
@@ -322,10 +322,10 @@ def test_update_mlp_equals_the_concatenated_formula():
 
 
 def test_refine_hands_back_the_renders_it_made(example_dir):
-    from phgs_cli.camera import load_camera
-    from phgs_cli.evaluate import render
-    from phgs_cli.image import load_image
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.io.camera import load_camera
+    from phgs_cli.io.image import load_image
+    from phgs_cli.io.ply import read_gaussians
+    from phgs_cli.raster import render_image as render
     from phgs_cli.refine import refine_gaussians
 
     torch.manual_seed(1)
@@ -505,9 +505,9 @@ def test_bundled_default_refines_only_within_the_trained_ratios():
 
 
 def test_compact_refines_at_the_downscaled_source_view(example_dir, tmp_path, capsys):
-    from phgs_cli.camera import load_camera
-    from phgs_cli.image import fit_long_side, load_image
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.io.camera import load_camera
+    from phgs_cli.io.image import fit_long_side, load_image
+    from phgs_cli.io.ply import read_gaussians
     from phgs_cli.refine import refine_gaussians
 
     w = tmp_path / "w.safetensors"

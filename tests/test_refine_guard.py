@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from phgs_cli.camera import load_camera
 from phgs_cli.cli import main
-from phgs_cli.evaluate import render
-from phgs_cli.image import load_image
-from phgs_cli.ply import read_gaussians
+from phgs_cli.io.camera import load_camera
+from phgs_cli.io.image import load_image
+from phgs_cli.io.ply import read_gaussians
+from phgs_cli.raster import render_image as render
 from phgs_cli.refine import refine as refine_mod
 
 

@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 
-from phgs_cli.camera import load_camera
 from phgs_cli.cli import main
-from phgs_cli.image import load_image
+from phgs_cli.io.camera import load_camera
+from phgs_cli.io.image import load_image
 
 
 def run(capsys, *args):
@@ -18,8 +18,8 @@ def run(capsys, *args):
 
 
 def test_render_matches_the_library_render(example_dir, tmp_path, capsys):
-    from phgs_cli.evaluate import render
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.io.ply import read_gaussians
+    from phgs_cli.raster import render_image as render
 
     cam_path = example_dir / "targets" / "00.json"
     out = tmp_path / "r.png"
@@ -40,9 +40,9 @@ def test_render_matches_the_library_render(example_dir, tmp_path, capsys):
 
 
 def test_compare_sheet_reports_psnr_between_renders(example_dir, tmp_path, capsys):
-    from phgs_cli.evaluate import render
+    from phgs_cli.io.ply import read_gaussians
     from phgs_cli.metrics import psnr
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.raster import render_image as render
 
     small = tmp_path / "small.ply"
     assert run(capsys, "compact", example_dir / "dense.ply", "-i", example_dir / "source.png",

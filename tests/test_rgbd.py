@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from phgs_cli.camera import Camera
 from phgs_cli.gaussians import SH_C0
+from phgs_cli.io.camera import Camera
 from phgs_cli.synth.backbone import BackboneStyle
 from phgs_cli.synth.rgbd import (
     depth_normals,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import random_gaussians
 
-from phgs_cli.camera import Camera
+from phgs_cli.io.camera import Camera
 from phgs_cli.pixels import grid_layers, source_pixels
 from phgs_cli.reduce.scores import (
     ScoreContext,
@@ -68,8 +68,8 @@ def test_projected_layers_match_grid_order(pad):
 
 
 def test_example_layers_agree_with_grid(example_dir):
-    from phgs_cli.camera import load_camera
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.io.camera import load_camera
+    from phgs_cli.io.ply import read_gaussians
 
     gs = read_gaussians(example_dir / "dense.ply")
     cam = load_camera(example_dir / "camera.json")
@@ -112,9 +112,9 @@ def test_im_score_formula_and_random_matches_per_layer_counts():
     "name", ["im", "opacity", "edge", "entropy", "random", "contribution", "lightgaussian", "pup"]
 )
 def test_every_criterion_keeps_exactly_m_distinct_gaussians(example_dir, name):
-    from phgs_cli.camera import load_camera
-    from phgs_cli.image import load_image
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.io.camera import load_camera
+    from phgs_cli.io.image import load_image
+    from phgs_cli.io.ply import read_gaussians
     from phgs_cli.reduce.scores import score_names
 
     assert name in score_names()

@@ -49,7 +49,7 @@ def test_file_stats_match_numpy_on_the_set(tmp_path, fmt):
     from conftest import random_gaussians
 
     from phgs_cli.gaussians import sigmoid
-    from phgs_cli.ply import read_ply, write_gaussians
+    from phgs_cli.io.ply import read_ply, write_gaussians
     from phgs_cli.stats import _param_block, file_stats
 
     gs = random_gaussians(3001, k=3, seed=4, normals=True)
@@ -85,7 +85,7 @@ def test_file_stats_match_numpy_on_the_set(tmp_path, fmt):
 def test_file_stats_count_invalid_gaussians(tmp_path):
     from conftest import random_gaussians
 
-    from phgs_cli.ply import write_gaussians
+    from phgs_cli.io.ply import write_gaussians
     from phgs_cli.stats import file_stats
 
     gs = random_gaussians(500, k=0, seed=5)

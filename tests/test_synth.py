@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from phgs_cli.camera import Camera, load_camera
-from phgs_cli.ply import read_gaussians
+from phgs_cli.io.camera import Camera, load_camera
+from phgs_cli.io.ply import read_gaussians
 from phgs_cli.synth import SPLITS, generate_scene, split_of, split_seeds
 from phgs_cli.synth.backbone import matrix_to_quat, simulate_sharp, surfel_frames
 from phgs_cli.synth.cameras import sample_frames, source_camera, target_cameras
@@ -267,7 +267,7 @@ def test_generate_split_writes_the_manifest_and_keeps_existing_scenes(tmp_path):
 
 
 def test_sharp_layout_round_trips(tmp_path):
-    from phgs_cli.ply import write_gaussians
+    from phgs_cli.io.ply import write_gaussians
 
     rng = np.random.default_rng(0)
     scene = random_scene(rng)

@@ -7,12 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from phgs_cli.camera import Camera, save_camera
 from phgs_cli.cli import main
-from phgs_cli.evaluate import evaluate, evaluate_many, lpips_status, render
+from phgs_cli.evaluate import evaluate, evaluate_many, lpips_status
 from phgs_cli.gaussians import SH_C0, GaussianSet
-from phgs_cli.image import save_image
-from phgs_cli.ply import write_gaussians
+from phgs_cli.io.camera import Camera, save_camera
+from phgs_cli.io.image import save_image
+from phgs_cli.io.ply import write_gaussians
+from phgs_cli.raster import render_image as render
 
 CAM = Camera(48, 32, 40.0, 40.0, 24.0, 16.0)
 
@@ -130,8 +131,8 @@ def test_cli_rejects_bad_size(tmp_path, capsys):
 
 
 def test_eval_reports_each_files_format_and_bytes(example_dir, tmp_path):
-    from phgs_cli.formats import write_any
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.io.formats import write_any
+    from phgs_cli.io.ply import read_gaussians
 
     gs = read_gaussians(example_dir / "dense.ply").subset(np.arange(0, 40960, 4))
     files = [tmp_path / "s.spz", tmp_path / "s.compressed.ply", tmp_path / "s.ply"]

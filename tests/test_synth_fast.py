@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from phgs_cli.camera import Camera
+from phgs_cli.io.camera import Camera
 from phgs_cli.synth import generate as G
 from phgs_cli.synth import kernels, noise
 from phgs_cli.synth.raycast import _texture_lut, camera_rays, cast, shade, shade_numpy

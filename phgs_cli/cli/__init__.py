@@ -14,9 +14,9 @@ def main(argv: list[str] | None = None) -> int:
     """
     import typer
 
-    from phgs_cli.atomic import install_signal_cleanup
     from phgs_cli.cli.app import app
     from phgs_cli.errors import PhgsError, UsageError
+    from phgs_cli.io.atomic import install_signal_cleanup
 
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args

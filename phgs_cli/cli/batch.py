@@ -32,7 +32,7 @@ def run_manifest(
         PhgsError: a bad manifest, results path or options, or Dask missing for a cluster.
     """
     from phgs_cli.batch import compact_many
-    from phgs_cli.manifest import check_manifest_report, mark_conflicts, read_manifest
+    from phgs_cli.io.manifest import check_manifest_report, mark_conflicts, read_manifest
 
     if workers is not None and scheduler is not None:
         raise UsageError("give --workers N or --scheduler ADDRESS, not both")

@@ -260,7 +260,7 @@ def compact(
 
 
 def _write_json(path: Path, doc: dict, force: bool) -> None:
-    from phgs_cli.atomic import atomic_output
+    from phgs_cli.io.atomic import atomic_output
 
     with atomic_output(path, "w", overwrite=force) as fh:
         json.dump(doc, fh, indent=2)

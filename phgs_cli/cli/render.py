@@ -59,12 +59,12 @@ def render(
     """
     import numpy as np
 
-    from phgs_cli.camera import camera_from_ply, load_camera
     from phgs_cli.compact import check_valid
     from phgs_cli.errors import CameraError, UsageError
-    from phgs_cli.formats import read_any
-    from phgs_cli.image import megapixels, save_image
-    from phgs_cli.outputs import check_outputs
+    from phgs_cli.io.camera import camera_from_ply, load_camera
+    from phgs_cli.io.formats import read_any
+    from phgs_cli.io.image import megapixels, save_image
+    from phgs_cli.io.outputs import check_outputs
 
     try:
         bg = [float(x) for x in background.split(",")]

@@ -88,7 +88,7 @@ def rasterize(
         log_scales: [N, 3] log standard deviations.
         opacity_logits: [N] opacity before the sigmoid.
         sh: [N, K, 3] SH coefficients, DC first, K in {1, 4, 9, 16}.
-        camera: :class:`phgs_cli.camera.Camera` (pinhole, OpenCV axes, pixel centres at +0.5).
+        camera: :class:`phgs_cli.io.camera.Camera` (pinhole, OpenCV axes, pixel centres at +0.5).
         sh_degree: degree to evaluate (default: all of ``sh``).
         background: [3] colour behind the Gaussians (default black).
         eps2d: added to the 2D covariance diagonal (0.3 as 3DGS; SHARP renders with 0).

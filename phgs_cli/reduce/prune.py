@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from phgs_cli.camera import Camera
 from phgs_cli.gaussians import GaussianSet
+from phgs_cli.io.camera import Camera
 from phgs_cli.reduce.sampling import keep_count
 from phgs_cli.reduce.scores import ScoreContext, select
 

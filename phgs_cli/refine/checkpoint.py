@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 
 from phgs_cli.errors import PhgsError
-from phgs_cli.tensorfile import load_tensors, metadata, read_header
+from phgs_cli.io.tensorfile import load_tensors, metadata, read_header
 
 CHECKPOINT_FORMAT = "phgs-train-checkpoint"
 CHECKPOINT_VERSION = "2"
@@ -52,7 +52,7 @@ def write_checkpoint(path: str | Path, state: dict, overwrite: bool = True) -> N
     """Write a checkpoint dict (see :func:`checkpoint_tensors`) atomically."""
     from safetensors.torch import save
 
-    from phgs_cli.atomic import atomic_output
+    from phgs_cli.io.atomic import atomic_output
 
     tensors, meta = checkpoint_tensors(state)
     blob = save(tensors, metadata=meta)

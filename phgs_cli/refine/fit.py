@@ -19,9 +19,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from phgs_cli.camera import Camera
 from phgs_cli.errors import UsageError
 from phgs_cli.gaussians import GaussianSet
+from phgs_cli.io.camera import Camera
 from phgs_cli.raster import DEFAULT_EPS2D
 
 # Adam rates per parameter for a few dozen steps (3DGS trains for 30,000 at 0.0025 / 0.05 /

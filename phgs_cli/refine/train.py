@@ -21,8 +21,8 @@ import numpy as np
 import torch
 
 from phgs_cli.errors import PhgsError, UsageError
-from phgs_cli.evaluate import load_source, load_targets, scenes_of
-from phgs_cli.ply import read_gaussians
+from phgs_cli.io.ply import read_gaussians
+from phgs_cli.io.scene import load_source, load_targets, scenes_of
 from phgs_cli.reduce.prune import prune
 from phgs_cli.refine.checkpoint import load_checkpoint, save_checkpoint
 from phgs_cli.refine.losses import view_loss
@@ -277,9 +277,9 @@ def check_train_outputs(data, out, ckpt, log, inputs, resume, force: bool) -> No
     """Refuse outputs that are inputs (scene files included) or each other, before any work.
 
     Raises:
-        OutputError: see :func:`phgs_cli.outputs.check_outputs`.
+        OutputError: see :func:`phgs_cli.io.outputs.check_outputs`.
     """
-    from phgs_cli.outputs import check_outputs, same_file
+    from phgs_cli.io.outputs import check_outputs, same_file
 
     ins = [p for p in inputs if p is not None]
     # Resuming rewrites the checkpoint it read (the usual way to train in chunks).
@@ -347,7 +347,7 @@ def load_state(path: str | Path, names=tuple(VGG_TENSORS)) -> dict[str, torch.Te
     Raises:
         PhgsError: missing, a pickle, not safetensors, truncated, or lacking a tensor.
     """
-    from phgs_cli.tensorfile import load_tensors
+    from phgs_cli.io.tensorfile import load_tensors
 
     return load_tensors(path, list(names), what="VGG-16 weights file")
 
@@ -358,8 +358,8 @@ def _load_vgg(model: RefinerModel, path: str | Path) -> None:
     Raises:
         PhgsError: the file cannot be read, or its tensors have other shapes or NaN / Inf.
     """
+    from phgs_cli.io.tensorfile import read_header, shapes
     from phgs_cli.refine.weights import check_finite
-    from phgs_cli.tensorfile import read_header, shapes
 
     got = shapes(read_header(path, "VGG-16 weights file"))
     want = model.cfg.state_shapes()

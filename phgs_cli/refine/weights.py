@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from phgs_cli.errors import PhgsError
-from phgs_cli.tensorfile import metadata, read_header, shapes
+from phgs_cli.io.tensorfile import metadata, read_header, shapes
 
 if TYPE_CHECKING:
     from phgs_cli.refine.config import RefinerConfig
@@ -96,7 +96,7 @@ def save_refiner(model: RefinerModel, path: str | Path, overwrite: bool = False,
     an existing ``path`` is replaced only with ``overwrite``."""
     from safetensors.torch import save
 
-    from phgs_cli.atomic import atomic_output
+    from phgs_cli.io.atomic import atomic_output
 
     meta = {
         "architecture": ARCHITECTURE,

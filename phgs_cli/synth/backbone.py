@@ -28,9 +28,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from phgs_cli.camera import Camera
 from phgs_cli.gaussians import SH_C0, GaussianSet
-from phgs_cli.ply.sharp import sharp_header
+from phgs_cli.io.camera import Camera
+from phgs_cli.io.ply.sharp import sharp_header
 from phgs_cli.synth.noise import fbm
 from phgs_cli.synth.raycast import camera_rays, cast, shade
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phgs_cli.camera import Camera
+from phgs_cli.io.camera import Camera
 
 
 def source_camera(rng: np.random.Generator, size: tuple[int, int]) -> Camera:

@@ -23,9 +23,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from phgs_cli.camera import save_camera
 from phgs_cli.errors import OutputError
-from phgs_cli.ply import write_gaussians
+from phgs_cli.io.camera import save_camera
+from phgs_cli.io.ply import write_gaussians
 from phgs_cli.raster import DEFAULT_EPS2D, SHARP_EPS2D
 from phgs_cli.synth.backbone import BackboneStyle, simulate_flash3d, simulate_sharp
 from phgs_cli.synth.cameras import camera_at, source_camera, target_cameras

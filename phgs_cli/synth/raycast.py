@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phgs_cli.camera import Camera
+from phgs_cli.io.camera import Camera
 from phgs_cli.synth import kernels
 
 CHUNK = 1 << 17

@@ -16,8 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from phgs_cli.camera import Camera
 from phgs_cli.gaussians import GaussianSet
+from phgs_cli.io.camera import Camera
 from phgs_cli.synth.backbone import BackboneStyle, flash3d_grid, layer_noise, layer_params
 from phgs_cli.synth.raycast import camera_rays
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from phgs_cli.errors import CameraError
 from phgs_cli.gaussians import GaussianSet
-from phgs_cli.ply.properties import NORMALS
+from phgs_cli.io.ply.properties import NORMALS
 
 SUFFIX = ".camera.json"
 VERSION = 1
@@ -41,7 +41,7 @@ def normals_are_zero(gs: GaussianSet) -> bool:
 
 def sidecar_document(gs: GaussianSet) -> dict | None:
     """The sidecar for ``gs``, or None when the formats lose nothing it could keep."""
-    from phgs_cli.ply import to_ply_header
+    from phgs_cli.io.ply import to_ply_header
 
     # The header phgs would write for this set as .ply: counts (SHARP's ``frame``) follow it.
     header = None if gs.header is None else to_ply_header(gs, fill=False)
@@ -51,7 +51,7 @@ def sidecar_document(gs: GaussianSet) -> dict | None:
         return None
     doc: dict = {"phgs_sidecar": VERSION, "layout": gs.layout}
     if elements:
-        from phgs_cli.camera import camera_from_ply
+        from phgs_cli.io.camera import camera_from_ply
 
         try:
             cam = camera_from_ply(header)
@@ -78,14 +78,14 @@ def check_sidecar(out_path: str | Path, force: bool) -> Path:
     Raises:
         OutputError: the sidecar exists and ``force`` is not set, or cannot be written.
     """
-    from phgs_cli.outputs import check_output_path
+    from phgs_cli.io.outputs import check_output_path
 
     return check_output_path(sidecar_path(out_path), force, "sidecar camera file")
 
 
 def write_sidecar(gs: GaussianSet, out_path: str | Path) -> Path | None:
     """Write ``gs``'s sidecar beside ``out_path`` atomically; None when none is needed."""
-    from phgs_cli.atomic import atomic_output
+    from phgs_cli.io.atomic import atomic_output
 
     doc = sidecar_document(gs)
     if doc is None:
@@ -125,10 +125,10 @@ def attach_sidecar(gs: GaussianSet, path: str | Path) -> GaussianSet:
 
 
 def _header(gs: GaussianSet, doc: dict):
-    from phgs_cli.ply import PlyElement, PlyHeader, PlyProperty
-    from phgs_cli.ply.header import PLY_TYPES
-    from phgs_cli.ply.properties import default_vertex_properties
-    from phgs_cli.ply.sharp import SHARP_VERTEX
+    from phgs_cli.io.ply import PlyElement, PlyHeader, PlyProperty
+    from phgs_cli.io.ply.header import PLY_TYPES
+    from phgs_cli.io.ply.properties import default_vertex_properties
+    from phgs_cli.io.ply.sharp import SHARP_VERTEX
 
     k = gs.sh_rest.shape[1]
     if doc.get("layout") == "sharp" and k == 0:

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from phgs_cli.atomic import atomic_output
 from phgs_cli.errors import FormatError
-from phgs_cli.formats.packing import logit, normalised_quats, u8
 from phgs_cli.gaussians import SH_C0, GaussianSet
+from phgs_cli.io.atomic import atomic_output
+from phgs_cli.io.formats.packing import logit, normalised_quats, u8
 
 QUANTISATION = {
     "means": "float32",

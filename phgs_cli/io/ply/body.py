@@ -22,7 +22,7 @@ import warnings
 import numpy as np
 
 from phgs_cli.errors import PlyError
-from phgs_cli.ply.header import FORMATS, PLY_TYPES, PlyElement, PlyHeader
+from phgs_cli.io.ply.header import FORMATS, PLY_TYPES, PlyElement, PlyHeader
 
 # Lines of an ASCII element parsed per loadtxt call: bounds its temporary token storage.
 ASCII_CHUNK = 65536

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import os
 
-from phgs_cli.formats import Format, quantisation
+from phgs_cli.io.formats import Format, quantisation
 
 
 def as_ply(path: str, fmt: Format):
     """A compressed file read as the PLY header (with data) and Gaussians phgs would write
     for it in float32, so every ``.ply`` statistic applies to it unchanged."""
-    from phgs_cli.formats import read_any
-    from phgs_cli.ply import to_ply_header
+    from phgs_cli.io.formats import read_any
+    from phgs_cli.io.ply import to_ply_header
 
     gs = read_any(path)
     return to_ply_header(gs), gs
@@ -20,7 +20,7 @@ def as_ply(path: str, fmt: Format):
 def format_version(fmt: Format, path: str) -> str:
     """``spz v4``, ``sog v2``, or the format's name."""
     if fmt.name == "spz":
-        from phgs_cli.formats.spz import file_version
+        from phgs_cli.io.formats.spz import file_version
 
         return f"spz v{file_version(path)}"
     if fmt.name == "sog":
@@ -29,7 +29,7 @@ def format_version(fmt: Format, path: str) -> str:
 
 
 def format_fields(fmt: Format, path: str, n: int) -> dict:
-    """``file_format`` (a name of :data:`phgs_cli.formats.FORMATS`), ``bytes_per_gaussian`` and
+    """``file_format`` (a name of :data:`phgs_cli.io.formats.FORMATS`), ``bytes_per_gaussian`` and
     ``quantisation`` (per parameter) of a file; for a non-PLY file also ``format`` (e.g.
     ``spz v4``) in place of the PLY encoding."""
     size = os.path.getsize(path)

@@ -143,7 +143,7 @@ def save_image(path: str | Path, rgb: np.ndarray, overwrite: bool = True) -> Non
     (replacing an existing file only with ``overwrite``)."""
     import cv2  # noqa: PLC0415
 
-    from phgs_cli.atomic import atomic_output
+    from phgs_cli.io.atomic import atomic_output
 
     arr = np.asarray(rgb)
     if arr.dtype != np.uint8:

@@ -14,8 +14,8 @@ import stat
 from collections.abc import Iterable
 from pathlib import Path
 
-from phgs_cli.atomic import temp_path
 from phgs_cli.errors import OutputError
+from phgs_cli.io.atomic import temp_path
 
 
 def same_file(a: str | Path, b: str | Path) -> bool:

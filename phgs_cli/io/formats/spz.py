@@ -26,10 +26,10 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from phgs_cli.atomic import atomic_output
 from phgs_cli.errors import FormatError
-from phgs_cli.formats.packing import from_smallest_three, logit, unit_quat_largest
 from phgs_cli.gaussians import SH_REST_COUNTS, GaussianSet
+from phgs_cli.io.atomic import atomic_output
+from phgs_cli.io.formats.packing import from_smallest_three, logit, unit_quat_largest
 
 MAGIC = 0x5053474E  # "NGSP"
 VERSIONS = (2, 3, 4)

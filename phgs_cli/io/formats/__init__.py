@@ -1,14 +1,14 @@
 """The formats people ship splats in: one module per format, chosen by extension.
 
-=====================  ==============================  =====================================
-name                   module                          extensions
-=====================  ==============================  =====================================
-``ply``                :mod:`phgs_cli.ply`             ``.ply`` (float32, the input's layout)
-``compressed.ply``     :mod:`.compressed_ply`          ``.compressed.ply``
-``spz``                :mod:`.spz`                     ``.spz``
-``sog``                :mod:`.sog`                     ``.sog``
-``splat``              :mod:`.splat`                   ``.splat``
-=====================  ==============================  =====================================
+=====================  ===============================  =====================================
+name                   module                           extensions
+=====================  ===============================  =====================================
+``ply``                :mod:`phgs_cli.io.ply`           ``.ply`` (float32, the input's layout)
+``compressed.ply``     :mod:`.compressed_ply`           ``.compressed.ply``
+``spz``                :mod:`.spz`                      ``.spz``
+``sog``                :mod:`.sog`                      ``.sog``
+``splat``              :mod:`.splat`                    ``.splat``
+=====================  ===============================  =====================================
 
 What a format cannot store is reported by :func:`losses`; SHARP's camera elements (and
 all-zero normals) go to a sidecar ``NAME.camera.json`` (:mod:`.sidecar`) that the readers
@@ -43,12 +43,12 @@ class Format:
 FORMATS: dict[str, Format] = {
     f.name: f
     for f in (
-        Format("ply", (".ply",), "phgs_cli.ply", 3, False, True),
-        Format("compressed.ply", (".compressed.ply",), "phgs_cli.formats.compressed_ply", 3,
+        Format("ply", (".ply",), "phgs_cli.io.ply", 3, False, True),
+        Format("compressed.ply", (".compressed.ply",), "phgs_cli.io.formats.compressed_ply", 3,
                True, False),
-        Format("spz", (".spz",), "phgs_cli.formats.spz", 3, False, False),
-        Format("sog", (".sog",), "phgs_cli.formats.sog", 3, True, False),
-        Format("splat", (".splat",), "phgs_cli.formats.splat", 0, False, False),
+        Format("spz", (".spz",), "phgs_cli.io.formats.spz", 3, False, False),
+        Format("sog", (".sog",), "phgs_cli.io.formats.sog", 3, True, False),
+        Format("splat", (".splat",), "phgs_cli.io.formats.splat", 0, False, False),
     )
 }  # fmt: skip
 
@@ -146,11 +146,11 @@ def read_any(path: str | Path) -> GaussianSet:
     Raises:
         PhgsError: the file is missing, malformed or not a Gaussian file.
     """
-    from phgs_cli.formats.sidecar import attach_sidecar
+    from phgs_cli.io.formats.sidecar import attach_sidecar
 
     fmt = detect_format(path)
     if fmt.name == "ply":
-        from phgs_cli.ply import read_gaussians
+        from phgs_cli.io.ply import read_gaussians
 
         return read_gaussians(path)
     _check_readable(path)
@@ -173,7 +173,7 @@ def write_any(gs: GaussianSet, path: str | Path, fmt: str | Format | None = None
     Options: ``spz_version`` (3 or 4, default 4) for SPZ; ``ply_format`` (``ascii``,
     ``binary_little_endian``, ``binary_big_endian``; default the source's) for PLY.
     SH bands above the format's maximum are dropped (see :func:`losses`). No sidecar is
-    written here: see :func:`phgs_cli.formats.sidecar.write_sidecar`.
+    written here: see :func:`phgs_cli.io.formats.sidecar.write_sidecar`.
 
     Returns:
         The number of bytes written.
@@ -192,7 +192,7 @@ def write_any(gs: GaussianSet, path: str | Path, fmt: str | Format | None = None
 
 def losses(gs: GaussianSet, fmt: Format, sidecar: str | Path | None = None) -> list[str]:
     """What writing ``gs`` in ``fmt`` loses or moves, one warning each."""
-    from phgs_cli.ply.properties import NORMALS
+    from phgs_cli.io.ply.properties import NORMALS
 
     out = []
     if gs.sh_degree > fmt.max_sh_degree:
@@ -205,7 +205,7 @@ def losses(gs: GaussianSet, fmt: Format, sidecar: str | Path | None = None) -> l
     normals = [n for n in NORMALS if n in gs.extra]
     others = [k for k in gs.extra if k not in NORMALS]
     if normals:
-        from phgs_cli.formats.sidecar import normals_are_zero
+        from phgs_cli.io.formats.sidecar import normals_are_zero
 
         if normals_are_zero(gs):
             out.append(f"{fmt.name} has no normals: they are all zero, recorded in {sidecar}")

@@ -6,7 +6,7 @@ import copy
 
 import numpy as np
 
-from phgs_cli.ply.header import PlyElement, PlyHeader, PlyProperty
+from phgs_cli.io.ply.header import PlyElement, PlyHeader, PlyProperty
 
 SHARP_VERTEX = [
     "x",

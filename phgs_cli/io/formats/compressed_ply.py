@@ -17,16 +17,16 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from phgs_cli.atomic import atomic_output
 from phgs_cli.errors import FormatError
-from phgs_cli.formats.packing import (
+from phgs_cli.gaussians import SH_C0, SH_REST_COUNTS, GaussianSet
+from phgs_cli.io.atomic import atomic_output
+from phgs_cli.io.formats.packing import (
     from_smallest_three,
     logit,
     morton_order,
     unit_quat_largest,
     unpack_unorm,
 )
-from phgs_cli.gaussians import SH_C0, SH_REST_COUNTS, GaussianSet
 
 CHUNK = 256
 CHUNK_PROPS = (
@@ -246,7 +246,7 @@ def read(path: str | Path) -> GaussianSet:
         PlyError: not a readable PLY file.
         FormatError: a PLY file, but not the compressed layout.
     """
-    from phgs_cli.ply import read_ply
+    from phgs_cli.io.ply import read_ply
 
     header = read_ply(path)
     if not is_compressed(header):

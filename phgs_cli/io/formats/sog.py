@@ -32,10 +32,10 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from phgs_cli.atomic import atomic_output
 from phgs_cli.errors import FormatError
-from phgs_cli.formats.packing import from_smallest_three, logit, morton_order, smallest_three
 from phgs_cli.gaussians import SH_REST_COUNTS, GaussianSet, sigmoid
+from phgs_cli.io.atomic import atomic_output
+from phgs_cli.io.formats.packing import from_smallest_three, logit, morton_order, smallest_three
 
 SH_ITERATIONS = 10
 CODEBOOK_ITERATIONS = 30

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-from phgs_cli.atomic import atomic_output
 from phgs_cli.errors import PlyError
 from phgs_cli.gaussians import SH_REST_COUNTS, GaussianSet
-from phgs_cli.ply import properties as P
-from phgs_cli.ply.body import read_ascii, read_binary, write_body, write_element
-from phgs_cli.ply.header import (
+from phgs_cli.io.atomic import atomic_output
+from phgs_cli.io.ply import properties as P
+from phgs_cli.io.ply.body import read_ascii, read_binary, write_body, write_element
+from phgs_cli.io.ply.header import (
     FORMATS,
     MAX_HEADER_BYTES,
     PLY_TYPES,

@@ -115,7 +115,7 @@ def row_output(row: dict) -> str:
 def mark_conflicts(rows: list[dict]) -> None:
     """Set ``error`` on each row whose output is another row's input or an earlier row's
     output (compared as files), so it is reported and skipped rather than run."""
-    from phgs_cli.outputs import same_file
+    from phgs_cli.io.outputs import same_file
 
     inputs = [
         (r["row"], r[k]) for r in rows if not r.get("error") for k in ("ply", "image", "camera")
@@ -145,7 +145,7 @@ def check_manifest_report(manifest: str | Path, rows: list[dict], report: str | 
     Raises:
         OutputError: it is, or it cannot be written.
     """
-    from phgs_cli.outputs import check_output_path, same_file
+    from phgs_cli.io.outputs import check_output_path, same_file
 
     files = [manifest]
     for r in rows:
