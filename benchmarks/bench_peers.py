@@ -35,9 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from phgs_cli.evaluate import evaluate_gaussians
+from phgs_cli.evaluate.metrics import psnr
 from phgs_cli.io.ply import read_gaussians
 from phgs_cli.io.scene import load_source, load_targets, scenes_of
-from phgs_cli.metrics import psnr
 from phgs_cli.raster import default_eps2d
 from phgs_cli.raster import render_image as render
 

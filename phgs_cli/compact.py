@@ -285,7 +285,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
     Both work at the source view with the image downscaled to ``options.refine_size``.
     """
     t = time.perf_counter()
-    from phgs_cli.metrics import psnr
+    from phgs_cli.evaluate.metrics import psnr
     from phgs_cli.raster import default_eps2d
     from phgs_cli.raster.numpy_api import render_image as render
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from phgs_cli.metrics import ssim as ssim_np
+from phgs_cli.evaluate.metrics import ssim as ssim_np
 from phgs_cli.refine.losses import ssim, view_loss
 
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from phgs_cli.metrics import crop_border, gaussian_window, psnr, ssim
+from phgs_cli.evaluate.metrics import crop_border, gaussian_window, psnr, ssim
 
 RNG = np.random.default_rng(0)
 

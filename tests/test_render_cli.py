@@ -40,8 +40,8 @@ def test_render_matches_the_library_render(example_dir, tmp_path, capsys):
 
 
 def test_compare_sheet_reports_psnr_between_renders(example_dir, tmp_path, capsys):
+    from phgs_cli.evaluate.metrics import psnr
     from phgs_cli.io.ply import read_gaussians
-    from phgs_cli.metrics import psnr
     from phgs_cli.raster import render_image as render
 
     small = tmp_path / "small.ply"

@@ -106,9 +106,9 @@ def render(
                 None if origin == "embedded" else origin,
             )
 
+    from phgs_cli.evaluate.render_views import colorize_depth, comparison_sheet
     from phgs_cli.raster import default_eps2d
     from phgs_cli.raster.numpy_api import render_layers
-    from phgs_cli.render_views import colorize_depth, comparison_sheet
 
     results = []
     for (origin, cam), name in zip(cams, names, strict=True):

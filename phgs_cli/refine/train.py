@@ -253,7 +253,7 @@ def _train_step(model, opt, scenes, rng, opts: TrainOptions, step: int) -> float
 
 def validate(model: RefinerModel, scenes: list[Scene], keep: float = 0.5, steps_t: int = 4):
     """Mean target-view PSNR at T=0 and T=steps_t over ``scenes`` (IM at ``keep``)."""
-    from phgs_cli.metrics import psnr
+    from phgs_cli.evaluate.metrics import psnr
 
     model.eval()
     p0, p1 = [], []

@@ -16,7 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from phgs_cli.metrics import psnr
+from phgs_cli.evaluate.metrics import psnr
 from phgs_cli.raster import DEFAULT_EPS2D
 
 DEFAULT_STEPS = 24

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from phgs_cli.metrics import psnr
+from phgs_cli.evaluate.metrics import psnr
 
 
 def colorize_depth(depth: np.ndarray, alpha: np.ndarray) -> np.ndarray:

@@ -15,10 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from phgs_cli.io.camera import Camera
-from phgs_cli.io.scene import View, load_source, load_targets, scenes_of  # noqa: F401
-from phgs_cli.metrics import DEFAULT_CROP, psnr, ssim
-from phgs_cli.raster import default_eps2d  # noqa: F401 - its home is the raster package
+from phgs_cli.evaluate.metrics import DEFAULT_CROP, crop_border, psnr, ssim
+from phgs_cli.io.scene import View, load_targets, scenes_of
 
 
 def lpips_status() -> tuple[bool, str]:
@@ -54,13 +52,6 @@ class _Lpips:
             return float(cls.model(t(pred), t(target)).item())
 
 
-def render(gs, camera: Camera, eps2d: float | None = None, background=(0.0, 0.0, 0.0)):
-    """:func:`phgs_cli.raster.numpy_api.render_image` (kept here for existing callers)."""
-    from phgs_cli.raster.numpy_api import render_image
-
-    return render_image(gs, camera, eps2d, background)
-
-
 def evaluate_gaussians(
     gs,
     views: list[View],
@@ -84,18 +75,19 @@ def evaluate_gaussians(
         ``{"gaussians", "float32_bytes", "psnr", "ssim", "lpips", "render_s", "views": [...]}``
         with means over views; ``lpips`` is None when not computed.
     """
+    # The compiled kernels load on the first render, not when this module is imported.
+    from phgs_cli.raster.numpy_api import render_image
+
     if with_lpips is None:
         with_lpips = lpips_status()[0]
     per_view = []
     t_render = 0.0
     for v in views:
         t = time.perf_counter()
-        img = render(gs, v.camera, eps2d, background)
+        img = render_image(gs, v.camera, eps2d, background)
         t_render += time.perf_counter() - t
         row = {"view": v.name, "psnr": psnr(img, v.image, crop), "ssim": ssim(img, v.image, crop)}
         if with_lpips:
-            from phgs_cli.metrics import crop_border
-
             row["lpips"] = _Lpips.score(crop_border(img, crop), crop_border(v.image, crop))
         per_view.append(row)
     return {
