@@ -16,7 +16,7 @@ from phgs_cli.io.camera import camera_from_ply
 from phgs_cli.io.ply import gaussians_from_ply, read_ply
 from phgs_cli.io.ply.gaussian_io import as_matrix
 from phgs_cli.io.ply.properties import NORMALS
-from phgs_cli.pixels import grid_shape
+from phgs_cli.reduce.pixels import grid_shape
 
 LOW_OPACITY = 1.0 / 255.0
 HIST_BINS = 10

@@ -7,7 +7,7 @@ import pytest
 from conftest import random_gaussians
 
 from phgs_cli.io.camera import Camera
-from phgs_cli.pixels import grid_layers, source_pixels
+from phgs_cli.reduce.pixels import grid_layers, source_pixels
 from phgs_cli.reduce.scores import (
     ScoreContext,
     edge_score,

@@ -1,6 +1,20 @@
-"""Reducing a set to ``m`` Gaussians: by merging neighbours (the default) or by pruning."""
+"""Reducing a set to ``m`` Gaussians: by merging neighbours (the default) or by pruning.
 
-from phgs_cli.reduce.merge import MergeOptions, MergeResult, merge_reduce
+The merge's names load :mod:`.merge` when first used: it imports numba and scipy, which
+``phgs stats`` (through :mod:`phgs_cli.reduce.pixels`) does not need. :func:`prune` is
+imported here because it shares its name with its module.
+"""
+
+from importlib import import_module
+
 from phgs_cli.reduce.prune import prune
 
-__all__ = ["MergeOptions", "MergeResult", "merge_reduce", "prune"]
+_MERGE = ("MergeOptions", "MergeResult", "merge_reduce")
+
+__all__ = [*_MERGE, "prune"]
+
+
+def __getattr__(name: str):
+    if name in _MERGE:
+        return getattr(import_module(f"{__name__}.merge"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -23,7 +23,7 @@ from phgs_cli.errors import UsageError
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
 from phgs_cli.io.image import grayscale
-from phgs_cli.pixels import SourcePixels, source_pixels
+from phgs_cli.reduce.pixels import SourcePixels, source_pixels
 from phgs_cli.reduce.sampling import stratified_uniform_sample, weighted_sample
 
 LAMBDA_EDGE = 2.0

@@ -16,8 +16,8 @@ import torch
 
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
-from phgs_cli.pixels import source_pixels
 from phgs_cli.raster import DEFAULT_EPS2D
+from phgs_cli.reduce.pixels import source_pixels
 from phgs_cli.refine.model import DC, OPA, POS, ROT, SCL, RefinerModel
 
 
