@@ -52,7 +52,7 @@ from ply_mutants import mutate  # noqa: E402
 
 import phgs_cli.cli.compact  # noqa: E402, F401 - imported once, before the forks
 import phgs_cli.cli.stats  # noqa: E402, F401
-import phgs_cli.compact  # noqa: E402, F401
+import phgs_cli.pipeline  # noqa: E402, F401
 import phgs_cli.stats  # noqa: E402, F401
 from phgs_cli.cli import main as phgs_main  # noqa: E402
 from phgs_cli.cli.app import app  # noqa: E402

@@ -15,9 +15,9 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
 
-from phgs_cli.compact import CompactOptions, check_options, compact_file
 from phgs_cli.errors import PhgsError
 from phgs_cli.io.manifest import row_output
+from phgs_cli.pipeline import CompactOptions, check_options, compact_file
 
 LOCAL = "local"  # the worker name of rows run in this process
 

@@ -13,8 +13,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from phgs_cli.batch import RowResult, input_size, row_output, run_row
-from phgs_cli.compact import CompactOptions
 from phgs_cli.errors import OutputError, PhgsError, UsageError
+from phgs_cli.pipeline import CompactOptions
 
 DASK_MISSING = 'this needs Dask: pip install "phgs[dask]"'
 
@@ -71,7 +71,7 @@ def _claim_outputs(todo: list[tuple[dict, bool]]) -> tuple[list[dict], list[RowR
     Returns:
         The rows to run and the failed results of those refused.
     """
-    from phgs_cli.compact import check_output
+    from phgs_cli.pipeline import check_output
 
     claimed: dict[str, int] = {}
     run, refused = [], []

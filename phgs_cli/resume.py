@@ -10,9 +10,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from phgs_cli.compact import CompactOptions, default_output
 from phgs_cli.errors import PhgsError
 from phgs_cli.io.ply.header import MAX_HEADER_BYTES, PlyHeader, parse_header
+from phgs_cli.pipeline import CompactOptions, default_output
 from phgs_cli.reduce.sampling import keep_count
 
 

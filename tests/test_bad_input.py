@@ -321,7 +321,7 @@ def test_train_bad_options(example_dir, tmp_path, capsys, extra, message):
 
 def _library_calls():
     """(call, message) pairs: public library calls with bad options."""
-    from phgs_cli.compact import CompactOptions, compact_gaussians
+    from phgs_cli.pipeline import CompactOptions, compact_gaussians
     from phgs_cli.reduce import MergeOptions, merge_reduce, prune
     from phgs_cli.refine.fit import FitOptions
 

@@ -13,9 +13,9 @@ import pytest
 from phgs_cli.batch import compact_many
 from phgs_cli.batch_dask import local_client
 from phgs_cli.cli import main
-from phgs_cli.compact import CompactOptions
 from phgs_cli.io.manifest import read_manifest
 from phgs_cli.io.ply import read_gaussians
+from phgs_cli.pipeline import CompactOptions
 from phgs_cli.resume import output_complete
 
 distributed = pytest.importorskip("distributed")

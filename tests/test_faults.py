@@ -425,7 +425,7 @@ def test_a_file_size_limit_is_one_line_and_leaves_nothing(scene):
 
 
 def test_a_failing_report_leaves_no_ply_either(scene, capsys, monkeypatch):
-    import phgs_cli.compact as C
+    import phgs_cli.pipeline as C
     from phgs_cli.errors import OutputError
 
     def full_disk(tmp, doc, path):

@@ -183,7 +183,7 @@ def compact(
 
     Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25 -o scene.sog
     """
-    from phgs_cli.compact import CompactOptions, compact_file, default_refine_steps
+    from phgs_cli.pipeline import CompactOptions, compact_file, default_refine_steps
 
     planned = refine_steps
     if planned is None and keep is not None and manifest is None:

@@ -107,7 +107,7 @@ def _row(i: int, obj, base: Path) -> dict:
 
 def row_output(row: dict) -> str:
     """The output a row writes: its ``output``, or ``scene.compact.ply`` beside its .ply."""
-    from phgs_cli.compact import default_output
+    from phgs_cli.pipeline import default_output
 
     return row["output"] or str(default_output(row["ply"]))
 
