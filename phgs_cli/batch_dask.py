@@ -13,8 +13,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from phgs_cli.batch import RowResult, input_size, row_output, run_row
-from phgs_cli.compact import CompactOptions
 from phgs_cli.errors import OutputError, PhgsError, UsageError
+from phgs_cli.pipeline import CompactOptions
 
 DASK_MISSING = 'this needs Dask: pip install "phgs[dask]"'
 
@@ -71,7 +71,7 @@ def _claim_outputs(todo: list[tuple[dict, bool]]) -> tuple[list[dict], list[RowR
     Returns:
         The rows to run and the failed results of those refused.
     """
-    from phgs_cli.compact import check_output
+    from phgs_cli.pipeline import check_output
 
     claimed: dict[str, int] = {}
     run, refused = [], []
@@ -130,7 +130,8 @@ class WarmWorker(_WorkerPlugin):
 def warm_up(options: CompactOptions) -> None:
     """Import the kernels (and, when ``options`` may refine, torch and the refiner), so that
     the first row on a worker pays no more than the rest."""
-    import phgs_cli.reduce.scores  # noqa: F401 - numba kernels of the scores and pixel lookups
+    import phgs_cli.reduce.merge  # noqa: F401 - numba kernels and scipy's tree of the merge
+    import phgs_cli.reduce.scores  # noqa: F401
 
     if options.refine_steps == 0 and not options.check:
         from phgs_cli.memory import return_freed_memory

@@ -321,7 +321,7 @@ def test_train_bad_options(example_dir, tmp_path, capsys, extra, message):
 
 def _library_calls():
     """(call, message) pairs: public library calls with bad options."""
-    from phgs_cli.compact import CompactOptions, compact_gaussians
+    from phgs_cli.pipeline import CompactOptions, compact_gaussians
     from phgs_cli.reduce import MergeOptions, merge_reduce, prune
     from phgs_cli.refine.fit import FitOptions
 
@@ -348,10 +348,10 @@ def _library_calls():
 
 @pytest.mark.parametrize("case", range(len(_library_calls())))
 def test_library_calls_refuse_bad_options_with_usage_errors(example_dir, case):
-    from phgs_cli.camera import load_camera
     from phgs_cli.errors import UsageError
-    from phgs_cli.image import load_image
-    from phgs_cli.ply import read_gaussians
+    from phgs_cli.io.camera import load_camera
+    from phgs_cli.io.image import load_image
+    from phgs_cli.io.ply import read_gaussians
 
     call, message = _library_calls()[case]
     gs = read_gaussians(example_dir / "dense.ply")

@@ -191,7 +191,7 @@ def compact(
 
     Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25 -o scene.sog
     """
-    from phgs_cli.compact import CompactOptions, compact_file, default_refine_steps
+    from phgs_cli.pipeline import CompactOptions, compact_file, default_refine_steps
 
     planned = refine_steps
     if planned is None and keep is not None and manifest is None:
@@ -269,7 +269,7 @@ def compact(
 
 
 def _write_json(path: Path, doc: dict, force: bool) -> None:
-    from phgs_cli.atomic import atomic_output
+    from phgs_cli.io.atomic import atomic_output
 
     with atomic_output(path, "w", overwrite=force) as fh:
         json.dump(doc, fh, indent=2)

@@ -59,12 +59,12 @@ def render(
     """
     import numpy as np
 
-    from phgs_cli.camera import camera_from_ply, load_camera
-    from phgs_cli.compact import check_valid
     from phgs_cli.errors import CameraError, UsageError
-    from phgs_cli.formats import read_any
-    from phgs_cli.image import megapixels, save_image
-    from phgs_cli.outputs import check_outputs
+    from phgs_cli.io.camera import camera_from_ply, load_camera
+    from phgs_cli.io.formats import read_any
+    from phgs_cli.io.image import megapixels, save_image
+    from phgs_cli.io.outputs import check_outputs
+    from phgs_cli.pipeline import check_valid
 
     try:
         bg = [float(x) for x in background.split(",")]
@@ -106,9 +106,9 @@ def render(
                 None if origin == "embedded" else origin,
             )
 
+    from phgs_cli.evaluate.render_views import colorize_depth, comparison_sheet
     from phgs_cli.raster import default_eps2d
     from phgs_cli.raster.numpy_api import render_layers
-    from phgs_cli.render_views import colorize_depth, comparison_sheet
 
     results = []
     for (origin, cam), name in zip(cams, names, strict=True):
