@@ -72,7 +72,7 @@ def run_batch(scenes, rows, mode: list[str], steps: list[str], work: Path, env=N
 
 def dask_task_overhead(n_tasks: int = 400) -> dict:
     """Seconds per no-op task on a 2-worker LocalCluster: amortised and one round trip."""
-    from phgs_cli.batch_dask import local_client
+    from phgs_cli.batch.cluster import local_client
 
     with local_client(2) as client:
         client.gather(client.map(_noop, range(20), pure=False))  # connections warm

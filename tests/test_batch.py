@@ -11,12 +11,12 @@ from pathlib import Path
 import pytest
 
 from phgs_cli.batch import compact_many
-from phgs_cli.batch_dask import local_client
+from phgs_cli.batch.cluster import local_client
+from phgs_cli.batch.resume import output_complete
 from phgs_cli.cli import main
 from phgs_cli.io.manifest import read_manifest
 from phgs_cli.io.ply import read_gaussians
 from phgs_cli.pipeline import CompactOptions
-from phgs_cli.resume import output_complete
 
 distributed = pytest.importorskip("distributed")
 
@@ -110,7 +110,7 @@ def test_cluster_outputs_are_the_sequential_bytes(scenes, client, tmp_path):
 
 
 def test_worker_threads_follow_the_cores(client):
-    from phgs_cli.batch_dask import usable_cores
+    from phgs_cli.batch.cluster import usable_cores
 
     def threads():
         import numba

@@ -45,13 +45,13 @@ def run_manifest(
     with contextlib.ExitStack() as stack:
         client = None
         if workers is not None:
-            from phgs_cli.batch_dask import local_client
+            from phgs_cli.batch.cluster import local_client
 
             client = stack.enter_context(local_client(workers, log_level="error"))
         elif scheduler is not None:
             import logging
 
-            from phgs_cli.batch_dask import connect
+            from phgs_cli.batch.cluster import connect
 
             logging.getLogger("distributed").setLevel(logging.ERROR)  # rows report failures
             client = stack.enter_context(connect(scheduler))

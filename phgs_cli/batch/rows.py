@@ -4,7 +4,7 @@ Without a client the rows run one after another here, exactly as ``phgs compact 
 always has. With a ``distributed.Client`` each row is one task: the largest inputs go first
 so the last task to finish is a short one, each worker process keeps the compiled kernels
 and the refiner between rows, and a row whose worker dies is run again a bounded number of
-times. Dask is imported only by :mod:`phgs_cli.batch_dask`, only when a client is used.
+times. Dask is imported only by :mod:`phgs_cli.batch.cluster`, only when a client is used.
 """
 
 from __future__ import annotations
@@ -103,13 +103,12 @@ def compact_many(
         client: a ``distributed.Client``; None runs the rows here in manifest order.
         force: overwrite existing outputs.
         skip_existing: report a row ``"skipped"`` when its output is already a complete file
-            of the expected count (:func:`phgs_cli.resume.output_complete`).
+            of the expected count (:func:`phgs_cli.batch.resume.output_complete`).
         retries: with a client, how many more times a row runs after an unexpected failure
             (a crash, a worker lost). Bad input (a ``PhgsError``) fails at once: it would
             fail again. The client's scheduler decides how often a task may lose its worker
-            (``distributed.scheduler.allowed-failures``; :func:`~phgs_cli.batch_dask.local_client`
-            sets it to
-            ``retries``).
+            (``distributed.scheduler.allowed-failures``;
+            :func:`~phgs_cli.batch.cluster.local_client` sets it to ``retries``).
         _before_row: tests only: called on the worker with the row before it runs.
 
     Yields:
@@ -118,7 +117,7 @@ def compact_many(
     Raises:
         UsageError: options no row can use (an unknown score, negative steps).
     """
-    from phgs_cli.resume import output_complete
+    from phgs_cli.batch.resume import output_complete
 
     check_options(options)
     todo = []  # (row, may overwrite its output)
@@ -136,7 +135,7 @@ def compact_many(
         for row, overwrite in todo:
             yield run_row(row, options, overwrite, _before_row)
     else:
-        from phgs_cli.batch_dask import run_on_dask
+        from phgs_cli.batch.cluster import run_on_dask
 
         yield from run_on_dask(todo, options, client, retries, _before_row)
 

@@ -12,8 +12,9 @@ import traceback
 from collections.abc import Iterator
 from pathlib import Path
 
-from phgs_cli.batch import RowResult, input_size, row_output, run_row
+from phgs_cli.batch.rows import RowResult, input_size, run_row
 from phgs_cli.errors import OutputError, PhgsError, UsageError
+from phgs_cli.io.manifest import row_output
 from phgs_cli.pipeline import CompactOptions
 
 DASK_MISSING = 'this needs Dask: pip install "phgs[dask]"'
