@@ -1,3 +1,13 @@
-"""Moved to :mod:`phgs_cli.reduce.sampling`; this path stays importable for one release."""
+"""Deprecated path, kept for one release: use phgs_cli.reduce.sampling."""
 
-from phgs_cli.reduce.sampling import *  # noqa: F401,F403
+from phgs_cli.reduce.sampling import (
+    keep_count,
+    stratified_uniform_sample,
+    weighted_sample,
+)
+
+__all__ = [
+    "keep_count",
+    "stratified_uniform_sample",
+    "weighted_sample",
+]

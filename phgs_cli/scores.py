@@ -1,4 +1,47 @@
-"""Moved to :mod:`phgs_cli.reduce.scores`; this path stays importable for one release."""
+"""Deprecated path, kept for one release: use phgs_cli.reduce.scores."""
 
-from phgs_cli.reduce.scores import *  # noqa: F401,F403
-from phgs_cli.reduce.scores import DESCRIPTIONS, SCORES, SELECTORS, ScoreContext  # noqa: F401
+from phgs_cli.reduce.scores import (
+    DESCRIPTIONS,
+    LAMBDA_EDGE,
+    LAMBDA_OPACITY,
+    SCORES,
+    SELECTORS,
+    ScoreContext,
+    ScoreFn,
+    SelectFn,
+    edge_score,
+    entropy_score,
+    im_score,
+    laplacian_edges,
+    local_entropy,
+    opacity_score,
+    random_selector,
+    rank_weights,
+    register_score,
+    register_selector,
+    score_names,
+    select,
+)
+
+__all__ = [
+    "DESCRIPTIONS",
+    "LAMBDA_EDGE",
+    "LAMBDA_OPACITY",
+    "SCORES",
+    "SELECTORS",
+    "ScoreContext",
+    "ScoreFn",
+    "SelectFn",
+    "edge_score",
+    "entropy_score",
+    "im_score",
+    "laplacian_edges",
+    "local_entropy",
+    "opacity_score",
+    "random_selector",
+    "rank_weights",
+    "register_score",
+    "register_selector",
+    "score_names",
+    "select",
+]

@@ -1,0 +1,21 @@
+"""Deprecated path, kept for one release: use phgs_cli.io.image."""
+
+from phgs_cli.io.image import (
+    DEFAULT_MAX_MEGAPIXELS,
+    fit_long_side,
+    grayscale,
+    header_size,
+    load_image,
+    megapixels,
+    save_image,
+)
+
+__all__ = [
+    "DEFAULT_MAX_MEGAPIXELS",
+    "fit_long_side",
+    "grayscale",
+    "header_size",
+    "load_image",
+    "megapixels",
+    "save_image",
+]
