@@ -7,10 +7,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from phgs_cli.camera import Camera, load_camera
-from phgs_cli.evaluate import render
-from phgs_cli.image import load_image
-from phgs_cli.ply import read_gaussians
+from phgs_cli.io.camera import Camera, load_camera
+from phgs_cli.io.image import load_image
+from phgs_cli.io.ply import read_gaussians
+from phgs_cli.raster import render_image as render
 from phgs_cli.refine.fit import (
     FitOptions,
     fit_source_view,
