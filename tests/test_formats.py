@@ -115,6 +115,7 @@ def test_spz_round_trip_within_fixed_steps(tmp_path, version):
     F.write_any(gs, p, spz_version=version)
     assert spz.file_version(p) == version
     back = F.read_any(p)
+    gs = gs.subset(spz.write_order(gs))  # the writer's Morton order
     assert np.abs(back.means - gs.means).max() <= 0.5 / 4096 + 1e-6  # 12 fractional bits
     assert np.abs(back.log_scales - gs.log_scales).max() <= 0.5 / 16 + 1e-6
     assert np.abs(back.sh_dc - gs.sh_dc).max() <= 0.5 / (0.15 * 255) + 1e-6
@@ -259,7 +260,10 @@ def test_sh_bands_a_format_cannot_store_are_reported(tmp_path):
     assert any("SH degree 2 is reduced to 0" in w for w in warnings)
     F.write_any(gs, tmp_path / "x.splat")
     assert F.read_any(tmp_path / "x.splat").sh_degree == 0
-    assert F.losses(gs, F.format_for_output("x.spz")) == []
+    # SPZ keeps degree 2; what it changes is the order.
+    assert F.losses(gs, F.format_for_output("x.spz")) == [
+        "spz stores the Gaussians in Morton order, not the input's"
+    ]
 
 
 def sharp_scene(tmp_path, n=1500):

@@ -46,7 +46,7 @@ FORMATS: dict[str, Format] = {
         Format("ply", (".ply",), "phgs_cli.io.ply", 3, False, True),
         Format("compressed.ply", (".compressed.ply",), "phgs_cli.io.formats.compressed_ply", 3,
                True, False),
-        Format("spz", (".spz",), "phgs_cli.io.formats.spz", 3, False, False),
+        Format("spz", (".spz",), "phgs_cli.io.formats.spz", 3, True, False),
         Format("sog", (".sog",), "phgs_cli.io.formats.sog", 3, True, False),
         Format("splat", (".splat",), "phgs_cli.io.formats.splat", 0, False, False),
     )

@@ -23,9 +23,9 @@ from phgs_cli.io.atomic import atomic_output
 from phgs_cli.io.formats.packing import (
     from_smallest_three,
     logit,
-    morton_order,
     unit_quat_largest,
     unpack_unorm,
+    write_order,
 )
 
 CHUNK = 256
@@ -44,11 +44,6 @@ QUANTISATION = {
     "sh_rest": "8 bits over [-4, 4] (step 1/32)",
 }
 ROT_NORM = np.float32(np.sqrt(2.0))
-
-
-def write_order(gs: GaussianSet) -> np.ndarray:
-    """The order the writer stores ``gs`` in (Morton order of the centres)."""
-    return morton_order(gs.means)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -72,6 +72,11 @@ def morton_order(means: np.ndarray) -> np.ndarray:
     return np.argsort(_morton_codes(means, lo, 1023.0 / span))
 
 
+def write_order(gs) -> np.ndarray:
+    """The order the Morton-ordered writers store ``gs`` in (Morton order of the centres)."""
+    return morton_order(gs.means)
+
+
 def u8(x: np.ndarray) -> np.ndarray:
     """Round to the nearest integer in [0, 255]."""
     return np.clip(np.rint(x), 0, 255).astype(np.uint8)

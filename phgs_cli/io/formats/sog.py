@@ -35,7 +35,12 @@ import numpy as np
 from phgs_cli.errors import FormatError
 from phgs_cli.gaussians import SH_REST_COUNTS, GaussianSet, sigmoid
 from phgs_cli.io.atomic import atomic_output
-from phgs_cli.io.formats.packing import from_smallest_three, logit, morton_order, smallest_three
+from phgs_cli.io.formats.packing import (
+    from_smallest_three,
+    logit,
+    smallest_three,
+    write_order,
+)
 
 SH_ITERATIONS = 10
 CODEBOOK_ITERATIONS = 30
@@ -243,7 +248,7 @@ def _plane(n: int, width: int, height: int, channels: list[np.ndarray], alpha=25
 
 def encode(gs: GaussianSet, iterations: int = SH_ITERATIONS) -> bytes:
     """The whole ``.sog`` (zip) for ``gs``, Gaussians in Morton order."""
-    order = morton_order(gs.means)
+    order = write_order(gs)
     n = len(gs)
     width, height = texture_size(n)
     means = _log_transform(gs.means[order].astype(np.float64))
@@ -402,8 +407,3 @@ def _decode(zf: zipfile.ZipFile, meta: dict, path) -> GaussianSet:
         sh_dc=dc_book[s0[:, :3]],
         sh_rest=sh_rest,
     )
-
-
-def write_order(gs: GaussianSet) -> np.ndarray:
-    """The order the writer stores ``gs`` in (Morton order of the centres)."""
-    return morton_order(gs.means)
