@@ -313,23 +313,22 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         model, meta = load_refiner_shared(options.weights)  # once a process for a batch
         timings["load_refiner"] = time.perf_counter() - t
         t = time.perf_counter()
-        renders: dict = {}
-        refined, _ = refine_gaussians(pruned, image, camera, model, steps, eps2d, renders=renders)
+        refined = refine_gaussians(pruned, image, camera, model, steps, eps2d)
         timings["refine"] = time.perf_counter() - t
         extra["refiner"] = {
             k: meta.get(k) for k in ("architecture", "format_version", "train_steps")
         }
-        extra["refine_step_kept"] = renders["step_kept"]
-        extra["refine_psnr_by_step"] = renders["psnr_by_step"]
-        if renders["step_kept"] < steps:
+        extra["refine_step_kept"] = refined.step_kept
+        extra["refine_psnr_by_step"] = refined.psnr_by_step
+        if refined.step_kept < steps:
             reason = (
                 "no step improved the source view: the reduced set is written unrefined"
-                if renders["step_kept"] == 0
-                else f"step {renders['step_kept']} matched the source view best"
+                if refined.step_kept == 0
+                else f"step {refined.step_kept} matched the source view best"
             )
             extra["refine_note"] = reason
         warnings = []
-        bad = [t for t, p in enumerate(renders["psnr_by_step"]) if p == float("-inf")]
+        bad = [t for t, p in enumerate(refined.psnr_by_step) if p == float("-inf")]
         if bad:
             word = "step" if len(bad) == 1 else "steps"
             warnings.append(
@@ -343,9 +342,9 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
             extra["warnings"] = warnings
         # The refiner rendered the pruned and the refined set at the source view already;
         # clipped as evaluate.render clips.
-        pruned_render = np.clip(renders["initial"].astype(np.float64), 0.0, 1.0)
-        out_render = np.clip(renders["final"].astype(np.float64), 0.0, 1.0)
-        pruned = refined
+        pruned_render = np.clip(refined.initial_render.astype(np.float64), 0.0, 1.0)
+        out_render = np.clip(refined.render.astype(np.float64), 0.0, 1.0)
+        pruned = refined.gaussians
     if options.fit_steps > 0:
         from phgs_cli.refine.fit import FitOptions, fit_source_view
 

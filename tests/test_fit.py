@@ -14,7 +14,6 @@ from phgs_cli.raster import render_image as render
 from phgs_cli.refine.fit import (
     FitOptions,
     fit_source_view,
-    fit_source_view_torch,
     median_depth,
     nearby_cameras,
     view_schedule,
@@ -89,7 +88,7 @@ def test_the_numpy_fit_matches_the_autograd_fit_and_leaves_its_input_alone(examp
     shifted = replace(gs, sh_dc=gs.sh_dc + 0.2, opacity_logits=gs.opacity_logits - 0.5)
     before = {k: getattr(shifted, k).copy() for k in ("sh_dc", "opacity_logits", "log_scales")}
     fast = fit_source_view(shifted, img, cam, FitOptions(iterations=6))
-    slow = fit_source_view_torch(shifted, img, cam, FitOptions(iterations=6))
+    slow = fit_source_view(shifted, img, cam, FitOptions(iterations=6), backend="torch")
     for k, v in before.items():
         np.testing.assert_array_equal(getattr(shifted, k), v)
     np.testing.assert_allclose(fast.psnr_by_iteration, slow.psnr_by_iteration, atol=1e-3)
@@ -125,7 +124,7 @@ def test_the_numpy_fit_matches_the_autograd_fit_with_nearby_views(example_dir):
     start = _shifted(gs, 0.2, -0.5)
     opts = FitOptions(iterations=7, nearby_views=3, baseline=0.08)
     fast = fit_source_view(start, img, cam, opts, dense=gs)
-    slow = fit_source_view_torch(start, img, cam, opts, dense=gs)
+    slow = fit_source_view(start, img, cam, opts, dense=gs, backend="torch")
     assert fast.iterations_evaluated == slow.iterations_evaluated == [0, 4, 7]
     np.testing.assert_allclose(fast.psnr_by_iteration, slow.psnr_by_iteration, atol=1e-3)
     assert fast.iteration_kept == slow.iteration_kept

@@ -302,7 +302,8 @@ def test_bundled_weights_load_and_refine_the_example(example_dir):
     assert meta["architecture"] == "phgs-recurrent-refiner" and int(meta["train_steps"]) > 0
     gs = read_gaussians(example_dir / "dense.ply").subset(np.arange(0, 40960, 2))
     cam = load_camera(example_dir / "camera.json")
-    out, render = refine_gaussians(gs, load_image(example_dir / "source.png"), cam, model, 2)
+    res = refine_gaussians(gs, load_image(example_dir / "source.png"), cam, model, 2)
+    out, render = res.gaussians, res.render
     assert render.shape == (cam.height, cam.width, 3) and np.isfinite(render).all()
     # Bounded updates: at most 2 steps of 0.5 on the opacity logit, 0.2 on log-scales.
     assert np.abs(out.opacity_logits - gs.opacity_logits).max() <= 1.0 + 1e-5
@@ -333,14 +334,13 @@ def test_refine_hands_back_the_renders_it_made(example_dir):
     torch.nn.init.normal_(model.update.fc2.weight, std=0.1)
     gs = read_gaussians(example_dir / "dense.ply").subset(np.arange(0, 40960, 3))
     cam = load_camera(example_dir / "camera.json")
-    renders: dict = {}
-    out, last = refine_gaussians(
-        gs, load_image(example_dir / "source.png"), cam, model, 2, 0.3, renders=renders
-    )
+    res = refine_gaussians(gs, load_image(example_dir / "source.png"), cam, model, 2, 0.3)
     # The same pictures a separate render of the input and of the output gives.
-    np.testing.assert_allclose(np.clip(renders["initial"], 0, 1), render(gs, cam, 0.3), atol=1e-6)
-    np.testing.assert_allclose(np.clip(renders["final"], 0, 1), render(out, cam, 0.3), atol=1e-6)
-    np.testing.assert_array_equal(renders["final"], last)
+    np.testing.assert_allclose(np.clip(res.initial_render, 0, 1), render(gs, cam, 0.3), atol=1e-6)
+    np.testing.assert_allclose(
+        np.clip(res.render, 0, 1), render(res.gaussians, cam, 0.3), atol=1e-6
+    )
+    assert len(res.psnr_by_step) == 3 and 0 <= res.step_kept <= 2
 
 
 def test_chunked_inference_step_equals_the_training_step():
@@ -528,7 +528,7 @@ def test_compact_refines_at_the_downscaled_source_view(example_dir, tmp_path, ca
     model, _ = load_refiner(w)
     img = fit_long_side(load_image(example_dir / "source.png"), 48)
     cam = load_camera(example_dir / "camera.json").scaled_to(48, 32)
-    want, _ = refine_gaussians(read_gaussians(pruned), img, cam, model, 1, eps2d=0.3)
+    want = refine_gaussians(read_gaussians(pruned), img, cam, model, 1, eps2d=0.3).gaussians
     got = read_gaussians(out)
     for name in ("means", "opacity_logits", "log_scales", "quats", "sh_dc"):
         np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-6, atol=1e-6)

@@ -40,13 +40,12 @@ def _dark(p):
 def test_a_refiner_that_only_hurts_leaves_the_set_as_given(example_dir, monkeypatch):
     gs, img, cam = _scene(example_dir)
     monkeypatch.setattr(refine_mod, "unroll", _fake_unroll(lambda p: [_dark(p)] * 3))
-    renders: dict = {}
-    out, last = refine_mod.refine_gaussians(gs, img, cam, model=_Model(), steps=3, renders=renders)
-    assert out is gs
-    assert renders["step_kept"] == 0
-    assert len(renders["psnr_by_step"]) == 4
-    assert max(renders["psnr_by_step"][1:]) < renders["psnr_by_step"][0]
-    np.testing.assert_allclose(np.clip(last, 0, 1), render(gs, cam, 0.3), atol=1e-6)
+    res = refine_mod.refine_gaussians(gs, img, cam, model=_Model(), steps=3)
+    assert res.gaussians is gs
+    assert res.step_kept == 0
+    assert len(res.psnr_by_step) == 4
+    assert max(res.psnr_by_step[1:]) < res.psnr_by_step[0]
+    np.testing.assert_allclose(np.clip(res.render, 0, 1), render(gs, cam, 0.3), atol=1e-6)
 
 
 def test_the_best_step_is_kept_and_non_finite_steps_never(example_dir, monkeypatch):
@@ -63,11 +62,10 @@ def test_the_best_step_is_kept_and_non_finite_steps_never(example_dir, monkeypat
         return [_dark(p), orig, nan]
 
     monkeypatch.setattr(refine_mod, "unroll", _fake_unroll(steps))
-    renders: dict = {}
-    out, _ = refine_mod.refine_gaussians(shifted, truth, cam, _Model(), steps=3, renders=renders)
-    assert renders["step_kept"] == 2
-    assert renders["psnr_by_step"][3] == float("-inf")
-    np.testing.assert_array_equal(out.sh_dc, gs.sh_dc)
+    res = refine_mod.refine_gaussians(shifted, truth, cam, _Model(), steps=3)
+    assert res.step_kept == 2
+    assert res.psnr_by_step[3] == float("-inf")
+    np.testing.assert_array_equal(res.gaussians.sh_dc, gs.sh_dc)
 
 
 class _Model(torch.nn.Module):

@@ -10,6 +10,7 @@ from importlib import import_module
 _EXPORTS = {
     "RefinerConfig": "config",
     "RefinerModel": "model",
+    "RefineResult": "refine",
     "refine_gaussians": "refine",
     "default_steps_for": "weights",
     "default_weights_path": "weights",

@@ -17,7 +17,7 @@ view, the set as given included, so the fit never writes a set that matches the 
 worse than the reduction it started from.
 
 The loop runs on the numpy kernels and a numpy Adam (torch's update rule), so the default
-``phgs compact`` never imports torch; :func:`fit_source_view_torch` is the same fit through
+``phgs compact`` never imports torch; ``backend="torch"`` runs the same fit through
 ``torch.autograd`` and ``torch.optim.Adam``, the reference the tests compare against.
 """
 
@@ -181,19 +181,31 @@ def fit_source_view(
     eps2d: float = DEFAULT_EPS2D,
     on_step: Callable[[int], None] | None = None,
     dense: GaussianSet | None = None,
+    backend: str = "numpy",
 ) -> FitResult:
     """Fit colour, opacity and scales of ``gs`` to its source image (and ``dense`` beside it).
 
     Args:
         gs: the reduced set.
-        image: [H, W, 3] source image in [0, 1].
-        camera: the source camera at the image's size.
+        image: [H, W, 3] the source image in [0, 1], seen by ``camera`` (at its size).
+        camera: the source camera.
         options: iterations, rates and nearby views.
         eps2d: rasterizer dilation.
         on_step: called with the iteration number after each step.
         dense: the set ``gs`` was reduced from, rendered at the nearby views as their
             targets (None: the source view alone).
+        backend: ``numpy`` (the kernels and a numpy Adam) or ``torch`` (autograd and
+            ``torch.optim.Adam``: the reference, slower).
     """
+    if backend not in ("numpy", "torch"):
+        raise UsageError(f"fit backend must be numpy or torch, got {backend!r}")
+    options = options or FitOptions()
+    views = fit_views(dense, image, camera, options, eps2d)
+    run = _fit_numpy if backend == "numpy" else _fit_torch
+    return run(gs, views, options, eps2d, on_step)
+
+
+def _fit_numpy(gs, views, options, eps2d, on_step) -> FitResult:
     from phgs_cli.raster.numpy_api import (
         Settings,
         backward_numpy,
@@ -201,8 +213,6 @@ def fit_source_view(
         gaussian_arrays,
     )
 
-    options = options or FitOptions()
-    views = fit_views(dense, image, camera, options, eps2d)
     params = gaussian_arrays(gs)  # means, quats, log_scales, opacity_logits, sh
     params[2], params[3] = params[2].copy(), params[3].copy()  # may share gs's memory
     settings = [Settings.make(v.camera, gs.sh_degree, eps2d, 0.01, 1e10) for v in views]
@@ -223,6 +233,36 @@ def fit_source_view(
         grads = backward_numpy(params, fwd, v_color, zeros[j], zeros[j], settings[j])
         for k, opt in adam.items():
             opt.step(_view(params, k), _view(grads, k))
+        if on_step is not None:
+            on_step(it + 1)
+    return track.result(gs, len(views))
+
+
+def _fit_torch(gs, views, options, eps2d, on_step) -> FitResult:
+    import torch
+
+    from phgs_cli.refine.refine import make_renderer, refinable_tensors
+
+    p, sh_rest = refinable_tensors(gs)
+    renders = [make_renderer(v.camera, sh_rest, eps2d) for v in views]
+    targets = [torch.from_numpy(v.image) for v in views]
+    rates = dict(options.rates)
+    fitted = {k: p[k].clone().requires_grad_(True) for k in rates}
+    opt = torch.optim.Adam([{"params": [fitted[k]], "lr": r} for k, r in rates.items()])
+    track = _Best()
+    for it, j in enumerate(view_schedule(options.iterations, len(views))):
+        img = renders[j]({**p, **fitted})
+        if j == 0:
+            finite = all(bool(torch.isfinite(v).all()) for v in fitted.values())
+            track.see(
+                it, img.detach().numpy(), views[0].image, finite,
+                lambda: {k: v.detach().numpy() for k, v in fitted.items()},
+            )  # fmt: skip
+        if it == options.iterations:
+            break
+        opt.zero_grad(set_to_none=True)
+        torch.mean((img - targets[j]) ** 2).backward()
+        opt.step()
         if on_step is not None:
             on_step(it + 1)
     return track.result(gs, len(views))
@@ -295,44 +335,3 @@ class _Adam:
         c2 = 1.0 - self.b2**self.t
         denom = np.sqrt(self.v) / np.float32(np.sqrt(c2)) + np.float32(self.eps)
         p -= np.float32(self.lr / c1) * (self.m / denom)
-
-
-def fit_source_view_torch(
-    gs: GaussianSet,
-    image: np.ndarray,
-    camera: Camera,
-    options: FitOptions | None = None,
-    eps2d: float = DEFAULT_EPS2D,
-    on_step: Callable[[int], None] | None = None,
-    dense: GaussianSet | None = None,
-) -> FitResult:
-    """:func:`fit_source_view` through ``torch.autograd`` and ``torch.optim.Adam`` (slower)."""
-    import torch
-
-    from phgs_cli.refine.refine import make_renderer, refinable_tensors
-
-    options = options or FitOptions()
-    views = fit_views(dense, image, camera, options, eps2d)
-    p, sh_rest = refinable_tensors(gs)
-    renders = [make_renderer(v.camera, sh_rest, eps2d) for v in views]
-    targets = [torch.from_numpy(v.image) for v in views]
-    rates = dict(options.rates)
-    fitted = {k: p[k].clone().requires_grad_(True) for k in rates}
-    opt = torch.optim.Adam([{"params": [fitted[k]], "lr": r} for k, r in rates.items()])
-    track = _Best()
-    for it, j in enumerate(view_schedule(options.iterations, len(views))):
-        img = renders[j]({**p, **fitted})
-        if j == 0:
-            finite = all(bool(torch.isfinite(v).all()) for v in fitted.values())
-            track.see(
-                it, img.detach().numpy(), views[0].image, finite,
-                lambda: {k: v.detach().numpy() for k, v in fitted.items()},
-            )  # fmt: skip
-        if it == options.iterations:
-            break
-        opt.zero_grad(set_to_none=True)
-        torch.mean((img - targets[j]) ** 2).backward()
-        opt.step()
-        if on_step is not None:
-            on_step(it + 1)
-    return track.result(gs, len(views))

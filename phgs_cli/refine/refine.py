@@ -154,6 +154,25 @@ def _finite(p: dict[str, torch.Tensor]) -> bool:
     return all(bool(torch.isfinite(v).all()) for v in p.values())
 
 
+@dataclass
+class RefineResult:
+    """A refinement run: the step kept and the source-view renders it made anyway.
+
+    Attributes:
+        gaussians: the set at the step kept (the input itself when step 0 was best).
+        render: [H, W, 3] its source-view render (unclipped).
+        initial_render: [H, W, 3] the source-view render of the set as given.
+        psnr_by_step: source-view PSNR of every step, step 0 first (-inf: non-finite).
+        step_kept: index into ``psnr_by_step``.
+    """
+
+    gaussians: GaussianSet
+    render: np.ndarray
+    initial_render: np.ndarray
+    psnr_by_step: list[float]
+    step_kept: int
+
+
 def refine_gaussians(
     gs: GaussianSet,
     image: np.ndarray,
@@ -162,8 +181,7 @@ def refine_gaussians(
     steps: int = 4,
     eps2d: float = DEFAULT_EPS2D,
     on_step: Callable[[int], None] | None = None,
-    renders: dict | None = None,
-) -> tuple[GaussianSet, np.ndarray]:
+) -> RefineResult:
     """Refine a reduced set at inference and keep its best step (no autograd graph is kept).
 
     Every step's source-view render exists anyway, so the step returned is the one whose
@@ -177,14 +195,12 @@ def refine_gaussians(
         camera: source camera at the image's size.
         model: a trained :class:`RefinerModel`.
         steps: T, the most steps run.
-        renders: if given, receives the source-view renders it made anyway, [H, W, 3]
-            numpy: ``"initial"`` (the set as given) and ``"final"`` (the step kept), and
-            ``"psnr_by_step"`` (source-view PSNR after each step, step 0 first) and
-            ``"step_kept"``.
+        eps2d: rasterizer dilation.
+        on_step: called with the step number after each step.
 
     Returns:
-        The refined set (same layout, extras and order; SH rest unchanged) and its
-        [H, W, 3] source-view render.
+        The step kept (same layout, extras and order; SH rest unchanged) and the
+        source-view renders made on the way.
     """
     from dataclasses import replace
 
@@ -201,15 +217,8 @@ def refine_gaussians(
     scores = [_source_psnr(r, img) if _finite(q) else float("-inf") for q, r in results]
     best = int(np.argmax(scores))  # the earliest of equals: step 0 wins a tie
     final, last = results[best]
-    if renders is not None:
-        renders.update(
-            initial=first.numpy(),
-            final=last.numpy(),
-            psnr_by_step=scores,
-            step_kept=best,
-        )
     if best == 0:
-        return gs, last.numpy()
+        return RefineResult(gs, last.numpy(), first.numpy(), scores, 0)
 
     def back(name, like):
         return final[name].numpy().astype(like.dtype, copy=False)
@@ -222,4 +231,4 @@ def refine_gaussians(
         opacity_logits=back("opacity_logits", gs.opacity_logits),
         sh_dc=back("sh_dc", gs.sh_dc),
     )
-    return out, last.numpy()
+    return RefineResult(out, last.numpy(), first.numpy(), scores, best)
