@@ -3,10 +3,11 @@
 Each run is a whole ``python -m phgs_cli compact --manifest`` process (cluster start-up and
 worker warm-up included) over ``--rows`` Flash3D-size rows (286,720 Gaussians): the scenes
 of ``--flash3d`` (made by ``phgs synth DIR --split test --scenes 2``) reused with distinct
-outputs. Prints, per refinement setting and mode, the median rows per minute over ``--runs``
-(with min and max: the machine may be shared), the speed-up over sequential (also run
-with one numba/torch thread, the setting of a ``--workers 2`` worker on 2 cores), the median
-seconds a row spends in ``compact_file`` (from ``--results``) and the overhead per row:
+outputs. Prints, for the merge alone (``-T 0 --fit-steps 0``) and the defaults (merge +
+fit), per mode, the median rows per minute over ``--runs`` (with min and max: the machine
+may be shared), the speed-up over sequential (also run with one numba/torch thread, the
+setting of a ``--workers 2`` worker on 2 cores), the median seconds a row spends in
+``compact_file`` (from ``--results``) and the overhead per row:
 ``(wall * processes - sum of row seconds) / rows``, the process time spent outside rows.
 Then Dask's own cost per task (no-op tasks on a 2-worker LocalCluster), one SHARP-size row
 (1,179,648 Gaussians, ``--sharp`` made by ``phgs synth DIR --preset sharp --split test``) on
@@ -32,6 +33,8 @@ sys.path.insert(0, str(ROOT))  # this checkout's phgs_cli, as the timed processe
 MODES = {"sequential": [], "--workers 1": ["--workers", "1"], "--workers 2": ["--workers", "2"],
          "seq. 1 thread": []}  # fmt: skip
 ONE_THREAD = {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+# The reduction alone (no refiner, no fit): the cheapest row, where per-row overhead shows most.
+MERGE_ONLY = ["-T", "0", "--fit-steps", "0"]
 
 
 def scenes_of(folder: Path) -> list[Path]:
@@ -101,7 +104,7 @@ def main() -> None:
     ap.add_argument("--sharp", type=Path, required=True)
     ap.add_argument("--rows", type=int, default=16)
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--runs-default", type=int, default=1, help="Runs with refinement.")
+    ap.add_argument("--runs-default", type=int, default=1, help="Runs of the defaults.")
     ap.add_argument("--json", type=Path, help="Also write the figures here.")
     args = ap.parse_args()
     flash = scenes_of(args.flash3d)
@@ -110,8 +113,8 @@ def main() -> None:
                  "load_before": os.getloadavg()}  # fmt: skip
     print(f"{args.rows} Flash3D-size rows, keep 0.5, {doc['cores']} cores; load average "
           f"{doc['load_before'][0]:.1f} at the start (other jobs share the machine)")  # fmt: skip
-    for label, steps, runs in (("T = 0", ["-T", "0"], args.runs),
-                               ("default T", [], args.runs_default)):  # fmt: skip
+    for label, steps, runs in (("merge only", MERGE_ONLY, args.runs),
+                               ("defaults", [], args.runs_default)):  # fmt: skip
         doc[label] = {}
         for mode, flags in MODES.items():
             env = ONE_THREAD if mode == "seq. 1 thread" else None
@@ -135,7 +138,7 @@ def main() -> None:
             }
         seq = statistics.median(doc[label]["sequential"]["rows_per_min"])
         seq_steady = statistics.median(doc[label]["sequential"]["steady_rows_per_min"])
-        print(f"\n{label} (T = {doc[label]['sequential']['steps']}), {runs} run(s) each; "
+        print(f"\n{label} ({' '.join(steps) or 'merge + fit'}), {runs} run(s) each; "
               "whole process, then from the first row's start to the last row's end:")  # fmt: skip
         print(f"  {'mode':<12} {'rows/min, median (min, max)':<32} speed-up  "
               f"{'steady rows/min':<32} speed-up  row s  row CPU s  overhead/row s")  # fmt: skip
@@ -155,13 +158,13 @@ def main() -> None:
           f"{ovh['round_trip_s'] * 1e3:.1f} ms one submit-and-wait")  # fmt: skip
     sharp = scenes_of(args.sharp)
     doc["sharp"] = {}
-    for label, steps in (("T = 0", ["-T", "0"]), ("default T", [])):
+    for label, steps in (("merge only", MERGE_ONLY), ("defaults", [])):
         # Two rows on two 1-thread workers: a SHARP row as one worker of a cluster runs it.
         got = run_batch(sharp, 2, ["--workers", "2"], steps, work)
         doc["sharp"][label] = {"row_s": statistics.median(got["row_seconds"]),
                                "row_cpu_s": statistics.median(got["row_cpu"]),
                                "steps": got["steps"]}  # fmt: skip
-        print(f"SHARP-size row, 1 thread, {label} (T = {got['steps']}): "
+        print(f"SHARP-size row, 1 thread, {label}: "
               f"{doc['sharp'][label]['row_s']:.1f} s wall, "
               f"{doc['sharp'][label]['row_cpu_s']:.1f} s CPU")  # fmt: skip
     print(
