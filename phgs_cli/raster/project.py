@@ -42,6 +42,36 @@ def _rotmat(qw, qx, qy, qz):
 
 
 @njit(cache=True, inline="always")
+def _sandwich(m, s00, s01, s02, s11, s12, s22):
+    """``M S M^T`` of a symmetric 3x3 ``S`` (given by its upper triangle), all 9 entries.
+
+    ``m``: any array whose ``[:3, :3]`` is ``M`` (a transposed view works). Computed as
+    ``A = M S``, then ``A M^T``; the two triangles round differently, and each caller reads
+    the one whose order of sums it wants.
+    """
+    a00 = m[0, 0] * s00 + m[0, 1] * s01 + m[0, 2] * s02
+    a01 = m[0, 0] * s01 + m[0, 1] * s11 + m[0, 2] * s12
+    a02 = m[0, 0] * s02 + m[0, 1] * s12 + m[0, 2] * s22
+    a10 = m[1, 0] * s00 + m[1, 1] * s01 + m[1, 2] * s02
+    a11 = m[1, 0] * s01 + m[1, 1] * s11 + m[1, 2] * s12
+    a12 = m[1, 0] * s02 + m[1, 1] * s12 + m[1, 2] * s22
+    a20 = m[2, 0] * s00 + m[2, 1] * s01 + m[2, 2] * s02
+    a21 = m[2, 0] * s01 + m[2, 1] * s11 + m[2, 2] * s12
+    a22 = m[2, 0] * s02 + m[2, 1] * s12 + m[2, 2] * s22
+    return (
+        a00 * m[0, 0] + a01 * m[0, 1] + a02 * m[0, 2],
+        a00 * m[1, 0] + a01 * m[1, 1] + a02 * m[1, 2],
+        a00 * m[2, 0] + a01 * m[2, 1] + a02 * m[2, 2],
+        a10 * m[0, 0] + a11 * m[0, 1] + a12 * m[0, 2],
+        a10 * m[1, 0] + a11 * m[1, 1] + a12 * m[1, 2],
+        a10 * m[2, 0] + a11 * m[2, 1] + a12 * m[2, 2],
+        a20 * m[0, 0] + a21 * m[0, 1] + a22 * m[0, 2],
+        a20 * m[1, 0] + a21 * m[1, 1] + a22 * m[1, 2],
+        a20 * m[2, 0] + a21 * m[2, 1] + a22 * m[2, 2],
+    )
+
+
+@njit(cache=True, inline="always")
 def _camera_cov(rm, s0, s1, s2, v):
     """Camera-frame covariance ``V R S S R^T V^T`` (6 unique entries) of one Gaussian.
 
@@ -57,23 +87,8 @@ def _camera_cov(rm, s0, s1, s2, v):
     s11 = m10 * m10 + m11 * m11 + m12 * m12
     s12 = m10 * m20 + m11 * m21 + m12 * m22
     s22 = m20 * m20 + m21 * m21 + m22 * m22
-    # A = V Sigma, then C = A V^T (symmetric).
-    a00 = v[0, 0] * s00 + v[0, 1] * s01 + v[0, 2] * s02
-    a01 = v[0, 0] * s01 + v[0, 1] * s11 + v[0, 2] * s12
-    a02 = v[0, 0] * s02 + v[0, 1] * s12 + v[0, 2] * s22
-    a10 = v[1, 0] * s00 + v[1, 1] * s01 + v[1, 2] * s02
-    a11 = v[1, 0] * s01 + v[1, 1] * s11 + v[1, 2] * s12
-    a12 = v[1, 0] * s02 + v[1, 1] * s12 + v[1, 2] * s22
-    a20 = v[2, 0] * s00 + v[2, 1] * s01 + v[2, 2] * s02
-    a21 = v[2, 0] * s01 + v[2, 1] * s11 + v[2, 2] * s12
-    a22 = v[2, 0] * s02 + v[2, 1] * s12 + v[2, 2] * s22
-    c00 = a00 * v[0, 0] + a01 * v[0, 1] + a02 * v[0, 2]
-    c01 = a00 * v[1, 0] + a01 * v[1, 1] + a02 * v[1, 2]
-    c02 = a00 * v[2, 0] + a01 * v[2, 1] + a02 * v[2, 2]
-    c11 = a10 * v[1, 0] + a11 * v[1, 1] + a12 * v[1, 2]
-    c12 = a10 * v[2, 0] + a11 * v[2, 1] + a12 * v[2, 2]
-    c22 = a20 * v[2, 0] + a21 * v[2, 1] + a22 * v[2, 2]
-    return c00, c01, c02, c11, c12, c22, m00, m01, m02, m10, m11, m12, m20, m21, m22
+    c = _sandwich(v, s00, s01, s02, s11, s12, s22)
+    return c[0], c[1], c[2], c[4], c[5], c[8], m00, m01, m02, m10, m11, m12, m20, m21, m22
 
 
 @njit(cache=True, inline="always")
@@ -87,6 +102,79 @@ def _clip_limits(intr):
         cy / fy + CLIP_EXTRA * tan_y,
         (h - cy) / fy + CLIP_EXTRA * tan_y,
     )
+
+
+@njit(cache=True, inline="always")
+def _camera_point(means, i, view):
+    """Mean ``i`` in float64, world then camera frame: ``px, py, pz, xc, yc, zc``."""
+    px, py, pz = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
+    xc = view[0, 0] * px + view[0, 1] * py + view[0, 2] * pz + view[0, 3]
+    yc = view[1, 0] * px + view[1, 1] * py + view[1, 2] * pz + view[1, 3]
+    zc = view[2, 0] * px + view[2, 1] * py + view[2, 2] * pz + view[2, 3]
+    return px, py, pz, xc, yc, zc
+
+
+@njit(cache=True, inline="always")
+def _opacity(logit):
+    return 1.0 / (1.0 + math.exp(-np.float64(logit)))
+
+
+@njit(cache=True, inline="always")
+def _sh_colour(sh, i, nb, px, py, pz, campos):
+    """Unclamped SH colour of Gaussian ``i`` along the camera-centre-to-mean direction.
+
+    Returns:
+        ``r, g, b``, the basis tuple, the unit direction ``ux, uy, uz`` and ``1 / |dir|``.
+    """
+    dx, dy, dz = px - campos[0], py - campos[1], pz - campos[2]
+    dn = 1.0 / max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-12)
+    ux, uy, uz = dx * dn, dy * dn, dz * dn
+    bs = sh_basis(ux, uy, uz)
+    r = 0.5
+    g = 0.5
+    bl = 0.5
+    for k in range(nb):
+        bk = bs[k]
+        r += bk * sh[i, k, 0]
+        g += bk * sh[i, k, 1]
+        bl += bk * sh[i, k, 2]
+    return r, g, bl, bs, ux, uy, uz, dn
+
+
+@njit(cache=True, inline="always")
+def _gaussian_cov(quats, log_scales, i, view):
+    """Gaussian ``i``'s rotation tuple (``_rotmat``), scales and camera covariance tuple."""
+    rm = _rotmat(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
+    s0 = math.exp(log_scales[i, 0])
+    s1 = math.exp(log_scales[i, 1])
+    s2 = math.exp(log_scales[i, 2])
+    return rm, s0, s1, s2, _camera_cov(rm, s0, s1, s2, view)
+
+
+@njit(cache=True, inline="always")
+def _cov2d(xc, yc, zc, cv, fx, fy, limits, eps2d):
+    """EWA screen covariance ``J C J^T + eps2d I`` with gsplat's clipped Jacobian.
+
+    ``cv``: the camera covariance tuple of ``_camera_cov``; ``limits``: ``_clip_limits``.
+
+    Returns:
+        ``a, b, c`` (its upper triangle), the Jacobian's ``j00, j02, j11, j12``, ``rz = 1/z``,
+        the clipped ``u, v`` and the unclipped ``ur, vr`` (``x/z, y/z``).
+    """
+    c00, c01, c02, c11, c12, c22 = cv[0], cv[1], cv[2], cv[3], cv[4], cv[5]
+    lxn, lxp, lyn, lyp = limits
+    rz = 1.0 / zc
+    ur = xc * rz
+    vr = yc * rz
+    u = min(max(ur, -lxn), lxp)
+    v = min(max(vr, -lyn), lyp)
+    # J = [[fx/z, 0, -fx u/z], [0, fy/z, -fy v/z]] with the clipped u = x'/z, v = y'/z.
+    j00, j02 = fx * rz, -fx * u * rz
+    j11, j12 = fy * rz, -fy * v * rz
+    a = j00 * (j00 * c00 + j02 * c02) + j02 * (j00 * c02 + j02 * c22) + eps2d
+    b = j00 * (j11 * c01 + j12 * c02) + j02 * (j11 * c12 + j12 * c22)
+    c = j11 * (j11 * c11 + j12 * c12) + j12 * (j11 * c12 + j12 * c22) + eps2d
+    return a, b, c, j00, j02, j11, j12, rz, u, v, ur, vr
 
 
 # Per-Gaussian loops run as chunks of a plain function under a thin parallel driver: numba's
@@ -124,36 +212,19 @@ def _project_forward_range(
     proj, radii,
 ):  # fmt: skip
     fx, fy, cx, cy, w, h = intr[0], intr[1], intr[2], intr[3], intr[4], intr[5]
-    lxn, lxp, lyn, lyp = _clip_limits(intr)
+    limits = _clip_limits(intr)
     nb = (degree + 1) * (degree + 1)
     for i in range(lo, hi):
         radii[i, 0] = 0
         radii[i, 1] = 0
-        px, py, pz = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
-        xc = view[0, 0] * px + view[0, 1] * py + view[0, 2] * pz + view[0, 3]
-        yc = view[1, 0] * px + view[1, 1] * py + view[1, 2] * pz + view[1, 3]
-        zc = view[2, 0] * px + view[2, 1] * py + view[2, 2] * pz + view[2, 3]
+        px, py, pz, xc, yc, zc = _camera_point(means, i, view)
         if not (zc > near and zc < far):
             continue
-        op = 1.0 / (1.0 + math.exp(-np.float64(logits[i])))
+        op = _opacity(logits[i])
         if op < ALPHA_MIN:
             continue
-        rm = _rotmat(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
-        s0 = math.exp(log_scales[i, 0])
-        s1 = math.exp(log_scales[i, 1])
-        s2 = math.exp(log_scales[i, 2])
-        cv = _camera_cov(rm, s0, s1, s2, view)
-        c00, c01, c02, c11, c12, c22 = cv[0], cv[1], cv[2], cv[3], cv[4], cv[5]
-        rz = 1.0 / zc
-        u = min(max(xc * rz, -lxn), lxp)
-        v = min(max(yc * rz, -lyn), lyp)
-        # J = [[fx/z, 0, -fx u/z], [0, fy/z, -fy v/z]] with the clipped u = x'/z, v = y'/z.
-        j00, j02 = fx * rz, -fx * u * rz
-        j11, j12 = fy * rz, -fy * v * rz
-        # cov2d = J C J^T + eps2d I
-        a = j00 * (j00 * c00 + j02 * c02) + j02 * (j00 * c02 + j02 * c22) + eps2d
-        b = j00 * (j11 * c01 + j12 * c02) + j02 * (j11 * c12 + j12 * c22)
-        c = j11 * (j11 * c11 + j12 * c12) + j12 * (j11 * c12 + j12 * c22) + eps2d
+        cv = _gaussian_cov(quats, log_scales, i, view)[4]
+        a, b, c, _, _, _, _, rz, _, _, _, _ = _cov2d(xc, yc, zc, cv, fx, fy, limits, eps2d)
         det = a * c - b * b
         if not det > 0.0:
             continue
@@ -164,18 +235,7 @@ def _project_forward_range(
         if not (mx + rx > 0 and mx - rx < w and my + ry > 0 and my - ry < h):
             continue
         idet = 1.0 / det
-        # Colour from SH along the camera-centre-to-mean direction.
-        dx, dy, dz = px - campos[0], py - campos[1], pz - campos[2]
-        dn = 1.0 / max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-12)
-        bs = sh_basis(dx * dn, dy * dn, dz * dn)
-        r = 0.5
-        g = 0.5
-        bl = 0.5
-        for k in range(nb):
-            bk = bs[k]
-            r += bk * sh[i, k, 0]
-            g += bk * sh[i, k, 1]
-            bl += bk * sh[i, k, 2]
+        r, g, bl = _sh_colour(sh, i, nb, px, py, pz, campos)[:3]
         smax = math.log(op / ALPHA_MIN) * (1.0 + SPAN_REL) + SPAN_ABS
         row = proj[i]
         row[MX] = mx
@@ -224,32 +284,21 @@ def _project_backward_range(
     v_means, v_quats, v_log_scales, v_logits, v_sh,
 ):  # fmt: skip
     fx, fy = intr[0], intr[1]
-    lxn, lxp, lyn, lyp = _clip_limits(intr)
+    limits = _clip_limits(intr)
+    lxn, lxp, lyn, lyp = limits
+    view_t = view.T
     nb = (degree + 1) * (degree + 1)
     for i in range(lo, hi):
         if radii[i, 0] == 0:
             continue
         g_mx, g_my, g_ca, g_cb, g_cc = vg[i, 0], vg[i, 1], vg[i, 2], vg[i, 3], vg[i, 4]
         g_op, g_r, g_g, g_b, g_z = vg[i, 5], vg[i, 6], vg[i, 7], vg[i, 8], vg[i, 9]
-        px, py, pz = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
-        xc = view[0, 0] * px + view[0, 1] * py + view[0, 2] * pz + view[0, 3]
-        yc = view[1, 0] * px + view[1, 1] * py + view[1, 2] * pz + view[1, 3]
-        zc = view[2, 0] * px + view[2, 1] * py + view[2, 2] * pz + view[2, 3]
-        op = 1.0 / (1.0 + math.exp(-np.float64(logits[i])))
+        px, py, pz, xc, yc, zc = _camera_point(means, i, view)
+        op = _opacity(logits[i])
         v_logits[i] = g_op * op * (1.0 - op)
 
         # --- SH colour: rgb = max(sum_k b_k(d) sh_k + 0.5, 0), d = (p - campos) / |p - campos|
-        dx, dy, dz = px - campos[0], py - campos[1], pz - campos[2]
-        dn = 1.0 / max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-12)
-        ux, uy, uz = dx * dn, dy * dn, dz * dn
-        bs = sh_basis(ux, uy, uz)
-        r = 0.5
-        g = 0.5
-        bl = 0.5
-        for k in range(nb):
-            r += bs[k] * sh[i, k, 0]
-            g += bs[k] * sh[i, k, 1]
-            bl += bs[k] * sh[i, k, 2]
+        r, g, bl, bs, ux, uy, uz, dn = _sh_colour(sh, i, nb, px, py, pz, campos)
         # The clamp passes the gradient where its input is >= 0, as torch.clamp_min does.
         vr = g_r if r >= 0.0 else 0.0
         vgc = g_g if g >= 0.0 else 0.0
@@ -266,22 +315,11 @@ def _project_backward_range(
         vpz = (gdz - uz * ug) * dn
 
         # --- covariance chain
-        rm = _rotmat(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
-        s0 = math.exp(log_scales[i, 0])
-        s1 = math.exp(log_scales[i, 1])
-        s2 = math.exp(log_scales[i, 2])
-        cv = _camera_cov(rm, s0, s1, s2, view)
+        rm, s0, s1, s2, cv = _gaussian_cov(quats, log_scales, i, view)
         c00, c01, c02, c11, c12, c22 = cv[0], cv[1], cv[2], cv[3], cv[4], cv[5]
-        rz = 1.0 / zc
-        ur = xc * rz
-        vr_ = yc * rz
-        u = min(max(ur, -lxn), lxp)
-        v = min(max(vr_, -lyn), lyp)
-        j00, j02 = fx * rz, -fx * u * rz
-        j11, j12 = fy * rz, -fy * v * rz
-        a = j00 * (j00 * c00 + j02 * c02) + j02 * (j00 * c02 + j02 * c22) + eps2d
-        b = j00 * (j11 * c01 + j12 * c02) + j02 * (j11 * c12 + j12 * c22)
-        c = j11 * (j11 * c11 + j12 * c12) + j12 * (j11 * c12 + j12 * c22) + eps2d
+        a, b, c, j00, j02, j11, j12, rz, u, v, ur, vr_ = _cov2d(
+            xc, yc, zc, cv, fx, fy, limits, eps2d
+        )
         idet = 1.0 / (a * c - b * b)
         q00, q01, q11 = c * idet, -b * idet, a * idet
         # Conic Q = S^-1 with dL/dQ as a symmetric matrix G (the off-diagonal entry is used once
@@ -337,25 +375,10 @@ def _project_backward_range(
         v_means[i, 1] = vpy
         v_means[i, 2] = vpz
 
-        # World covariance: dL/dSigma = V^T dL/dC V (symmetric, full matrix entries).
-        e00, e01, e02 = vc00, vc01, vc02
-        e11, e12, e22 = vc11, vc12, vc22
-        # B = dC V (rows of dC times V), then V^T B.
-        b00 = e00 * view[0, 0] + e01 * view[1, 0] + e02 * view[2, 0]
-        b01 = e00 * view[0, 1] + e01 * view[1, 1] + e02 * view[2, 1]
-        b02 = e00 * view[0, 2] + e01 * view[1, 2] + e02 * view[2, 2]
-        b10 = e01 * view[0, 0] + e11 * view[1, 0] + e12 * view[2, 0]
-        b11 = e01 * view[0, 1] + e11 * view[1, 1] + e12 * view[2, 1]
-        b12 = e01 * view[0, 2] + e11 * view[1, 2] + e12 * view[2, 2]
-        b20 = e02 * view[0, 0] + e12 * view[1, 0] + e22 * view[2, 0]
-        b21 = e02 * view[0, 1] + e12 * view[1, 1] + e22 * view[2, 1]
-        b22 = e02 * view[0, 2] + e12 * view[1, 2] + e22 * view[2, 2]
-        f00 = view[0, 0] * b00 + view[1, 0] * b10 + view[2, 0] * b20
-        f01 = view[0, 0] * b01 + view[1, 0] * b11 + view[2, 0] * b21
-        f02 = view[0, 0] * b02 + view[1, 0] * b12 + view[2, 0] * b22
-        f11 = view[0, 1] * b01 + view[1, 1] * b11 + view[2, 1] * b21
-        f12 = view[0, 1] * b02 + view[1, 1] * b12 + view[2, 1] * b22
-        f22 = view[0, 2] * b02 + view[1, 2] * b12 + view[2, 2] * b22
+        # World covariance: dL/dSigma = V^T dL/dC V, symmetric; read from the lower triangle,
+        # which sums dC V first and then V^T (dC V).
+        f = _sandwich(view_t, vc00, vc01, vc02, vc11, vc12, vc22)
+        f00, f01, f02, f11, f12, f22 = f[0], f[3], f[6], f[4], f[7], f[8]
         # Sigma = M M^T: dL/dM = 2 F M.
         m00, m01, m02, m10, m11, m12, m20, m21, m22 = (
             cv[6], cv[7], cv[8], cv[9], cv[10], cv[11], cv[12], cv[13], cv[14],
