@@ -13,7 +13,6 @@ import numpy as np
 from numba import njit, prange
 
 from phgs_cli.raster import _consts as K
-from phgs_cli.raster._fastmath import exp_neg
 from phgs_cli.raster.forward import (
     F_AMAX,
     F_AMIN,
@@ -21,6 +20,8 @@ from phgs_cli.raster.forward import (
     F_HALF,
     F_ONE,
     F_ZERO,
+    pixel_alpha,
+    pixel_state,
     tile_box,
     tile_rows,
 )
@@ -50,12 +51,7 @@ def _backward_span(p0, p1, pxc, pyc, mx, my, ca, cb, cc, op, r, gr, bl, z, kk,
     g_b = F_ZERO
     g_z = F_ZERO
     for p in range(np.uint64(p0), np.uint64(p1)):
-        dx = pxc[p] - mx
-        dy = pyc[p] - my
-        sigma = F_HALF * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
-        vis = exp_neg(-sigma)
-        ov = op * vis
-        alpha = min(F_AMAX, ov)
+        dx, dy, sigma, vis, ov, alpha = pixel_alpha(pxc[p], pyc[p], mx, my, ca, cb, cc, op)
         ok = (lk[p] >= kk) & (sigma >= F_ZERO) & (alpha >= F_AMIN)
         a_ok = alpha if ok else F_ZERO
         ra = F_ONE / (F_ONE - a_ok)
@@ -121,18 +117,14 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
         start = offsets[t]
         if offsets[t + 1] == start:
             continue
-        tcur = np.ones(n, np.float32)
+        # br, bg, bb, bd: the colour and depth composited behind the current Gaussian.
+        tcur, br, bg, bb, bd, lk = pixel_state(n)
         tfin = np.ones(n, np.float32)
-        br = np.zeros(n, np.float32)
-        bg = np.zeros(n, np.float32)
-        bb = np.zeros(n, np.float32)
-        bd = np.zeros(n, np.float32)
         vr = np.zeros(n, np.float32)
         vg = np.zeros(n, np.float32)
         vb = np.zeros(n, np.float32)
         vd = np.zeros(n, np.float32)
         va = np.zeros(n, np.float32)
-        lk = np.full(n, -1, np.int32)
         kmax = -1
         for iy in range(TILE):
             for ix in range(TILE):

@@ -45,6 +45,36 @@ def tile_rows(my, ey, y0, th):
     return r0, r1
 
 
+@njit(cache=True, inline="always")
+def pixel_state(n):
+    """A tile's running state over its ``n`` flat pixels, float32 [n] each but the last.
+
+    Returns:
+        transmittance (ones), the r, g, b and depth sums (zeros) and the int32
+        last-contributor index (-1: none yet).
+    """
+    return (
+        np.ones(n, np.float32), np.zeros(n, np.float32), np.zeros(n, np.float32),
+        np.zeros(n, np.float32), np.zeros(n, np.float32), np.full(n, -1, np.int32),
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always", fastmath=True)
+def pixel_alpha(x, y, mx, my, ca, cb, cc, op):
+    """gsplat's evaluation of one Gaussian at pixel centre ``x, y`` (float32 throughout).
+
+    Returns:
+        ``dx, dy`` (pixel minus mean), ``sigma``, ``vis = exp(-sigma)``, ``ov = op * vis`` and
+        the clamped ``alpha``.
+    """
+    dx = x - mx
+    dy = y - my
+    sigma = F_HALF * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
+    vis = exp_neg(-sigma)
+    ov = op * vis
+    return dx, dy, sigma, vis, ov, min(F_AMAX, ov)
+
+
 @njit(cache=True, inline="always", fastmath=True)
 def _composite_span(p0, p1, pxc, pyc, mx, my, ca, cb, cc, op, r, gr, bl, z, kk,
                     tp, cr, cg, cb_, cd, lk):  # fmt: skip
@@ -58,10 +88,7 @@ def _composite_span(p0, p1, pxc, pyc, mx, my, ca, cb, cc, op, r, gr, bl, z, kk,
     """
     wsum = F_ZERO
     for p in range(np.uint64(p0), np.uint64(p1)):
-        dx = pxc[p] - mx
-        dy = pyc[p] - my
-        sigma = F_HALF * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
-        alpha = min(F_AMAX, op * exp_neg(-sigma))
+        _, _, sigma, _, _, alpha = pixel_alpha(pxc[p], pyc[p], mx, my, ca, cb, cc, op)
         tcur = tp[p]
         nt = tcur * (F_ONE - alpha)
         valid = (tcur > F_ZERO) & (sigma >= F_ZERO) & (alpha >= F_AMIN)
@@ -96,12 +123,7 @@ def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans,
         x0, y0, tw, th = tile_box(t, tiles_x, width, height)
         start = offsets[t]
         end = offsets[t + 1]
-        tp = np.ones(npx, np.float32)
-        cr = np.zeros(npx, np.float32)
-        cg = np.zeros(npx, np.float32)
-        cb_ = np.zeros(npx, np.float32)
-        cd = np.zeros(npx, np.float32)
-        lk = np.full(npx, -1, np.int32)
+        tp, cr, cg, cb_, cd, lk = pixel_state(npx)
         # Pixels past the image edge sit far away, so no Gaussian ever reaches them.
         for iy in range(TILE):
             for ix in range(TILE):
