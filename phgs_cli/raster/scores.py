@@ -59,34 +59,59 @@ def _window(proj, g, x0, y0, th):
     return r0, r1, c0, c1
 
 
+@njit(cache=True, inline="always")
+def _pair_pixels(proj, g, kk, x0, y0, tw, th, last, pix, ev, record):
+    """The pixels that tile pair ``kk`` (Gaussian ``g``) was composited into, row by row.
+
+    Those are the pixels before their last contributor that pass gsplat's sigma and alpha
+    tests (the forward composited exactly those). With ``record``, writes their tile-local
+    rows and columns into ``pix`` [TILE * TILE, 2] and float32 ``dx, dy, exp(-sigma), alpha``
+    into ``ev`` [TILE * TILE, 4]; returns how many there are.
+    """
+    r0, r1, c0, c1 = _window(proj, g, x0, y0, th)
+    ca, cb, cc, op = proj[g, CA], proj[g, CB], proj[g, CC], proj[g, OP]
+    n = 0
+    for iy in range(r0, r1 + 1):
+        dy = np.float32(y0 + iy) + np.float32(0.5) - proj[g, MY]
+        for ix in range(c0, min(c1, tw - 1) + 1):
+            if last[y0 + iy, x0 + ix] < kk:
+                continue
+            dx = np.float32(x0 + ix) + np.float32(0.5) - proj[g, MX]
+            sigma = np.float32(0.5) * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
+            vis = np.exp(-sigma)
+            alpha = min(np.float32(K.ALPHA_MAX), op * vis)
+            if sigma >= 0 and alpha >= np.float32(K.ALPHA_MIN):
+                # A constant False lets the compiler drop the stores (hits only counts).
+                if record:
+                    pix[n, 0] = iy
+                    pix[n, 1] = ix
+                    ev[n, 0] = dx
+                    ev[n, 1] = dy
+                    ev[n, 2] = vis
+                    ev[n, 3] = alpha
+                n += 1
+    return n
+
+
+@njit(cache=True, inline="always")
+def _pixel_buffers():
+    """Scratch ``pix, ev`` for ``_pair_pixels``, one tile's worth."""
+    return np.empty((TILE * TILE, 2), np.int64), np.empty((TILE * TILE, 4), np.float32)
+
+
 # Scores run once per compaction: the pair kernels stay serial, which keeps their first
 # compile short (numba's parallel lowering of these bodies costs seconds).
 @njit(cache=True)
 def _pair_hits(proj, offsets, ids, width, height, last, out):
-    """Pixels each tile pair was composited into: before the pixel's last contributor and
-    passing gsplat's sigma and alpha tests (the forward composited exactly those)."""
+    """Pixels each tile pair was composited into (see ``_pair_pixels``)."""
     tiles_x = (width + TILE - 1) // TILE
+    pix, ev = _pixel_buffers()
     for t in range(offsets.shape[0] - 1):
         x0, y0, tw, th = tile_box(t, tiles_x, width, height)
         for k in range(offsets[t], offsets[t + 1]):
-            g = ids[k]
-            kk = k - offsets[t]
-            r0, r1, c0, c1 = _window(proj, g, x0, y0, th)
-            n = 0
-            for iy in range(r0, r1 + 1):
-                dy = np.float32(y0 + iy) + np.float32(0.5) - proj[g, MY]
-                for ix in range(c0, min(c1, tw - 1) + 1):
-                    if last[y0 + iy, x0 + ix] < kk:
-                        continue
-                    dx = np.float32(x0 + ix) + np.float32(0.5) - proj[g, MX]
-                    sigma = (
-                        np.float32(0.5) * (proj[g, CA] * dx * dx + proj[g, CC] * dy * dy)
-                        + proj[g, CB] * dx * dy
-                    )
-                    alpha = min(np.float32(K.ALPHA_MAX), proj[g, OP] * np.exp(-sigma))
-                    if sigma >= 0 and alpha >= np.float32(K.ALPHA_MIN):
-                        n += 1
-            out[k] = n
+            out[k] = _pair_pixels(
+                proj, ids[k], k - offsets[t], x0, y0, tw, th, last, pix, ev, False
+            )
 
 
 def lightgaussian_score(
@@ -109,6 +134,8 @@ def _pair_fisher(proj, offsets, ids, width, height, trans, last, out):
     ``q = dsigma/d(mx, my, conic a, b, c)``, as 15 upper-triangle entries (black background).
     """
     tiles_x = (width + TILE - 1) // TILE
+    pix, ev = _pixel_buffers()
+    q = np.empty(5)
     for t in range(offsets.shape[0] - 1):
         x0, y0, tw, th = tile_box(t, tiles_x, width, height)
         start = offsets[t]
@@ -121,45 +148,35 @@ def _pair_fisher(proj, offsets, ids, width, height, trans, last, out):
             for ix in range(tw):
                 tcur[iy, ix] = trans[y0 + iy, x0 + ix]
                 kmax = max(kmax, last[y0 + iy, x0 + ix])
-        q = np.empty(5)
         for kk in range(kmax, -1, -1):
             k = start + kk
             g = ids[k]
-            r0, r1, c0, c1 = _window(proj, g, x0, y0, th)
             ca, cb, cc, op = proj[g, CA], proj[g, CB], proj[g, CC], proj[g, OP]
             col = (proj[g, CR], proj[g, CG], proj[g, CBL])
-            for iy in range(r0, r1 + 1):
-                dy = np.float32(y0 + iy) + np.float32(0.5) - proj[g, MY]
-                for ix in range(c0, min(c1, tw - 1) + 1):
-                    if last[y0 + iy, x0 + ix] < kk:
-                        continue
-                    dx = np.float32(x0 + ix) + np.float32(0.5) - proj[g, MX]
-                    sigma = np.float32(0.5) * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
-                    vis = np.exp(-sigma)
-                    alpha = min(np.float32(K.ALPHA_MAX), op * vis)
-                    if sigma < 0 or alpha < np.float32(K.ALPHA_MIN):
-                        continue
-                    ra = 1.0 / (1.0 - alpha)
-                    tp = tcur[iy, ix] * ra
-                    tcur[iy, ix] = tp
-                    s2 = 0.0
-                    for c in range(3):
-                        d = col[c] * tp - buf[iy, ix, c] * ra
-                        s2 += d * d
-                        buf[iy, ix, c] += col[c] * alpha * tp
-                    if op * vis > K.ALPHA_MAX:
-                        continue
-                    s2 *= (op * vis) ** 2
-                    q[0] = -(ca * dx + cb * dy)
-                    q[1] = -(cb * dx + cc * dy)
-                    q[2] = 0.5 * dx * dx
-                    q[3] = dx * dy
-                    q[4] = 0.5 * dy * dy
-                    j = 0
-                    for a in range(5):
-                        for b in range(a, 5):
-                            out[k, j] += s2 * q[a] * q[b]
-                            j += 1
+            for m in range(_pair_pixels(proj, g, kk, x0, y0, tw, th, last, pix, ev, True)):
+                iy, ix = pix[m, 0], pix[m, 1]
+                dx, dy, vis, alpha = ev[m, 0], ev[m, 1], ev[m, 2], ev[m, 3]
+                ra = 1.0 / (1.0 - alpha)
+                tp = tcur[iy, ix] * ra
+                tcur[iy, ix] = tp
+                s2 = 0.0
+                for c in range(3):
+                    d = col[c] * tp - buf[iy, ix, c] * ra
+                    s2 += d * d
+                    buf[iy, ix, c] += col[c] * alpha * tp
+                if op * vis > K.ALPHA_MAX:
+                    continue
+                s2 *= (op * vis) ** 2
+                q[0] = -(ca * dx + cb * dy)
+                q[1] = -(cb * dx + cc * dy)
+                q[2] = 0.5 * dx * dx
+                q[3] = dx * dy
+                q[4] = 0.5 * dy * dy
+                j = 0
+                for a in range(5):
+                    for b in range(a, 5):
+                        out[k, j] += s2 * q[a] * q[b]
+                        j += 1
 
 
 def _param_jacobian(params, fwd, settings) -> np.ndarray:
