@@ -24,19 +24,24 @@ SH_C0 = 0.28209479177387814
 SH_REST_COUNTS = {0: 0, 1: 3, 2: 8, 3: 15}
 
 
+def rotmat_entries(w, x, y, z) -> tuple:
+    """The 9 entries, row by row, of the rotation matrix of the unit quaternion ``w, x, y, z``.
+
+    Only arithmetic operators, so the one formula serves numpy arrays, torch tensors (the
+    rasterizer's reference twin) and numba scalars (its projection kernels).
+    """
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+
+
 def quat_to_rotmat(quats: np.ndarray) -> np.ndarray:
     """[N, 4] w-first quaternions (any norm) -> [N, 3, 3] float64 rotation matrices."""
     q = np.asarray(quats, dtype=np.float64)
     q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    r = np.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    )  # fmt: skip
+    r = np.stack(rotmat_entries(q[:, 0], q[:, 1], q[:, 2], q[:, 3]), axis=-1)
     return r.reshape(-1, 3, 3)
 
 

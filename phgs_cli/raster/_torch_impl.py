@@ -14,21 +14,14 @@ import math
 import torch
 import torch.nn.functional as F
 
+from phgs_cli.gaussians import rotmat_entries
 from phgs_cli.raster import _consts as K
 from phgs_cli.raster._consts import DEFAULT_EPS2D
 
 
 def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
     """[N, 4] w-first quaternions (any norm) to [N, 3, 3] rotation matrices."""
-    w, x, y, z = F.normalize(quats, dim=-1).unbind(-1)
-    r = torch.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        dim=-1,
-    )  # fmt: skip
+    r = torch.stack(rotmat_entries(*F.normalize(quats, dim=-1).unbind(-1)), dim=-1)
     return r.reshape(-1, 3, 3)
 
 

@@ -13,6 +13,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from phgs_cli.gaussians import rotmat_entries
 from phgs_cli.raster import _consts as K
 from phgs_cli.raster.sh import sh_basis, sh_basis_vjp
 
@@ -29,16 +30,15 @@ SPAN_REL = 1e-3
 SPAN_ABS = 1e-3
 
 
+_rotmat_entries = njit(cache=True, inline="always")(rotmat_entries)
+
+
 @njit(cache=True, inline="always")
 def _rotmat(qw, qx, qy, qz):
+    """The rotation's 9 entries, then the normalised ``w, x, y, z`` and ``1 / |q|``."""
     inv = 1.0 / max(math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz), 1e-12)
     w, x, y, z = qw * inv, qx * inv, qy * inv, qz * inv
-    return (
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        w, x, y, z, inv,
-    )  # fmt: skip
+    return _rotmat_entries(w, x, y, z) + (w, x, y, z, inv)
 
 
 @njit(cache=True, inline="always")
