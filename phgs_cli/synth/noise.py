@@ -6,7 +6,8 @@ is what lets the source view, the target views and the simulated backbone agree 
 
 :func:`hash2`, :func:`value_noise` and :func:`fbm` run as numba kernels that do, per point,
 exactly the arithmetic of their numpy reference twins (``*_numpy``), in the same order, so
-their results are bit-identical (tests check it).
+their results are bit-identical (tests check it). The value-noise formula is written once,
+:func:`lattice_noise`, and run by both; the twins keep their own hash and loops.
 """
 
 from __future__ import annotations
@@ -37,20 +38,31 @@ def hash2_numpy(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
     return h.astype(np.float64) / 4294967296.0
 
 
-def value_noise_numpy(u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
-    """Reference twin of :func:`value_noise`."""
+def lattice_noise(u, v, seed, hash_fn):
+    """Value noise at ``u, v``: the lattice values ``hash_fn(ix, iy, seed)`` of the four
+    corners of each point's cell, mixed with smoothstep weights.
+
+    Operators and ``np.floor`` / ``np.int64`` only, so the one formula serves both paths:
+    :func:`value_noise_numpy` runs it on arrays with :func:`hash2_numpy`, and numba compiles
+    it for :func:`noise_at` on scalars with :func:`hash_at`.
+    """
     iu, iv = np.floor(u), np.floor(v)
     fu, fv = u - iu, v - iv
     # Smoothstep interpolation so the noise has no visible lattice creases.
     su, sv = fu * fu * (3 - 2 * fu), fv * fv * (3 - 2 * fv)
-    iu, iv = iu.astype(np.int64), iv.astype(np.int64)
-    n00 = hash2_numpy(iu, iv, seed)
-    n10 = hash2_numpy(iu + 1, iv, seed)
-    n01 = hash2_numpy(iu, iv + 1, seed)
-    n11 = hash2_numpy(iu + 1, iv + 1, seed)
+    ju, jv = np.int64(iu), np.int64(iv)
+    n00 = hash_fn(ju, jv, seed)
+    n10 = hash_fn(ju + 1, jv, seed)
+    n01 = hash_fn(ju, jv + 1, seed)
+    n11 = hash_fn(ju + 1, jv + 1, seed)
     top = n00 + su * (n10 - n00)
     bottom = n01 + su * (n11 - n01)
     return top + sv * (bottom - top)
+
+
+def value_noise_numpy(u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
+    """Reference twin of :func:`value_noise`."""
+    return lattice_noise(u, v, seed, hash2_numpy)
 
 
 def fbm_numpy(
@@ -83,19 +95,12 @@ def hash_at(ix, iy, sterm):
     return np.float64(h) / 4294967296.0
 
 
+_lattice_noise_kernel = numba.njit(cache=True, nogil=True, inline="always")(lattice_noise)
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def noise_at(u, v, sterm):
-    iu, iv = np.floor(u), np.floor(v)
-    fu, fv = u - iu, v - iv
-    su, sv = fu * fu * (3 - 2 * fu), fv * fv * (3 - 2 * fv)
-    ju, jv = np.int64(iu), np.int64(iv)
-    n00 = hash_at(ju, jv, sterm)
-    n10 = hash_at(ju + 1, jv, sterm)
-    n01 = hash_at(ju, jv + 1, sterm)
-    n11 = hash_at(ju + 1, jv + 1, sterm)
-    top = n00 + su * (n10 - n00)
-    bottom = n01 + su * (n11 - n01)
-    return top + sv * (bottom - top)
+    return _lattice_noise_kernel(u, v, sterm, hash_at)
 
 
 @numba.njit(cache=True, nogil=True)
