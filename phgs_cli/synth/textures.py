@@ -313,6 +313,18 @@ def _contrast(rng: np.random.Generator, c: tuple, amount: float) -> tuple:
     )
 
 
+# Per kind: the range of the second colour's contrast, the range of the scale, and a
+# parameter's name and range (or None). Tiles are axis-aligned and wood takes a floor colour.
+_RANDOM_SPECS = {
+    "plaster": ((0.25, 0.55), (0.03, 0.3), None),
+    "stripes": ((0.2, 0.5), (0.04, 0.3), ("duty", 0.2, 0.6)),
+    "checker": ((0.3, 0.6), (0.06, 0.35), None),
+    "tiles": ((0.2, 0.5), (0.15, 0.5), ("grout", 0.03, 0.1)),
+    "gradient": ((0.2, 0.5), (0.8, 4.0), None),
+    "wood": ((0.1, 0.3), (0.03, 0.12), None),
+}
+
+
 def random_texture(rng: np.random.Generator, role: str, kinds: tuple | None = None) -> Texture:
     """A random texture for a surface ``role`` (wall, floor, ceiling, furniture, accent, inset)."""
     if kinds is None:
@@ -327,63 +339,16 @@ def random_texture(rng: np.random.Generator, role: str, kinds: tuple | None = No
     c0 = random_colour(rng, "furniture" if role == "inset" else role)
     seed = int(rng.integers(0, 2**31 - 1))
     angle = float(rng.choice([0.0, np.pi / 2, rng.uniform(0, np.pi)]))
-    if kind == "plaster":
-        return Texture(
-            kind,
-            c0,
-            _contrast(rng, c0, rng.uniform(0.25, 0.55)),
-            float(rng.uniform(0.03, 0.3)),
-            angle,
-            seed,
-        )
-    if kind == "stripes":
-        return Texture(
-            kind,
-            c0,
-            _contrast(rng, c0, rng.uniform(0.2, 0.5)),
-            float(rng.uniform(0.04, 0.3)),
-            angle,
-            seed,
-            params={"duty": float(rng.uniform(0.2, 0.6))},
-        )
-    if kind == "checker":
-        return Texture(
-            kind,
-            c0,
-            _contrast(rng, c0, rng.uniform(0.3, 0.6)),
-            float(rng.uniform(0.06, 0.35)),
-            angle,
-            seed,
-        )
-    if kind == "tiles":
-        return Texture(
-            kind,
-            c0,
-            _contrast(rng, c0, rng.uniform(0.2, 0.5)),
-            float(rng.uniform(0.15, 0.5)),
-            0.0,
-            seed,
-            params={"grout": float(rng.uniform(0.03, 0.1))},
-        )
-    if kind == "gradient":
-        return Texture(
-            kind,
-            c0,
-            _contrast(rng, c0, rng.uniform(0.2, 0.5)),
-            float(rng.uniform(0.8, 4.0)),
-            angle,
-            seed,
-        )
-    if kind == "wood":
-        base = random_colour(rng, "floor")
-        return Texture(
-            kind,
-            base,
-            _contrast(rng, base, rng.uniform(0.1, 0.3)),
-            float(rng.uniform(0.03, 0.12)),
-            angle,
-            seed,
-        )
+    if kind in _RANDOM_SPECS:
+        contrast, scale, param = _RANDOM_SPECS[kind]
+        if kind == "wood":
+            c0 = random_colour(rng, "floor")
+        # The draws stay in this order (contrast, its hue and saturation, scale, parameter),
+        # so that a seed gives the same texture.
+        c1 = _contrast(rng, c0, rng.uniform(*contrast))
+        sc = float(rng.uniform(*scale))
+        params = {} if param is None else {param[0]: float(rng.uniform(*param[1:]))}
+        return Texture(kind, c0, c1, sc, 0.0 if kind == "tiles" else angle, seed, params=params)
     # text: dark ink on a light page or light ink on a dark board
     paper = _hsv(rng.uniform(0, 1), rng.uniform(0, 0.2), rng.uniform(0.75, 0.97))
     ink = _hsv(rng.uniform(0, 1), rng.uniform(0, 0.8), rng.uniform(0.02, 0.3))
