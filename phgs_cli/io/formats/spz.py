@@ -94,8 +94,23 @@ def _pack(means, log_s, dc, opacity_logit, quats, pos, alpha, colour, scale, rot
         rot[i] = word
 
 
-def encode_streams(gs: GaussianSet) -> list[bytes]:
-    """The uncompressed attribute streams of ``gs`` (rotations as version 3/4 store them)."""
+def encode_streams(gs: GaussianSet, order: np.ndarray | None = None) -> list[bytes]:
+    """The uncompressed attribute streams of ``gs`` (rotations as version 3/4 store them).
+
+    Args:
+        gs: the set.
+        order: [N] the order to store the Gaussians in (None: as given). Only the streamed
+            parameters are permuted, not the whole set with its extra properties.
+    """
+    if order is not None:
+        gs = GaussianSet(
+            means=gs.means[order],
+            quats=gs.quats[order],
+            log_scales=gs.log_scales[order],
+            opacity_logits=gs.opacity_logits[order],
+            sh_dc=gs.sh_dc[order],
+            sh_rest=gs.sh_rest[order],
+        )
     n = len(gs)
     pos = np.empty(9 * n, np.uint8)
     alpha = np.empty(n, np.uint8)
@@ -134,7 +149,7 @@ def encode(gs: GaussianSet, version: int = 4) -> bytes:
     """The whole ``.spz`` file for ``gs`` (in Morton order) in SPZ ``version`` 3 or 4."""
     if version not in (3, 4):
         raise ValueError(f"phgs writes SPZ version 3 or 4, not {version}")
-    streams = encode_streams(gs.subset(write_order(gs)))
+    streams = encode_streams(gs, write_order(gs))
     n, degree = len(gs), gs.sh_degree
     if version == 3:
         head = struct.pack("<IIIBBBB", MAGIC, 3, n, degree, FRACTIONAL_BITS, 0, 0)
