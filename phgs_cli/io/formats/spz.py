@@ -67,24 +67,28 @@ def quantise_sh(v: np.ndarray, bucket: int) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _pack(means, log_s, dc, opacity_logit, quats, pos, alpha, colour, scale, rot):
-    """Fill the five fixed-size streams (byte arrays [9N], [N], [3N], [3N], u32 [N])."""
+def _pack(order, means, log_s, dc, opacity_logit, quats, pos, alpha, colour, scale, rot):
+    """Fill the five fixed-size streams (byte arrays [9N], [N], [3N], [3N], u32 [N]) with the
+    Gaussians in ``order``: gathering inside the loop is faster than permuting the (possibly
+    strided, file-backed) input arrays first."""
     one = 1 << FRACTIONAL_BITS
     q = np.empty(4)
-    for i in range(len(means)):
+    for i in range(len(order)):
+        src = order[i]
         for a in range(3):
-            f = np.float64(means[i, a]) * one
+            f = np.float64(means[src, a]) * one
             f = min(max(np.rint(f), -8388608.0), 8388607.0)
             v = np.int64(f) & 0xFFFFFF
             pos[9 * i + 3 * a] = v & 0xFF
             pos[9 * i + 3 * a + 1] = (v >> 8) & 0xFF
             pos[9 * i + 3 * a + 2] = (v >> 16) & 0xFF
-            colour[3 * i + a] = min(max(np.rint(dc[i, a] * (COLOR_SCALE * 255.0) + 127.5), 0), 255)
-            scale[3 * i + a] = min(max(np.rint((log_s[i, a] + 10.0) * 16.0), 0), 255)
-        op = 1.0 / (1.0 + np.exp(-np.float64(opacity_logit[i])))
+            c = np.rint(dc[src, a] * (COLOR_SCALE * 255.0) + 127.5)
+            colour[3 * i + a] = min(max(c, 0), 255)
+            scale[3 * i + a] = min(max(np.rint((log_s[src, a] + 10.0) * 16.0), 0), 255)
+        op = 1.0 / (1.0 + np.exp(-np.float64(opacity_logit[src])))
         alpha[i] = min(max(np.rint(op * 255.0), 0), 255)
         # xyzw order (the file's); phgs's quaternions are w first.
-        largest, sign = unit_quat_largest(quats[i], q, True)
+        largest, sign = unit_quat_largest(quats[src], q, True)
         word = np.uint32(largest)
         for a in range(4):
             if a != largest:
@@ -99,30 +103,21 @@ def encode_streams(gs: GaussianSet, order: np.ndarray | None = None) -> list[byt
 
     Args:
         gs: the set.
-        order: [N] the order to store the Gaussians in (None: as given). Only the streamed
-            parameters are permuted, not the whole set with its extra properties.
+        order: [N] the order to store the Gaussians in (None: as given).
     """
-    if order is not None:
-        gs = GaussianSet(
-            means=gs.means[order],
-            quats=gs.quats[order],
-            log_scales=gs.log_scales[order],
-            opacity_logits=gs.opacity_logits[order],
-            sh_dc=gs.sh_dc[order],
-            sh_rest=gs.sh_rest[order],
-        )
     n = len(gs)
+    order = np.arange(n) if order is None else np.asarray(order, np.int64)
     pos = np.empty(9 * n, np.uint8)
     alpha = np.empty(n, np.uint8)
     colour = np.empty(3 * n, np.uint8)
     scale = np.empty(3 * n, np.uint8)
     rot = np.empty(n, "<u4")
-    _pack(gs.means, gs.log_scales, gs.sh_dc, gs.opacity_logits, gs.quats,
+    _pack(order, gs.means, gs.log_scales, gs.sh_dc, gs.opacity_logits, gs.quats,
           pos, alpha, colour, scale, rot)  # fmt: skip
     streams = [pos.tobytes(), alpha.tobytes(), colour.tobytes(), scale.tobytes(), rot.tobytes()]
     k = gs.sh_rest.shape[1]
     if k:
-        sh = gs.sh_rest.astype(np.float32).reshape(n, 3 * k)  # [N, K, 3]: RGB inner
+        sh = gs.sh_rest[order].astype(np.float32).reshape(n, 3 * k)  # [N, K, 3]: RGB inner
         q = np.empty(sh.shape, np.uint8)
         q[:, :9] = quantise_sh(sh[:, :9], SH1_BUCKET)
         q[:, 9:] = quantise_sh(sh[:, 9:], SH_REST_BUCKET)
