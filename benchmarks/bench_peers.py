@@ -100,13 +100,20 @@ def phgs_cmd(scene: Path, ratio: float, out: Path, extra: list[str]) -> list[str
     return cmd + ["--keep", str(ratio), "-o", str(out), "--quiet", "--force", *extra]
 
 
-def run_scene(scene: Path, ratios, configs: dict[str, list[str]], st: list[str]) -> dict:
+def run_scene(
+    scene: Path, ratios, configs: dict[str, list[str]], st: list[str], row: dict | None = None
+) -> dict:
+    """Score every tool at every ratio on one scene; entries already in ``row`` are kept."""
     dense = read_gaussians(scene / "dense.ply")
     views, src = load_targets(scene), load_source(scene)
     eps2d = default_eps2d(dense)
-    row = {"scene": scene.name, "eps2d": eps2d, "dense": score(dense, views, src, eps2d)}
+    row = dict(row or {})
+    if "dense" not in row:
+        row.update(scene=scene.name, eps2d=eps2d, dense=score(dense, views, src, eps2d))
     with tempfile.TemporaryDirectory() as tmp:
         for r in ratios:
+            if all(f"{t}@{r}" in row for t in [*configs, "splat-transform"]):
+                continue
             for name, extra in configs.items():
                 out = Path(tmp) / f"{name}.ply"
                 wall = timed(phgs_cmd(scene, r, out, extra))
@@ -239,7 +246,7 @@ def main() -> None:
             ):
                 continue
             t = time.perf_counter()
-            done[scene.name] = run_scene(scene, args.ratios, configs, st)
+            done[scene.name] = run_scene(scene, args.ratios, configs, st, done.get(scene.name))
             log(f"{name} {i + 1}/{len(scenes)} {scene.name}: {time.perf_counter() - t:.0f} s")
             tmp = json_path.with_suffix(".json.tmp")
             tmp.write_text(json.dumps(results, indent=1))
