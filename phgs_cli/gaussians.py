@@ -20,6 +20,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from phgs_cli.errors import InvalidGaussiansError
+
 SH_C0 = 0.28209479177387814
 SH_REST_COUNTS = {0: 0, 1: 3, 2: 8, 3: 15}
 
@@ -160,3 +162,20 @@ class GaussianSet:
         return replace(
             self, extra={k: v for k, v in self.extra.items() if k not in ("nx", "ny", "nz")}
         )
+
+
+def check_valid(gs: GaussianSet, path: str, drop_invalid: bool) -> tuple[GaussianSet, int]:
+    """Refuse (or drop, with ``drop_invalid``) Gaussians with NaN/Inf parameters."""
+    bad = gs.invalid_mask()
+    n_bad = int(bad.sum())
+    if n_bad == 0:
+        return gs, 0
+    if not drop_invalid:
+        first = int(np.flatnonzero(bad)[0])
+        names = [k for k, v in gs.param_arrays().items() if not np.isfinite(v[first]).all()]
+        raise InvalidGaussiansError(
+            f"{n_bad} Gaussians have NaN or Inf parameters (first: row {first}, "
+            f"{', '.join(names)}); pass --drop-invalid to drop them",
+            path,
+        )
+    return gs.subset(~bad), n_bad

@@ -15,14 +15,29 @@ from pathlib import Path
 
 import numpy as np
 
-from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, UsageError
-from phgs_cli.gaussians import GaussianSet
+from phgs_cli.errors import CameraError, OutputError, UsageError
+from phgs_cli.gaussians import GaussianSet, check_valid
 from phgs_cli.io.atomic import staged
 from phgs_cli.io.camera import Camera, camera_from_ply, load_camera
 from phgs_cli.io.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
 from phgs_cli.reduce.sampling import keep_count
 from phgs_cli.reduce.scores import ScoreContext, laplacian_edges, score_names, select
 from phgs_cli.refine.fit import MAX_NEARBY_VIEWS
+
+# check_valid lives with GaussianSet; the pipeline re-exports it as one of its stages.
+__all__ = [
+    "METHODS",
+    "CompactOptions",
+    "Stage",
+    "check_options",
+    "check_output",
+    "check_valid",
+    "compact_file",
+    "compact_gaussians",
+    "default_output",
+    "default_refine_steps",
+    "resolve_camera",
+]
 
 
 @dataclass
@@ -119,23 +134,6 @@ def resolve_camera(
         origin, where = "embedded", ply_path
     h, w = image.shape[:2]
     return cam.scaled_to(w, h, where), origin
-
-
-def check_valid(gs: GaussianSet, path: str, drop_invalid: bool) -> tuple[GaussianSet, int]:
-    """Refuse (or drop, with ``drop_invalid``) Gaussians with NaN/Inf parameters."""
-    bad = gs.invalid_mask()
-    n_bad = int(bad.sum())
-    if n_bad == 0:
-        return gs, 0
-    if not drop_invalid:
-        first = int(np.flatnonzero(bad)[0])
-        names = [k for k, v in gs.param_arrays().items() if not np.isfinite(v[first]).all()]
-        raise InvalidGaussiansError(
-            f"{n_bad} Gaussians have NaN or Inf parameters (first: row {first}, "
-            f"{', '.join(names)}); pass --drop-invalid to drop them",
-            path,
-        )
-    return gs.subset(~bad), n_bad
 
 
 def check_options(options: CompactOptions) -> None:

@@ -87,7 +87,7 @@ def test_weights_round_trip_and_checks(tmp_path):
     model = RefinerModel(RefinerConfig(hidden=32))
     torch.nn.init.normal_(model.update.fc2.weight)
     p = tmp_path / "w.safetensors"
-    save_refiner(model, p, steps=12, training_data="unit test")
+    save_refiner(model, p, train_steps=12, training_data="unit test")
     back, meta = load_refiner(p)
     assert back.cfg.hidden == 32 and meta["train_steps"] == "12"
     for (k, a), (_, b) in zip(model.state_dict().items(), back.state_dict().items(), strict=True):
@@ -132,9 +132,9 @@ def test_vgg_weights_load_into_the_encoder(tmp_path):
 def test_training_resumes_where_it_stopped(example_dir, tmp_path):
     from phgs_cli.refine.train import TrainOptions, train
 
-    opts = TrainOptions(steps=4, batch=1, lr=1e-3, checkpoint_every_s=1e9)
+    opts = TrainOptions(train_steps=4, batch=1, lr=1e-3, checkpoint_every_s=1e9)
     train(example_dir, tmp_path / "full.safetensors", opts, log_csv=tmp_path / "full.csv")
-    first = TrainOptions(steps=4, batch=1, lr=1e-3, checkpoint_every_s=1e9, run_steps=2)
+    first = TrainOptions(train_steps=4, batch=1, lr=1e-3, checkpoint_every_s=1e9, run_steps=2)
     train(example_dir, tmp_path / "a.safetensors", first, checkpoint=tmp_path / "a.ckpt")
     assert load_checkpoint(tmp_path / "a.ckpt")["step"] == 2
     train(example_dir, tmp_path / "b.safetensors", opts, resume=tmp_path / "a.ckpt")
@@ -153,9 +153,9 @@ def test_training_resumes_where_it_stopped(example_dir, tmp_path):
 def test_a_resumed_run_takes_the_learning_rate_asked_for(example_dir, tmp_path):
     from phgs_cli.refine.train import TrainOptions, train
 
-    first = TrainOptions(steps=3, batch=1, lr=1e-3, checkpoint_every_s=1e9, run_steps=1)
+    first = TrainOptions(train_steps=3, batch=1, lr=1e-3, checkpoint_every_s=1e9, run_steps=1)
     train(example_dir, tmp_path / "a.safetensors", first, checkpoint=tmp_path / "a.ckpt")
-    lower = TrainOptions(steps=3, batch=1, lr=2.5e-5, checkpoint_every_s=1e9, run_steps=1)
+    lower = TrainOptions(train_steps=3, batch=1, lr=2.5e-5, checkpoint_every_s=1e9, run_steps=1)
     train(example_dir, tmp_path / "b.safetensors", lower, checkpoint=tmp_path / "b.ckpt",
           resume=tmp_path / "a.ckpt")  # fmt: skip
     a = load_checkpoint(tmp_path / "a.ckpt")
@@ -172,10 +172,10 @@ def test_a_resumed_run_keeps_the_checkpoints_layer_sizes(example_dir, tmp_path):
     from phgs_cli.refine.train import TrainOptions, train
 
     narrow = RefinerConfig(hidden=16)
-    first = TrainOptions(steps=2, batch=1, checkpoint_every_s=1e9, run_steps=1, config=narrow)
+    first = TrainOptions(train_steps=2, batch=1, checkpoint_every_s=1e9, run_steps=1, config=narrow)
     train(example_dir, tmp_path / "a.safetensors", first, checkpoint=tmp_path / "a.ckpt")
     # The rest of the run with the default options (hidden 128), as `phgs train --resume` has.
-    rest = TrainOptions(steps=2, batch=1, checkpoint_every_s=1e9)
+    rest = TrainOptions(train_steps=2, batch=1, checkpoint_every_s=1e9)
     train(example_dir, tmp_path / "b.safetensors", rest, resume=tmp_path / "a.ckpt")
     model, meta = load_refiner(tmp_path / "b.safetensors")
     assert model.cfg.hidden == 16 and model.update.fc1.weight.shape[0] == 16
@@ -188,7 +188,7 @@ def test_ctrl_c_saves_the_last_finished_step_and_resumes_exactly(
 ):
     import phgs_cli.refine.train as T
 
-    opts = T.TrainOptions(steps=4, batch=1, lr=1e-3, checkpoint_every_s=1e9)
+    opts = T.TrainOptions(train_steps=4, batch=1, lr=1e-3, checkpoint_every_s=1e9)
     T.train(example_dir, tmp_path / "full.safetensors", opts)
     real, calls = T.scene_loss, []
 
@@ -208,7 +208,7 @@ def test_ctrl_c_saves_the_last_finished_step_and_resumes_exactly(
     T.train(
         example_dir,
         tmp_path / "a.safetensors",
-        T.TrainOptions(steps=2),
+        T.TrainOptions(train_steps=2),
         resume=stop.value.checkpoint,
     )
     saved = load_checkpoint(tmp_path / "a.ckpt")["model"]
@@ -247,7 +247,7 @@ def test_compact_with_refinement_reports_the_source_view(example_dir, tmp_path, 
     model = RefinerModel()
     torch.nn.init.normal_(model.update.fc2.weight, std=1e-3)
     w = tmp_path / "w.safetensors"
-    save_refiner(model, w, steps=0)
+    save_refiner(model, w, train_steps=0)
     out = tmp_path / "o.ply"
     code = main([
         "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
@@ -273,7 +273,7 @@ def test_compact_warns_when_refining_above_the_trained_ratios(
     example_dir, tmp_path, capsys, keep, warned
 ):
     w = tmp_path / "w.safetensors"
-    save_refiner(RefinerModel(), w, steps=0, keep_ratios=[0.25, 0.5, 0.75])
+    save_refiner(RefinerModel(), w, train_steps=0, keep_ratios=[0.25, 0.5, 0.75])
     code = main([
         "compact", str(example_dir / "dense.ply"), "--image", str(example_dir / "source.png"),
         "--camera", str(example_dir / "camera.json"), "--keep", str(keep), "-T", "1",
@@ -373,9 +373,9 @@ def test_training_from_init_weights_starts_where_they_are(example_dir, tmp_path)
 
     model = RefinerModel()
     torch.nn.init.normal_(model.update.fc2.weight, std=1e-3)
-    save_refiner(model, tmp_path / "init.safetensors", steps=7)
+    save_refiner(model, tmp_path / "init.safetensors", train_steps=7)
     # lr = 0: the optimiser moves nothing, so the output is exactly the weights it started from.
-    frozen = TrainOptions(steps=1, batch=1, lr=0.0, checkpoint_every_s=1e9)
+    frozen = TrainOptions(train_steps=1, batch=1, lr=0.0, checkpoint_every_s=1e9)
     train(example_dir, tmp_path / "a.safetensors", frozen, init=tmp_path / "init.safetensors")
     again, meta = load_refiner(tmp_path / "a.safetensors")
     for (k, a), (_, b) in zip(model.state_dict().items(), again.state_dict().items(), strict=True):
@@ -383,7 +383,7 @@ def test_training_from_init_weights_starts_where_they_are(example_dir, tmp_path)
     assert meta["initialised_from"] == str(tmp_path / "init.safetensors")
     assert meta["initial_train_steps"] == "7"
     # An ablation switch applies on top of the architecture read from the file.
-    opts = TrainOptions(steps=1, batch=1, lr=1e-3, checkpoint_every_s=1e9)
+    opts = TrainOptions(train_steps=1, batch=1, lr=1e-3, checkpoint_every_s=1e9)
     opts.config = RefinerConfig(use_error=False)
     train(example_dir, tmp_path / "b.safetensors", opts, init=tmp_path / "init.safetensors")
     tuned, _ = load_refiner(tmp_path / "b.safetensors")
@@ -429,7 +429,7 @@ def _noisy_weights(path, **info):
     torch.manual_seed(5)
     model = RefinerModel()
     torch.nn.init.normal_(model.update.fc2.weight, std=1e-3)
-    save_refiner(model, path, steps=0, **info)
+    save_refiner(model, path, train_steps=0, **info)
 
 
 def test_compact_without_T_uses_the_weights_default(example_dir, tmp_path, capsys):

@@ -40,7 +40,7 @@ def _dark(p):
 def test_a_refiner_that_only_hurts_leaves_the_set_as_given(example_dir, monkeypatch):
     gs, img, cam = _scene(example_dir)
     monkeypatch.setattr(refine_mod, "unroll", _fake_unroll(lambda p: [_dark(p)] * 3))
-    res = refine_mod.refine_gaussians(gs, img, cam, model=_Model(), steps=3)
+    res = refine_mod.refine_gaussians(gs, img, cam, model=_Model(), refine_steps=3)
     assert res.gaussians is gs
     assert res.step_kept == 0
     assert len(res.psnr_by_step) == 4
@@ -62,7 +62,7 @@ def test_the_best_step_is_kept_and_non_finite_steps_never(example_dir, monkeypat
         return [_dark(p), orig, nan]
 
     monkeypatch.setattr(refine_mod, "unroll", _fake_unroll(steps))
-    res = refine_mod.refine_gaussians(shifted, truth, cam, _Model(), steps=3)
+    res = refine_mod.refine_gaussians(shifted, truth, cam, _Model(), refine_steps=3)
     assert res.step_kept == 2
     assert res.psnr_by_step[3] == float("-inf")
     np.testing.assert_array_equal(res.gaussians.sh_dc, gs.sh_dc)

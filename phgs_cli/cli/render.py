@@ -60,11 +60,11 @@ def render(
     import numpy as np
 
     from phgs_cli.errors import CameraError, UsageError
+    from phgs_cli.gaussians import check_valid
     from phgs_cli.io.camera import camera_from_ply, load_camera
     from phgs_cli.io.formats import read_any
     from phgs_cli.io.image import megapixels, save_image
     from phgs_cli.io.outputs import check_outputs
-    from phgs_cli.pipeline import check_valid
 
     try:
         bg = [float(x) for x in background.split(",")]

@@ -95,7 +95,7 @@ def train(
         raise UsageError("--keep ratios must be in (0, 1]")
     cfg = RefinerConfig(use_hidden_state=not no_hidden_state, use_error=not no_error)
     opts = TrainOptions(
-        steps=steps, batch=batch, lr=lr, keep_ratios=ratios, seed=seed,
+        train_steps=steps, batch=batch, lr=lr, keep_ratios=ratios, seed=seed,
         checkpoint_every_s=checkpoint_every, val_every=val_every, config=cfg, run_steps=run_steps,
     )  # fmt: skip
     show = not (quiet or json_out) and err.is_terminal

@@ -129,8 +129,8 @@ def evaluate(
     Raises:
         PhgsError: a missing or malformed scene folder or .ply, or NaN / Inf parameters.
     """
+    from phgs_cli.gaussians import check_valid
     from phgs_cli.io.formats import detect_format, read_any
-    from phgs_cli.pipeline import check_valid
 
     views = load_targets(scene_dir)
     available, detail = lpips_status()

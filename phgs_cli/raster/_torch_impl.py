@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 
 from phgs_cli.gaussians import rotmat_entries
-from phgs_cli.raster import _consts as K
+from phgs_cli.raster import _consts as consts
 from phgs_cli.raster._consts import DEFAULT_EPS2D
 
 
@@ -28,27 +28,27 @@ def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
 def sh_basis(degree: int, dirs: torch.Tensor) -> torch.Tensor:
     """[N, 3] unit directions to [N, (degree+1)^2] real SH basis values (gsplat's order)."""
     x, y, z = dirs.unbind(-1)
-    out = [torch.full_like(x, K.SH_C0)]
+    out = [torch.full_like(x, consts.SH_C0)]
     if degree >= 1:
-        out += [-K.SH_C1 * y, K.SH_C1 * z, -K.SH_C1 * x]
+        out += [-consts.SH_C1 * y, consts.SH_C1 * z, -consts.SH_C1 * x]
     if degree >= 2:
         out += [
-            K.SH_C2_XY * x * y,
-            -K.SH_C2_XY * y * z,
-            K.SH_C2_ZZ * z * z - K.SH_C2_K,
-            -K.SH_C2_XY * x * z,
-            K.SH_C2_XX * (x * x - y * y),
+            consts.SH_C2_XY * x * y,
+            -consts.SH_C2_XY * y * z,
+            consts.SH_C2_ZZ * z * z - consts.SH_C2_K,
+            -consts.SH_C2_XY * x * z,
+            consts.SH_C2_XX * (x * x - y * y),
         ]
     if degree >= 3:
-        zz = -K.SH_C3_C1 * z * z + K.SH_C3_C0
+        zz = -consts.SH_C3_C1 * z * z + consts.SH_C3_C0
         out += [
-            -K.SH_C3_A * y * (3 * x * x - y * y),
-            2 * K.SH_C3_B * x * y * z,
+            -consts.SH_C3_A * y * (3 * x * x - y * y),
+            2 * consts.SH_C3_B * x * y * z,
             zz * y,
-            z * (K.SH_C3_D1 * z * z - K.SH_C3_D0),
+            z * (consts.SH_C3_D1 * z * z - consts.SH_C3_D0),
             zz * x,
-            K.SH_C3_B * z * (x * x - y * y),
-            -K.SH_C3_A * x * (x * x - 3 * y * y),
+            consts.SH_C3_B * z * (x * x - y * y),
+            -consts.SH_C3_A * x * (x * x - 3 * y * y),
         ]
     return torch.stack(out, dim=-1)
 
@@ -75,7 +75,7 @@ def project(means, quats, log_scales, opacity_logits, camera, eps2d, near, far):
 
     fx, fy, cx, cy, w, h = camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height
     tan_x, tan_y = 0.5 * w / fx, 0.5 * h / fy
-    extra = K.CLIP - 1.0
+    extra = consts.CLIP - 1.0
     tx = z * torch.clamp(x / z, min=-(cx / fx + extra * tan_x), max=(w - cx) / fx + extra * tan_x)
     ty = z * torch.clamp(y / z, min=-(cy / fy + extra * tan_y), max=(h - cy) / fy + extra * tan_y)
     zero = torch.zeros_like(z)
@@ -93,11 +93,11 @@ def project(means, quats, log_scales, opacity_logits, camera, eps2d, near, far):
     opac = torch.sigmoid(opacity_logits)
 
     with torch.no_grad():
-        rx = torch.ceil(K.EXTEND * torch.sqrt(a.clamp_min(0)))
-        ry = torch.ceil(K.EXTEND * torch.sqrt(c.clamp_min(0)))
+        rx = torch.ceil(consts.EXTEND * torch.sqrt(a.clamp_min(0)))
+        ry = torch.ceil(consts.EXTEND * torch.sqrt(c.clamp_min(0)))
         mx, my = means2d[:, 0], means2d[:, 1]
         inside = (mx + rx > 0) & (mx - rx < w) & (my + ry > 0) & (my - ry < h)
-        valid = ok & (opac >= K.ALPHA_MIN) & inside
+        valid = ok & (opac >= consts.ALPHA_MIN) & inside
         radii = torch.stack([rx, ry], dim=-1).where(valid[:, None], torch.zeros_like(mx)[:, None])
     return {
         "means2d": means2d,
@@ -153,19 +153,19 @@ def rasterize_torch(
     m2d, con, op, ft = p["means2d"][order], p["conics"][order], p["opacities"][order], feats[order]
     radii = p["radii"][order].to(dt)
     with torch.no_grad():
-        t_min = torch.floor((m2d.detach() - radii) / K.TILE)
-        t_max = torch.ceil((m2d.detach() + radii) / K.TILE)
+        t_min = torch.floor((m2d.detach() - radii) / consts.TILE)
+        t_max = torch.ceil((m2d.detach() + radii) / consts.TILE)
 
     acc = torch.zeros(h, w, 4, dtype=dt, device=dev)
     trans = torch.ones(h, w, dtype=dt, device=dev)
     wsum = torch.zeros(len(order), dtype=dt, device=dev)
-    tiles_x, tiles_y = -(-w // K.TILE), -(-h // K.TILE)
+    tiles_x, tiles_y = -(-w // consts.TILE), -(-h // consts.TILE)
     acc_rows, trans_rows = [], []
     for ty in range(tiles_y):
         acc_row, trans_row = [], []
         for tx in range(tiles_x):
-            x0, y0 = tx * K.TILE, ty * K.TILE
-            x1, y1 = min(x0 + K.TILE, w), min(y0 + K.TILE, h)
+            x0, y0 = tx * consts.TILE, ty * consts.TILE
+            x1, y1 = min(x0 + consts.TILE, w), min(y0 + consts.TILE, h)
             sel = (t_min[:, 0] <= tx) & (t_max[:, 0] > tx)
             sel &= (t_min[:, 1] <= ty) & (t_max[:, 1] > ty)
             ids = torch.nonzero(sel).flatten()
@@ -182,13 +182,13 @@ def rasterize_torch(
             dy = ys.reshape(-1, 1) - m2d[ids, 1]
             cc = con[ids]
             sigma = 0.5 * (cc[:, 0] * dx * dx + cc[:, 2] * dy * dy) + cc[:, 1] * dx * dy
-            alpha = torch.clamp_max(op[ids] * torch.exp(-sigma), K.ALPHA_MAX)
-            ok = (sigma >= 0) & (alpha >= K.ALPHA_MIN)
+            alpha = torch.clamp_max(op[ids] * torch.exp(-sigma), consts.ALPHA_MAX)
+            ok = (sigma >= 0) & (alpha >= consts.ALPHA_MIN)
             a_ok = torch.where(ok, alpha, torch.zeros_like(alpha))
             # next_T of every candidate; once it falls to T_MIN the pixel stops for good, and
             # the cumulative product only falls further, so the mask stays off afterwards.
             next_t = torch.cumprod(1 - a_ok, dim=1)
-            use = ok & (next_t.detach() > K.T_MIN)
+            use = ok & (next_t.detach() > consts.T_MIN)
             a_use = torch.where(use, alpha, torch.zeros_like(alpha))
             t_after = torch.cumprod(1 - a_use, dim=1)
             t_before = torch.cat([torch.ones_like(t_after[:, :1]), t_after[:, :-1]], dim=1)
@@ -204,6 +204,6 @@ def rasterize_torch(
     alpha_img = 1 - trans
     bg = torch.zeros(3, dtype=dt, device=dev) if background is None else background.to(dt)
     image = acc[..., :3] + trans[..., None] * bg
-    depth = acc[..., 3] / alpha_img.clamp_min(K.DEPTH_ALPHA_EPS)
+    depth = acc[..., 3] / alpha_img.clamp_min(consts.DEPTH_ALPHA_EPS)
     weight_sum = torch.zeros(n, dtype=dt, device=dev).index_add(0, order, wsum).detach()
     return image, alpha_img, depth, p["radii"], weight_sum

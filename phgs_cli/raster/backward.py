@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from phgs_cli.raster import _consts as K
+from phgs_cli.raster import _consts as consts
 from phgs_cli.raster.forward import (
     F_AMAX,
     F_AMIN,
@@ -27,7 +27,7 @@ from phgs_cli.raster.forward import (
 )
 from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP
 
-TILE = K.TILE
+TILE = consts.TILE
 # Per-pair gradient columns, matching project.project_backward's ``vg``.
 N_GRAD = 10
 

@@ -14,17 +14,17 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from phgs_cli.raster import _consts as K
+from phgs_cli.raster import _consts as consts
 from phgs_cli.raster._fastmath import exp_neg
 from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP
 
-TILE = K.TILE
+TILE = consts.TILE
 F_HALF = np.float32(0.5)
 F_ONE = np.float32(1.0)
 F_ZERO = np.float32(0.0)
-F_AMIN = np.float32(K.ALPHA_MIN)
-F_AMAX = np.float32(K.ALPHA_MAX)
-F_TMIN = np.float32(K.T_MIN)
+F_AMIN = np.float32(consts.ALPHA_MIN)
+F_AMAX = np.float32(consts.ALPHA_MAX)
+F_TMIN = np.float32(consts.T_MIN)
 F_FAR = np.float32(1e6)
 
 
@@ -32,9 +32,9 @@ F_FAR = np.float32(1e6)
 def tile_box(t, tiles_x, width, height):
     """Tile ``t``'s top-left pixel and size: ``x0, y0, tw, th`` (edge tiles are cut)."""
     ty = t // tiles_x
-    x0 = (t - ty * tiles_x) * K.TILE
-    y0 = ty * K.TILE
-    return x0, y0, min(K.TILE, width - x0), min(K.TILE, height - y0)
+    x0 = (t - ty * tiles_x) * consts.TILE
+    y0 = ty * consts.TILE
+    return x0, y0, min(consts.TILE, width - x0), min(consts.TILE, height - y0)
 
 
 @njit(cache=True, inline="always")

@@ -14,16 +14,16 @@ import numpy as np
 from numba import njit, prange
 
 from phgs_cli.gaussians import rotmat_entries
-from phgs_cli.raster import _consts as K
+from phgs_cli.raster import _consts as consts
 from phgs_cli.raster.sh import sh_basis, sh_basis_vjp
 
 # Columns of the packed [N, 16] float32 array the tile kernels read (one 64-byte row each).
 MX, MY, CA, CB, CC, OP, CR, CG, CBL, DZ, SMAX, EX, EY = range(13)
 PROJ_COLS = 16
 
-ALPHA_MIN = K.ALPHA_MIN
-EXTEND = K.EXTEND
-CLIP_EXTRA = K.CLIP - 1.0
+ALPHA_MIN = consts.ALPHA_MIN
+EXTEND = consts.EXTEND
+CLIP_EXTRA = consts.CLIP - 1.0
 # The pixel spans are solved from sigma <= log(255 * o); the margin keeps float rounding from
 # dropping a pixel the exact per-pixel test would keep.
 SPAN_REL = 1e-3

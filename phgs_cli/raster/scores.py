@@ -26,14 +26,14 @@ import math
 import numpy as np
 from numba import njit
 
-from phgs_cli.raster import _consts as K
+from phgs_cli.raster import _consts as consts
 from phgs_cli.raster._consts import DEFAULT_EPS2D
 from phgs_cli.raster.backward import N_GRAD
 from phgs_cli.raster.forward import reduce_pairs, tile_box, tile_rows
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays
 from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, EX, EY, MX, MY, OP, project_backward
 
-TILE = K.TILE
+TILE = consts.TILE
 _PUP_FLOOR = 1e-30
 
 
@@ -79,8 +79,8 @@ def _pair_pixels(proj, g, kk, x0, y0, tw, th, last, pix, ev, record):
             dx = np.float32(x0 + ix) + np.float32(0.5) - proj[g, MX]
             sigma = np.float32(0.5) * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
             vis = np.exp(-sigma)
-            alpha = min(np.float32(K.ALPHA_MAX), op * vis)
-            if sigma >= 0 and alpha >= np.float32(K.ALPHA_MIN):
+            alpha = min(np.float32(consts.ALPHA_MAX), op * vis)
+            if sigma >= 0 and alpha >= np.float32(consts.ALPHA_MIN):
                 # A constant False lets the compiler drop the stores (hits only counts).
                 if record:
                     pix[n, 0] = iy
@@ -164,7 +164,7 @@ def _pair_fisher(proj, offsets, ids, width, height, trans, last, out):
                     d = col[c] * tp - buf[iy, ix, c] * ra
                     s2 += d * d
                     buf[iy, ix, c] += col[c] * alpha * tp
-                if op * vis > K.ALPHA_MAX:
+                if op * vis > consts.ALPHA_MAX:
                     continue
                 s2 *= (op * vis) ** 2
                 q[0] = -(ca * dx + cb * dy)

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 from numba import njit
 
-from phgs_cli.raster import _consts as K
+from phgs_cli.raster import _consts as consts
 
-C0, C1 = K.SH_C0, K.SH_C1
-C2XY, C2ZZ, C2K, C2XX = K.SH_C2_XY, K.SH_C2_ZZ, K.SH_C2_K, K.SH_C2_XX
-C3A, C3B, C3C1, C3C0 = K.SH_C3_A, K.SH_C3_B, K.SH_C3_C1, K.SH_C3_C0
-C3D1, C3D0 = K.SH_C3_D1, K.SH_C3_D0
+C0, C1 = consts.SH_C0, consts.SH_C1
+C2XY, C2ZZ, C2K, C2XX = consts.SH_C2_XY, consts.SH_C2_ZZ, consts.SH_C2_K, consts.SH_C2_XX
+C3A, C3B, C3C1, C3C0 = consts.SH_C3_A, consts.SH_C3_B, consts.SH_C3_C1, consts.SH_C3_C0
+C3D1, C3D0 = consts.SH_C3_D1, consts.SH_C3_D0
 
 
 @njit(cache=True, inline="always")

@@ -98,11 +98,11 @@ def unroll(
     camera: Camera,
     idx: torch.Tensor,
     inside: torch.Tensor,
-    steps: int,
+    refine_steps: int,
     render: Renderer,
     on_step: Callable[[int], None] | None = None,
 ) -> list[tuple[dict[str, torch.Tensor], torch.Tensor]]:
-    """Run ``steps`` refinement steps.
+    """Run ``refine_steps`` (T) refinement steps.
 
     Args:
         params: ``means, quats, log_scales, opacity_logits, sh_dc`` tensors of the survivors.
@@ -112,7 +112,7 @@ def unroll(
         on_step: called with t after each step (progress display).
 
     Returns:
-        For t = 1..steps: the parameters after step t and their source-view render.
+        For t = 1..T: the parameters after step t and their source-view render.
     """
     frame = Frame.of(params["means"], camera)
     g = normalise(params, frame)
@@ -121,7 +121,7 @@ def unroll(
     z = gather(feat_src, idx, inside)
     current = render(params)
     out = []
-    for _ in range(steps):
+    for _ in range(refine_steps):
         feat_hat = model.encoder(current.permute(2, 0, 1)[None])[0]
         resid = torch.cat([img_chw[0] - current.permute(2, 0, 1), feat_src - feat_hat], dim=0)
         e = gather(resid, idx, inside)
@@ -178,7 +178,7 @@ def refine_gaussians(
     image: np.ndarray,
     camera: Camera,
     model: RefinerModel,
-    steps: int = 4,
+    refine_steps: int = 4,
     eps2d: float = DEFAULT_EPS2D,
     on_step: Callable[[int], None] | None = None,
 ) -> RefineResult:
@@ -194,7 +194,7 @@ def refine_gaussians(
         image: [H, W, 3] source image in [0, 1].
         camera: source camera at the image's size.
         model: a trained :class:`RefinerModel`.
-        steps: T, the most steps run.
+        refine_steps: T, the most steps run.
         eps2d: rasterizer dilation.
         on_step: called with the step number after each step.
 
@@ -212,8 +212,8 @@ def refine_gaussians(
     with torch.no_grad():
         first = render(p)
         results = [(p, first)]
-        if steps > 0:
-            results += unroll(model, p, img, camera, idx, inside, steps, render, on_step)
+        if refine_steps > 0:
+            results += unroll(model, p, img, camera, idx, inside, refine_steps, render, on_step)
     scores = [_source_psnr(r, img) if _finite(q) else float("-inf") for q, r in results]
     best = int(np.argmax(scores))  # the earliest of equals: step 0 wins a tie
     final, last = results[best]

@@ -36,10 +36,10 @@ GAMMA = 0.9
 
 @dataclass
 class TrainOptions:
-    steps: int = 2000
+    train_steps: int = 2000
     batch: int = 2
     lr: float = 1e-4
-    max_steps_t: int = 4  # T drawn from {1..max_steps_t}
+    max_refine_steps: int = 4  # T drawn from {1..max_refine_steps}
     keep_ratios: tuple[float, ...] = KEEP_RATIOS
     lambda_tgt: tuple[float, float, float] = (0.0, 0.1, 0.5)
     seed: int = 0
@@ -82,7 +82,7 @@ def lambda_tgt(step: int, total: int, schedule) -> float:
 
 
 def scene_loss(
-    model: RefinerModel, scene: Scene, keep: float, steps_t: int, target_i: int,
+    model: RefinerModel, scene: Scene, keep: float, refine_steps: int, target_i: int,
     lam: float, seed: int,
 ) -> torch.Tensor:  # fmt: skip
     """The unrolled, step-weighted loss of one scene at one keep ratio."""
@@ -92,13 +92,13 @@ def scene_loss(
     render_src = make_renderer(scene.camera, sh_rest, scene.eps2d)
     tgt_img, tgt_cam = scene.targets[target_i]
     render_tgt = make_renderer(tgt_cam, sh_rest, scene.eps2d)
-    outs = unroll(model, p, scene.image, scene.camera, idx, inside, steps_t, render_src)
+    outs = unroll(model, p, scene.image, scene.camera, idx, inside, refine_steps, render_src)
     loss = scene.image.new_zeros(())
     for t, (params, src_render) in enumerate(outs, start=1):
         term = view_loss(src_render, scene.image)
         if lam > 0:
             term = term + lam * view_loss(render_tgt(params), tgt_img)
-        loss = loss + GAMMA ** (steps_t - t) * term
+        loss = loss + GAMMA ** (refine_steps - t) * term
     return loss
 
 
@@ -151,9 +151,9 @@ def train(
         # switches are this run's, as for --init.
         saved = _checkpoint_config(state, resume)
         model = RefinerModel(replace(opts.config, feat_dim=saved.feat_dim, hidden=saved.hidden))
-        if state["step"] > opts.steps:
+        if state["step"] > opts.train_steps:
             raise UsageError(
-                f"the checkpoint is at step {state['step']}, past --steps {opts.steps}: "
+                f"the checkpoint is at step {state['step']}, past --steps {opts.train_steps}: "
                 f"pass --steps {state['step']} to write its weights, more to train on"
             )
     elif init is not None:
@@ -188,7 +188,9 @@ def train(
     last_ckpt = t0
     losses, curve = [], []
     model.train()
-    stop = opts.steps if opts.run_steps is None else min(opts.steps, start + opts.run_steps)
+    stop = opts.train_steps
+    if opts.run_steps is not None:
+        stop = min(stop, start + opts.run_steps)
     # The last finished step and the RNG states it left: what Ctrl-C saves, so that resuming
     # repeats the interrupted step exactly (its half-done gradients are dropped).
     done = (start, rng.getstate(), torch.get_rng_state())
@@ -199,7 +201,7 @@ def train(
             losses.append(total)
             if log is not None:
                 row = [step + 1, f"{time.perf_counter() - t0:.1f}", f"{total:.6f}"]
-                log[1].writerow([*row, lambda_tgt(step, opts.steps, opts.lambda_tgt)])
+                log[1].writerow([*row, lambda_tgt(step, opts.train_steps, opts.lambda_tgt)])
                 log[0].flush()
             if on_step is not None:
                 on_step(step + 1, total)
@@ -236,23 +238,23 @@ def train(
 
 def _train_step(model, opt, scenes, rng, opts: TrainOptions, step: int) -> float:
     """One optimiser step over ``opts.batch`` random draws; returns the mean loss."""
-    lam = lambda_tgt(step, opts.steps, opts.lambda_tgt)
+    lam = lambda_tgt(step, opts.train_steps, opts.lambda_tgt)
     opt.zero_grad()
     total = 0.0
     for _ in range(opts.batch):
         scene = rng.choice(scenes)
         keep = rng.choice(opts.keep_ratios)
-        steps_t = rng.randint(1, opts.max_steps_t)
+        refine_steps = rng.randint(1, opts.max_refine_steps)
         target_i = rng.randrange(len(scene.targets))
-        loss = scene_loss(model, scene, keep, steps_t, target_i, lam, rng.randrange(2**31))
+        loss = scene_loss(model, scene, keep, refine_steps, target_i, lam, rng.randrange(2**31))
         (loss / opts.batch).backward()
         total += float(loss.detach()) / opts.batch
     opt.step()
     return total
 
 
-def validate(model: RefinerModel, scenes: list[Scene], keep: float = 0.5, steps_t: int = 4):
-    """Mean target-view PSNR at T=0 and T=steps_t over ``scenes`` (IM at ``keep``)."""
+def validate(model: RefinerModel, scenes: list[Scene], keep: float = 0.5, refine_steps: int = 4):
+    """Mean target-view PSNR at T=0 and T=refine_steps over ``scenes`` (IM at ``keep``)."""
     from phgs_cli.evaluate.metrics import psnr
 
     model.eval()
@@ -262,14 +264,14 @@ def validate(model: RefinerModel, scenes: list[Scene], keep: float = 0.5, steps_
             kept = prune(s.gs, s.image.numpy(), s.camera, keep)
             p, sh_rest = tensors(kept)
             idx, inside = pixel_index(kept.means, s.camera)
-            outs = unroll(model, p, s.image, s.camera, idx, inside, steps_t,
+            outs = unroll(model, p, s.image, s.camera, idx, inside, refine_steps,
                           make_renderer(s.camera, sh_rest, s.eps2d))  # fmt: skip
             final = outs[-1][0]
             for img, cam in s.targets:
                 r = make_renderer(cam, sh_rest, s.eps2d)
                 p0.append(psnr(r(p).numpy(), img.numpy()))
                 p1.append(psnr(r(final).numpy(), img.numpy()))
-    return {"psnr_t0": float(np.mean(p0)), f"psnr_t{steps_t}": float(np.mean(p1)),
+    return {"psnr_t0": float(np.mean(p0)), f"psnr_t{refine_steps}": float(np.mean(p1)),
             "gain_db": float(np.mean(p1) - np.mean(p0))}  # fmt: skip
 
 
