@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from phgs_cli.jit import prange_only
 from phgs_cli.raster import _consts as consts
 from phgs_cli.raster.forward import (
     F_AMAX,
@@ -163,7 +164,7 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
                 pair_grad[k, j] = acc[j]
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=prange_only(), cache=True)
 def raster_backward(
     proj, offsets, ids, width, height, trans, last, v_color, v_alpha, v_depth, pair_grad
 ):

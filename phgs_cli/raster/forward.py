@@ -14,6 +14,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from phgs_cli.jit import prange_only
 from phgs_cli.raster import _consts as consts
 from phgs_cli.raster._fastmath import exp_neg
 from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP
@@ -164,7 +165,7 @@ def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans,
                 last[yy, xx] = lk[p]
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=prange_only(), cache=True)
 def raster_forward(proj, offsets, ids, width, height, color, trans, depth, last, pair_w):
     """Composite every tile.
 

@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit, prange
 
 from phgs_cli.gaussians import rotmat_entries
+from phgs_cli.jit import prange_only
 from phgs_cli.raster import _consts as consts
 from phgs_cli.raster.sh import sh_basis, sh_basis_vjp
 
@@ -182,7 +183,7 @@ def _cov2d(xc, yc, zc, cv, fx, fy, limits, eps2d):
 _CHUNKS = 64
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=prange_only(), cache=True)
 def project_forward(
     means, quats, log_scales, logits, sh, degree, view, campos, intr, eps2d, near, far, proj, radii
 ):
@@ -256,7 +257,7 @@ def _project_forward_range(
         radii[i, 1] = np.int32(ry)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=prange_only(), cache=True)
 def project_backward(
     means, quats, log_scales, logits, sh, degree, view, campos, intr, eps2d, radii, vg,
     v_means, v_quats, v_log_scales, v_logits, v_sh,

@@ -17,6 +17,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from phgs_cli.jit import prange_only
 from phgs_cli.raster._consts import TILE
 from phgs_cli.raster.project import CA, CB, CC, DZ, EX, EY, MX, MY, SMAX
 
@@ -109,7 +110,7 @@ def _tile_rows(proj, g, radii, height, tiles_y):
     return int(i0) // TILE, min(int(i1) // TILE + 1, tiles_y)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=prange_only(), cache=True)
 def _count_pairs(proj, radii, order, width, height, tiles_x, tiles_y, counts):
     for k in prange(order.shape[0]):
         g = order[k]
@@ -121,7 +122,7 @@ def _count_pairs(proj, radii, order, width, height, tiles_x, tiles_y, counts):
         counts[k] = n
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=prange_only(), cache=True)
 def _fill_pairs(proj, radii, order, width, height, tiles_x, tiles_y, starts, tile_of, gid_of):
     for k in prange(order.shape[0]):
         g = order[k]
@@ -138,7 +139,7 @@ def _fill_pairs(proj, radii, order, width, height, tiles_x, tiles_y, starts, til
 _SCATTER_CHUNKS = 16
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=prange_only(), cache=True)
 def _stable_tile_sort(tile_of, gid_of, n_tiles):
     """Stable counting sort of the pairs by tile, in parallel over contiguous chunks.
 
@@ -171,7 +172,7 @@ def _stable_tile_sort(tile_of, gid_of, n_tiles):
     return offsets, ids
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=prange_only(), cache=True)
 def _gather_rows(proj, radii, order, proj_s, radii_s):
     for k in prange(order.shape[0]):
         g = order[k]

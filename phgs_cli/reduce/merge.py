@@ -29,6 +29,7 @@ from numba import njit, prange
 
 from phgs_cli.errors import UsageError
 from phgs_cli.gaussians import SH_C0, GaussianSet, sigmoid
+from phgs_cli.jit import prange_only
 
 # splat-transform's colour weight (4 pi 1e-6 in base-colour space): keeps light and dark
 # splats from merging colour-blind where the field term is tiny.
@@ -106,7 +107,7 @@ def covariances(quats: np.ndarray, log_scales: np.ndarray) -> np.ndarray:
     )
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=prange_only())
 def _covariances(quats, log_scales):
     n = quats.shape[0]
     out = np.empty((n, 6))
@@ -392,7 +393,7 @@ def _mixture_entropy_term(mu, chol, inv, logdet, i, j, pi, pj):
     return acc / 6.0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=prange_only())
 def kl_costs(mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power):
     """[N, k] merge cost: KL(pair mixture || merged Gaussian) + |colour_i - colour_j|^2.
 

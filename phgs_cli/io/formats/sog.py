@@ -41,6 +41,7 @@ from phgs_cli.io.formats.packing import (
     smallest_three,
     write_order,
 )
+from phgs_cli.jit import prange_only
 
 SH_ITERATIONS = 10
 CODEBOOK_ITERATIONS = 30
@@ -121,7 +122,7 @@ def codebook_1d(
     return book, np.minimum(labels, k - 1).astype(np.uint8).reshape(values.shape)
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
+@numba.njit(cache=True, nogil=True, parallel=prange_only())
 def _assign(points, centroids, labels):
     """labels[i] = index of the nearest centroid to points[i] (squared Euclidean)."""
     k, d = centroids.shape
