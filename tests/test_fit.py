@@ -7,13 +7,17 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from phgs_cli.errors import UsageError
+from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera, load_camera
 from phgs_cli.io.image import load_image
 from phgs_cli.io.ply import read_gaussians
 from phgs_cli.raster import render_image as render
 from phgs_cli.refine.fit import (
     FitOptions,
+    dense_target,
     fit_source_view,
+    fit_views,
     median_depth,
     nearby_cameras,
     view_schedule,
@@ -132,3 +136,35 @@ def test_the_numpy_fit_matches_the_autograd_fit_with_nearby_views(example_dir):
         np.testing.assert_allclose(
             getattr(fast.gaussians, k), getattr(slow.gaussians, k), atol=1e-4
         )
+
+
+def test_a_supersampled_target_keeps_the_light_of_a_sub_pixel_gaussian():
+    # One Gaussian of 0.3 px standard deviation, opacity 0.5, white, centred on the corner
+    # between four pixel centres, no dilation. A photograph would hold its whole light,
+    # opacity * 2 pi sigma^2 = 0.283 px^2 per channel. One sample per pixel sees only the
+    # four centres at 0.5 px along each axis: 4 * 0.5 * exp(-0.25 / 0.09) = 0.124.
+    cam = Camera(16, 16, 100.0, 100.0, 8.0, 8.0)
+    sigma_px, z = 0.3, 2.0
+    one = GaussianSet(
+        means=np.array([[0.0, 0.0, z]], np.float32),
+        quats=np.array([[1.0, 0.0, 0.0, 0.0]], np.float32),
+        log_scales=np.full((1, 3), np.log(sigma_px * z / 100.0), np.float32),
+        opacity_logits=np.zeros(1, np.float32),
+        sh_dc=np.full((1, 3), 0.5 / 0.28209479177387814, np.float32),
+        sh_rest=np.zeros((1, 0, 3), np.float32),
+    )
+    light = 0.5 * 2 * np.pi * sigma_px**2
+    plain = dense_target(one, cam, eps2d=0.0, supersample=1)[..., 0].sum()
+    fine = dense_target(one, cam, eps2d=0.0, supersample=4)[..., 0].sum()
+    assert plain == pytest.approx(4 * 0.5 * np.exp(-0.25 / sigma_px**2), rel=0.02)
+    assert fine == pytest.approx(light, rel=0.03)
+    np.testing.assert_array_equal(
+        dense_target(one, cam, 0.0, 1), np.clip(render(one, cam, 0.0), 0, 1).astype(np.float32)
+    )
+    with pytest.raises(UsageError, match="supersample must be 1..4"):
+        FitOptions(supersample=5)
+    # By default only renders without dilation are supersampled (2 x 2 samples a pixel).
+    photo = np.zeros((16, 16, 3), np.float32)
+    for eps2d, s in ((0.0, 2), (0.3, 1)):
+        beside = fit_views(one, photo, cam, FitOptions(nearby_views=1), eps2d)[1]
+        np.testing.assert_array_equal(beside.image, dense_target(one, beside.camera, eps2d, s))

@@ -54,12 +54,17 @@ class FitOptions:
             (0..6; 0 fits the source view alone).
         baseline: how far those cameras move, as a share of the dense set's median depth
             in the source camera.
+        supersample: the dense set's renders beside the source are made at this many
+            samples per pixel side and averaged; None: 2 for renders without dilation
+            (eps2d 0, SHARP-layout files), whose sub-pixel Gaussians alias, else 1 (the
+            dilation already blurs each Gaussian over a pixel).
     """
 
     iterations: int = 20
     rates: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES.items())
     nearby_views: int = 4
     baseline: float = 0.1
+    supersample: int | None = None
 
     def __post_init__(self):
         if not 0 <= self.iterations <= 10_000:
@@ -75,6 +80,8 @@ class FitOptions:
             )
         if not (np.isfinite(self.baseline) and 0 < self.baseline <= 1):
             raise UsageError(f"fit baseline must be in (0, 1], got {self.baseline}")
+        if self.supersample not in (None, 1, 2, 3, 4):
+            raise UsageError(f"fit supersample must be 1..4, got {self.supersample}")
 
 
 @dataclass
@@ -155,16 +162,35 @@ def fit_views(
         options: how many nearby views and how far.
         eps2d: rasterizer dilation.
     """
-    from phgs_cli.raster.numpy_api import render_image
-
     views = [FitView(np.ascontiguousarray(image, dtype=np.float32), camera)]
     if dense is None or options.nearby_views == 0 or options.iterations == 0:
         return views
     depth = median_depth(dense, camera)
+    supersample = options.supersample or (2 if eps2d == 0 else 1)
     for cam in nearby_cameras(camera, depth, options.nearby_views, options.baseline):
-        target = np.clip(render_image(dense, cam, eps2d), 0.0, 1.0).astype(np.float32)
-        views.append(FitView(target, cam))
+        views.append(FitView(dense_target(dense, cam, eps2d, supersample), cam))
     return views
+
+
+def dense_target(
+    dense: GaussianSet, camera: Camera, eps2d: float, supersample: int = 1
+) -> np.ndarray:
+    """The dense set's render at ``camera``, each pixel the mean of ``supersample`` x
+    ``supersample`` samples, clipped to [0, 1]: [H, W, 3] float32.
+
+    A photograph integrates light over each pixel; one sample per pixel aliases the many
+    sub-pixel Gaussians of a dense set rendered without dilation (SHARP-layout files, eps2d 0),
+    and a reduced set fitted to that aliasing inherits it at novel views.
+    """
+    from phgs_cli.raster.numpy_api import render_image
+
+    s = supersample
+    h, w = camera.height, camera.width
+    fine = camera if s == 1 else camera.scaled_to(w * s, h * s)
+    img = render_image(dense, fine, eps2d)
+    if s > 1:
+        img = img.reshape(h, s, w, s, 3).mean(axis=(1, 3))
+    return np.clip(img, 0.0, 1.0).astype(np.float32)
 
 
 def view_schedule(iterations: int, n_views: int) -> list[int]:
