@@ -178,5 +178,6 @@ def raster_backward(
     """
     n_chunks = 64
     for c in prange(n_chunks):
-        _backward_tiles(c, n_chunks, proj, offsets, ids, width, height, trans, last, v_color,
-                        v_alpha, v_depth, pair_grad)  # fmt: skip
+        # The parfor body sees c as uint64, its typing pass as int64: one type, one compile.
+        _backward_tiles(np.int64(c), n_chunks, proj, offsets, ids, width, height, trans, last,
+                        v_color, v_alpha, v_depth, pair_grad)  # fmt: skip

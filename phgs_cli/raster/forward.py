@@ -180,8 +180,9 @@ def raster_forward(proj, offsets, ids, width, height, color, trans, depth, last,
     # Interleaved strides balance busy and empty image regions across threads.
     n_chunks = 64
     for c in prange(n_chunks):
-        _forward_tiles(c, n_chunks, proj, offsets, ids, width, height, color, trans, depth, last,
-                       pair_w)  # fmt: skip
+        # The parfor body sees c as uint64, its typing pass as int64: one type, one compile.
+        _forward_tiles(np.int64(c), n_chunks, proj, offsets, ids, width, height, color, trans,
+                       depth, last, pair_w)  # fmt: skip
 
 
 @njit(cache=True)

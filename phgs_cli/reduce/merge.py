@@ -604,7 +604,7 @@ def merge_reduce(
     if m == 0:
         empty = np.empty(0, dtype=np.int64)
         return MergeResult(gs.subset(empty), empty, empty, 0)
-    mu = gs.means.astype(np.float64)
+    mu = np.ascontiguousarray(gs.means, dtype=np.float64)  # one layout, one compile
     cov = covariances(gs.quats, gs.log_scales)
     alpha = sigmoid(gs.opacity_logits.astype(np.float64))
     scales = np.exp(gs.log_scales.astype(np.float64))

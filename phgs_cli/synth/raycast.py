@@ -160,7 +160,9 @@ def cast(
         parts.append(
             _cast_chunk(
                 scene,
-                np.ascontiguousarray(o[sl]),
+                # A copy: a broadcast chunk is read-only, and the kernels would be compiled a
+                # second time for read-only arrays.
+                np.array(o[sl], order="C"),
                 d[sl],
                 None if after is None else after[sl],
                 None if exclude is None else exclude[sl],
