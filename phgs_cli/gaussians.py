@@ -52,6 +52,12 @@ def sigmoid(x: np.ndarray) -> np.ndarray:
         return 1.0 / (1.0 + np.exp(-x))
 
 
+def logit(p: np.ndarray) -> np.ndarray:
+    """The opacity logit of ``p``, clipped to [1e-7, 1 - 1e-7] so that it stays finite."""
+    p = np.clip(p, 1e-7, 1.0 - 1e-7)
+    return np.log(p / (1.0 - p))
+
+
 @dataclass
 class GaussianSet:
     """A set of N Gaussians plus what is needed to write them back in their file's layout."""

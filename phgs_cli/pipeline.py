@@ -7,6 +7,7 @@ is the in-memory core for library users who already hold a :class:`GaussianSet`.
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from collections.abc import Callable
@@ -22,7 +23,7 @@ from phgs_cli.io.camera import Camera, camera_from_ply, load_camera
 from phgs_cli.io.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
 from phgs_cli.reduce.sampling import keep_count
 from phgs_cli.reduce.scores import ScoreContext, laplacian_edges, score_names, select
-from phgs_cli.refine.fit import MAX_NEARBY_VIEWS
+from phgs_cli.refine.fit import MAX_ANTIALIAS_PX, MAX_NEARBY_VIEWS
 
 # check_valid lives with GaussianSet; the pipeline re-exports it as one of its stages.
 __all__ = [
@@ -56,6 +57,9 @@ class CompactOptions:
     # (phgs_cli.refine.fit says why both).
     fit_steps: int = 20
     fit_views: int = 4
+    # Widening of every Gaussian before the fit, in source-view pixels (phgs_cli.refine.
+    # antialias); None: 0.5 for files rendered without dilation (SHARP layout), else 0.
+    antialias: float | None = None
     sh_degree: int | None = None
     drop_normals: bool = False
     drop_invalid: bool = False
@@ -153,6 +157,10 @@ def check_options(options: CompactOptions) -> None:
         raise UsageError(f"--fit-steps must be 0..10000, got {options.fit_steps}")
     if not 0 <= options.fit_views <= MAX_NEARBY_VIEWS:
         raise UsageError(f"--fit-views must be 0..{MAX_NEARBY_VIEWS}, got {options.fit_views}")
+    if options.antialias is not None and not (
+        math.isfinite(options.antialias) and 0 <= options.antialias <= MAX_ANTIALIAS_PX
+    ):
+        raise UsageError(f"--antialias must be 0..{MAX_ANTIALIAS_PX:g} px, got {options.antialias}")
     if options.refine_size is not None and 0 < options.refine_size < 16:
         raise UsageError(
             f"--refine-size must be 0 (full size) or at least 16 pixels, got {options.refine_size}"
@@ -348,7 +356,9 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
 
         stage("fit")
         t = time.perf_counter()
-        fit_options = FitOptions(options.fit_steps, nearby_views=options.fit_views)
+        fit_options = FitOptions(
+            options.fit_steps, nearby_views=options.fit_views, antialias=options.antialias
+        )
         fit = fit_source_view(pruned, image, camera, fit_options, eps2d, dense=gs)
         timings["fit"] = time.perf_counter() - t
         if pruned_render is None:
@@ -356,6 +366,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         out_render = np.clip(fit.render.astype(np.float64), 0.0, 1.0)
         extra["fit_step_kept"] = fit.iteration_kept
         extra["fit_views"] = fit.views
+        extra["antialias_px"] = fit.antialias_px
         pruned = fit.gaussians
     # The check always runs here: with refinement, or because it was asked for.
     stage("check")

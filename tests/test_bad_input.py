@@ -339,6 +339,8 @@ def _library_calls():
         (lambda gs, img, cam: MergeOptions(neighbours=0), "merge neighbours must be 1..64"),
         (lambda gs, img, cam: FitOptions(iterations=-2), "fit iterations must be 0..10000"),
         (compact(keep=0.5, fit_views=7), "--fit-views must be 0..6, got 7"),
+        (compact(keep=0.5, antialias=-1.0), "--antialias must be 0..4 px, got -1.0"),
+        (compact(keep=0.5, antialias=float("nan")), "--antialias must be 0..4 px, got nan"),
         (lambda gs, img, cam: FitOptions(nearby_views=-1), "fit nearby views must be 0..6"),
         (lambda gs, img, cam: FitOptions(baseline=0.0), "fit baseline must be in (0, 1]"),
         (lambda gs, img, cam: prune(gs, img, cam, 0.5, score="z"), "unknown score 'z'"),

@@ -102,6 +102,15 @@ def compact(
             "render (0..6; 0 = the source view alone).",
         ),
     ] = 4,
+    antialias: Annotated[
+        float | None,
+        typer.Option(
+            "--antialias",
+            help="Widen every Gaussian by this many source-view pixels (standard deviation) "
+            "before the fit, so novel views do not alias (default 0.5 for SHARP-layout "
+            "files, rendered without dilation; else 0).",
+        ),
+    ] = None,
     sh_degree: Annotated[
         int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")
     ] = None,
@@ -211,6 +220,7 @@ def compact(
         refine_steps=refine_steps,
         fit_steps=fit_steps,
         fit_views=fit_views,
+        antialias=antialias,
         sh_degree=sh_degree,
         drop_normals=drop_normals,
         drop_invalid=drop_invalid,

@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit, prange
 
 from phgs_cli.errors import UsageError
-from phgs_cli.gaussians import SH_C0, GaussianSet, sigmoid
+from phgs_cli.gaussians import SH_C0, GaussianSet, logit, sigmoid
 from phgs_cli.jit import prange_only
 
 # splat-transform's colour weight (4 pi 1e-6 in base-colour space): keeps light and dark
@@ -672,8 +672,7 @@ def _to_gaussians(gs, order, mu, cov, alpha, color, rep, merged) -> GaussianSet:
     means[idx] = mu[order][idx].astype(dt)
     quats[idx] = rotmat_to_quat(vecs).astype(quats.dtype)
     log_scales[idx] = (0.5 * np.log(np.maximum(vals, 1e-36))).astype(log_scales.dtype)
-    a = np.clip(alpha[order][idx], 1e-7, 1.0 - 1e-7)
-    logits[idx] = np.log(a / (1.0 - a)).astype(logits.dtype)
+    logits[idx] = logit(alpha[order][idx]).astype(logits.dtype)
     col = color[order][idx]
     sh_dc[idx] = col[:, :3].astype(sh_dc.dtype)
     if sh_rest.shape[1]:

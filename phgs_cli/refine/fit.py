@@ -32,6 +32,7 @@ from phgs_cli.errors import UsageError
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import DEFAULT_EPS2D
+from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX, widen_footprints
 
 # Adam rates per parameter for a few dozen steps (3DGS trains for 30,000 at 0.0025 / 0.05 /
 # 0.005; a short fit takes larger steps on the same scale).
@@ -40,6 +41,7 @@ DEFAULT_RATES = {"sh_dc": 0.01, "opacity_logits": 0.05, "log_scales": 0.005}
 # forward. Four sideways views see round every edge the source view sees.
 _NEARBY_DIRECTIONS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 MAX_NEARBY_VIEWS = len(_NEARBY_DIRECTIONS)
+MAX_ANTIALIAS_PX = 4.0
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,10 @@ class FitOptions:
             samples per pixel side and averaged; None: 2 for renders without dilation
             (eps2d 0, SHARP-layout files), whose sub-pixel Gaussians alias, else 1 (the
             dilation already blurs each Gaussian over a pixel).
+        antialias: standard deviation, in source-view pixels, by which every Gaussian is
+            widened before the fit (:mod:`phgs_cli.refine.antialias`); None: 0.5 px for
+            renders without dilation (eps2d 0, whose sub-pixel Gaussians alias at novel
+            views), else 0 (the dilation's 0.3 px^2 is about the same filter, at render time).
     """
 
     iterations: int = 20
@@ -65,6 +71,7 @@ class FitOptions:
     nearby_views: int = 4
     baseline: float = 0.1
     supersample: int | None = None
+    antialias: float | None = None
 
     def __post_init__(self):
         if not 0 <= self.iterations <= 10_000:
@@ -82,6 +89,12 @@ class FitOptions:
             raise UsageError(f"fit baseline must be in (0, 1], got {self.baseline}")
         if self.supersample not in (None, 1, 2, 3, 4):
             raise UsageError(f"fit supersample must be 1..4, got {self.supersample}")
+        if self.antialias is not None and not (
+            np.isfinite(self.antialias) and 0 <= self.antialias <= MAX_ANTIALIAS_PX
+        ):
+            raise UsageError(
+                f"fit antialias must be 0..{MAX_ANTIALIAS_PX:g} px, got {self.antialias}"
+            )
 
 
 @dataclass
@@ -110,6 +123,7 @@ class FitResult:
         iterations_evaluated: the iterate each entry of ``psnr_by_iteration`` belongs to.
         iteration_kept: the iterate kept (0: the set as given).
         views: how many views the fit used, the source view included.
+        antialias_px: the widening of the set returned (0: none, or the set as given won).
     """
 
     gaussians: GaussianSet
@@ -119,6 +133,7 @@ class FitResult:
     iterations_evaluated: list[int]
     iteration_kept: int
     views: int
+    antialias_px: float = 0.0
 
 
 def nearby_cameras(camera: Camera, depth: float, n: int, baseline: float) -> list[Camera]:
@@ -199,6 +214,13 @@ def view_schedule(iterations: int, n_views: int) -> list[int]:
     return [it % n_views for it in range(iterations)] + [0]
 
 
+def antialias_px(options: FitOptions, eps2d: float) -> float:
+    """The widening the fit starts with (``options.antialias``, or its default for ``eps2d``)."""
+    if options.antialias is not None:
+        return options.antialias
+    return DEFAULT_ANTIALIAS_PX if eps2d == 0 else 0.0
+
+
 def fit_source_view(
     gs: GaussianSet,
     image: np.ndarray,
@@ -228,7 +250,19 @@ def fit_source_view(
     options = options or FitOptions()
     views = fit_views(dense, image, camera, options, eps2d)
     run = _fit_numpy if backend == "numpy" else _fit_torch
-    return run(gs, views, options, eps2d, on_step)
+    width = antialias_px(options, eps2d)
+    if width == 0:
+        return run(gs, views, options, eps2d, on_step)
+    fitted = run(widen_footprints(gs, camera, width), views, options, eps2d, on_step)
+    # The set as given stays a candidate: no fit writes a set that matches the source image
+    # worse than the reduction it started from, widened or not.
+    from phgs_cli.raster.numpy_api import render_image
+
+    plain = render_image(gs, views[0].camera, eps2d).astype(np.float32)
+    e = _mse(plain, views[0].image)
+    if e <= _mse(fitted.render, views[0].image):
+        return FitResult(gs, plain, plain, [_psnr_of(e)], [0], 0, len(views))
+    return replace(fitted, initial_render=plain, antialias_px=width)
 
 
 def _fit_numpy(gs, views, options, eps2d, on_step) -> FitResult:
@@ -294,6 +328,15 @@ def _fit_torch(gs, views, options, eps2d, on_step) -> FitResult:
     return track.result(gs, len(views))
 
 
+def _mse(img: np.ndarray, target: np.ndarray) -> float:
+    """Mean squared error of a render (clipped to [0, 1]) against its target."""
+    return float(np.mean(np.square(np.clip(img, 0.0, 1.0) - target, dtype=np.float64)))
+
+
+def _psnr_of(mse: float) -> float:
+    return float("inf") if mse == 0 else -10.0 * float(np.log10(mse))
+
+
 class _Best:
     """The source-view iterates seen so far and the best of them."""
 
@@ -310,8 +353,8 @@ class _Best:
 
     def see(self, it: int, img: np.ndarray, target: np.ndarray, finite: bool, params) -> None:
         """Record iterate ``it`` rendered at the source view (``params`` copied if best)."""
-        e = float(np.mean(np.square(np.clip(img, 0.0, 1.0) - target, dtype=np.float64)))
-        self.history.append(float("inf") if e == 0 else -10.0 * float(np.log10(e)))
+        e = _mse(img, target)
+        self.history.append(_psnr_of(e))
         self.evaluated.append(it)
         if self.first is None:
             self.first = np.array(img)

@@ -1,0 +1,65 @@
+"""Footprints widened to the source view's pixel: Mip-Splatting's 3D smoothing filter.
+
+A file rendered without 2D dilation (SHARP layout, eps2d 0) keeps Gaussians far smaller than
+a pixel (1,179,648 of them for a 384x256 source view). At the source view they were fitted
+to, that is harmless; at a novel view each one samples the image at a single point, and the
+render aliases. Mip-Splatting (Yu et al., CVPR 2024) bounds every Gaussian's size from below
+by the sampling rate of the views it was trained from: it adds an isotropic variance of
+``s * (z / f)^2`` to each covariance (``z`` the depth, ``f`` the focal length in pixels, ``s``
+= 0.2 px^2), which a rotation leaves unchanged: ``R diag(s_i^2) R^T + v I`` is
+``R diag(s_i^2 + v) R^T``. Here the one view is the source camera and the widening is given
+as a standard deviation in its pixels.
+
+Opacity is scaled by the ratio of the two largest scales' products before and after, so a
+Gaussian covers what it covered: Mip-Splatting's ratio of the 3D determinants would also
+count the smallest axis, which for the flat surfels of a backbone's output is far below a
+pixel, and would make them all but vanish.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from phgs_cli.errors import UsageError
+from phgs_cli.gaussians import GaussianSet, logit, sigmoid
+from phgs_cli.io.camera import Camera
+
+# Standard deviation, in source-view pixels, of the widening that files rendered without
+# dilation get by default: near Mip-Splatting's sqrt(0.2) = 0.45 px, and best of 0.3 / 0.5 /
+# 0.8 px on SHARP-layout train scenes (at r = 0.1, +0.06-0.08 dB at the target views).
+DEFAULT_ANTIALIAS_PX = 0.5
+
+
+def widen_footprints(gs: GaussianSet, camera: Camera, sigma_px: float) -> GaussianSet:
+    """``gs`` with every covariance widened by ``sigma_px`` source-view pixels (module doc).
+
+    Args:
+        gs: the set, its means in the frame ``camera.world_to_camera`` maps from.
+        camera: the view whose pixel sets the size (the source camera).
+        sigma_px: standard deviation of the isotropic widening, in pixels at each Gaussian's
+            depth; 0 returns ``gs`` itself.
+
+    Returns:
+        The set with new ``log_scales`` [N, 3] and ``opacity_logits`` [N], float32.
+    """
+    if not (np.isfinite(sigma_px) and sigma_px >= 0):
+        raise UsageError(f"antialias width must be a finite number >= 0, got {sigma_px}")
+    if sigma_px == 0 or len(gs) == 0:
+        return gs
+    w2c = np.asarray(camera.world_to_camera, dtype=np.float64)
+    means = gs.means.astype(np.float64)
+    z = means @ w2c[2, :3] + w2c[2, 3]
+    # Behind or at the camera a Gaussian is culled anyway; keep its size finite.
+    sigma = sigma_px * np.maximum(z, 1e-6) / camera.fx
+    scales = np.exp(gs.log_scales.astype(np.float64))
+    wide = np.sqrt(scales**2 + sigma[:, None] ** 2)
+    s_old, s_new = np.sort(scales, axis=1), np.sort(wide, axis=1)
+    coverage = (s_old[:, 1] * s_old[:, 2]) / (s_new[:, 1] * s_new[:, 2])
+    alpha = sigmoid(gs.opacity_logits.astype(np.float64)) * coverage
+    return replace(
+        gs,
+        log_scales=np.log(wide).astype(np.float32),
+        opacity_logits=logit(alpha).astype(np.float32),
+    )

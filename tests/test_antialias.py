@@ -1,0 +1,87 @@
+"""Footprints widened to the source pixel: hand-worked scales and opacity, and the fit's use."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from phgs_cli.errors import UsageError
+from phgs_cli.gaussians import GaussianSet
+from phgs_cli.io.camera import Camera
+from phgs_cli.raster import render_image as render
+from phgs_cli.reduce.merge import covariances
+from phgs_cli.refine.antialias import widen_footprints
+from phgs_cli.refine.fit import FitOptions, antialias_px, fit_source_view
+
+
+def one(means, scales, alpha=0.5, quat=(1.0, 0.0, 0.0, 0.0)):
+    n = len(means)
+    return GaussianSet(
+        means=np.asarray(means, np.float32),
+        quats=np.tile(np.asarray(quat, np.float32), (n, 1)),
+        log_scales=np.log(np.asarray(scales, np.float32)),
+        opacity_logits=np.full(n, math.log(alpha / (1 - alpha)), np.float32),
+        sh_dc=np.full((n, 3), 1.0, np.float32),
+        sh_rest=np.zeros((n, 0, 3), np.float32),
+    )
+
+
+def test_a_flat_gaussian_widened_by_half_a_pixel_by_hand():
+    # Depth 2, focal 100 px: a pixel is 0.02 wide there, half a pixel 0.01. Scales 0.01, 0.02
+    # and 0.001 become sqrt(s^2 + 0.01^2) = 0.014142, 0.022361, 0.010050. The two largest
+    # cover 0.01 * 0.02 before and 0.014142 * 0.022361 after: opacity 0.5 * 0.63246.
+    cam = Camera(64, 48, 100.0, 100.0, 32.0, 24.0)
+    gs = one([[0.1, 0.0, 2.0]], [[0.01, 0.02, 0.001]])
+    out = widen_footprints(gs, cam, 0.5)
+    np.testing.assert_allclose(np.exp(out.log_scales[0]), [0.014142, 0.022361, 0.010050], rtol=1e-4)
+    assert out.opacities[0] == pytest.approx(0.5 * 0.63246, rel=1e-4)
+    np.testing.assert_array_equal(out.means, gs.means)
+
+
+def test_the_widening_adds_an_isotropic_variance_whatever_the_rotation():
+    # Camera 1 back from the origin along -z (world_to_camera translates z by +1): a centre
+    # at world z = 3 is at depth 4, where 0.5 px of a 200 px focal is 0.01.
+    w2c = np.eye(4)
+    w2c[2, 3] = 1.0
+    cam = Camera(64, 48, 200.0, 200.0, 32.0, 24.0, w2c)
+    q = np.array([0.9, 0.3, -0.2, 0.25])
+    gs = one([[0.0, 0.0, 3.0]], [[0.05, 0.002, 0.01]], quat=tuple(q / np.linalg.norm(q)))
+    out = widen_footprints(gs, cam, 0.5)
+    before, after = (
+        covariances(gs.quats, gs.log_scales)[0],
+        covariances(out.quats, out.log_scales)[0],
+    )
+    np.testing.assert_allclose(after - before, [1e-4, 0, 0, 1e-4, 0, 1e-4], atol=1e-8)
+    assert widen_footprints(gs, cam, 0.0) is gs
+    with pytest.raises(UsageError, match="antialias width must be a finite number >= 0"):
+        widen_footprints(gs, cam, -1.0)
+
+
+def test_files_without_dilation_are_widened_by_default_and_the_set_as_given_stays_a_candidate():
+    assert antialias_px(FitOptions(), 0.0) == 0.5
+    assert antialias_px(FitOptions(), 0.3) == 0.0
+    assert antialias_px(FitOptions(antialias=0.0), 0.0) == 0.0
+    with pytest.raises(UsageError, match="fit antialias must be 0..4 px"):
+        FitOptions(antialias=5.0)
+    # A grid of sub-pixel Gaussians matching its own render exactly: any widening only blurs
+    # it, and one small step cannot undo 3 px, so the fit hands the set back as given.
+    cam = Camera(32, 24, 40.0, 40.0, 16.0, 12.0)
+    jj, ii = np.meshgrid(np.arange(4, 28, 3) + 0.5, np.arange(4, 20, 3) + 0.5)
+    pts = np.stack(
+        [(jj.ravel() - 16) / 40 * 2, (ii.ravel() - 12) / 40 * 2, np.full(jj.size, 2.0)], 1
+    )
+    gs = one(pts, np.full((len(pts), 3), 0.02), alpha=0.9)
+    truth = render(gs, cam, 0.0).astype(np.float32)
+    res = fit_source_view(gs, truth, cam, FitOptions(iterations=1, antialias=3.0), 0.0)
+    assert res.gaussians is gs and res.antialias_px == 0.0 and res.iteration_kept == 0
+    # With a target only a widened set can match, the widening is kept.
+    wide = widen_footprints(gs, cam, 1.0)
+    res = fit_source_view(
+        gs, render(wide, cam, 0.0), cam, FitOptions(iterations=2, antialias=1.0), 0.0
+    )
+    assert res.antialias_px == 1.0
+    assert res.psnr_by_iteration[0] > 60  # iterate 0 is the widened set itself
+    np.testing.assert_array_equal(res.gaussians.means, gs.means)
+    np.testing.assert_allclose(res.gaussians.log_scales, wide.log_scales, atol=0.05)
