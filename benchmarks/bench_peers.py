@@ -112,15 +112,17 @@ def run_scene(
         row.update(scene=scene.name, eps2d=eps2d, dense=score(dense, views, src, eps2d))
     with tempfile.TemporaryDirectory() as tmp:
         for r in ratios:
-            if all(f"{t}@{r}" in row for t in [*configs, "splat-transform"]):
-                continue
             for name, extra in configs.items():
+                if f"{name}@{r}" in row:  # a tool added to a finished run runs alone
+                    continue
                 out = Path(tmp) / f"{name}.ply"
                 wall = timed(phgs_cmd(scene, r, out, extra))
                 row[f"{name}@{r}"] = {
                     **score(read_gaussians(out), views, src, eps2d),
                     "wall_s": wall,
                 }
+            if f"splat-transform@{r}" in row:
+                continue
             out = Path(tmp) / "st.ply"
             pct = f"{round(r * 100, 4):g}%"
             wall = timed(
