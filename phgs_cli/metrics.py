@@ -10,6 +10,7 @@ from phgs_cli.evaluate.metrics import (
     gaussian_window,
     mse,
     psnr,
+    psnr_of_mse,
     ssim,
     ssim_map,
 )
@@ -24,6 +25,7 @@ __all__ = [
     "gaussian_window",
     "mse",
     "psnr",
+    "psnr_of_mse",
     "ssim",
     "ssim_map",
 ]

@@ -67,7 +67,11 @@ def psnr(pred, target, crop: float = DEFAULT_CROP, data_range: float = 1.0) -> f
         crop: border fraction removed from each side before comparing.
         data_range: the value range of the images (1 for images in [0, 1]).
     """
-    err = mse(pred, target, crop)
+    return psnr_of_mse(mse(pred, target, crop), data_range)
+
+
+def psnr_of_mse(err: float, data_range: float = 1.0) -> float:
+    """``10 log10(range^2 / err)`` in dB; ``inf`` for an error of 0."""
     if err == 0:
         return math.inf
     return 10.0 * math.log10(data_range**2 / err)

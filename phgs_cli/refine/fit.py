@@ -29,6 +29,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from phgs_cli.errors import UsageError
+from phgs_cli.evaluate.metrics import psnr_of_mse
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import DEFAULT_EPS2D
@@ -261,7 +262,7 @@ def fit_source_view(
     plain = render_image(gs, views[0].camera, eps2d).astype(np.float32)
     e = _mse(plain, views[0].image)
     if e <= _mse(fitted.render, views[0].image):
-        return FitResult(gs, plain, plain, [_psnr_of(e)], [0], 0, len(views))
+        return FitResult(gs, plain, plain, [psnr_of_mse(e)], [0], 0, len(views))
     return replace(fitted, initial_render=plain, antialias_px=width)
 
 
@@ -333,10 +334,6 @@ def _mse(img: np.ndarray, target: np.ndarray) -> float:
     return float(np.mean(np.square(np.clip(img, 0.0, 1.0) - target, dtype=np.float64)))
 
 
-def _psnr_of(mse: float) -> float:
-    return float("inf") if mse == 0 else -10.0 * float(np.log10(mse))
-
-
 class _Best:
     """The source-view iterates seen so far and the best of them."""
 
@@ -354,7 +351,7 @@ class _Best:
     def see(self, it: int, img: np.ndarray, target: np.ndarray, finite: bool, params) -> None:
         """Record iterate ``it`` rendered at the source view (``params`` copied if best)."""
         e = _mse(img, target)
-        self.history.append(_psnr_of(e))
+        self.history.append(psnr_of_mse(e))
         self.evaluated.append(it)
         if self.first is None:
             self.first = np.array(img)

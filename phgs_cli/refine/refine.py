@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from phgs_cli.evaluate.metrics import psnr_of_mse
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import DEFAULT_EPS2D
@@ -146,8 +147,7 @@ def refinable_tensors(gs: GaussianSet) -> tuple[dict[str, torch.Tensor], torch.T
 
 def _source_psnr(render: torch.Tensor, image: torch.Tensor) -> float:
     """PSNR of a source-view render against the source image (clipped as evaluation clips)."""
-    mse = float(((render.clamp(0.0, 1.0) - image) ** 2).mean())
-    return float("inf") if mse == 0 else -10.0 * float(np.log10(mse))
+    return psnr_of_mse(float(((render.clamp(0.0, 1.0) - image) ** 2).mean()))
 
 
 def _finite(p: dict[str, torch.Tensor]) -> bool:
