@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from phgs_cli.errors import UsageError
+from phgs_cli.evaluate.metrics import psnr_of_mse
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import render_image as render
@@ -59,14 +60,15 @@ def test_the_widening_adds_an_isotropic_variance_whatever_the_rotation():
         widen_footprints(gs, cam, -1.0)
 
 
-def test_files_without_dilation_are_widened_by_default_and_the_set_as_given_stays_a_candidate():
+def test_files_without_dilation_are_widened_by_default_and_the_fit_starts_from_the_widened_set():
     assert antialias_px(FitOptions(), 0.0) == 0.5
     assert antialias_px(FitOptions(), 0.3) == 0.0
     assert antialias_px(FitOptions(antialias=0.0), 0.0) == 0.0
     with pytest.raises(UsageError, match="fit antialias must be 0..4 px"):
         FitOptions(antialias=5.0)
     # A grid of sub-pixel Gaussians matching its own render exactly: any widening only blurs
-    # it, and one small step cannot undo 3 px, so the fit hands the set back as given.
+    # it at the source view, yet the widened set is what comes back (the trade is the
+    # filter's purpose), and the fit never returns an iterate worse than that start.
     cam = Camera(32, 24, 40.0, 40.0, 16.0, 12.0)
     jj, ii = np.meshgrid(np.arange(4, 28, 3) + 0.5, np.arange(4, 20, 3) + 0.5)
     pts = np.stack(
@@ -74,9 +76,17 @@ def test_files_without_dilation_are_widened_by_default_and_the_set_as_given_stay
     )
     gs = one(pts, np.full((len(pts), 3), 0.02), alpha=0.9)
     truth = render(gs, cam, 0.0).astype(np.float32)
+    wide3 = widen_footprints(gs, cam, 3.0)
     res = fit_source_view(gs, truth, cam, FitOptions(iterations=1, antialias=3.0), 0.0)
-    assert res.gaussians is gs and res.antialias_px == 0.0 and res.iteration_kept == 0
-    # With a target only a widened set can match, the widening is kept.
+    assert res.antialias_px == 3.0
+    np.testing.assert_allclose(res.initial_render, truth, atol=1e-6)  # the set as given
+    start = psnr_of_mse(float(np.mean((render(wide3, cam, 0.0) - truth) ** 2)))
+    assert res.psnr_by_iteration[0] == pytest.approx(start, abs=1e-3)
+    assert max(res.psnr_by_iteration) == pytest.approx(
+        psnr_of_mse(float(np.mean((res.render - truth) ** 2))), abs=1e-3
+    )
+    assert res.psnr_by_iteration[0] < 60 and not np.allclose(res.render, truth, atol=1e-3)
+    # With a target only a widened set can match, the widened set is iterate 0 and kept.
     wide = widen_footprints(gs, cam, 1.0)
     res = fit_source_view(
         gs, render(wide, cam, 0.0), cam, FitOptions(iterations=2, antialias=1.0), 0.0

@@ -124,7 +124,7 @@ class FitResult:
         iterations_evaluated: the iterate each entry of ``psnr_by_iteration`` belongs to.
         iteration_kept: the iterate kept (0: the set as given).
         views: how many views the fit used, the source view included.
-        antialias_px: the widening of the set returned (0: none, or the set as given won).
+        antialias_px: the widening of the set returned (0: none).
     """
 
     gaussians: GaussianSet
@@ -254,15 +254,15 @@ def fit_source_view(
     width = antialias_px(options, eps2d)
     if width == 0:
         return run(gs, views, options, eps2d, on_step)
+    # The widened set is where the fit starts and what it may fall back to (iterate 0), not
+    # the set as given: the widening trades source-view PSNR for novel views by design, and
+    # judging it at the source view rejected it where it helps most (SHARP-layout train
+    # scenes at r = 0.75: the set as given 22.95 / 25.03 dB at the targets, widened and
+    # fitted 23.13 / 25.41, though 3.6 / 2.8 dB lower at the source view).
     fitted = run(widen_footprints(gs, camera, width), views, options, eps2d, on_step)
-    # The set as given stays a candidate: no fit writes a set that matches the source image
-    # worse than the reduction it started from, widened or not.
     from phgs_cli.raster.numpy_api import render_image
 
     plain = render_image(gs, views[0].camera, eps2d).astype(np.float32)
-    e = _mse(plain, views[0].image)
-    if e <= _mse(fitted.render, views[0].image):
-        return FitResult(gs, plain, plain, [psnr_of_mse(e)], [0], 0, len(views))
     return replace(fitted, initial_render=plain, antialias_px=width)
 
 
