@@ -39,6 +39,7 @@ import numpy as np
 
 from phgs_cli.io.camera import Camera, save_camera
 from phgs_cli.io.ply import write_gaussians
+from phgs_cli.raster import DEFAULT_EPS2D, SHARP_EPS2D
 from phgs_cli.synth.fit import fit_gaussians
 from phgs_cli.synth.generate import quantise, write_manifest, write_png
 from phgs_cli.synth.rgbd import (
@@ -46,9 +47,11 @@ from phgs_cli.synth.rgbd import (
     load_slambook_clip,
     relative_world_to_camera,
     rgbd_gaussians,
+    rgbd_sharp_gaussians,
 )
 
 WIDTH, HEIGHT = 384, 256  # the benchmark's size
+EPS2D = {"flash3d": DEFAULT_EPS2D, "sharp": SHARP_EPS2D}
 
 
 def view_geometry(shape: tuple[int, ...], crop: tuple[int, int, int, int]):
@@ -118,6 +121,16 @@ def main(argv=None) -> int:
         metavar=("TOP", "BOTTOM", "LEFT", "RIGHT"),
         help="pixels to drop from each side first (a border without image or depth)",
     )
+    ap.add_argument(
+        "--layout",
+        choices=["flash3d", "sharp"],
+        default="flash3d",
+        help="flash3d: a padded pixel grid, SH 1, rendered with 0.3 px dilation; sharp: "
+        "768 x 768 sub-pixel cells, SH 0, rendered without dilation",
+    )
+    ap.add_argument(
+        "--frames", type=int, nargs="+", help="which frames become scenes (default: all)"
+    )
     ap.add_argument("--fit-steps", type=int, default=24)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
@@ -134,7 +147,9 @@ def main(argv=None) -> int:
     depths = [fit_view(f[1], cv2.INTER_NEAREST, crop) for f in frames]
     args.out.mkdir(parents=True, exist_ok=True)
     names = []
-    for i, label in enumerate(labels):
+    picked = range(len(labels)) if args.frames is None else args.frames
+    for n_done, i in enumerate(picked):
+        label = labels[i]
         t = time.perf_counter()
         stem = label.split("/")[-1].removesuffix(".png")
         name = f"{args.clip.name}_{stem.split('-')[-1]:0>2}"
@@ -142,8 +157,14 @@ def main(argv=None) -> int:
         (d / "targets").mkdir(parents=True, exist_ok=True)
         src = Camera(WIDTH, HEIGHT, fx, fy, cx, cy)
         rng = np.random.default_rng([args.seed, i])
-        gs = rgbd_gaussians(images[i], depths[i], src, rng)
-        gs, fit = fit_gaussians(gs, [(src, images[i])], steps=args.fit_steps)
+        if args.layout == "sharp":
+            gs = rgbd_sharp_gaussians(images[i], depths[i], src, rng)
+        else:
+            gs = rgbd_gaussians(images[i], depths[i], src, rng)
+        fitted, fit = fit_gaussians(
+            gs, [(src, images[i])], steps=args.fit_steps, eps2d=EPS2D[args.layout]
+        )
+        gs = dataclasses.replace(fitted, header=gs.header, layout=gs.layout)
         write_gaussians(gs, d / "dense.ply")
         write_png(d / "source.png", images[i])
         save_camera(src, d / "camera.json")
@@ -163,10 +184,10 @@ def main(argv=None) -> int:
         }
         (d / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
         names.append(name)
-        print(f"[{i + 1}/{len(frames)}] {name}: {len(targets)} targets, fit "
+        print(f"[{n_done + 1}/{len(picked)}] {name}: {len(targets)} targets, fit "
               f"{fit['source_psnr_before']:.2f} -> {fit['source_psnr_after']:.2f} dB, "
               f"{time.perf_counter() - t:.1f} s", file=sys.stderr)  # fmt: skip
-    write_manifest(args.out, names, {"source": str(args.clip), "preset": "flash3d", "real": True})
+    write_manifest(args.out, names, {"source": str(args.clip), "preset": args.layout, "real": True})
     return 0
 
 

@@ -18,7 +18,15 @@ import numpy as np
 
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
-from phgs_cli.synth.backbone import BackboneStyle, flash3d_grid, layer_noise, layer_params
+from phgs_cli.io.ply.sharp import sharp_header
+from phgs_cli.synth.backbone import (
+    SHARP_GRID,
+    BackboneStyle,
+    flash3d_grid,
+    layer_noise,
+    layer_params,
+    sharp_grid,
+)
 from phgs_cli.synth.raycast import camera_rays
 
 
@@ -150,12 +158,8 @@ def rgbd_gaussians(
         ``2 (H + 2 pad) (W + 2 pad)`` Gaussians, layer-major ``(k, h, w)``, SH degree 1.
     """
     style = style or BackboneStyle()
+    _check_sizes(image, depth, camera)
     h, w = depth.shape
-    if image.shape[:2] != (h, w) or (camera.height, camera.width) != (h, w):
-        raise ValueError(
-            f"image {image.shape[1]}x{image.shape[0]}, depth {w}x{h} and camera "
-            f"{camera.width}x{camera.height} must have the same size"
-        )
     us, vs, grid = flash3d_grid(camera, pad)
     gh, gw = grid
     # Beyond the image there is no measurement: a backbone extrapolates, here the border's
@@ -186,15 +190,100 @@ def rgbd_gaussians(
     normal = depth_normals((dirs * np.exp(smooth).reshape(-1, 1)).reshape(gh, gw, 3))
     normal = normal.reshape(-1, 3)
 
+    return _two_layers(z0, colour0, inside, normal, dirs, camera.fx, rng, style, sh_degree=1)
+
+
+def rgbd_sharp_gaussians(
+    image: np.ndarray,
+    depth: np.ndarray,
+    camera: Camera,
+    rng: np.random.Generator,
+    style: BackboneStyle | None = None,
+    grid: int = SHARP_GRID,
+) -> GaussianSet:
+    """Two layers of Gaussians on SHARP's ``grid x grid`` cells from a measured depth map.
+
+    The cells are smaller than a pixel (768 x 768 over 384 x 256: 0.41 px), each Gaussian a
+    footprint of its cell, SH degree 0: the layout of a backbone rendered without dilation.
+
+    Args:
+        image: [H, W, 3] source image in ``[0, 1]``.
+        depth: [H, W] depth in metres along the optical axis, 0 where unmeasured.
+        camera: the source camera at ``W x H`` (its frame is the output's frame).
+        rng: generator (opacities, layer-1 offsets, rotations).
+        style: the backbone simulation's knobs (default :class:`BackboneStyle`).
+        grid: cells per side.
+
+    Returns:
+        ``2 grid^2`` Gaussians, layer-major ``(k, row, column)``, SH degree 0, SHARP layout
+        with a header for ``camera``.
+    """
+    style = style or BackboneStyle()
+    _check_sizes(image, depth, camera)
+    us, vs, shape = sharp_grid(camera, grid)
+    cell = float(np.sqrt(camera.width * camera.height) / grid)
+    # Sensor depth is sampled, not interpolated, so a depth edge stays one (nearest pixel).
+    log_depth = np.log(fill_depth(depth)).astype(np.float32)
+    log_z = _at_cells(log_depth, us, vs, shape, cv2.INTER_NEAREST)
+    if style.depth_edge_blur > 0:
+        log_z = cv2.GaussianBlur(
+            log_z, (0, 0), style.depth_edge_blur / cell, borderType=cv2.BORDER_REPLICATE
+        )
+    z0 = np.exp(log_z.astype(np.float64)).ravel()
+    z0 = z0 * np.exp(rng.normal(0, style.depth_jitter, len(z0)))
+    colour0 = _at_cells(image.astype(np.float32), us, vs, shape, cv2.INTER_LINEAR)
+    colour0 = colour0.reshape(-1, 3).astype(np.float64)
+    _, dirs = camera_rays(camera, us, vs)
+    smooth = cv2.GaussianBlur(log_z, (0, 0), 1.0 / cell).astype(np.float64)
+    normal = depth_normals((dirs * np.exp(smooth).reshape(-1, 1)).reshape(*shape, 3))
+    inside = np.ones(len(z0), bool)
+    gs = _two_layers(
+        z0, colour0, inside, normal.reshape(-1, 3), dirs, camera.fx / cell, rng, style, sh_degree=0
+    )
+    disp = 1.0 / np.maximum(gs.means[:, 2].astype(np.float64), 1e-6)
+    q = np.quantile(disp, [0.1, 0.9])
+    gs.header = sharp_header(
+        len(gs), camera.width, camera.height, camera.fx, disparity=(float(q[0]), float(q[1]))
+    )
+    gs.layout = "sharp"
+    return gs
+
+
+def _check_sizes(image: np.ndarray, depth: np.ndarray, camera: Camera) -> None:
+    h, w = depth.shape
+    if image.shape[:2] != (h, w) or (camera.height, camera.width) != (h, w):
+        raise ValueError(
+            f"image {image.shape[1]}x{image.shape[0]}, depth {w}x{h} and camera "
+            f"{camera.width}x{camera.height} must have the same size"
+        )
+
+
+def _at_cells(img: np.ndarray, us, vs, shape: tuple[int, int], interp: int) -> np.ndarray:
+    """``img`` sampled at the cell centres ``us, vs`` (pixel coordinates): ``shape`` + channels."""
+    gh, gw = shape
+    return cv2.remap(
+        img,
+        (us - 0.5).reshape(gh, gw).astype(np.float32),
+        (vs - 0.5).reshape(gh, gw).astype(np.float32),
+        interp,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+
+
+def _two_layers(z0, colour0, inside, normal, dirs, fx, rng, style, sh_degree) -> GaussianSet:
+    """The backbone's two layers over M cells: the measured surface and a plausible duplicate
+    just behind it (nothing behind a surface is measured); ``fx`` in cells."""
     m = len(z0)
     opacity0 = np.where(inside, rng.normal(*style.opacity0, m), rng.normal(*style.opacity0_pad, m))
     z1 = z0 * rng.uniform(*style.empty_offset, m)
     colour1 = colour0 + rng.normal(0, 0.03, colour0.shape)
     opacity1 = rng.normal(*style.opacity1_empty, m)
-    fx = camera.fx
-    sh0, sh1 = style.sh_noise
+    sh0, sh1 = style.sh_noise if sh_degree else (0.0, 0.0)
     noise0 = layer_noise(rng, m, style, sh0)
     noise1 = layer_noise(rng, m, style, sh1)
     l0 = layer_params(noise0, z0, dirs, normal, colour0, opacity0, style.scale_factor0, style, fx)
     l1 = layer_params(noise1, z1, dirs, normal, colour1, opacity1, style.scale_factor1, style, fx)
-    return GaussianSet(**{k: np.concatenate([l0[k], l1[k]]).astype(np.float32) for k in l0})
+    params = {k: np.concatenate([l0[k], l1[k]]).astype(np.float32) for k in l0}
+    if not sh_degree:
+        params["sh_rest"] = params["sh_rest"][:, :0]
+    return GaussianSet(**params)
