@@ -16,6 +16,7 @@ from phgs_cli.synth.rgbd import (
     pose_from_quaternion,
     relative_world_to_camera,
     rgbd_gaussians,
+    rgbd_sharp_gaussians,
 )
 
 CAM = Camera(12, 8, 10.0, 10.0, 6.0, 4.0)
@@ -85,6 +86,28 @@ def test_default_depth_has_the_simulated_backbones_per_gaussian_jitter():
     assert abs(rel.mean()) < 0.002 and 0.013 < rel.std() < 0.017  # BackboneStyle: 1.5%
     ii, jj = np.mgrid[0:40, 0:60]  # still on the pixels' rays
     assert np.allclose(gs.means[:2400, 0] / gs.means[:2400, 2], ((jj + 0.5 - 30) / 50).ravel())
+
+
+def test_sharp_cells_sample_depth_and_colour_below_the_pixel():
+    # 24 x 24 cells over the 12 x 8 image: cell (r, c) has its centre at pixel coordinates
+    # u = (c + 0.5) / 2, v = (r + 0.5) / 3 and takes the depth of the pixel it falls in.
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(1.0, 3.0, (8, 12))
+    image = np.full((8, 12, 3), 0.25)
+    gs = rgbd_sharp_gaussians(image, depth, CAM, np.random.default_rng(1), style=EXACT, grid=24)
+    m = 24 * 24
+    assert len(gs) == 2 * m and gs.layout == "sharp" and gs.sh_rest.shape == (2 * m, 0, 3)
+    r, c = np.mgrid[0:24, 0:24]
+    u, v = (c + 0.5) * 12 / 24, (r + 0.5) * 8 / 24
+    z = depth[np.floor(v).astype(int), np.floor(u).astype(int)].ravel()
+    expect = np.stack([(u.ravel() - CAM.cx) / CAM.fx * z, (v.ravel() - CAM.cy) / CAM.fy * z, z], 1)
+    assert np.allclose(gs.means[:m], expect, rtol=1e-5, atol=1e-6)
+    assert np.allclose(gs.sh_dc[:m] * SH_C0 + 0.5, 0.25, atol=1e-6)
+    # Footprints scale with the cell (0.41 px here), not the pixel: ~1.6 cells.
+    cell = np.sqrt(12 * 8) / 24
+    foot = np.exp(gs.log_scales[:m, 1]) * CAM.fx / z / cell
+    assert 1.2 < np.median(foot) < 2.0
+    assert gs.header is not None
 
 
 def test_sizes_must_agree():
