@@ -1,4 +1,4 @@
-"""Each kernel is compiled once: the inputs the library hands it have one type and layout.
+"""Each kernel is compiled once (the tile loops once per index type): one type and layout in.
 
 A second signature is a second cold compile (seconds per kernel on a first run or a fresh
 CI machine), so these call each entry with the variants users produce (origins as [3] and
@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from numba.core import types
 from test_merge import make_set
 
 from phgs_cli.io.camera import Camera
@@ -20,7 +21,7 @@ from phgs_cli.synth.raycast import camera_rays, cast
 from phgs_cli.synth.scene import random_scene
 
 
-def test_the_tile_kernels_compile_once_for_forward_and_backward():
+def test_the_tile_kernels_compile_at_most_once_per_index_type():
     rng = np.random.default_rng(0)
     n = 64
     gs = make_set(
@@ -32,9 +33,12 @@ def test_the_tile_kernels_compile_once_for_forward_and_backward():
     rasterize(**params, camera=cam).image.sum().backward()
     assert params["means"].grad.abs().sum() > 0
     # Compiled with their drivers on a cold cache; from a warm one the drivers bring them
-    # linked in, and they load nothing (0).
-    assert len(forward._forward_tiles.signatures) <= 1
-    assert len(backward._backward_tiles.signatures) <= 1
+    # linked in, and they load nothing (0). Two at most: the prange index as the parfor body
+    # and as the typing pass see it (uint64, int64), which the drivers leave uncast because
+    # the cast version runs 2.5x slower (forward.raster_forward).
+    for kernel in (forward._forward_tiles, backward._backward_tiles):
+        assert len(kernel.signatures) <= 2
+        assert all(sig[0] in (types.int64, types.uint64) for sig in kernel.signatures)
 
 
 def test_the_merge_kernels_compile_once_for_any_memory_order():

@@ -178,6 +178,8 @@ def raster_backward(
     """
     n_chunks = 64
     for c in prange(n_chunks):
-        # The parfor body sees c as uint64, its typing pass as int64: one type, one compile.
-        _backward_tiles(np.int64(c), n_chunks, proj, offsets, ids, width, height, trans, last,
+        # c goes in untouched although the parfor body types it uint64 and its typing pass
+        # int64 (two compiles of the tile loop on a cold cache): cast to one type, the
+        # loop ran 2.5x slower (Flash3D-size fit at r = 0.5: 13.8 s against 5.5 s).
+        _backward_tiles(c, n_chunks, proj, offsets, ids, width, height, trans, last,
                         v_color, v_alpha, v_depth, pair_grad)  # fmt: skip

@@ -180,8 +180,10 @@ def raster_forward(proj, offsets, ids, width, height, color, trans, depth, last,
     # Interleaved strides balance busy and empty image regions across threads.
     n_chunks = 64
     for c in prange(n_chunks):
-        # The parfor body sees c as uint64, its typing pass as int64: one type, one compile.
-        _forward_tiles(np.int64(c), n_chunks, proj, offsets, ids, width, height, color, trans,
+        # c goes in untouched although the parfor body types it uint64 and its typing pass
+        # int64 (two compiles of the tile loop on a cold cache): cast to one type, the
+        # loop ran 2.5x slower (Flash3D-size fit at r = 0.5: 13.8 s against 5.5 s).
+        _forward_tiles(c, n_chunks, proj, offsets, ids, width, height, color, trans,
                        depth, last, pair_w)  # fmt: skip
 
 
