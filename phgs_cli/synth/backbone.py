@@ -356,6 +356,12 @@ def simulate_sharp(
     us, vs, shape = sharp_grid(camera, grid)
     cell = float(np.sqrt(camera.width * camera.height) / grid)
     gs = simulate_grid(scene, camera, image, rng, us, vs, shape, cell, style, sh_degree=0)
+    return as_sharp_file(gs, camera)
+
+
+def as_sharp_file(gs: GaussianSet, camera: Camera) -> GaussianSet:
+    """``gs`` (means in ``camera``'s frame) in SHARP's file layout: a header with the source
+    camera and the 10th / 90th percentile disparity SHARP writes. Sets both in place."""
     disp = 1.0 / np.maximum(gs.means[:, 2].astype(np.float64), 1e-6)
     q = np.quantile(disp, [0.1, 0.9])
     gs.header = sharp_header(

@@ -18,10 +18,10 @@ import numpy as np
 
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
-from phgs_cli.io.ply.sharp import sharp_header
 from phgs_cli.synth.backbone import (
     SHARP_GRID,
     BackboneStyle,
+    as_sharp_file,
     flash3d_grid,
     layer_noise,
     layer_params,
@@ -240,13 +240,7 @@ def rgbd_sharp_gaussians(
     gs = _two_layers(
         z0, colour0, inside, normal.reshape(-1, 3), dirs, camera.fx / cell, rng, style, sh_degree=0
     )
-    disp = 1.0 / np.maximum(gs.means[:, 2].astype(np.float64), 1e-6)
-    q = np.quantile(disp, [0.1, 0.9])
-    gs.header = sharp_header(
-        len(gs), camera.width, camera.height, camera.fx, disparity=(float(q[0]), float(q[1]))
-    )
-    gs.layout = "sharp"
-    return gs
+    return as_sharp_file(gs, camera)
 
 
 def _check_sizes(image: np.ndarray, depth: np.ndarray, camera: Camera) -> None:
