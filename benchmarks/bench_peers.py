@@ -205,7 +205,7 @@ def plot(results: dict, ratios, tools, path: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--set", action="append", required=True, metavar="NAME=DIR")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=DIR")
     ap.add_argument("--n", type=int, default=None, help="first N scenes of each set")
     ap.add_argument("--ratios", type=float, nargs="+", default=[0.1, 0.25, 0.5, 0.75])
     ap.add_argument(
@@ -226,9 +226,14 @@ def main() -> None:
     json_path = args.out.with_suffix(".json")
     results = json.loads(json_path.read_text()) if json_path.exists() else {"sets": {}}
     if args.report_only:
-        args.out.with_suffix(".md").write_text(summarise(results, args.ratios, list(configs)))
-        plot(results, args.ratios, list(configs), args.out.with_suffix(".png"))
+        # The configurations the JSON was run with, unless others are named.
+        names = list(results.get("configs", configs)) if not args.config else list(configs)
+        ratios = results.get("ratios", args.ratios)
+        args.out.with_suffix(".md").write_text(summarise(results, ratios, names))
+        plot(results, ratios, names, args.out.with_suffix(".png"))
         return
+    if not args.set:
+        ap.error("--set is required (but with --report-only)")
     st = splat_transform(args.cache)
     results.update(
         splat_transform=ST_VERSION,

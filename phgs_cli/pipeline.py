@@ -22,7 +22,8 @@ from phgs_cli.io.atomic import staged
 from phgs_cli.io.camera import Camera, camera_from_ply, load_camera
 from phgs_cli.io.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
 from phgs_cli.reduce.sampling import keep_count
-from phgs_cli.reduce.scores import ScoreContext, laplacian_edges, score_names, select
+from phgs_cli.reduce.scores import ScoreContext, score_names, select
+from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX
 from phgs_cli.refine.fit import MAX_ANTIALIAS_PX, MAX_NEARBY_VIEWS
 
 # check_valid lives with GaussianSet; the pipeline re-exports it as one of its stages.
@@ -58,8 +59,8 @@ class CompactOptions:
     fit_steps: int = 20
     fit_views: int = 4
     # Widening of every Gaussian before the fit, in source-view pixels (phgs_cli.refine.
-    # antialias); None: 0.5 for files rendered without dilation (SHARP layout), else 0.
-    antialias: float | None = None
+    # antialias); 0: none.
+    antialias: float = DEFAULT_ANTIALIAS_PX
     sh_degree: int | None = None
     drop_normals: bool = False
     drop_invalid: bool = False
@@ -157,9 +158,7 @@ def check_options(options: CompactOptions) -> None:
         raise UsageError(f"--fit-steps must be 0..10000, got {options.fit_steps}")
     if not 0 <= options.fit_views <= MAX_NEARBY_VIEWS:
         raise UsageError(f"--fit-views must be 0..{MAX_NEARBY_VIEWS}, got {options.fit_views}")
-    if options.antialias is not None and not (
-        math.isfinite(options.antialias) and 0 <= options.antialias <= MAX_ANTIALIAS_PX
-    ):
+    if not (math.isfinite(options.antialias) and 0 <= options.antialias <= MAX_ANTIALIAS_PX):
         raise UsageError(f"--antialias must be 0..{MAX_ANTIALIAS_PX:g} px, got {options.antialias}")
     if options.refine_size is not None and 0 < options.refine_size < 16:
         raise UsageError(
@@ -207,9 +206,9 @@ def compact_gaussians(
     stage("sample")
     t = time.perf_counter()
     if options.method == "merge":
-        from phgs_cli.reduce import merge_reduce
+        from phgs_cli.reduce import merge_for_view
 
-        merged = merge_reduce(gs, m, ctx.gather(laplacian_edges(image)), depth=ctx.pixels.depth)
+        merged = merge_for_view(gs, image, camera, m, ctx)
         kept, out = merged.representative, merged.gaussians
         timings["merge"] = time.perf_counter() - t
         merge_report = {

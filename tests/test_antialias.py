@@ -14,7 +14,7 @@ from phgs_cli.io.camera import Camera
 from phgs_cli.raster import render_image as render
 from phgs_cli.reduce.merge import covariances
 from phgs_cli.refine.antialias import widen_footprints
-from phgs_cli.refine.fit import FitOptions, antialias_px, fit_source_view
+from phgs_cli.refine.fit import FitOptions, fit_source_view
 
 
 def one(means, scales, alpha=0.5, quat=(1.0, 0.0, 0.0, 0.0)):
@@ -60,10 +60,7 @@ def test_the_widening_adds_an_isotropic_variance_whatever_the_rotation():
         widen_footprints(gs, cam, -1.0)
 
 
-def test_files_without_dilation_are_widened_by_default_and_the_fit_starts_from_the_widened_set():
-    assert antialias_px(FitOptions(), 0.0) == 0.5
-    assert antialias_px(FitOptions(), 0.3) == 0.0
-    assert antialias_px(FitOptions(antialias=0.0), 0.0) == 0.0
+def test_the_fit_starts_from_the_widened_set():
     with pytest.raises(UsageError, match="fit antialias must be 0..4 px"):
         FitOptions(antialias=5.0)
     # A grid of sub-pixel Gaussians matching its own render exactly: any widening only blurs

@@ -13,6 +13,7 @@ from phgs_cli.io.camera import Camera, load_camera
 from phgs_cli.io.image import load_image
 from phgs_cli.io.ply import read_gaussians
 from phgs_cli.raster import render_image as render
+from phgs_cli.refine.antialias import widen_footprints
 from phgs_cli.refine.fit import (
     FitOptions,
     dense_target,
@@ -80,8 +81,10 @@ def test_the_fit_pulls_a_shifted_set_back_and_never_ends_worse(example_dir):
     # Means and rotations are never fitted.
     np.testing.assert_array_equal(res.gaussians.means, gs.means)
     np.testing.assert_array_equal(res.gaussians.quats, gs.quats)
-    # Zero iterations hand the set back as given.
-    assert fit_source_view(gs, truth, cam, FitOptions(iterations=0)).gaussians is gs
+    # Zero iterations hand the set back as given, or as widened (the default).
+    assert fit_source_view(gs, truth, cam, FitOptions(iterations=0, antialias=0.0)).gaussians is gs
+    wide = fit_source_view(gs, truth, cam, FitOptions(iterations=0)).gaussians
+    np.testing.assert_array_equal(wide.log_scales, widen_footprints(gs, cam, 0.5).log_scales)
     with pytest.raises(UsageError, match="cannot fit 'means'"):
         FitOptions(rates=(("means", 0.1),))
 

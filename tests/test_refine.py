@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from phgs_cli.cli import main
+from phgs_cli.errors import UsageError
 from phgs_cli.refine import RefinerConfig, RefinerModel, load_refiner, save_refiner
 from phgs_cli.refine.checkpoint import load_checkpoint
 from phgs_cli.refine.model import STEP_BOUNDS
@@ -548,3 +549,23 @@ def test_older_weights_metadata_names_read_as_todays():
     assert default_steps_for(0.25, meta) == 3 and default_steps_for(0.75, meta) == 0
     both = {"__metadata__": {"steps": "1", "train_steps": "5"}}
     assert weights_metadata(both)["train_steps"] == "5"  # today's name wins
+
+
+def test_training_on_merged_sets_starts_from_the_compact_merge(example_dir, tmp_path):
+    from phgs_cli.reduce import merge_for_view
+    from phgs_cli.refine.train import TrainOptions, load_scenes, reduced, train
+    from phgs_cli.refine.weights import read_metadata
+
+    scene = load_scenes(example_dir)[0]
+    n = len(scene.gs)
+    merged = reduced(scene, 0.3, "merge", seed=5)
+    assert len(merged) == int(0.3 * n)
+    again = merge_for_view(scene.gs, scene.image.numpy(), scene.camera, int(0.3 * n))
+    np.testing.assert_array_equal(merged.means, again.gaussians.means)
+    assert reduced(scene, 0.3, "merge", seed=9) is merged  # deterministic: made once
+    assert len(reduced(scene, 0.3, "prune", seed=5)) == int(0.3 * n)
+    with pytest.raises(UsageError, match="reduction must be one of prune, merge, got 'cut'"):
+        TrainOptions(reduction="cut")
+    opts = TrainOptions(train_steps=1, batch=1, checkpoint_every_s=1e9, reduction="merge")
+    train(example_dir, tmp_path / "m.safetensors", opts)
+    assert read_metadata(tmp_path / "m.safetensors")["reduction"] == "merge"

@@ -13,6 +13,7 @@ from phgs_cli.cli.console import err, human_bytes, print_json, stages
 from phgs_cli.cli.options import CameraOpt, ForceOpt, JsonOpt, QuietOpt, SeedOpt
 from phgs_cli.errors import UsageError
 from phgs_cli.memory import return_freed_memory
+from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX
 
 
 def compact(
@@ -103,14 +104,13 @@ def compact(
         ),
     ] = 4,
     antialias: Annotated[
-        float | None,
+        float,
         typer.Option(
             "--antialias",
             help="Widen every Gaussian by this many source-view pixels (standard deviation) "
-            "before the fit, so novel views do not alias (default 0.5 for SHARP-layout "
-            "files, rendered without dilation; else 0).",
+            "before the fit, so novel views do not alias (0: none).",
         ),
-    ] = None,
+    ] = DEFAULT_ANTIALIAS_PX,
     sh_degree: Annotated[
         int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")
     ] = None,

@@ -38,6 +38,15 @@ def synth(
     preset: Annotated[
         str, typer.Option("--preset", help="Simulated backbone: flash3d or sharp.")
     ] = "flash3d",
+    family: Annotated[
+        str,
+        typer.Option(
+            "--family",
+            help="preset: the preset's backbone; varied: scale rule, opacities, second "
+            "layer, depth error, SH degree 0/1/3, fit and row order drawn per scene "
+            "(flash3d preset).",
+        ),
+    ] = "preset",
     size: Annotated[str, typer.Option("--size", help="View size HEIGHTxWIDTH.")] = "256x384",
     targets: Annotated[int, typer.Option("--targets", help="Target views per scene.")] = 4,
     fit_steps: Annotated[
@@ -56,6 +65,7 @@ def synth(
 
     Example: phgs synth /data/phgs-test --split test --scenes 30
     """
+    from phgs_cli.synth.families import FAMILIES
     from phgs_cli.synth.generate import (
         DEFAULT_FIT_STEPS,
         PRESETS,
@@ -66,6 +76,10 @@ def synth(
 
     if preset not in PRESETS:
         raise UsageError(f"--preset {preset!r}: expected one of {', '.join(PRESETS)}")
+    if family not in FAMILIES:
+        raise UsageError(f"--family {family!r}: expected one of {', '.join(FAMILIES)}")
+    if family == "varied" and preset != "flash3d":
+        raise UsageError("--family varied simulates Flash3D-layout files only (--preset flash3d)")
     if scenes < 1:
         raise UsageError("--scenes must be at least 1")
     if targets < 1:
@@ -109,8 +123,9 @@ def synth(
         )
 
     metas = generate_split(
-        out_dir, seeds, preset=preset, size=hw, info={"split": split, "fit_steps": steps},
-        progress=progress, n_targets=targets, fit_steps=steps, force=True,
+        out_dir, seeds, preset=preset, size=hw,
+        info={"split": split, "fit_steps": steps, "family": family}, progress=progress,
+        n_targets=targets, fit_steps=steps, family=family, force=True,
     )  # fmt: skip
     manifest = out_dir / "manifest.json"
     doc = {"out_dir": str(out_dir), "manifest": str(manifest), "scenes": metas}

@@ -38,6 +38,14 @@ def train(
             "--keep", help="Keep ratios to draw from (repeat; default krMix 0.25 0.5 0.75)."
         ),
     ] = None,
+    reduction: Annotated[
+        str,
+        typer.Option(
+            "--reduction",
+            help="What the refiner learns to repair: prune (the paper's IM sample) or merge "
+            "(phgs compact's default reduction).",
+        ),
+    ] = "prune",
     resume: Annotated[
         Path | None, typer.Option("--resume", help="Checkpoint to resume from.")
     ] = None,
@@ -97,6 +105,7 @@ def train(
     opts = TrainOptions(
         train_steps=steps, batch=batch, lr=lr, keep_ratios=ratios, seed=seed,
         checkpoint_every_s=checkpoint_every, val_every=val_every, config=cfg, run_steps=run_steps,
+        reduction=reduction,
     )  # fmt: skip
     show = not (quiet or json_out) and err.is_terminal
     if show:

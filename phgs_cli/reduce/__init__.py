@@ -11,10 +11,12 @@ from phgs_cli.reduce.prune import prune
 
 _MERGE = ("MergeOptions", "MergeResult", "merge_reduce")
 
-__all__ = [*_MERGE, "prune"]
+__all__ = [*_MERGE, "merge_for_view", "prune"]
 
 
 def __getattr__(name: str):
     if name in _MERGE:
         return getattr(import_module(f"{__name__}.merge"), name)
+    if name == "merge_for_view":
+        return import_module(f"{__name__}.guided").merge_for_view
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

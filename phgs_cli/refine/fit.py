@@ -62,9 +62,7 @@ class FitOptions:
             (eps2d 0, SHARP-layout files), whose sub-pixel Gaussians alias, else 1 (the
             dilation already blurs each Gaussian over a pixel).
         antialias: standard deviation, in source-view pixels, by which every Gaussian is
-            widened before the fit (:mod:`phgs_cli.refine.antialias`); None: 0.5 px for
-            renders without dilation (eps2d 0, whose sub-pixel Gaussians alias at novel
-            views), else 0 (the dilation's 0.3 px^2 is about the same filter, at render time).
+            widened before the fit (:mod:`phgs_cli.refine.antialias`; 0: none).
     """
 
     iterations: int = 20
@@ -72,7 +70,7 @@ class FitOptions:
     nearby_views: int = 4
     baseline: float = 0.1
     supersample: int | None = None
-    antialias: float | None = None
+    antialias: float = DEFAULT_ANTIALIAS_PX
 
     def __post_init__(self):
         if not 0 <= self.iterations <= 10_000:
@@ -90,9 +88,7 @@ class FitOptions:
             raise UsageError(f"fit baseline must be in (0, 1], got {self.baseline}")
         if self.supersample not in (None, 1, 2, 3, 4):
             raise UsageError(f"fit supersample must be 1..4, got {self.supersample}")
-        if self.antialias is not None and not (
-            np.isfinite(self.antialias) and 0 <= self.antialias <= MAX_ANTIALIAS_PX
-        ):
+        if not (np.isfinite(self.antialias) and 0 <= self.antialias <= MAX_ANTIALIAS_PX):
             raise UsageError(
                 f"fit antialias must be 0..{MAX_ANTIALIAS_PX:g} px, got {self.antialias}"
             )
@@ -215,13 +211,6 @@ def view_schedule(iterations: int, n_views: int) -> list[int]:
     return [it % n_views for it in range(iterations)] + [0]
 
 
-def antialias_px(options: FitOptions, eps2d: float) -> float:
-    """The widening the fit starts with (``options.antialias``, or its default for ``eps2d``)."""
-    if options.antialias is not None:
-        return options.antialias
-    return DEFAULT_ANTIALIAS_PX if eps2d == 0 else 0.0
-
-
 def fit_source_view(
     gs: GaussianSet,
     image: np.ndarray,
@@ -251,7 +240,7 @@ def fit_source_view(
     options = options or FitOptions()
     views = fit_views(dense, image, camera, options, eps2d)
     run = _fit_numpy if backend == "numpy" else _fit_torch
-    width = antialias_px(options, eps2d)
+    width = options.antialias
     if width == 0:
         return run(gs, views, options, eps2d, on_step)
     # The widened set is where the fit starts and what it may fall back to (iterate 0), not

@@ -1,7 +1,8 @@
 """Training the refiner (paper Sec. 3.3 and 4.1) on folders of scenes.
 
-Per step and scene: a keep ratio from {0.25, 0.5, 0.75} (krMix), the IM sample at that ratio,
-T drawn from {1..4}; loss ``sum_t 0.9^(T-t) (L_src(t) + lambda_tgt L_tgt(t))`` with
+Per step and scene: a keep ratio from {0.25, 0.5, 0.75} (krMix), the set reduced to that ratio
+(the IM sample, or the image-guided merge with ``reduction="merge"``), T drawn from {1..4};
+loss ``sum_t 0.9^(T-t) (L_src(t) + lambda_tgt L_tgt(t))`` with
 ``L = MSE + 0.5 D-SSIM`` at the source view and at one random target view;
 ``lambda_tgt`` 0 -> 0.1 -> 0.5 over thirds of training; Adam, batch of scenes.
 Checkpoints hold model, optimiser, step and RNG state so training resumes exactly
@@ -32,6 +33,7 @@ from phgs_cli.refine.refine import refinable_tensors as tensors
 
 KEEP_RATIOS = (0.25, 0.5, 0.75)
 GAMMA = 0.9
+REDUCTIONS = ("prune", "merge")
 
 
 @dataclass
@@ -46,7 +48,14 @@ class TrainOptions:
     checkpoint_every_s: float = 300.0
     val_every: int = 0  # steps between validation runs (0 = never)
     run_steps: int | None = None  # stop this run after so many steps (resume later)
+    reduction: str = "prune"  # what the refiner starts from: REDUCTIONS
     config: RefinerConfig = field(default_factory=RefinerConfig)
+
+    def __post_init__(self):
+        if self.reduction not in REDUCTIONS:
+            raise UsageError(
+                f"reduction must be one of {', '.join(REDUCTIONS)}, got {self.reduction!r}"
+            )
 
 
 @dataclass
@@ -57,6 +66,22 @@ class Scene:
     camera: object
     targets: list
     eps2d: float
+    # Merged sets by keep ratio: the merge is deterministic and costs seconds, a step less.
+    merged: dict = field(default_factory=dict)
+
+
+def reduced(scene: Scene, keep: float, reduction: str, seed: int):
+    """``scene``'s dense set reduced to ``floor(keep * N)`` by ``reduction`` (module doc)."""
+    if reduction == "prune":
+        return prune(scene.gs, scene.image.numpy(), scene.camera, keep, seed=seed)
+    if keep not in scene.merged:
+        from phgs_cli.reduce import merge_for_view
+        from phgs_cli.reduce.sampling import keep_count
+
+        m = keep_count(len(scene.gs), keep=keep)
+        merged = merge_for_view(scene.gs, scene.image.numpy(), scene.camera, m)
+        scene.merged[keep] = merged.gaussians
+    return scene.merged[keep]
 
 
 def load_scenes(data: str | Path) -> list[Scene]:
@@ -83,10 +108,10 @@ def lambda_tgt(step: int, total: int, schedule) -> float:
 
 def scene_loss(
     model: RefinerModel, scene: Scene, keep: float, refine_steps: int, target_i: int,
-    lam: float, seed: int,
+    lam: float, seed: int, reduction: str = "prune",
 ) -> torch.Tensor:  # fmt: skip
     """The unrolled, step-weighted loss of one scene at one keep ratio."""
-    kept = prune(scene.gs, scene.image.numpy(), scene.camera, keep, seed=seed)
+    kept = reduced(scene, keep, reduction, seed)
     p, sh_rest = tensors(kept)
     idx, inside = pixel_index(kept.means, scene.camera)
     render_src = make_renderer(scene.camera, sh_rest, scene.eps2d)
@@ -206,7 +231,9 @@ def train(
             if on_step is not None:
                 on_step(step + 1, total)
             if opts.val_every and val_scenes and (step + 1) % opts.val_every == 0:
-                curve.append({"step": step + 1, **validate(model, val_scenes)})
+                curve.append(
+                    {"step": step + 1, **validate(model, val_scenes, reduction=opts.reduction)}
+                )
                 model.train()
             if time.perf_counter() - last_ckpt > opts.checkpoint_every_s:
                 save_checkpoint(ckpt, model, opt, done[0], done[1:], run_opts)
@@ -225,6 +252,7 @@ def train(
         "batch": opts.batch,
         "lr": opts.lr,
         "keep_ratios": list(opts.keep_ratios),
+        "reduction": opts.reduction,
         "train_seconds_this_run": round(wall, 1),
     }
     if init is not None:
@@ -246,22 +274,29 @@ def _train_step(model, opt, scenes, rng, opts: TrainOptions, step: int) -> float
         keep = rng.choice(opts.keep_ratios)
         refine_steps = rng.randint(1, opts.max_refine_steps)
         target_i = rng.randrange(len(scene.targets))
-        loss = scene_loss(model, scene, keep, refine_steps, target_i, lam, rng.randrange(2**31))
+        seed = rng.randrange(2**31)
+        loss = scene_loss(model, scene, keep, refine_steps, target_i, lam, seed, opts.reduction)
         (loss / opts.batch).backward()
         total += float(loss.detach()) / opts.batch
     opt.step()
     return total
 
 
-def validate(model: RefinerModel, scenes: list[Scene], keep: float = 0.5, refine_steps: int = 4):
-    """Mean target-view PSNR at T=0 and T=refine_steps over ``scenes`` (IM at ``keep``)."""
+def validate(
+    model: RefinerModel,
+    scenes: list[Scene],
+    keep: float = 0.5,
+    refine_steps: int = 4,
+    reduction: str = "prune",
+):
+    """Mean target-view PSNR at T=0 and T=refine_steps over ``scenes`` reduced to ``keep``."""
     from phgs_cli.evaluate.metrics import psnr
 
     model.eval()
     p0, p1 = [], []
     with torch.no_grad():
         for s in scenes:
-            kept = prune(s.gs, s.image.numpy(), s.camera, keep)
+            kept = reduced(s, keep, reduction, 0)
             p, sh_rest = tensors(kept)
             idx, inside = pixel_index(kept.means, s.camera)
             outs = unroll(model, p, s.image, s.camera, idx, inside, refine_steps,

@@ -29,6 +29,7 @@ from phgs_cli.io.ply import write_gaussians
 from phgs_cli.raster import DEFAULT_EPS2D, SHARP_EPS2D
 from phgs_cli.synth.backbone import BackboneStyle, simulate_flash3d, simulate_sharp
 from phgs_cli.synth.cameras import camera_at, source_camera, target_cameras
+from phgs_cli.synth.families import FAMILIES, apply_family, draw_family
 from phgs_cli.synth.raycast import prepare, render_view
 from phgs_cli.synth.scene import random_scene
 from phgs_cli.synth.splits import split_of
@@ -65,7 +66,9 @@ def write_png(path: Path, img: np.ndarray) -> None:
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
     # Independent streams: changing how many numbers one stage draws leaves the others alone.
-    names = ("scene", "cameras", "backbone", "fit")
+    # "family" came last: spawned children depend on their index only, so the others kept
+    # their streams.
+    names = ("scene", "cameras", "backbone", "fit", "family")
     kids = np.random.SeedSequence([seed, 0x50484753]).spawn(len(names))
     return {n: np.random.default_rng(k) for n, k in zip(names, kids, strict=True)}
 
@@ -89,6 +92,7 @@ def generate_scene(
     fit_steps: int = DEFAULT_FIT_STEPS,
     supersample: int = 2,
     style: BackboneStyle | None = None,
+    family: str = "preset",
     force: bool = False,
 ) -> dict:
     """Generate one scene folder.
@@ -103,6 +107,9 @@ def generate_scene(
             backbone then renders blurrier than a trained one), see :mod:`phgs_cli.synth.fit`.
         supersample: rays per pixel along each axis for the ground-truth views.
         style: backbone simulation knobs.
+        family: ``preset`` (the preset's backbone, ``style``) or ``varied`` (style, SH degree,
+            fit and row order drawn from the seed: :mod:`phgs_cli.synth.families`; Flash3D
+            preset only).
         force: overwrite an existing scene.
 
     Returns:
@@ -120,10 +127,19 @@ def generate_scene(
     out = Path(out_dir)
     if (out / "dense.ply").exists() and not force:
         raise OutputError("already holds a scene (use force to overwrite)", out)
+    if family not in FAMILIES:
+        raise ValueError(f"unknown family {family!r}; expected one of {', '.join(FAMILIES)}")
+    if family == "varied" and preset != "flash3d":
+        raise ValueError("the varied family simulates Flash3D-layout files only")
     style = style or BackboneStyle()
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     rng = _streams(seed)
+    draw = None
+    if family == "varied":
+        draw = draw_family(rng["family"])
+        style = draw.style
+        fit_steps = fit_steps if draw.fitted else 0
 
     scene = random_scene(rng["scene"])
     src = source_camera(rng["cameras"], size)
@@ -210,6 +226,10 @@ def generate_scene(
         fit_info["extra_view_frames"] = extra_frames
         timings["fit"] = time.perf_counter() - t
 
+    if draw is not None:
+        gs = apply_family(gs, draw, rng["family"])
+        if draw.shuffled:
+            grid["order"] = "shuffled"
     t = time.perf_counter()
     file_bytes = write_gaussians(gs, out / "dense.ply")
     # The images and cameras were written as their views finished (their time counts here).
@@ -233,6 +253,7 @@ def generate_scene(
         },
         "scene": scene.info,
         "fit": fit_info,
+        "family": family if draw is None else {"name": family, **draw.info()},
         "timings_s": {k: round(v, 4) for k, v in timings.items()},
     }
     (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
