@@ -278,7 +278,7 @@ def default_refine_steps(
     )
 
     try:
-        path = resolve_weights_path(weights)
+        path = resolve_weights_path(weights, method)
     except WeightsError:
         if weights is not None:
             raise
@@ -315,7 +315,8 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
 
         stage("refine")
         t = time.perf_counter()
-        model, meta = load_refiner_shared(options.weights)  # once a process for a batch
+        # once a process for a batch
+        model, meta = load_refiner_shared(options.weights, options.method)
         timings["load_refiner"] = time.perf_counter() - t
         t = time.perf_counter()
         refined = refine_gaussians(pruned, image, camera, model, steps, eps2d)

@@ -113,22 +113,29 @@ def test_a_pickle_is_refused_on_every_option_and_runs_no_code(
     assert not (tmp_path / "out.ply").exists() and not (tmp_path / "w.safetensors").exists()
 
 
-def test_the_bundled_checkpoint_is_safetensors_and_holds_the_bundled_weights():
+@pytest.mark.parametrize(
+    "ckpt, weights, step",
+    [
+        ("refiner.ckpt", "refiner.safetensors", 2180),
+        ("refiner_merge.ckpt", "refiner_merge.safetensors", 160),
+    ],
+)
+def test_the_bundled_checkpoints_are_safetensors_and_hold_the_bundled_weights(ckpt, weights, step):
     from safetensors.torch import load_file
 
     from phgs_cli.refine.checkpoint import load_checkpoint
 
-    path = ROOT / "checkpoints" / "refiner.ckpt"
+    path = ROOT / "checkpoints" / ckpt
     assert path.read_bytes()[8:9] == b"{"  # a safetensors header, no pickle
     state = load_checkpoint(path)
-    assert state["step"] == 2180 and state["config"]["hidden"] == 128
-    # weights/refiner.safetensors is the 2180-step model: the same tensors, bit for bit.
-    bundled = load_file(str(ROOT / "weights" / "refiner.safetensors"))
+    assert state["step"] == step and state["config"]["hidden"] == 128
+    # The bundled weights are the checkpoint's model: the same tensors, bit for bit.
+    bundled = load_file(str(ROOT / "weights" / weights))
     assert sorted(bundled) == sorted(state["model"])
     for k, v in bundled.items():
         assert np.array_equal(v.numpy(), state["model"][k].numpy()), k
     adam = state["optimizer"]["state"]
-    assert {int(s["step"]) for s in adam.values()} == {2180}
+    assert {int(s["step"]) for s in adam.values()} == {step}
     assert state["optimizer"]["param_groups"][0]["betas"] == (0.9, 0.999)
 
 

@@ -569,3 +569,21 @@ def test_training_on_merged_sets_starts_from_the_compact_merge(example_dir, tmp_
     opts = TrainOptions(train_steps=1, batch=1, checkpoint_every_s=1e9, reduction="merge")
     train(example_dir, tmp_path / "m.safetensors", opts)
     assert read_metadata(tmp_path / "m.safetensors")["reduction"] == "merge"
+
+
+def test_merged_sets_are_refined_with_the_weights_trained_on_merged_sets(example_dir, tmp_path):
+    from phgs_cli.pipeline import default_refine_steps
+    from phgs_cli.refine.weights import default_weights_path, load_refiner_shared, read_metadata
+
+    merge_path, prune_path = default_weights_path("merge"), default_weights_path("prune")
+    assert merge_path != prune_path
+    assert read_metadata(merge_path)["reduction"] == "merge"
+    assert read_metadata(prune_path).get("reduction", "prune") == "prune"
+    # Each is what the refiner loads for its reduction when no --weights is given.
+    _, meta = load_refiner_shared(None, "merge")
+    assert meta["reduction"] == "merge"
+    _, meta = load_refiner_shared(None, "prune")
+    assert "reduction" not in meta
+    # The merge weights record no default T: the defaults stay the fit alone.
+    assert default_refine_steps(0.25, None, "merge") == 0
+    assert default_refine_steps(0.25, None, "prune") == 4

@@ -146,7 +146,7 @@ def warm_up(options: CompactOptions) -> None:
         from phgs_cli.refine.weights import WeightsError, load_refiner_shared
 
         with contextlib.suppress(WeightsError):  # each row reports it on its own line
-            load_refiner_shared(options.weights)
+            load_refiner_shared(options.weights, options.method)
 
 
 def usable_cores() -> int:

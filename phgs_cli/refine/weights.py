@@ -18,7 +18,9 @@ if TYPE_CHECKING:
 
 ARCHITECTURE = "phgs-recurrent-refiner"
 FORMAT_VERSION = "1"
-WEIGHTS_NAME = "refiner.safetensors"
+# The bundled refiner for each reduction it learned to repair (phgs compact --method).
+WEIGHTS_NAMES = {"prune": "refiner.safetensors", "merge": "refiner_merge.safetensors"}
+WEIGHTS_NAME = WEIGHTS_NAMES["prune"]
 # A default T above this is no measured default (the bundled refiner was trained at T <= 4);
 # each step costs a render, so 100000 would run for days.
 MAX_DEFAULT_STEPS = 64
@@ -30,27 +32,29 @@ class WeightsError(PhgsError):
     """A weights file is missing, unreadable, or for another architecture or version."""
 
 
-def default_weights_path() -> Path:
-    """The bundled weights: package data when installed, ``weights/`` in a source checkout."""
+def default_weights_path(reduction: str = "prune") -> Path:
+    """The bundled weights for ``reduction`` (``prune`` or ``merge``): package data when
+    installed, ``weights/`` in a source checkout."""
     from importlib import resources
 
+    name = WEIGHTS_NAMES[reduction]
     try:
-        p = Path(str(resources.files("phgs_cli.weights") / WEIGHTS_NAME))
+        p = Path(str(resources.files("phgs_cli.weights") / name))
         if p.is_file():
             return p
     except ModuleNotFoundError:
         pass
-    return Path(__file__).resolve().parents[2] / "weights" / WEIGHTS_NAME
+    return Path(__file__).resolve().parents[2] / "weights" / name
 
 
-def resolve_weights_path(path: str | Path | None) -> Path:
-    """``path``, or the bundled weights when None; refused when it is not a file.
+def resolve_weights_path(path: str | Path | None, reduction: str = "prune") -> Path:
+    """``path``, or the bundled weights for ``reduction`` when None; refused when not a file.
 
     Raises:
         WeightsError: no such file.
     """
     bundled = path is None
-    path = default_weights_path() if bundled else Path(path)
+    path = default_weights_path(reduction) if bundled else Path(path)
     if not path.is_file():
         why = " (the refiner is not bundled here)" if bundled else ""
         raise WeightsError(f"no such weights file{why}", path)
@@ -227,8 +231,11 @@ def check_finite(state: dict, what: str, path) -> None:
 _SHARED: dict[tuple, tuple] = {}
 
 
-def load_refiner_shared(path: str | Path | None = None) -> tuple[RefinerModel, dict[str, str]]:
-    """:func:`load_refiner`, memoised per process for inference only.
+def load_refiner_shared(
+    path: str | Path | None = None, reduction: str = "prune"
+) -> tuple[RefinerModel, dict[str, str]]:
+    """:func:`load_refiner` (the bundled weights for ``reduction`` when ``path`` is None),
+    memoised per process for inference only.
 
     A batch process (a Dask worker, a sequential manifest run) compacts many scenes with one
     refiner; the cache key holds the file's size and mtime so edited weights are read again.
@@ -238,7 +245,7 @@ def load_refiner_shared(path: str | Path | None = None) -> tuple[RefinerModel, d
     Raises:
         WeightsError: as :func:`load_refiner`.
     """
-    resolved = resolve_weights_path(path)
+    resolved = resolve_weights_path(path, reduction)
     st = resolved.stat()
     key = (str(resolved.resolve()), st.st_size, st.st_mtime_ns)
     if key not in _SHARED:
