@@ -383,6 +383,13 @@ def test_training_from_init_weights_starts_where_they_are(example_dir, tmp_path)
         assert torch.equal(a, b), k
     assert meta["initialised_from"] == str(tmp_path / "init.safetensors")
     assert meta["initial_train_steps"] == "7"
+    # A run resumed from that fine-tune's checkpoint still says where its weights started.
+    more = TrainOptions(train_steps=2, batch=1, lr=0.0, checkpoint_every_s=1e9)
+    train(example_dir, tmp_path / "a.safetensors", more, resume=tmp_path / "a.ckpt")
+    _, meta = load_refiner(tmp_path / "a.safetensors")
+    assert meta["train_steps"] == "2"
+    assert meta["initialised_from"] == str(tmp_path / "init.safetensors")
+    assert meta["initial_train_steps"] == "7"
     # An ablation switch applies on top of the architecture read from the file.
     opts = TrainOptions(train_steps=1, batch=1, lr=1e-3, checkpoint_every_s=1e9)
     opts.config = RefinerConfig(use_error=False)

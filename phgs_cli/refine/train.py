@@ -208,6 +208,14 @@ def train(
         except (ValueError, TypeError, RuntimeError) as exc:
             raise PhgsError(f"checkpoint's RNG state is corrupt ({exc})", resume) from None
     run_opts = {k: v for k, v in asdict(opts).items() if k != "config"}
+    # Where the weights started: kept in every checkpoint, so a resumed fine-tune says so too.
+    if init is not None:
+        init_meta = {"initialised_from": str(init),
+                     "initial_train_steps": init_meta.get("train_steps", "unknown")}  # fmt: skip
+    elif state is not None:
+        saved = state.get("options") or {}
+        init_meta = {k: saved[k] for k in ("initialised_from", "initial_train_steps") if k in saved}
+    run_opts.update(init_meta)
     log = _open_log(log_csv, resume is not None)
     t0 = time.perf_counter()
     last_ckpt = t0
@@ -255,9 +263,7 @@ def train(
         "reduction": opts.reduction,
         "train_seconds_this_run": round(wall, 1),
     }
-    if init is not None:
-        info["initialised_from"] = str(init)
-        info["initial_train_steps"] = init_meta.get("train_steps", "unknown")
+    info.update(init_meta)
     save_refiner(model, out, overwrite=force or resume is not None, **info)
     if log is not None:
         log[0].close()
