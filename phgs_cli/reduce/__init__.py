@@ -1,12 +1,14 @@
 """Reducing a set to ``m`` Gaussians: by merging neighbours (the default) or by pruning.
 
 The merge's names load :mod:`.merge` when first used: it imports numba and scipy, which
-``phgs stats`` (through :mod:`phgs_cli.reduce.pixels`) does not need. :func:`prune` is
-imported here because it shares its name with its module.
+``phgs stats`` (through :mod:`phgs_cli.reduce.pixels`) does not need. :func:`prune` and
+:func:`merge_for_view` (which loads the merge only when called) are imported here; ``prune``
+shares its name with its module.
 """
 
 from importlib import import_module
 
+from phgs_cli.reduce.guided import merge_for_view
 from phgs_cli.reduce.prune import prune
 
 _MERGE = ("MergeOptions", "MergeResult", "merge_reduce")
@@ -17,6 +19,4 @@ __all__ = [*_MERGE, "merge_for_view", "prune"]
 def __getattr__(name: str):
     if name in _MERGE:
         return getattr(import_module(f"{__name__}.merge"), name)
-    if name == "merge_for_view":
-        return import_module(f"{__name__}.guided").merge_for_view
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -168,7 +168,7 @@ def train(
     check_train_outputs(data, out, ckpt, log_csv, [resume, init, vgg, val_data], resume, force)
     torch.manual_seed(opts.seed)
     rng = random.Random(opts.seed)
-    init_meta: dict[str, str] = {}
+    provenance: dict[str, str] = {}
     state = None
     if resume is not None:
         state = load_checkpoint(resume)
@@ -182,7 +182,7 @@ def train(
                 f"pass --steps {state['step']} to write its weights, more to train on"
             )
     elif init is not None:
-        model, init_meta = _init_model(init, opts.config)
+        model, init_file_meta = _init_model(init, opts.config)
     else:
         model = RefinerModel(opts.config)
     if vgg is not None:
@@ -210,12 +210,15 @@ def train(
     run_opts = {k: v for k, v in asdict(opts).items() if k != "config"}
     # Where the weights started: kept in every checkpoint, so a resumed fine-tune says so too.
     if init is not None:
-        init_meta = {"initialised_from": str(init),
-                     "initial_train_steps": init_meta.get("train_steps", "unknown")}  # fmt: skip
+        provenance = {
+            "initialised_from": str(init),
+            "initial_train_steps": init_file_meta.get("train_steps", "unknown"),
+        }
     elif state is not None:
         saved = state.get("options") or {}
-        init_meta = {k: saved[k] for k in ("initialised_from", "initial_train_steps") if k in saved}
-    run_opts.update(init_meta)
+        keys = ("initialised_from", "initial_train_steps")
+        provenance = {k: saved[k] for k in keys if k in saved}
+    run_opts.update(provenance)
     log = _open_log(log_csv, resume is not None)
     t0 = time.perf_counter()
     last_ckpt = t0
@@ -263,7 +266,7 @@ def train(
         "reduction": opts.reduction,
         "train_seconds_this_run": round(wall, 1),
     }
-    info.update(init_meta)
+    info.update(provenance)
     save_refiner(model, out, overwrite=force or resume is not None, **info)
     if log is not None:
         log[0].close()

@@ -20,7 +20,6 @@ ARCHITECTURE = "phgs-recurrent-refiner"
 FORMAT_VERSION = "1"
 # The bundled refiner for each reduction it learned to repair (phgs compact --method).
 WEIGHTS_NAMES = {"prune": "refiner.safetensors", "merge": "refiner_merge.safetensors"}
-WEIGHTS_NAME = WEIGHTS_NAMES["prune"]
 # A default T above this is no measured default (the bundled refiner was trained at T <= 4);
 # each step costs a render, so 100000 would run for days.
 MAX_DEFAULT_STEPS = 64
