@@ -113,6 +113,26 @@ def test_a_pickle_is_refused_on_every_option_and_runs_no_code(
     assert not (tmp_path / "out.ply").exists() and not (tmp_path / "w.safetensors").exists()
 
 
+@pytest.mark.parametrize("length", [0x280, 0x380, 0x480, 0x580])
+def test_a_safetensors_header_whose_length_starts_like_a_pickle_loads(tmp_path, length):
+    # Such a length is written 80 02..80 05 00 ..., the first bytes of a pickle's PROTO opcode.
+    import torch
+    from safetensors.torch import save
+
+    from phgs_cli.io.tensorfile import read_header
+
+    def blob(pad):
+        return save({"w": torch.zeros(3)}, metadata={"pad": "x" * pad})
+
+    pad = next(k for k in range(length) if len(blob(k)) - 8 - 12 == length)
+    path = tmp_path / "w.safetensors"
+    path.write_bytes(blob(pad))
+    head = path.read_bytes()[:3]
+    assert head[0] == 0x80 and 2 <= head[1] <= 5 and head[2] == 0
+    header = read_header(path, "weights file")
+    assert header["__metadata__"]["pad"] == "x" * pad and header["w"]["shape"] == [3]
+
+
 @pytest.mark.parametrize(
     "ckpt, weights, step",
     [

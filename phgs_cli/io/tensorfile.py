@@ -46,8 +46,12 @@ def read_header(path: str | Path, what: str = "tensor file") -> dict:
     size = p.stat().st_size
     try:
         with open(p, "rb") as fh:
-            head = fh.read(8)
-            if is_pickle(head):
+            head = fh.read(9)
+            # The header length can itself begin 80 02..80 05 like a pickle (a header of
+            # 640, 896, 1152 or 1408 bytes), so the safetensors reading is tried first.
+            n = struct.unpack("<Q", head[:8])[0] if len(head) >= 8 else -1
+            plausible = 0 < n <= min(MAX_HEADER_BYTES, size - 8) and head[8:9] == b"{"
+            if not plausible and is_pickle(head):
                 raise PhgsError(
                     f"{what} is a pickle (torch.save) file; phgs never unpickles files "
                     f"(they can run code): {CONVERT_HINT}",
@@ -55,9 +59,9 @@ def read_header(path: str | Path, what: str = "tensor file") -> dict:
                 )
             if len(head) < 8:
                 raise PhgsError(f"not a safetensors {what} (only {len(head)} bytes)", p)
-            (n,) = struct.unpack("<Q", head)
             if n > min(MAX_HEADER_BYTES, size - 8):
                 raise PhgsError(f"not a safetensors {what} (bad header length)", p)
+            fh.seek(8)
             raw = fh.read(n)
     except OSError as exc:
         raise PhgsError(f"cannot read {what}: {exc.strerror}", p) from None
