@@ -119,6 +119,7 @@ def test_a_safetensors_header_whose_length_starts_like_a_pickle_loads(tmp_path, 
     import torch
     from safetensors.torch import save
 
+    from phgs_cli.errors import PhgsError
     from phgs_cli.io.tensorfile import read_header
 
     def blob(pad):
@@ -131,6 +132,11 @@ def test_a_safetensors_header_whose_length_starts_like_a_pickle_loads(tmp_path, 
     assert head[0] == 0x80 and 2 <= head[1] <= 5 and head[2] == 0
     header = read_header(path, "weights file")
     assert header["__metadata__"]["pad"] == "x" * pad and header["w"]["shape"] == [3]
+    # Cut short, it is a truncated safetensors file, not a pickle.
+    path.write_bytes(blob(pad)[:100])
+    with pytest.raises(PhgsError) as info:
+        read_header(path, "weights file")
+    assert info.value.message == "not a safetensors weights file (bad header length)"
 
 
 @pytest.mark.parametrize(

@@ -25,8 +25,15 @@ _DTYPE_BYTES = {
 
 
 def is_pickle(head: bytes) -> bool:
-    """Whether the first bytes are a pickle stream or torch's zip-of-pickle format."""
-    return head[:4] == b"PK\x03\x04" or (len(head) >= 2 and head[0] == 0x80 and 2 <= head[1] <= 5)
+    """Whether the first bytes are a pickle stream or torch's zip-of-pickle format.
+
+    After ``PROTO n`` comes an opcode, and no opcode is ``00``: the length prefix of a
+    safetensors header (``80 02 00 ...``, truncated, say) is not taken for a pickle.
+    """
+    if head[:4] == b"PK\x03\x04":
+        return True
+    proto = len(head) >= 2 and head[0] == 0x80 and 2 <= head[1] <= 5
+    return proto and (len(head) < 3 or head[2] != 0)
 
 
 def read_header(path: str | Path, what: str = "tensor file") -> dict:
