@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from conftest import random_gaussians
@@ -57,3 +59,39 @@ def test_a_varied_scene_records_its_draw_and_keeps_the_rooms_seed(tmp_path):
         generate_scene(tmp_path / "s", 11, "sharp", size=(32, 48), family="varied")
     with pytest.raises(ValueError, match="unknown family 'odd'"):
         generate_scene(tmp_path / "s", 11, size=(32, 48), family="odd")
+
+
+def test_wide_rooms_span_their_ranges_and_beyond_the_presets():
+    from phgs_cli.synth.scene import ROOM_PRESET, ROOM_WIDE, random_scene
+
+    rooms = [random_scene(np.random.default_rng(s), ROOM_WIDE) for s in range(40)]
+    info = [r.info for r in rooms]
+    for key, lo_hi in (("width", ROOM_WIDE.width), ("height", ROOM_WIDE.height)):
+        got = [i[key] for i in info]
+        assert lo_hi[0] <= min(got) and max(got) <= lo_hi[1]
+        preset = getattr(ROOM_PRESET, key)
+        # Some rooms fall outside the presets' range on each side.
+        assert min(got) < preset[0] and max(got) > preset[1]
+    ambient = [r.lighting.ambient for r in rooms]
+    assert min(ambient) < ROOM_PRESET.ambient[0] and max(ambient) > ROOM_PRESET.ambient[1]
+    scales = [i["texture_scale"] for i in info]
+    assert min(scales) < 0.7 and max(scales) > 1.8
+    # A room's texture sizes are its preset-range draws times the room's one factor.
+    room = random_scene(np.random.default_rng(3), ROOM_WIDE)
+    same = random_scene(np.random.default_rng(3), ROOM_WIDE)
+    assert [t.scale for t in room.textures] == [t.scale for t in same.textures]
+    assert "texture_scale" not in random_scene(np.random.default_rng(3)).info
+
+
+def test_a_wide_scene_draws_the_varied_backbone_in_a_wider_room(tmp_path):
+    wide = generate_scene(tmp_path / "w", 11, size=(32, 48), fit_steps=0, family="wide")
+    varied = generate_scene(tmp_path / "v", 11, size=(32, 48), fit_steps=0, family="varied")
+    assert wide["family"]["name"] == "wide"
+    # The backbone draw is the varied family's of the same seed; the room is not.
+    assert {k: v for k, v in wide["family"].items() if k != "name"} == {
+        k: v for k, v in varied["family"].items() if k != "name"
+    }
+    on_disk = json.loads((tmp_path / "w" / "meta.json").read_text())
+    assert on_disk["scene"]["ranges"]["width"] == [2.2, 11.0] and "ranges" not in varied["scene"]
+    with pytest.raises(ValueError, match="wide family simulates Flash3D-layout files only"):
+        generate_scene(tmp_path / "s", 11, "sharp", size=(32, 48), family="wide")

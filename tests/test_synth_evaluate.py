@@ -130,6 +130,28 @@ def test_cli_rejects_bad_size(tmp_path, capsys):
     assert main(["synth", str(tmp_path), "--size", "big"]) == 2
 
 
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--family", "odd"], "--family 'odd': expected one of preset, varied, wide"),
+        (
+            ["--family", "wide", "--preset", "sharp"],
+            "--family wide simulates Flash3D-layout files only (--preset flash3d)",
+        ),
+        (
+            ["--family", "varied", "--preset", "sharp"],
+            "--family varied simulates Flash3D-layout files only (--preset flash3d)",
+        ),
+    ],
+)
+def test_cli_rejects_a_family_it_cannot_make(tmp_path, capsys, args, message):
+    out = tmp_path / "s"
+    assert main(["synth", str(out), "--scenes", "1", *args]) == 2
+    cap = capsys.readouterr()
+    assert cap.out == "" and cap.err == f"phgs: {message}\n"
+    assert not out.exists()
+
+
 def test_eval_reports_each_files_format_and_bytes(example_dir, tmp_path):
     from phgs_cli.io.formats import write_any
     from phgs_cli.io.ply import read_gaussians

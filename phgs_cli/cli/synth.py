@@ -44,7 +44,8 @@ def synth(
             "--family",
             help="preset: the preset's backbone; varied: scale rule, opacities, second "
             "layer, depth error, SH degree 0/1/3, fit and row order drawn per scene "
-            "(flash3d preset).",
+            "(flash3d preset); wide: as varied, with rooms, textures and lighting from "
+            "wider ranges.",
         ),
     ] = "preset",
     size: Annotated[str, typer.Option("--size", help="View size HEIGHTxWIDTH.")] = "256x384",
@@ -65,7 +66,7 @@ def synth(
 
     Example: phgs synth /data/phgs-test --split test --scenes 30
     """
-    from phgs_cli.synth.families import FAMILIES
+    from phgs_cli.synth.families import DRAWN_FAMILIES, FAMILIES
     from phgs_cli.synth.generate import (
         DEFAULT_FIT_STEPS,
         PRESETS,
@@ -78,8 +79,10 @@ def synth(
         raise UsageError(f"--preset {preset!r}: expected one of {', '.join(PRESETS)}")
     if family not in FAMILIES:
         raise UsageError(f"--family {family!r}: expected one of {', '.join(FAMILIES)}")
-    if family == "varied" and preset != "flash3d":
-        raise UsageError("--family varied simulates Flash3D-layout files only (--preset flash3d)")
+    if family in DRAWN_FAMILIES and preset != "flash3d":
+        raise UsageError(
+            f"--family {family} simulates Flash3D-layout files only (--preset flash3d)"
+        )
     if scenes < 1:
         raise UsageError("--scenes must be at least 1")
     if targets < 1:

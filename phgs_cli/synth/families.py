@@ -5,7 +5,10 @@ from each scene's seed, every knob of :class:`BackboneStyle` from a wide range (
 scale rule, opacity distribution, second-layer rule, depth-error model), the SH degree
 from {0, 1, 3}, whether the brief fit runs, and writes the rows in a random order (a file
 not in grid order). The draws come from their own random stream, so the room, cameras and
-backbone noise of a seed are those of the preset family's scene of the same seed.
+backbone noise of a seed are those of the preset family's scene of the same seed. The
+``wide`` family draws the backbone the same way and the room, its textures and lighting from
+:data:`~phgs_cli.synth.scene.ROOM_WIDE` (halls and box rooms, dim and bright, tinted light,
+patterns from fine to coarse).
 """
 
 from __future__ import annotations
@@ -17,7 +20,9 @@ import numpy as np
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.synth.backbone import BackboneStyle
 
-FAMILIES = ("preset", "varied")
+FAMILIES = ("preset", "varied", "wide")
+# The families whose backbone is drawn per seed (Flash3D layout only).
+DRAWN_FAMILIES = ("varied", "wide")
 SH_DEGREES = (0, 1, 3)
 
 

@@ -29,9 +29,9 @@ from phgs_cli.io.ply import write_gaussians
 from phgs_cli.raster import DEFAULT_EPS2D, SHARP_EPS2D
 from phgs_cli.synth.backbone import BackboneStyle, simulate_flash3d, simulate_sharp
 from phgs_cli.synth.cameras import camera_at, source_camera, target_cameras
-from phgs_cli.synth.families import FAMILIES, apply_family, draw_family
+from phgs_cli.synth.families import DRAWN_FAMILIES, FAMILIES, apply_family, draw_family
 from phgs_cli.synth.raycast import prepare, render_view
-from phgs_cli.synth.scene import random_scene
+from phgs_cli.synth.scene import ROOM_PRESET, ROOM_WIDE, random_scene
 from phgs_cli.synth.splits import split_of
 
 PRESETS = ("flash3d", "sharp")
@@ -107,9 +107,9 @@ def generate_scene(
             backbone then renders blurrier than a trained one), see :mod:`phgs_cli.synth.fit`.
         supersample: rays per pixel along each axis for the ground-truth views.
         style: backbone simulation knobs.
-        family: ``preset`` (the preset's backbone, ``style``) or ``varied`` (style, SH degree,
+        family: ``preset`` (the preset's backbone, ``style``), ``varied`` (style, SH degree,
             fit and row order drawn from the seed: :mod:`phgs_cli.synth.families`; Flash3D
-            preset only).
+            preset only) or ``wide`` (as ``varied``, the room drawn from wider ranges).
         force: overwrite an existing scene.
 
     Returns:
@@ -129,19 +129,19 @@ def generate_scene(
         raise OutputError("already holds a scene (use force to overwrite)", out)
     if family not in FAMILIES:
         raise ValueError(f"unknown family {family!r}; expected one of {', '.join(FAMILIES)}")
-    if family == "varied" and preset != "flash3d":
-        raise ValueError("the varied family simulates Flash3D-layout files only")
+    if family in DRAWN_FAMILIES and preset != "flash3d":
+        raise ValueError(f"the {family} family simulates Flash3D-layout files only")
     style = style or BackboneStyle()
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     rng = _streams(seed)
     draw = None
-    if family == "varied":
+    if family in DRAWN_FAMILIES:
         draw = draw_family(rng["family"])
         style = draw.style
         fit_steps = fit_steps if draw.fitted else 0
 
-    scene = random_scene(rng["scene"])
+    scene = random_scene(rng["scene"], ROOM_WIDE if family == "wide" else ROOM_PRESET)
     src = source_camera(rng["cameras"], size)
     targets, frames, traj = target_cameras(rng["cameras"], src, scene.free_space, n_targets)
     timings["layout"] = time.perf_counter() - t0

@@ -9,7 +9,7 @@ camera looks into a room.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -61,15 +61,64 @@ class Scene:
         return ok
 
 
+@dataclass(frozen=True)
+class RoomRanges:
+    """The ranges a room, its furniture, textures and lights are drawn from.
+
+    Sizes are in metres; counts are ``[low, high)`` of ``rng.integers``; ``texture_scale``
+    multiplies every texture's pattern size, drawn once per room. A degenerate range still
+    takes its draw from the stream, so that rooms of the same ranges repeat per seed.
+    """
+
+    width: tuple[float, float] = (3.0, 6.5)
+    depth: tuple[float, float] = (3.5, 8.0)
+    height: tuple[float, float] = (2.4, 3.1)
+    furniture: tuple[int, int] = (1, 4)
+    tables: tuple[int, int] = (1, 4)
+    cylinders: tuple[int, int] = (0, 4)
+    spheres: tuple[int, int] = (0, 3)
+    insets: tuple[int, int] = (1, 5)
+    ambient: tuple[float, float] = (0.3, 0.5)
+    point_power: tuple[float, float] = (0.5, 1.0)
+    direction_power: tuple[float, float] = (0.1, 0.35)
+    warmth: float = 0.08
+    texture_scale: tuple[float, float] = (1.0, 1.0)
+
+
+# The rooms of phgs synth's presets (RealEstate10K-like living rooms).
+ROOM_PRESET = RoomRanges()
+# Wider: from a box room to a hall, cluttered or bare, dim or bright, tinted light, patterns
+# from fine to coarse (the refiner's training data of ``phgs synth --family wide``).
+ROOM_WIDE = RoomRanges(
+    width=(2.2, 11.0),
+    depth=(2.5, 13.0),
+    height=(2.2, 4.5),
+    furniture=(0, 7),
+    tables=(0, 6),
+    cylinders=(0, 7),
+    spheres=(0, 5),
+    insets=(0, 8),
+    ambient=(0.08, 0.75),
+    point_power=(0.15, 1.8),
+    direction_power=(0.0, 0.8),
+    warmth=0.25,
+    texture_scale=(0.35, 2.5),
+)
+
+
 class _Builder:
-    def __init__(self, rng: np.random.Generator, rot: np.ndarray):
+    def __init__(self, rng: np.random.Generator, rot: np.ndarray, texture_scale: float = 1.0):
         self.rng = rng
         self.rot = rot  # room frame -> camera frame
+        self.texture_scale = texture_scale
         self.prims: list[Primitive] = []
         self.textures: list[Texture] = []
 
     def tex(self, role: str, kinds: tuple | None = None) -> int:
-        self.textures.append(random_texture(self.rng, role, kinds))
+        t = random_texture(self.rng, role, kinds)
+        if self.texture_scale != 1.0:
+            t = replace(t, scale=t.scale * self.texture_scale)
+        self.textures.append(t)
         return len(self.textures) - 1
 
     def add(self, cls, center_room, yaw: float = 0.0, **kw) -> Primitive:
@@ -80,15 +129,16 @@ class _Builder:
         return p
 
 
-def random_scene(rng: np.random.Generator) -> Scene:
+def random_scene(rng: np.random.Generator, ranges: RoomRanges = ROOM_PRESET) -> Scene:
     """A random furnished room seen from a camera inside it.
 
     Args:
         rng: the generator; the same state gives the same scene.
+        ranges: what the room is drawn from (the presets' rooms by default).
     """
-    width = rng.uniform(3.0, 6.5)
-    depth = rng.uniform(3.5, 8.0)
-    height = rng.uniform(2.4, 3.1)
+    width = rng.uniform(*ranges.width)
+    depth = rng.uniform(*ranges.depth)
+    height = rng.uniform(*ranges.height)
     cam_h = rng.uniform(1.1, 1.7)  # camera height above the floor
     back = rng.uniform(0.4, 1.4)  # floor distance from the camera to the wall behind it
     off_x = rng.uniform(-0.3, 0.3) * width
@@ -97,7 +147,9 @@ def random_scene(rng: np.random.Generator) -> Scene:
     roll = rng.normal(0.0, 0.015)
     rot = rotation_z(roll) @ rotation_x(pitch) @ rotation_y(yaw)
 
-    b = _Builder(rng, rot)
+    # Drawn only for ranges that have one, so the presets' rooms keep their seeds.
+    tex_scale = 1.0 if ranges.texture_scale == (1.0, 1.0) else rng.uniform(*ranges.texture_scale)
+    b = _Builder(rng, rot, float(tex_scale))
     x0, x1 = -width / 2 - off_x, width / 2 - off_x
     z0, z1 = -back, depth - back
     y_floor, y_ceil = cam_h, cam_h - height
@@ -155,7 +207,7 @@ def random_scene(rng: np.random.Generator) -> Scene:
     tops: list[tuple[float, float, float, float]] = []  # (x, z, y_top, radius) for props
 
     # Large furniture against the walls: cabinets, shelves, sofas.
-    for _ in range(rng.integers(1, 4)):
+    for _ in range(rng.integers(*ranges.furniture)):
         sx, sy, sz = rng.uniform(0.6, 1.8), rng.uniform(0.4, 1.9), rng.uniform(0.3, 0.7)
         spot = free_spot(float(np.hypot(sx, sz) / 2), wall=True)
         if spot is None:
@@ -178,7 +230,7 @@ def random_scene(rng: np.random.Generator) -> Scene:
         tops.append((x, z, y_floor - sy, min(sx, sz) / 2))
 
     # Free-standing tables (a top on four legs) and boxes.
-    for _ in range(rng.integers(1, 4)):
+    for _ in range(rng.integers(*ranges.tables)):
         sx, sz = rng.uniform(0.5, 1.4), rng.uniform(0.4, 1.0)
         spot = free_spot(float(np.hypot(sx, sz) / 2))
         if spot is None:
@@ -220,7 +272,7 @@ def random_scene(rng: np.random.Generator) -> Scene:
             tops.append((x, z, y_floor - sy, min(sx, sz) / 2))
 
     # Cylinders: columns and bins on the floor, vases and lamps on furniture.
-    for _ in range(rng.integers(0, 4)):
+    for _ in range(rng.integers(*ranges.cylinders)):
         r = rng.uniform(0.06, 0.3)
         tex = (b.tex("furniture"), b.tex("furniture", ("plaster", "gradient")))
         if tops and rng.uniform() < 0.6:
@@ -248,7 +300,7 @@ def random_scene(rng: np.random.Generator) -> Scene:
             )
 
     # Spheres: balls on the floor or on furniture, a pendant lamp.
-    for _ in range(rng.integers(0, 3)):
+    for _ in range(rng.integers(*ranges.spheres)):
         r = rng.uniform(0.08, 0.3)
         tex = (b.tex("furniture", ("plaster", "stripes", "checker", "gradient")),)
         if tops and rng.uniform() < 0.5:
@@ -264,7 +316,7 @@ def random_scene(rng: np.random.Generator) -> Scene:
 
     # Wall insets: doors, windows, posters; a rug on the floor. Thin boxes, so they have edges
     # in depth as well as in colour.
-    for _ in range(rng.integers(1, 5)):
+    for _ in range(rng.integers(*ranges.insets)):
         kind = rng.choice(["door", "window", "poster", "poster"])
         if kind == "door":
             iw, ih, y_mid = rng.uniform(0.8, 1.0), rng.uniform(1.9, 2.1), None
@@ -321,13 +373,13 @@ def random_scene(rng: np.random.Generator) -> Scene:
     )
     d_room = np.array([rng.uniform(-1, 1), rng.uniform(0.3, 1.0), rng.uniform(-1, 1)])
     d_room /= np.linalg.norm(d_room)
-    warm = rng.uniform(-0.08, 0.08)
+    warm = rng.uniform(-ranges.warmth, ranges.warmth)
     lighting = Lighting(
-        ambient=float(rng.uniform(0.3, 0.5)),
+        ambient=float(rng.uniform(*ranges.ambient)),
         point=rot @ light_room,
-        point_power=float(rng.uniform(0.5, 1.0)),
+        point_power=float(rng.uniform(*ranges.point_power)),
         direction=rot @ d_room,
-        direction_power=float(rng.uniform(0.1, 0.35)),
+        direction_power=float(rng.uniform(*ranges.direction_power)),
         tint=(1.0 + warm, 1.0, 1.0 - warm),
     )
     info = {
@@ -340,4 +392,6 @@ def random_scene(rng: np.random.Generator) -> Scene:
         "roll": roll,
         "primitives": len(b.prims),
     }
+    if ranges != ROOM_PRESET:
+        info.update(texture_scale=float(tex_scale), ranges=asdict(ranges))
     return Scene(b.prims, b.textures, lighting, room_to_camera=rot, info=info)
