@@ -367,6 +367,11 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         extra["fit_step_kept"] = fit.iteration_kept
         extra["fit_views"] = fit.views
         extra["antialias_px"] = fit.antialias_px
+        if fit.antialias_dropped:
+            extra["antialias_dropped"] = (
+                f"the {options.antialias:g} px widening ended below the reduced set at the "
+                "source view, so the reduced set was fitted without it"
+            )
         pruned = fit.gaussians
     # The check always runs here: with refinement, or because it was asked for.
     stage("check")

@@ -14,7 +14,7 @@ from phgs_cli.io.camera import Camera
 from phgs_cli.raster import render_image as render
 from phgs_cli.reduce.merge import covariances
 from phgs_cli.refine.antialias import widen_footprints
-from phgs_cli.refine.fit import FitOptions, fit_source_view
+from phgs_cli.refine.fit import FitOptions, fit_source_view, kept_psnr
 
 
 def one(means, scales, alpha=0.5, quat=(1.0, 0.0, 0.0, 0.0)):
@@ -60,12 +60,12 @@ def test_the_widening_adds_an_isotropic_variance_whatever_the_rotation():
         widen_footprints(gs, cam, -1.0)
 
 
-def test_the_fit_starts_from_the_widened_set():
+def test_the_fit_starts_from_the_widened_set_and_never_ends_below_the_set_as_given():
     with pytest.raises(UsageError, match="fit antialias must be 0..4 px"):
         FitOptions(antialias=5.0)
-    # A grid of sub-pixel Gaussians matching its own render exactly: any widening only blurs
-    # it at the source view, yet the widened set is what comes back (the trade is the
-    # filter's purpose), and the fit never returns an iterate worse than that start.
+    # A grid of sub-pixel Gaussians matching its own render exactly: a 3 px widening blurs
+    # it at the source view more than one iteration can repair, so the set as given is
+    # fitted instead and comes back at its own PSNR.
     cam = Camera(32, 24, 40.0, 40.0, 16.0, 12.0)
     jj, ii = np.meshgrid(np.arange(4, 28, 3) + 0.5, np.arange(4, 20, 3) + 0.5)
     pts = np.stack(
@@ -74,21 +74,22 @@ def test_the_fit_starts_from_the_widened_set():
     gs = one(pts, np.full((len(pts), 3), 0.02), alpha=0.9)
     truth = render(gs, cam, 0.0).astype(np.float32)
     wide3 = widen_footprints(gs, cam, 3.0)
+    widened_start = psnr_of_mse(float(np.mean((render(wide3, cam, 0.0) - truth) ** 2)))
+    assert widened_start < 40
     res = fit_source_view(gs, truth, cam, FitOptions(iterations=1, antialias=3.0), 0.0)
-    assert res.antialias_px == 3.0
+    assert (res.antialias_px, res.antialias_dropped) == (0.0, True)
     np.testing.assert_allclose(res.initial_render, truth, atol=1e-6)  # the set as given
-    start = psnr_of_mse(float(np.mean((render(wide3, cam, 0.0) - truth) ** 2)))
-    assert res.psnr_by_iteration[0] == pytest.approx(start, abs=1e-3)
-    assert max(res.psnr_by_iteration) == pytest.approx(
+    assert res.psnr_by_iteration[0] > 60  # the second fit started from the set as given
+    assert kept_psnr(res) == max(res.psnr_by_iteration)
+    assert kept_psnr(res) == pytest.approx(
         psnr_of_mse(float(np.mean((res.render - truth) ** 2))), abs=1e-3
     )
-    assert res.psnr_by_iteration[0] < 60 and not np.allclose(res.render, truth, atol=1e-3)
     # With a target only a widened set can match, the widened set is iterate 0 and kept.
     wide = widen_footprints(gs, cam, 1.0)
     res = fit_source_view(
         gs, render(wide, cam, 0.0), cam, FitOptions(iterations=2, antialias=1.0), 0.0
     )
-    assert res.antialias_px == 1.0
+    assert (res.antialias_px, res.antialias_dropped) == (1.0, False)
     assert res.psnr_by_iteration[0] > 60  # iterate 0 is the widened set itself
     np.testing.assert_array_equal(res.gaussians.means, gs.means)
     np.testing.assert_allclose(res.gaussians.log_scales, wide.log_scales, atol=0.05)

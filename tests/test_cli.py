@@ -125,6 +125,25 @@ def test_compact_merge_keeps_or_merges_every_row(example_dir, tmp_path, capsys):
     assert np.isfinite(merged.means).all() and (merged.opacities <= 1.0).all()
 
 
+def test_a_widening_that_costs_the_source_view_is_dropped(example_dir, tmp_path, capsys):
+    # 4 px blurs the example's source view far more than 2 fit iterations win back.
+    out = tmp_path / "w.ply"
+    code, stdout, _ = run(
+        capsys, "compact", example_dir / "dense.ply", "--image", example_dir / "source.png",
+        "--camera", example_dir / "camera.json", "--keep", "0.3", "--antialias", "4",
+        "--fit-steps", "2", "-o", out, "--json",
+    )  # fmt: skip
+    assert code == 0
+    rep = json.loads(stdout)
+    assert rep["antialias_px"] == 0.0
+    assert rep["antialias_dropped"] == (
+        "the 4 px widening ended below the reduced set at the source view, so the reduced "
+        "set was fitted without it"
+    )
+    sv = rep["source_view"]
+    assert sv["psnr_output_vs_source"] >= sv["psnr_pruned_vs_source"]
+
+
 def test_sharp_file_needs_no_camera_and_keeps_its_elements(tmp_path, capsys):
     n = 2 * 24 * 32
     gs = random_gaussians(n, k=0, header=sharp_header(n, 64, 48, 60.0))

@@ -81,10 +81,15 @@ def test_the_fit_pulls_a_shifted_set_back_and_never_ends_worse(example_dir):
     # Means and rotations are never fitted.
     np.testing.assert_array_equal(res.gaussians.means, gs.means)
     np.testing.assert_array_equal(res.gaussians.quats, gs.quats)
-    # Zero iterations hand the set back as given, or as widened (the default).
+    # Zero iterations hand the set back as given, or as widened (the default) where the
+    # widened set is no worse at the source view; against the set's own render it is.
     assert fit_source_view(gs, truth, cam, FitOptions(iterations=0, antialias=0.0)).gaussians is gs
-    wide = fit_source_view(gs, truth, cam, FitOptions(iterations=0)).gaussians
-    np.testing.assert_array_equal(wide.log_scales, widen_footprints(gs, cam, 0.5).log_scales)
+    widened = widen_footprints(gs, cam, 0.5)
+    wide = fit_source_view(gs, render(widened, cam, 0.3), cam, FitOptions(iterations=0))
+    np.testing.assert_array_equal(wide.gaussians.log_scales, widened.log_scales)
+    assert (wide.antialias_px, wide.antialias_dropped) == (0.5, False)
+    plain = fit_source_view(gs, truth, cam, FitOptions(iterations=0))
+    assert plain.gaussians is gs and (plain.antialias_px, plain.antialias_dropped) == (0.0, True)
     with pytest.raises(UsageError, match="cannot fit 'means'"):
         FitOptions(rates=(("means", 0.1),))
 

@@ -121,6 +121,8 @@ class FitResult:
         iteration_kept: the iterate kept (0: the set as given).
         views: how many views the fit used, the source view included.
         antialias_px: the widening of the set returned (0: none).
+        antialias_dropped: a widening was asked for but not kept: the widened set's fit
+            ended below the set as given at the source view, so the set as given was fitted.
     """
 
     gaussians: GaussianSet
@@ -131,6 +133,7 @@ class FitResult:
     iteration_kept: int
     views: int
     antialias_px: float = 0.0
+    antialias_dropped: bool = False
 
 
 def nearby_cameras(camera: Camera, depth: float, n: int, baseline: float) -> list[Camera]:
@@ -243,16 +246,24 @@ def fit_source_view(
     width = options.antialias
     if width == 0:
         return run(gs, views, options, eps2d, on_step)
-    # The widened set is where the fit starts and what it may fall back to (iterate 0), not
-    # the set as given: the widening trades source-view PSNR for novel views by design, and
-    # judging it at the source view rejected it where it helps most (SHARP-layout train
-    # scenes at r = 0.75: the set as given 22.95 / 25.03 dB at the targets, widened and
-    # fitted 23.13 / 25.41, though 3.6 / 2.8 dB lower at the source view).
+    # The widened set is where the fit starts and what it may fall back to (iterate 0): the
+    # widening trades some source-view PSNR for novel views by design. What is written is
+    # never below the set as given at the source view, though: where the fit cannot win the
+    # widening's cost back (SHARP-layout files at r = 0.75 ended 2.4-4.6 dB below the merged
+    # set there), the set as given is fitted instead.
     fitted = run(widen_footprints(gs, camera, width), views, options, eps2d, on_step)
     from phgs_cli.raster.numpy_api import render_image
 
     plain = render_image(gs, views[0].camera, eps2d).astype(np.float32)
+    if kept_psnr(fitted) < psnr_of_mse(_mse(plain, views[0].image)):
+        unwidened = run(gs, views, options, eps2d, on_step)
+        return replace(unwidened, antialias_px=0.0, antialias_dropped=True)
     return replace(fitted, initial_render=plain, antialias_px=width)
+
+
+def kept_psnr(result: FitResult) -> float:
+    """Source-view PSNR of the iterate ``result`` kept."""
+    return result.psnr_by_iteration[result.iterations_evaluated.index(result.iteration_kept)]
 
 
 def _fit_numpy(gs, views, options, eps2d, on_step) -> FitResult:
