@@ -108,7 +108,8 @@ def compact(
         typer.Option(
             "--antialias",
             help="Widen every Gaussian by this many source-view pixels (standard deviation) "
-            "before the fit, so novel views do not alias (0: none).",
+            "before the fit, so novel views do not alias (0: none); dropped where the fit "
+            "cannot keep the source view at the reduced set's PSNR.",
         ),
     ] = DEFAULT_ANTIALIAS_PX,
     sh_degree: Annotated[
@@ -342,6 +343,8 @@ def _print_report(rep: dict) -> None:
         how += f" (the weights' default at r = {rep['keep_ratio']:.2f}; -T N sets it)"
     if "fit_step_kept" in rep:
         how += f", fit step {rep['fit_step_kept']} kept"
+    if rep.get("antialias_dropped"):
+        how += f" ({rep['antialias_dropped']})"
     method = "merge" if rep["method"] == "merge" else f"prune by {rep['score']}, seed {rep['seed']}"
     timings = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in rep["timings_s"].items())
     err.print(f"{method}, camera {rep['camera']}, {how}; {timings}")
