@@ -66,8 +66,9 @@ class RoomRanges:
     """The ranges a room, its furniture, textures and lights are drawn from.
 
     Sizes are in metres; counts are ``[low, high)`` of ``rng.integers``; ``texture_scale``
-    multiplies every texture's pattern size, drawn once per room. A degenerate range still
-    takes its draw from the stream, so that rooms of the same ranges repeat per seed.
+    multiplies every texture's pattern size, drawn once per room. Each range takes one draw
+    from the stream whatever its bounds, but ``texture_scale`` at (1, 1), the presets', takes
+    none: the presets' rooms draw the numbers a room without the factor draws.
     """
 
     width: tuple[float, float] = (3.0, 6.5)
