@@ -24,7 +24,7 @@ from phgs_cli.io.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
 from phgs_cli.reduce.sampling import keep_count
 from phgs_cli.reduce.scores import ScoreContext, score_names, select
 from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX
-from phgs_cli.refine.fit import MAX_ANTIALIAS_PX, MAX_NEARBY_VIEWS
+from phgs_cli.refine.fit import DEFAULT_FOOTPRINT_WEIGHT, MAX_ANTIALIAS_PX, MAX_NEARBY_VIEWS
 
 # check_valid lives with GaussianSet; the pipeline re-exports it as one of its stages.
 __all__ = [
@@ -61,6 +61,8 @@ class CompactOptions:
     # Widening of every Gaussian before the fit, in source-view pixels (phgs_cli.refine.
     # antialias); 0: none.
     antialias: float = DEFAULT_ANTIALIAS_PX
+    # The fit's pull on every Gaussian's extent (phgs_cli.refine.fit's footprint term); 0: none.
+    footprint: float = DEFAULT_FOOTPRINT_WEIGHT
     sh_degree: int | None = None
     drop_normals: bool = False
     drop_invalid: bool = False
@@ -160,6 +162,8 @@ def check_options(options: CompactOptions) -> None:
         raise UsageError(f"--fit-views must be 0..{MAX_NEARBY_VIEWS}, got {options.fit_views}")
     if not (math.isfinite(options.antialias) and 0 <= options.antialias <= MAX_ANTIALIAS_PX):
         raise UsageError(f"--antialias must be 0..{MAX_ANTIALIAS_PX:g} px, got {options.antialias}")
+    if not (math.isfinite(options.footprint) and options.footprint >= 0):
+        raise UsageError(f"--footprint must be a number >= 0, got {options.footprint}")
     if options.refine_size is not None and 0 < options.refine_size < 16:
         raise UsageError(
             f"--refine-size must be 0 (full size) or at least 16 pixels, got {options.refine_size}"
@@ -357,7 +361,10 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         stage("fit")
         t = time.perf_counter()
         fit_options = FitOptions(
-            options.fit_steps, nearby_views=options.fit_views, antialias=options.antialias
+            options.fit_steps,
+            nearby_views=options.fit_views,
+            antialias=options.antialias,
+            footprint=options.footprint,
         )
         fit = fit_source_view(pruned, image, camera, fit_options, eps2d, dense=gs)
         timings["fit"] = time.perf_counter() - t

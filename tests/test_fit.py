@@ -19,6 +19,7 @@ from phgs_cli.refine.fit import (
     dense_target,
     fit_source_view,
     fit_views,
+    footprint_rates,
     median_depth,
     nearby_cameras,
     view_schedule,
@@ -176,3 +177,80 @@ def test_a_supersampled_target_keeps_the_light_of_a_sub_pixel_gaussian():
     for eps2d, s in ((0.0, 2), (0.3, 1)):
         beside = fit_views(one, photo, cam, FitOptions(nearby_views=1), eps2d)[1]
         np.testing.assert_array_equal(beside.image, dense_target(one, beside.camera, eps2d, s))
+
+
+def test_footprint_rates_by_hand():
+    # fx = 100: at depth 2 one unit of scale across the ray is 50 px; along the ray, 0.
+    cam = Camera(width=64, height=64, fx=100.0, fy=100.0, cx=32.0, cy=32.0)
+    means = np.array([[0.0, 0.0, 2.0], [2.0, 0.0, 2.0], [0.0, 0.0, -1.0]], np.float32)
+    gs = GaussianSet(
+        means=means,
+        quats=np.tile(np.array([1.0, 0, 0, 0], np.float32), (3, 1)),
+        log_scales=np.zeros((3, 3), np.float32),
+        opacity_logits=np.zeros(3, np.float32),
+        sh_dc=np.zeros((3, 3), np.float32),
+        sh_rest=np.zeros((3, 0, 3), np.float32),
+    )
+    k = footprint_rates(gs, cam)
+    np.testing.assert_allclose(k[0], [50.0, 50.0, 0.0], atol=1e-9)
+    # On the 45 degree ray through (2, 0, 2), x and z axes are seen at sin 45.
+    s45 = 50.0 * np.sqrt(0.5)
+    np.testing.assert_allclose(k[1], [s45, 50.0, s45], atol=1e-9)
+    np.testing.assert_array_equal(k[2], [0.0, 0.0, 0.0])  # behind the camera: culled
+
+
+def _extent(gs, cam):
+    return float(np.sum(footprint_rates(gs, cam) * np.exp(gs.log_scales.astype(np.float64))))
+
+
+def test_the_footprint_term_shrinks_the_set_and_keeps_the_fit(example_dir):
+    gs, img, cam = _scene(example_dir)
+    start = _shifted(gs)
+    free = fit_source_view(start, img, cam, FitOptions(iterations=10, footprint=0.0))
+    pulled = fit_source_view(start, img, cam, FitOptions(iterations=10, footprint=0.05))
+    assert _extent(pulled.gaussians, cam) < 0.97 * _extent(free.gaussians, cam)
+    assert pulled.iteration_kept > 0
+    assert max(pulled.psnr_by_iteration) > pulled.psnr_by_iteration[0] + 1.0
+    assert max(pulled.psnr_by_iteration) > max(free.psnr_by_iteration) - 0.3
+    # Off, the term changes nothing: the fit is the plain image fit.
+    plain = fit_source_view(start, img, cam, FitOptions(iterations=10, footprint=0.0))
+    np.testing.assert_array_equal(plain.gaussians.log_scales, free.gaussians.log_scales)
+
+
+def test_a_gaussian_the_image_cannot_see_shrinks_only_under_the_footprint_term():
+    # Two opaque Gaussians in front hide a small one behind them (every pixel stops before
+    # it): the image gives the hidden one no gradient, so only the footprint term moves it.
+    cam = Camera(width=32, height=32, fx=40.0, fy=40.0, cx=16.0, cy=16.0)
+    gs = GaussianSet(
+        means=np.array([[0.0, 0.0, 2.0], [0.0, 0.0, 2.1], [0.0, 0.0, 3.0]], np.float32),
+        quats=np.tile(np.array([1.0, 0, 0, 0], np.float32), (3, 1)),
+        log_scales=np.log(
+            np.array([[1.0, 1.0, 0.01], [1.0, 1.0, 0.01], [0.05, 0.05, 0.01]], np.float32)
+        ),
+        opacity_logits=np.array([8.0, 8.0, 0.0], np.float32),
+        sh_dc=np.array([[1.5, 1.5, 1.5], [1.5, 1.5, 1.5], [-1.0, 0.5, 0.0]], np.float32),
+        sh_rest=np.zeros((3, 0, 3), np.float32),
+    )
+    target = np.clip(render(gs, cam, 0.3), 0, 1).astype(np.float32) * 0.9  # darker: a fit
+    for footprint, shrinks in ((0.0, False), (0.01, True)):
+        opts = FitOptions(iterations=5, nearby_views=0, antialias=0.0, footprint=footprint)
+        out = fit_source_view(gs, target, cam, opts).gaussians
+        hidden = out.log_scales[2]
+        if shrinks:
+            assert np.all(hidden[:2] < gs.log_scales[2, :2] - 0.02)
+        else:
+            np.testing.assert_array_equal(hidden, gs.log_scales[2])
+
+
+def test_the_numpy_fit_matches_the_autograd_fit_with_the_footprint_term(example_dir):
+    gs, img, cam = _scene(example_dir)
+    start = _shifted(gs, 0.2, -0.5)
+    opts = FitOptions(iterations=6, footprint=0.05)
+    fast = fit_source_view(start, img, cam, opts)
+    slow = fit_source_view(start, img, cam, opts, backend="torch")
+    np.testing.assert_allclose(fast.psnr_by_iteration, slow.psnr_by_iteration, atol=1e-3)
+    assert fast.iteration_kept == slow.iteration_kept
+    for k in ("sh_dc", "opacity_logits", "log_scales"):
+        np.testing.assert_allclose(
+            getattr(fast.gaussians, k), getattr(slow.gaussians, k), atol=1e-4
+        )

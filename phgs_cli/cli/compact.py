@@ -14,6 +14,7 @@ from phgs_cli.cli.options import CameraOpt, ForceOpt, JsonOpt, QuietOpt, SeedOpt
 from phgs_cli.errors import UsageError
 from phgs_cli.memory import return_freed_memory
 from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX
+from phgs_cli.refine.fit import DEFAULT_FOOTPRINT_WEIGHT
 
 
 def compact(
@@ -112,6 +113,16 @@ def compact(
             "cannot keep the source view at the reduced set's PSNR.",
         ),
     ] = DEFAULT_ANTIALIAS_PX,
+    footprint: Annotated[
+        float,
+        typer.Option(
+            "--footprint",
+            help="During the fit, pull every Gaussian's extent down by this weight: one "
+            "source-view pixel of extent costs as much as this much squared error on one image "
+            "sample. Keeps Gaussians as small as the image allows, so the output renders with "
+            "fewer Gaussian-tile pairs (0: none).",
+        ),
+    ] = DEFAULT_FOOTPRINT_WEIGHT,
     sh_degree: Annotated[
         int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")
     ] = None,
@@ -222,6 +233,7 @@ def compact(
         fit_steps=fit_steps,
         fit_views=fit_views,
         antialias=antialias,
+        footprint=footprint,
         sh_degree=sh_degree,
         drop_normals=drop_normals,
         drop_invalid=drop_invalid,

@@ -12,6 +12,13 @@ the dense set's renders beside it say what the reduction should still look like 
 source view, which it must not trade away for the last fraction of a dB at the source. The
 steps visit the views in turn, so a step costs one render whatever the number of views.
 
+The image terms leave a Gaussian's size all but free where it barely changes the picture
+(overlapped by others, behind a surface, inside a flat patch), and every pixel of extent costs
+the renderer a tile at every view. A small pull on each Gaussian's extent in source-view
+pixels (the footprint term) makes those Gaussians as small as the image allows: on Flash3D-
+layout scenes at r = 0.5 it takes the 0.5 px widening's 2.5% of extra Gaussian-tile pairs back
+and keeps most of what the widening gains at novel views.
+
 The iterate kept is the one closest to the source image among those rendered at the source
 view, the set as given included, so the fit never writes a set that matches the source image
 worse than the reduction it started from.
@@ -30,7 +37,7 @@ import numpy as np
 
 from phgs_cli.errors import UsageError
 from phgs_cli.evaluate.metrics import psnr_of_mse
-from phgs_cli.gaussians import GaussianSet
+from phgs_cli.gaussians import GaussianSet, quat_to_rotmat
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import DEFAULT_EPS2D
 from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX, widen_footprints
@@ -43,6 +50,12 @@ DEFAULT_RATES = {"sh_dc": 0.01, "opacity_logits": 0.05, "log_scales": 0.005}
 _NEARBY_DIRECTIONS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 MAX_NEARBY_VIEWS = len(_NEARBY_DIRECTIONS)
 MAX_ANTIALIAS_PX = 4.0
+NEAR, FAR = 0.01, 1e10  # the rasterizer's clipping planes (DESIGN.md)
+# Weight of the footprint term: one source-view pixel more extent on one Gaussian costs as much
+# as this much more squared error on one image sample. Of 1e-4 / 3e-4 / 1e-3 / 2e-3 / 1e-2 on
+# Flash3D-layout and slambook2 scenes at r = 0.5, the weakest that leaves fewer Gaussian-tile
+# pairs than splat-transform's output with the widening on (1e-3: as many; 1e-2: -0.15 dB).
+DEFAULT_FOOTPRINT_WEIGHT = 2e-3
 
 
 @dataclass(frozen=True)
@@ -63,6 +76,9 @@ class FitOptions:
             dilation already blurs each Gaussian over a pixel).
         antialias: standard deviation, in source-view pixels, by which every Gaussian is
             widened before the fit (:mod:`phgs_cli.refine.antialias`; 0: none).
+        footprint: weight of the footprint term (module doc): the loss adds ``footprint``
+            times the set's summed extent in source-view pixels (:func:`footprint_rates`)
+            over the number of image samples; 0: none. Acts through the scales only.
     """
 
     iterations: int = 20
@@ -71,6 +87,7 @@ class FitOptions:
     baseline: float = 0.1
     supersample: int | None = None
     antialias: float = DEFAULT_ANTIALIAS_PX
+    footprint: float = DEFAULT_FOOTPRINT_WEIGHT
 
     def __post_init__(self):
         if not 0 <= self.iterations <= 10_000:
@@ -92,6 +109,8 @@ class FitOptions:
             raise UsageError(
                 f"fit antialias must be 0..{MAX_ANTIALIAS_PX:g} px, got {self.antialias}"
             )
+        if not (np.isfinite(self.footprint) and self.footprint >= 0):
+            raise UsageError(f"fit footprint weight must be >= 0, got {self.footprint}")
 
 
 @dataclass
@@ -208,6 +227,41 @@ def dense_target(
     return np.clip(img, 0.0, 1.0).astype(np.float32)
 
 
+def footprint_rates(gs: GaussianSet, camera: Camera) -> np.ndarray:
+    """How fast each Gaussian's extent in ``camera``'s image grows with each of its scales.
+
+    The extent of Gaussian ``i`` is ``sum_a k_ia s_ia`` source-view pixels: axis ``a`` seen
+    across the ray through the mean, ``k_ia = fx / z_i * sin(angle(axis_a, ray_i))``. An axis
+    along the ray adds nothing to the image, one across it ``fx / z`` pixels per unit of scale.
+
+    Args:
+        gs: the set; its means and rotations fix the rates (the fit leaves both alone).
+        camera: the source camera.
+
+    Returns:
+        [N, 3] float64 rates, 0 for Gaussians at or behind the near plane (culled there).
+    """
+    pc = camera.to_camera_frame(gs.means)  # [N, 3]
+    z = pc[:, 2]
+    ray = pc / np.maximum(np.linalg.norm(pc, axis=1, keepdims=True), 1e-12)
+    w2c = np.asarray(camera.world_to_camera, dtype=np.float64)
+    axes = np.einsum("ij,njk->nik", w2c[:3, :3], quat_to_rotmat(gs.quats))  # columns: axes
+    cos = np.einsum("ni,nik->nk", ray, axes)
+    visible = z > NEAR
+    k = np.zeros((len(gs), 3))
+    k[visible] = np.sqrt(np.maximum(1.0 - cos[visible] ** 2, 0.0)) * (camera.fx / z[visible, None])
+    return k
+
+
+def _footprint_coefficients(gs, views, options) -> np.ndarray | None:
+    """[N, 3] float32 ``footprint * k / samples`` (the term is their dot with the scales), or
+    None where the term is off or the scales are not fitted."""
+    if options.footprint == 0 or "log_scales" not in dict(options.rates):
+        return None
+    c = footprint_rates(gs, views[0].camera) * (options.footprint / views[0].image.size)
+    return c.astype(np.float32)
+
+
 def view_schedule(iterations: int, n_views: int) -> list[int]:
     """Which view each of the ``iterations + 1`` renders uses: in turn, the last one at the
     source view (index 0) so the final iterate is always judged."""
@@ -276,11 +330,12 @@ def _fit_numpy(gs, views, options, eps2d, on_step) -> FitResult:
 
     params = gaussian_arrays(gs)  # means, quats, log_scales, opacity_logits, sh
     params[2], params[3] = params[2].copy(), params[3].copy()  # may share gs's memory
-    settings = [Settings.make(v.camera, gs.sh_degree, eps2d, 0.01, 1e10) for v in views]
+    settings = [Settings.make(v.camera, gs.sh_degree, eps2d, NEAR, FAR) for v in views]
     rates = dict(options.rates)
     adam = {k: _Adam(_view(params, k), r) for k, r in rates.items()}
     track = _Best()
     zeros = [np.zeros(v.image.shape[:2], np.float32) for v in views]
+    coef = _footprint_coefficients(gs, views, options)
     for it, j in enumerate(view_schedule(options.iterations, len(views))):
         fwd = forward_numpy(*params, settings[j])
         img = fwd["color"]
@@ -292,6 +347,8 @@ def _fit_numpy(gs, views, options, eps2d, on_step) -> FitResult:
         diff = img - views[j].image
         v_color = (2.0 / diff.size) * diff  # d mean((img - target)^2) / d img
         grads = backward_numpy(params, fwd, v_color, zeros[j], zeros[j], settings[j])
+        if coef is not None:  # d (coef . exp(log_s)) / d log_s
+            grads[2] = grads[2] + coef * np.exp(params[2])
         for k, opt in adam.items():
             opt.step(_view(params, k), _view(grads, k))
         if on_step is not None:
@@ -310,6 +367,8 @@ def _fit_torch(gs, views, options, eps2d, on_step) -> FitResult:
     rates = dict(options.rates)
     fitted = {k: p[k].clone().requires_grad_(True) for k in rates}
     opt = torch.optim.Adam([{"params": [fitted[k]], "lr": r} for k, r in rates.items()])
+    coef = _footprint_coefficients(gs, views, options)
+    coef = None if coef is None else torch.from_numpy(coef)
     track = _Best()
     for it, j in enumerate(view_schedule(options.iterations, len(views))):
         img = renders[j]({**p, **fitted})
@@ -322,7 +381,10 @@ def _fit_torch(gs, views, options, eps2d, on_step) -> FitResult:
         if it == options.iterations:
             break
         opt.zero_grad(set_to_none=True)
-        torch.mean((img - targets[j]) ** 2).backward()
+        loss = torch.mean((img - targets[j]) ** 2)
+        if coef is not None:
+            loss = loss + (coef * torch.exp(fitted["log_scales"])).sum()
+        loss.backward()
         opt.step()
         if on_step is not None:
             on_step(it + 1)
