@@ -4,7 +4,7 @@ For each scene folder: ``phgs compact --keep R`` (defaults) and ``splat-transfor
 on the same dense.ply, then both outputs rendered at every target view with the bundled
 rasterizer. Prints the Gaussian-tile pairs the rasterizer composites (the work of a render,
 the same on any machine) and the median wall time of rendering all target views (``--runs``
-times, the two sets alternated).
+times, the two sets alternated) and the paired median of their ratio per run.
 
 Usage::
 
@@ -69,6 +69,13 @@ def main() -> None:
                 f"{pairs[k]:,} tile pairs over {len(views)} views, "
                 f"{statistics.median(times[k]):.3f} s to render them (median of {args.runs})"
             )
+        # Each run renders both sets back to back: their ratio cancels the machine's drift.
+        ratios = [a / b for a, b in zip(times["phgs"], times["splat-transform"], strict=True)]
+        print(
+            f"{scene.name} keep {args.keep}: phgs / splat-transform "
+            f"{statistics.median(ratios):.3f}x render time (paired median of {args.runs}), "
+            f"{pairs['phgs'] / pairs['splat-transform']:.4f}x tile pairs"
+        )
 
 
 if __name__ == "__main__":
