@@ -29,17 +29,8 @@ from bench_peers import DEFAULT_CACHE, phgs_cmd, splat_transform, timed  # noqa:
 
 from phgs_cli.io.ply import read_gaussians  # noqa: E402
 from phgs_cli.io.scene import load_targets  # noqa: E402
-from phgs_cli.raster import default_eps2d  # noqa: E402
+from phgs_cli.raster import FAR, NEAR, default_eps2d  # noqa: E402
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays  # noqa: E402
-
-
-def render_all(gs, views, eps2d: float) -> int:
-    """Render every view; the Gaussian-tile pairs composited in all."""
-    arrays, pairs = gaussian_arrays(gs), 0
-    for v in views:
-        s = Settings.make(v.camera, gs.sh_degree, eps2d, 0.01, 1e10)
-        pairs += forward_numpy(*arrays, s)["ids"].shape[0]
-    return pairs
 
 
 def composite_work(gs, views, eps2d: float) -> tuple[int, int]:
@@ -51,7 +42,7 @@ def composite_work(gs, views, eps2d: float) -> tuple[int, int]:
     """
     arrays, pairs, entries = gaussian_arrays(gs), 0, 0
     for v in views:
-        out = forward_numpy(*arrays, Settings.make(v.camera, gs.sh_degree, eps2d, 0.01, 1e10))
+        out = forward_numpy(*arrays, Settings.make(v.camera, gs.sh_degree, eps2d, NEAR, FAR))
         pairs += out["ids"].shape[0]
         entries += int((out["last"].astype(np.int64) + 1).sum())
     return pairs, entries
@@ -84,7 +75,7 @@ def main() -> None:
         for _ in range(args.runs):
             for k, gs in sets.items():
                 t = time.perf_counter()
-                render_all(gs, views, eps2d)
+                composite_work(gs, views, eps2d)
                 times[k].append(time.perf_counter() - t)
         for k in sets:
             print(

@@ -14,15 +14,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from phgs_cli.raster._consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS, SHARP_EPS2D
+from phgs_cli.raster._consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS, FAR, NEAR, SHARP_EPS2D
 
 if TYPE_CHECKING:  # torch is imported by the calls that take tensors, not by this package
     import torch
 
 __all__ = [
-    "DEFAULT_EPS2D", "SHARP_EPS2D", "RenderOutput", "default_eps2d", "gaussian_arrays",
-    "gaussian_tensors", "rasterize", "rasterize_gaussians", "render_image", "render_layers",
-    "render_numpy",
+    "DEFAULT_EPS2D", "FAR", "NEAR", "SHARP_EPS2D", "RenderOutput", "default_eps2d",
+    "gaussian_arrays", "gaussian_tensors", "rasterize", "rasterize_gaussians", "render_image",
+    "render_layers", "render_numpy",
 ]  # fmt: skip
 
 

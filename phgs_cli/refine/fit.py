@@ -39,7 +39,7 @@ from phgs_cli.errors import UsageError
 from phgs_cli.evaluate.metrics import psnr_of_mse
 from phgs_cli.gaussians import GaussianSet, quat_to_rotmat
 from phgs_cli.io.camera import Camera
-from phgs_cli.raster import DEFAULT_EPS2D
+from phgs_cli.raster import DEFAULT_EPS2D, FAR, NEAR
 from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX, widen_footprints
 
 # Adam rates per parameter for a few dozen steps (3DGS trains for 30,000 at 0.0025 / 0.05 /
@@ -50,7 +50,6 @@ DEFAULT_RATES = {"sh_dc": 0.01, "opacity_logits": 0.05, "log_scales": 0.005}
 _NEARBY_DIRECTIONS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 MAX_NEARBY_VIEWS = len(_NEARBY_DIRECTIONS)
 MAX_ANTIALIAS_PX = 4.0
-NEAR, FAR = 0.01, 1e10  # the rasterizer's clipping planes (DESIGN.md)
 # Weight of the footprint term: one source-view pixel more extent on one Gaussian costs as much
 # as this much more squared error on one image sample. Of 1e-4 / 3e-4 / 1e-3 / 2e-3 / 1e-2 on
 # Flash3D-layout and slambook2 scenes at r = 0.5, the weakest that leaves fewer Gaussian-tile
