@@ -3,9 +3,14 @@
 For each scene folder: ``phgs compact --keep R`` (defaults) and ``splat-transform -g cpu -d P%``
 on the same dense.ply, then both outputs rendered at every target view with the bundled
 rasterizer. Prints the work of a render, the same on any machine (the Gaussian-tile pairs
-binned and the tile-list entries the pixels reach before their transmittance runs out), the
+binned; the tile-list entries the compositing kernel walks, which stops a tile only once all
+of its pixels have run out of transmittance, and the 16-pixel rows it evaluates for them;
+the entries each pixel reaches on its own, the work of a renderer that stops pixels one by
+one), the
 median wall time of rendering all target views (``--runs`` times, the two sets alternated)
-and the paired median of their ratio per run. ``--phgs-args`` adds options to phgs's run.
+and the paired median of their ratio per run. ``--phgs-args`` adds options to phgs's run;
+``--score`` also prints each set's target-view PSNR, so that a trade of quality for render
+work reads in one run.
 
 Usage::
 
@@ -23,29 +28,86 @@ import time
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_peers import DEFAULT_CACHE, phgs_cmd, splat_transform, timed  # noqa: E402
+from bench_peers import DEFAULT_CACHE, phgs_cmd, score, splat_transform, timed  # noqa: E402
 
 from phgs_cli.io.ply import read_gaussians  # noqa: E402
-from phgs_cli.io.scene import load_targets  # noqa: E402
+from phgs_cli.io.scene import load_source, load_targets  # noqa: E402
 from phgs_cli.raster import FAR, NEAR, default_eps2d  # noqa: E402
+from phgs_cli.raster import _consts as consts  # noqa: E402
+from phgs_cli.raster.forward import pixel_alpha, tile_box, tile_rows  # noqa: E402
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays  # noqa: E402
+from phgs_cli.raster.project import CA, CB, CC, EY, MX, MY, OP  # noqa: E402
 
 
-def composite_work(gs, views, eps2d: float) -> tuple[int, int]:
-    """Gaussian-tile pairs and tile-list entries reached, summed over every view's pixels.
+@njit(cache=True)
+def kernel_work(proj, offsets, ids, width, height) -> tuple[int, int]:
+    """Tile-list entries and 16-pixel rows that ``raster_forward`` evaluates, by its rules.
 
-    A pixel walks its tile's depth-sorted list until its transmittance runs out, so the list
-    entries it reaches (the last one it composited, plus one) measure the compositing work,
-    which the pair count alone does not: lower opacities send pixels further down the lists.
+    The kernel walks a tile's list until every pixel of the tile has stopped (checked every
+    32 entries) and evaluates every row of the tile a Gaussian's ellipse reaches; this replays
+    that walk with the kernel's own per-pixel test (scalar, so slow, but exact).
     """
-    arrays, pairs, entries = gaussian_arrays(gs), 0, 0
-    for v in views:
-        out = forward_numpy(*arrays, Settings.make(v.camera, gs.sh_degree, eps2d, NEAR, FAR))
-        pairs += out["ids"].shape[0]
-        entries += int((out["last"].astype(np.int64) + 1).sum())
-    return pairs, entries
+    tiles_x = (width + consts.TILE - 1) // consts.TILE
+    tp = np.empty(consts.TILE * consts.TILE, np.float32)
+    entries = rows = 0
+    for t in range(offsets.shape[0] - 1):
+        x0, y0, tw, th = tile_box(t, tiles_x, width, height)
+        for p in range(tp.shape[0]):
+            tp[p] = 1.0 if (p % consts.TILE < tw and p // consts.TILE < th) else -1.0
+        start = offsets[t]
+        for k in range(start, offsets[t + 1]):
+            if (k - start) % 32 == 31 and not (tp > 0).any():
+                break
+            entries += 1
+            g = ids[k]
+            r0, r1 = tile_rows(np.float64(proj[g, MY]), np.float64(proj[g, EY]), y0, th)
+            if r1 < r0:
+                continue
+            rows += r1 - r0 + 1
+            for p in range(r0 * consts.TILE, (r1 + 1) * consts.TILE):
+                if tp[p] <= 0:
+                    continue
+                x = np.float32(x0 + p % consts.TILE) + np.float32(0.5)
+                y = np.float32(y0 + p // consts.TILE) + np.float32(0.5)
+                _, _, sigma, _, _, alpha = pixel_alpha(
+                    x, y, proj[g, MX], proj[g, MY], proj[g, CA], proj[g, CB], proj[g, CC],
+                    proj[g, OP],
+                )  # fmt: skip
+                if sigma < 0 or alpha < consts.ALPHA_MIN:
+                    continue
+                nt = tp[p] * (np.float32(1.0) - alpha)
+                tp[p] = nt if nt > consts.T_MIN else -1.0
+    return entries, rows
+
+
+def render_views(gs, views, eps2d: float) -> list[dict]:
+    """The forward pass at every view (what the timing measures)."""
+    arrays = gaussian_arrays(gs)
+    return [
+        forward_numpy(*arrays, Settings.make(v.camera, gs.sh_degree, eps2d, NEAR, FAR))
+        for v in views
+    ]
+
+
+def composite_work(outs: list[dict]) -> dict[str, int]:
+    """The work of the renders ``outs``, summed over the views (module doc).
+
+    A pixel's own reach is the last entry it composited, plus one: lower opacities send a
+    pixel further down its list. The kernel stops a tile only at its slowest pixel, so its
+    walk is what its time follows.
+    """
+    work = {"pairs": 0, "walked": 0, "rows": 0, "reached": 0}
+    for out in outs:
+        h, w = out["trans"].shape
+        walked, rows = kernel_work(out["proj"], out["offsets"], out["ids"], w, h)
+        work["pairs"] += out["ids"].shape[0]
+        work["walked"] += walked
+        work["rows"] += rows
+        work["reached"] += int((out["last"].astype(np.int64) + 1).sum())
+    return work
 
 
 def main() -> None:
@@ -57,6 +119,7 @@ def main() -> None:
     ap.add_argument(
         "--phgs-args", default="", help="extra phgs compact options, e.g. '--antialias 0'"
     )
+    ap.add_argument("--score", action="store_true", help="also print target-view PSNR")
     args = ap.parse_args()
     st = splat_transform(args.cache)
     for scene in args.scenes:
@@ -69,27 +132,37 @@ def main() -> None:
             sets["splat-transform"] = read_gaussians(Path(tmp) / "s.ply")
         views = load_targets(scene)
         eps2d = default_eps2d(read_gaussians(scene / "dense.ply"))  # one filter for both
-        work = {k: composite_work(gs, views, eps2d) for k, gs in sets.items()}  # also compiles
-        pairs = {k: w[0] for k, w in work.items()}
+        # The first render also compiles.
+        work = {k: composite_work(render_views(gs, views, eps2d)) for k, gs in sets.items()}
+        pairs = {k: w["pairs"] for k, w in work.items()}
         times: dict[str, list[float]] = {k: [] for k in sets}
         for _ in range(args.runs):
             for k, gs in sets.items():
                 t = time.perf_counter()
-                composite_work(gs, views, eps2d)
+                render_views(gs, views, eps2d)
                 times[k].append(time.perf_counter() - t)
+        psnr = {}
+        if args.score:
+            src = load_source(scene)
+            psnr = {k: score(gs, views, src, eps2d)["psnr"] for k, gs in sets.items()}
         for k in sets:
+            w = work[k]
             print(
                 f"{scene.name} keep {args.keep} {k:>15}: {len(sets[k]):,} Gaussians, "
-                f"{pairs[k]:,} tile pairs over {len(views)} views, "
-                f"{work[k][1]:,} list entries reached, "
+                f"{w['pairs']:,} tile pairs over {len(views)} views, the kernel walks "
+                f"{w['walked']:,} entries and {w['rows']:,} rows, pixels reach "
+                f"{w['reached']:,} entries, "
                 f"{statistics.median(times[k]):.3f} s to render them (median of {args.runs})"
+                + (f", target-view PSNR {psnr[k]:.4f} dB" if k in psnr else "")
             )
         # Each run renders both sets back to back: their ratio cancels the machine's drift.
         ratios = [a / b for a, b in zip(times["phgs"], times["splat-transform"], strict=True)]
         print(
             f"{scene.name} keep {args.keep}: phgs / splat-transform "
             f"{statistics.median(ratios):.3f}x render time (paired median of {args.runs}), "
-            f"{pairs['phgs'] / pairs['splat-transform']:.4f}x tile pairs"
+            f"{pairs['phgs'] / pairs['splat-transform']:.4f}x tile pairs, "
+            f"{work['phgs']['walked'] / work['splat-transform']['walked']:.4f}x entries and "
+            f"{work['phgs']['rows'] / work['splat-transform']['rows']:.4f}x rows walked"
         )
 
 
