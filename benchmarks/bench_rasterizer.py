@@ -1,6 +1,7 @@
 """Speed and memory of the bundled rasterizer on backbone-like scenes generated on the fly.
 
     python benchmarks/bench_rasterizer.py [--runs 7] [--skip-reference] [--skip-sharp]
+        [--ply FILE --scene DIR]
 
 Scenes are pixel-aligned like a feed-forward backbone's output: K=2 Gaussians per cell of a
 grid spanning the image, depths 1-10 m (a smooth field plus a second layer behind the first),
@@ -13,6 +14,10 @@ scales about one grid cell's footprint, opacities spread over (0, 1).
 The PyTorch reference renders the same Flash3D scene (forward, no autograd); its
 forward+backward is timed on a 1/8-area version of the scene (both paths on that one), since
 its autograd graph for the full scene would not fit in memory. Prints medians.
+
+``--ply FILE --scene DIR`` also times a real file at the scene's first target view (with the
+dilation its layout renders with): the synthetic scenes' opacities stop most tiles after a
+few entries, a backbone's or a reduced file's walk far more of their lists.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -122,6 +128,27 @@ def count_pairs(scene, cam, **kw):
     return int(f["ids"].shape[0])
 
 
+def time_file(ply: Path, scene_dir: Path, runs: int) -> None:
+    """Forward and forward+backward of a real file at a scene's first target view."""
+    from phgs_cli.io.ply import read_gaussians
+    from phgs_cli.io.scene import load_targets
+    from phgs_cli.raster import default_eps2d
+    from phgs_cli.raster.numpy_api import gaussian_arrays
+
+    gs = read_gaussians(ply)
+    names = ("means", "quats", "log_scales", "opacity_logits", "sh")
+    scene = {k: torch.from_numpy(a) for k, a in zip(names, gaussian_arrays(gs), strict=True)}
+    cam, eps2d = load_targets(scene_dir)[0].camera, default_eps2d(gs)
+    fwd_bwd(scene, cam, eps2d=eps2d)  # warm-up
+    t_f, _ = timed(lambda: fwd(scene, cam, eps2d=eps2d), runs, "pf")
+    t_fb, _ = timed(lambda: fwd_bwd(scene, cam, eps2d=eps2d), max(3, runs - 2), "pfb")
+    pairs = count_pairs(scene, cam, eps2d=eps2d)
+    print(f"\n{ply}: {len(gs):,} Gaussians, {cam.width}x{cam.height}, eps2d {eps2d:g}")
+    print(f"  forward          {t_f * 1e3:8.1f} ms median, {MINIMA['pf'] * 1e3:.1f} min, "
+          f"{pairs / t_f / 1e6:.2f} M pairs/s ({pairs:,} tile pairs)")  # fmt: skip
+    print(f"  forward+backward {t_fb * 1e3:8.1f} ms median, {MINIMA['pfb'] * 1e3:.1f} min")
+
+
 def sharp_child(runs):
     """Runs in a fresh process: SHARP-size forward time and this process's peak RSS."""
     scene, cam = backbone_scene(768, 768, 768, 768, degree=0, seed=1)
@@ -143,6 +170,8 @@ def main():
         action="store_true",
         help="also time the first JIT compile (forward + backward) with an empty numba cache",
     )
+    ap.add_argument("--ply", type=Path, help="also time this Gaussian file ...")
+    ap.add_argument("--scene", type=Path, help="... at this scene folder's first target view")
     ap.add_argument("--sharp-child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.sharp_child:
@@ -203,6 +232,9 @@ def main():
     )
     print(f"  forward+backward {t_fb * 1e3:8.1f} ms median, {MINIMA['fb'] * 1e3:.1f} min, "
           f"{CPU['fb'] * 1e3:.0f} ms CPU  (target < 600)")  # fmt: skip
+
+    if args.ply:
+        time_file(args.ply, args.scene, args.runs)
 
     if not args.skip_reference:
         t_ref, ref = timed(lambda: fwd(scene, cam, backend="torch"), 1)

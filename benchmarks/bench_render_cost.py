@@ -37,7 +37,7 @@ from phgs_cli.io.ply import read_gaussians  # noqa: E402
 from phgs_cli.io.scene import load_source, load_targets  # noqa: E402
 from phgs_cli.raster import FAR, NEAR, default_eps2d  # noqa: E402
 from phgs_cli.raster import _consts as consts  # noqa: E402
-from phgs_cli.raster.forward import pixel_alpha, tile_box, tile_rows  # noqa: E402
+from phgs_cli.raster.forward import GATHER, pixel_alpha, tile_box, tile_rows  # noqa: E402
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays  # noqa: E402
 from phgs_cli.raster.project import CA, CB, CC, EY, MX, MY, OP  # noqa: E402
 
@@ -46,9 +46,10 @@ from phgs_cli.raster.project import CA, CB, CC, EY, MX, MY, OP  # noqa: E402
 def kernel_work(proj, offsets, ids, width, height) -> tuple[int, int]:
     """Tile-list entries and 16-pixel rows that ``raster_forward`` evaluates, by its rules.
 
-    The kernel walks a tile's list until every pixel of the tile has stopped (checked every
-    32 entries) and evaluates every row of the tile a Gaussian's ellipse reaches; this replays
-    that walk with the kernel's own per-pixel test (scalar, so slow, but exact).
+    The kernel walks a tile's list until every pixel of the tile has stopped (checked before
+    each batch of ``GATHER`` entries) and evaluates every row of the tile a Gaussian's ellipse
+    reaches; this replays that walk with the kernel's own per-pixel test (scalar, so slow,
+    but exact).
     """
     tiles_x = (width + consts.TILE - 1) // consts.TILE
     tp = np.empty(consts.TILE * consts.TILE, np.float32)
@@ -59,7 +60,7 @@ def kernel_work(proj, offsets, ids, width, height) -> tuple[int, int]:
             tp[p] = 1.0 if (p % consts.TILE < tw and p // consts.TILE < th) else -1.0
         start = offsets[t]
         for k in range(start, offsets[t + 1]):
-            if (k - start) % 32 == 31 and not (tp > 0).any():
+            if (k - start) % GATHER == 0 and k > start and not (tp > 0).any():
                 break
             entries += 1
             g = ids[k]

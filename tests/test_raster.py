@@ -71,11 +71,18 @@ SCENES = {
 }
 
 
-@pytest.mark.parametrize("name", list(SCENES))
-def test_forward_matches_reference(name):
+def scene_params(name):
+    """SCENES[name]; the opaque stack's opacities make pixels stop part-way down the lists
+    (which run to several of the kernels' GATHER batches in every scene but the wide one)."""
     params, cam = make_scene(**SCENES[name])
     if name == "opaque_stack":
-        params["opacity_logits"] = params["opacity_logits"].abs() + 4.0  # early termination
+        params["opacity_logits"] = params["opacity_logits"].abs() + 4.0
+    return params, cam
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_forward_matches_reference(name):
+    params, cam = scene_params(name)
     bg = torch.tensor([0.1, 0.2, 0.3])
     fast = render(params, cam, "numba", torch.float32, background=bg)
     ref = render(params, cam, "torch", torch.float64, background=bg)
@@ -93,9 +100,9 @@ def test_forward_matches_reference(name):
         assert ((t_final > 1e-4) & (t_final < 1e-2)).any()
 
 
-@pytest.mark.parametrize("name", ["plain", "wide_fov_clipping", "big_elongated", "unrotated_deg1"])
+@pytest.mark.parametrize("name", list(SCENES))
 def test_gradients_match_reference(name):
-    params, cam = make_scene(**SCENES[name])
+    params, cam = scene_params(name)
     g = torch.Generator().manual_seed(10)
     wi = torch.rand(cam.height, cam.width, 3, generator=g, dtype=torch.float64)
     wa = torch.rand(cam.height, cam.width, generator=g, dtype=torch.float64)

@@ -4,7 +4,8 @@ From each pixel's final transmittance and last contributor, Gaussians are revisi
 to front; the transmittance in front of each is recovered by division (``T /= 1 - alpha``) and
 the colour behind it accumulated, which gives d(pixel)/d(alpha) without storing per-pair state.
 Gradients are summed per (tile, Gaussian) pair and reduced per Gaussian afterwards, so tiles
-run in parallel without atomics.
+run in parallel without atomics. The lists are walked in the forward's batches, each batch's
+projection rows copied into a small buffer first.
 """
 
 from __future__ import annotations
@@ -21,12 +22,14 @@ from phgs_cli.raster.forward import (
     F_HALF,
     F_ONE,
     F_ZERO,
+    GATHER,
+    gather_rows,
     pixel_alpha,
     pixel_state,
     tile_box,
     tile_rows,
 )
-from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP
+from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP, PROJ_COLS
 
 TILE = consts.TILE
 # Per-pair gradient columns, matching project.project_backward's ``vg``.
@@ -113,6 +116,7 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
     acc = np.zeros(N_GRAD, np.float32)
     pxc = np.empty(n, np.float32)
     pyc = np.empty(n, np.float32)
+    buf = np.empty((GATHER, PROJ_COLS), np.float32)
     for t in range(first, n_tiles, step):
         x0, y0, tw, th = tile_box(t, tiles_x, width, height)
         start = offsets[t]
@@ -147,21 +151,25 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
                 else:
                     pxc[p] = F_FAR  # never reached; lk = -1 keeps them out as well
                     pyc[p] = F_FAR
-        for kk in range(kmax, -1, -1):
-            k = start + kk
-            g = ids[k]
-            my = proj[g, MY]
-            r0, r1 = tile_rows(np.float64(my), np.float64(proj[g, EY]), y0, th)
-            if r1 < r0:
-                continue
-            _backward_span(
-                r0 * TILE, (r1 + 1) * TILE, pxc, pyc, proj[g, MX], my, proj[g, CA],
-                proj[g, CB], proj[g, CC], proj[g, OP], proj[g, CR], proj[g, CG], proj[g, CBL],
-                proj[g, DZ], np.int32(kk), tcur, tfin, br, bg, bb, bd, vr, vg, vb, vd, va, lk,
-                acc,
-            )  # fmt: skip
-            for j in range(N_GRAD):
-                pair_grad[k, j] = acc[j]
+        # Batches from the back: entries [b0, b0 + nb) of the list, walked last to first.
+        for hi in range(kmax + 1, 0, -GATHER):
+            b0 = max(0, hi - GATHER)
+            nb = hi - b0
+            gather_rows(proj, ids, start + b0, nb, buf)
+            for j in range(nb - 1, -1, -1):
+                kk = b0 + j
+                my = buf[j, MY]
+                r0, r1 = tile_rows(np.float64(my), np.float64(buf[j, EY]), y0, th)
+                if r1 < r0:
+                    continue
+                _backward_span(
+                    r0 * TILE, (r1 + 1) * TILE, pxc, pyc, buf[j, MX], my, buf[j, CA],
+                    buf[j, CB], buf[j, CC], buf[j, OP], buf[j, CR], buf[j, CG], buf[j, CBL],
+                    buf[j, DZ], np.int32(kk), tcur, tfin, br, bg, bb, bd, vr, vg, vb, vd, va,
+                    lk, acc,
+                )  # fmt: skip
+                for c in range(N_GRAD):
+                    pair_grad[start + kk, c] = acc[c]
 
 
 @njit(parallel=prange_only(), cache=True)

@@ -5,6 +5,11 @@ and the 8- or 16-pixel window of columns that its ellipse ``sigma <= log(255 o)`
 (outside it alpha < 1/255, so gsplat would skip those pixels too), evaluating the window as one
 branch-free vector. The per-pixel arithmetic, thresholds and order are gsplat's. A tile stops
 once all of its pixels have terminated.
+
+A tile's list points at rows scattered over the whole projection table, and a row read where
+it is needed stalls on memory before every Gaussian: the lists are walked in batches of
+``GATHER`` entries whose rows are first copied into a small buffer, in one loop of independent
+loads that the processor overlaps (gsplat stages batches into shared memory the same way).
 """
 
 from __future__ import annotations
@@ -17,9 +22,11 @@ from numba import njit, prange
 from phgs_cli.jit import prange_only
 from phgs_cli.raster import _consts as consts
 from phgs_cli.raster._fastmath import exp_neg
-from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP
+from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP, PROJ_COLS
 
 TILE = consts.TILE
+# Entries per batch of the list walk; also how often a tile checks whether it is done.
+GATHER = 32
 F_HALF = np.float32(0.5)
 F_ONE = np.float32(1.0)
 F_ZERO = np.float32(0.0)
@@ -44,6 +51,15 @@ def tile_rows(my, ey, y0, th):
     r0 = max(0, int(math.ceil(my - ey - 0.5)) - y0)
     r1 = min(th - 1, int(math.floor(my + ey - 0.5)) - y0)
     return r0, r1
+
+
+@njit(cache=True, inline="always")
+def gather_rows(proj, ids, k0, nb, buf):
+    """Copy the projection rows of list entries ``k0 .. k0 + nb - 1`` into ``buf`` [GATHER, 16]."""
+    for j in range(nb):
+        g = ids[k0 + j]
+        for c in range(PROJ_COLS):
+            buf[j, c] = proj[g, c]
 
 
 @njit(cache=True, inline="always")
@@ -120,6 +136,7 @@ def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans,
     npx = TILE * TILE
     pxc = np.empty(npx, np.float32)
     pyc = np.empty(npx, np.float32)
+    buf = np.empty((GATHER, PROJ_COLS), np.float32)
     for t in range(first, n_tiles, step):
         x0, y0, tw, th = tile_box(t, tiles_x, width, height)
         start = offsets[t]
@@ -134,24 +151,26 @@ def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans,
                 pyc[p] = np.float32(y0 + iy) + F_HALF if inside else F_FAR
                 if not inside:
                     tp[p] = -F_ONE  # counts as done
-        for k in range(start, end):
-            # Stop the tile once every pixel has terminated (checked now and then: cheap).
-            if (k - start) % 32 == 31:
+        for k0 in range(start, end, GATHER):
+            # Stop the tile once every pixel has terminated (checked per batch: cheap).
+            if k0 > start:
                 running = False
                 for p in range(npx):
                     running |= tp[p] > F_ZERO
                 if not running:
                     break
-            g = ids[k]
-            my = proj[g, MY]
-            r0, r1 = tile_rows(np.float64(my), np.float64(proj[g, EY]), y0, th)
-            if r1 < r0:
-                continue
-            pair_w[k] = _composite_span(
-                r0 * TILE, (r1 + 1) * TILE, pxc, pyc, proj[g, MX], my, proj[g, CA],
-                proj[g, CB], proj[g, CC], proj[g, OP], proj[g, CR], proj[g, CG], proj[g, CBL],
-                proj[g, DZ], np.int32(k - start), tp, cr, cg, cb_, cd, lk,
-            )  # fmt: skip
+            nb = min(GATHER, end - k0)
+            gather_rows(proj, ids, k0, nb, buf)
+            for j in range(nb):
+                my = buf[j, MY]
+                r0, r1 = tile_rows(np.float64(my), np.float64(buf[j, EY]), y0, th)
+                if r1 < r0:
+                    continue
+                pair_w[k0 + j] = _composite_span(
+                    r0 * TILE, (r1 + 1) * TILE, pxc, pyc, buf[j, MX], my, buf[j, CA],
+                    buf[j, CB], buf[j, CC], buf[j, OP], buf[j, CR], buf[j, CG], buf[j, CBL],
+                    buf[j, DZ], np.int32(k0 + j - start), tp, cr, cg, cb_, cd, lk,
+                )  # fmt: skip
         for iy in range(th):
             for ix in range(tw):
                 p = iy * TILE + ix
