@@ -37,7 +37,13 @@ from phgs_cli.io.ply import read_gaussians  # noqa: E402
 from phgs_cli.io.scene import load_source, load_targets  # noqa: E402
 from phgs_cli.raster import FAR, NEAR, default_eps2d  # noqa: E402
 from phgs_cli.raster import _consts as consts  # noqa: E402
-from phgs_cli.raster.forward import GATHER, pixel_alpha, tile_box, tile_rows  # noqa: E402
+from phgs_cli.raster.forward import (  # noqa: E402
+    GATHER,
+    live_rows,
+    pixel_alpha,
+    tile_box,
+    tile_rows,
+)
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays  # noqa: E402
 from phgs_cli.raster.project import CA, CB, CC, EY, MX, MY, OP  # noqa: E402
 
@@ -46,10 +52,10 @@ from phgs_cli.raster.project import CA, CB, CC, EY, MX, MY, OP  # noqa: E402
 def kernel_work(proj, offsets, ids, width, height) -> tuple[int, int]:
     """Tile-list entries and 16-pixel rows that ``raster_forward`` evaluates, by its rules.
 
-    The kernel walks a tile's list until every pixel of the tile has stopped (checked before
-    each batch of ``GATHER`` entries) and evaluates every row of the tile a Gaussian's ellipse
-    reaches; this replays that walk with the kernel's own per-pixel test (scalar, so slow,
-    but exact).
+    The kernel walks a tile's list until every pixel of the tile has stopped and evaluates
+    the rows of the tile a Gaussian's ellipse reaches, less those above the first and below
+    the last row still running (both checked before each batch of ``GATHER`` entries); this
+    replays that walk with the kernel's own per-pixel test (scalar, so slow, but exact).
     """
     tiles_x = (width + consts.TILE - 1) // consts.TILE
     tp = np.empty(consts.TILE * consts.TILE, np.float32)
@@ -59,12 +65,16 @@ def kernel_work(proj, offsets, ids, width, height) -> tuple[int, int]:
         for p in range(tp.shape[0]):
             tp[p] = 1.0 if (p % consts.TILE < tw and p // consts.TILE < th) else -1.0
         start = offsets[t]
+        lo, hi = 0, consts.TILE - 1
         for k in range(start, offsets[t + 1]):
-            if (k - start) % GATHER == 0 and k > start and not (tp > 0).any():
-                break
+            if (k - start) % GATHER == 0 and k > start:
+                lo, hi = live_rows(tp)
+                if hi < lo:
+                    break
             entries += 1
             g = ids[k]
             r0, r1 = tile_rows(np.float64(proj[g, MY]), np.float64(proj[g, EY]), y0, th)
+            r0, r1 = max(r0, lo), min(r1, hi)
             if r1 < r0:
                 continue
             rows += r1 - r0 + 1

@@ -5,7 +5,8 @@ to front; the transmittance in front of each is recovered by division (``T /= 1 
 the colour behind it accumulated, which gives d(pixel)/d(alpha) without storing per-pair state.
 Gradients are summed per (tile, Gaussian) pair and reduced per Gaussian afterwards, so tiles
 run in parallel without atomics. The lists are walked in the forward's batches, each batch's
-projection rows copied into a small buffer first.
+projection rows copied into a small buffer first, and only over the rows that hold a pixel
+whose last contributor is at or past the batch (the others take no update).
 """
 
 from __future__ import annotations
@@ -151,15 +152,24 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
                 else:
                     pxc[p] = F_FAR  # never reached; lk = -1 keeps them out as well
                     pyc[p] = F_FAR
+        row_last = np.full(TILE, -1, np.int32)
+        for p in range(n):
+            row_last[p // TILE] = max(row_last[p // TILE], lk[p])
         # Batches from the back: entries [b0, b0 + nb) of the list, walked last to first.
-        for hi in range(kmax + 1, 0, -GATHER):
-            b0 = max(0, hi - GATHER)
-            nb = hi - b0
+        for top in range(kmax + 1, 0, -GATHER):
+            b0 = max(0, top - GATHER)
+            nb = top - b0
+            lo, hi = TILE, -1
+            for r in range(TILE):
+                if row_last[r] >= b0:
+                    lo = min(lo, r)
+                    hi = r
             gather_rows(proj, ids, start + b0, nb, buf)
             for j in range(nb - 1, -1, -1):
                 kk = b0 + j
                 my = buf[j, MY]
                 r0, r1 = tile_rows(np.float64(my), np.float64(buf[j, EY]), y0, th)
+                r0, r1 = max(r0, lo), min(r1, hi)
                 if r1 < r0:
                     continue
                 _backward_span(

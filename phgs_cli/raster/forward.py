@@ -10,6 +10,8 @@ A tile's list points at rows scattered over the whole projection table, and a ro
 it is needed stalls on memory before every Gaussian: the lists are walked in batches of
 ``GATHER`` entries whose rows are first copied into a small buffer, in one loop of independent
 loads that the processor overlaps (gsplat stages batches into shared memory the same way).
+Between batches the tile also drops the rows above its first and below its last pixel still
+running: a stopped pixel takes no update, so the result is the same bit for bit.
 """
 
 from __future__ import annotations
@@ -60,6 +62,20 @@ def gather_rows(proj, ids, k0, nb, buf):
         g = ids[k0 + j]
         for c in range(PROJ_COLS):
             buf[j, c] = proj[g, c]
+
+
+@njit(cache=True, inline="always")
+def live_rows(tp):
+    """First and last tile row with a pixel still running (``tp > 0``); ``TILE, -1``: none."""
+    r0, r1 = consts.TILE, -1
+    for r in range(consts.TILE):
+        running = False
+        for x in range(consts.TILE):
+            running |= tp[r * consts.TILE + x] > F_ZERO
+        if running:
+            r0 = min(r0, r)
+            r1 = r
+    return r0, r1
 
 
 @njit(cache=True, inline="always")
@@ -151,19 +167,19 @@ def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans,
                 pyc[p] = np.float32(y0 + iy) + F_HALF if inside else F_FAR
                 if not inside:
                     tp[p] = -F_ONE  # counts as done
+        lo, hi = 0, TILE - 1
         for k0 in range(start, end, GATHER):
-            # Stop the tile once every pixel has terminated (checked per batch: cheap).
+            # Rows still running, checked per batch (cheap); none: the tile is done.
             if k0 > start:
-                running = False
-                for p in range(npx):
-                    running |= tp[p] > F_ZERO
-                if not running:
+                lo, hi = live_rows(tp)
+                if hi < lo:
                     break
             nb = min(GATHER, end - k0)
             gather_rows(proj, ids, k0, nb, buf)
             for j in range(nb):
                 my = buf[j, MY]
                 r0, r1 = tile_rows(np.float64(my), np.float64(buf[j, EY]), y0, th)
+                r0, r1 = max(r0, lo), min(r1, hi)
                 if r1 < r0:
                     continue
                 pair_w[k0 + j] = _composite_span(
