@@ -6,7 +6,8 @@ rasterizer. Prints the work of a render, the same on any machine (the Gaussian-t
 binned; the tile-list entries the compositing kernel walks, which stops a tile only once all
 of its pixels have run out of transmittance, and the 16-pixel rows it evaluates for them;
 the entries each pixel reaches on its own, the work of a renderer that stops pixels one by
-one), the
+one; the fragments a sorted-quad viewer shades, as web and headset viewers draw splats: every
+visible splat's ellipse out to alpha 1/255, occluded or not), the
 median wall time of rendering all target views (``--runs`` times, the two sets alternated)
 and the paired median of their ratio per run. ``--phgs-args`` adds options to phgs's run;
 ``--score`` also prints each set's target-view PSNR, so that a trade of quality for render
@@ -46,6 +47,20 @@ from phgs_cli.raster.forward import (  # noqa: E402
 )
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays  # noqa: E402
 from phgs_cli.raster.project import CA, CB, CC, EY, MX, MY, OP  # noqa: E402
+
+
+def quad_fragments(proj: np.ndarray) -> float:
+    """Pixels a viewer that alpha-blends every splat shades: each visible splat's ellipse
+    ``sigma <= log(255 o)``, of area ``2 pi log(255 o) / sqrt(det conic)``, summed (off-screen
+    parts included).
+
+    Args:
+        proj: [M, 16] packed projection rows of the visible splats.
+    """
+    # Only these columns: the row's padding is never written.
+    ca, cb, cc, op = proj[:, [CA, CB, CC, OP]].astype(np.float64).T
+    det = ca * cc - cb**2
+    return float(np.sum(2 * np.pi * np.log(op / consts.ALPHA_MIN) / np.sqrt(det)))
 
 
 @njit(cache=True)
@@ -110,7 +125,7 @@ def composite_work(outs: list[dict]) -> dict[str, int]:
     pixel further down its list. The kernel stops a tile only at its slowest pixel, so its
     walk is what its time follows.
     """
-    work = {"pairs": 0, "walked": 0, "rows": 0, "reached": 0}
+    work = {"pairs": 0, "walked": 0, "rows": 0, "reached": 0, "fragments": 0.0}
     for out in outs:
         h, w = out["trans"].shape
         walked, rows = kernel_work(out["proj"], out["offsets"], out["ids"], w, h)
@@ -118,6 +133,7 @@ def composite_work(outs: list[dict]) -> dict[str, int]:
         work["walked"] += walked
         work["rows"] += rows
         work["reached"] += int((out["last"].astype(np.int64) + 1).sum())
+        work["fragments"] += quad_fragments(out["proj"])
     return work
 
 
@@ -162,7 +178,8 @@ def main() -> None:
                 f"{scene.name} keep {args.keep} {k:>15}: {len(sets[k]):,} Gaussians, "
                 f"{w['pairs']:,} tile pairs over {len(views)} views, the kernel walks "
                 f"{w['walked']:,} entries and {w['rows']:,} rows, pixels reach "
-                f"{w['reached']:,} entries, "
+                f"{w['reached']:,} entries, a quad viewer shades {w['fragments']:,.0f} "
+                "fragments, "
                 f"{statistics.median(times[k]):.3f} s to render them (median of {args.runs})"
                 + (f", target-view PSNR {psnr[k]:.4f} dB" if k in psnr else "")
             )
@@ -173,7 +190,9 @@ def main() -> None:
             f"{statistics.median(ratios):.3f}x render time (paired median of {args.runs}), "
             f"{pairs['phgs'] / pairs['splat-transform']:.4f}x tile pairs, "
             f"{work['phgs']['walked'] / work['splat-transform']['walked']:.4f}x entries and "
-            f"{work['phgs']['rows'] / work['splat-transform']['rows']:.4f}x rows walked"
+            f"{work['phgs']['rows'] / work['splat-transform']['rows']:.4f}x rows walked, "
+            f"{work['phgs']['fragments'] / work['splat-transform']['fragments']:.4f}x quad "
+            "fragments"
         )
 
 
