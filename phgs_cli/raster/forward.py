@@ -1,10 +1,10 @@
 """Per-tile front-to-back compositing (numba), gsplat's rasterize_to_pixels forward.
 
-Each tile walks its depth-sorted Gaussian list once; for each Gaussian it visits only the rows
-and the 8- or 16-pixel window of columns that its ellipse ``sigma <= log(255 o)`` reaches
-(outside it alpha < 1/255, so gsplat would skip those pixels too), evaluating the window as one
-branch-free vector. The per-pixel arithmetic, thresholds and order are gsplat's. A tile stops
-once all of its pixels have terminated.
+Each tile walks its depth-sorted Gaussian list once; for each Gaussian it visits only the
+tile rows that its ellipse ``sigma <= log(255 o)`` reaches (outside it alpha < 1/255, so gsplat
+would skip those pixels too), evaluating those whole rows as one branch-free vector. The
+per-pixel arithmetic, thresholds and order are gsplat's. A tile stops once all of its pixels
+have terminated.
 
 A tile's list points at rows scattered over the whole projection table, and a row read where
 it is needed stalls on memory before every Gaussian: the lists are walked in batches of
