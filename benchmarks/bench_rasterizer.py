@@ -132,12 +132,10 @@ def time_file(ply: Path, scene_dir: Path, runs: int) -> None:
     """Forward and forward+backward of a real file at a scene's first target view."""
     from phgs_cli.io.ply import read_gaussians
     from phgs_cli.io.scene import load_targets
-    from phgs_cli.raster import default_eps2d
-    from phgs_cli.raster.numpy_api import gaussian_arrays
+    from phgs_cli.raster import default_eps2d, gaussian_tensors
 
     gs = read_gaussians(ply)
-    names = ("means", "quats", "log_scales", "opacity_logits", "sh")
-    scene = {k: torch.from_numpy(a) for k, a in zip(names, gaussian_arrays(gs), strict=True)}
+    scene = gaussian_tensors(gs)
     cam, eps2d = load_targets(scene_dir)[0].camera, default_eps2d(gs)
     fwd_bwd(scene, cam, eps2d=eps2d)  # warm-up
     t_f, _ = timed(lambda: fwd(scene, cam, eps2d=eps2d), runs, "pf")

@@ -161,7 +161,6 @@ def main() -> None:
         eps2d = default_eps2d(read_gaussians(scene / "dense.ply"))  # one filter for both
         # The first render also compiles.
         work = {k: composite_work(render_views(gs, views, eps2d)) for k, gs in sets.items()}
-        pairs = {k: w["pairs"] for k, w in work.items()}
         times: dict[str, list[float]] = {k: [] for k in sets}
         for _ in range(args.runs):
             for k, gs in sets.items():
@@ -185,14 +184,12 @@ def main() -> None:
             )
         # Each run renders both sets back to back: their ratio cancels the machine's drift.
         ratios = [a / b for a, b in zip(times["phgs"], times["splat-transform"], strict=True)]
+        rel = {m: work["phgs"][m] / work["splat-transform"][m] for m in work["phgs"]}
         print(
             f"{scene.name} keep {args.keep}: phgs / splat-transform "
             f"{statistics.median(ratios):.3f}x render time (paired median of {args.runs}), "
-            f"{pairs['phgs'] / pairs['splat-transform']:.4f}x tile pairs, "
-            f"{work['phgs']['walked'] / work['splat-transform']['walked']:.4f}x entries and "
-            f"{work['phgs']['rows'] / work['splat-transform']['rows']:.4f}x rows walked, "
-            f"{work['phgs']['fragments'] / work['splat-transform']['fragments']:.4f}x quad "
-            "fragments"
+            f"{rel['pairs']:.4f}x tile pairs, {rel['walked']:.4f}x entries and "
+            f"{rel['rows']:.4f}x rows walked, {rel['fragments']:.4f}x quad fragments"
         )
 
 

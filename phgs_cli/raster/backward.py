@@ -131,7 +131,8 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
         vb = np.zeros(n, np.float32)
         vd = np.zeros(n, np.float32)
         va = np.zeros(n, np.float32)
-        kmax = -1
+        # Each row's latest last contributor: rows whose pixels all end before a batch skip it.
+        row_last = np.full(TILE, -1, np.int32)
         for iy in range(TILE):
             for ix in range(TILE):
                 p = iy * TILE + ix
@@ -148,13 +149,11 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
                     vd[p] = v_depth[yy, xx]
                     va[p] = v_alpha[yy, xx]
                     lk[p] = last[yy, xx]
-                    kmax = max(kmax, last[yy, xx])
+                    row_last[iy] = max(row_last[iy], last[yy, xx])
                 else:
                     pxc[p] = F_FAR  # never reached; lk = -1 keeps them out as well
                     pyc[p] = F_FAR
-        row_last = np.full(TILE, -1, np.int32)
-        for p in range(n):
-            row_last[p // TILE] = max(row_last[p // TILE], lk[p])
+        kmax = row_last.max()
         # Batches from the back: entries [b0, b0 + nb) of the list, walked last to first.
         for top in range(kmax + 1, 0, -GATHER):
             b0 = max(0, top - GATHER)
