@@ -374,6 +374,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         extra["fit_step_kept"] = fit.iteration_kept
         extra["fit_views"] = fit.views
         extra["antialias_px"] = fit.antialias_px
+        extra["fit_unseen_shrunk"] = fit.unseen_shrunk
         if fit.antialias_dropped:
             extra["antialias_dropped"] = (
                 f"the {options.antialias:g} px widening ended below the reduced set at the "

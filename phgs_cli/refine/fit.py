@@ -19,6 +19,13 @@ pixels (the footprint term) makes those Gaussians as small as the image allows: 
 layout scenes at r = 0.5 it takes the 0.5 px widening's 2.5% of extra Gaussian-tile pairs back
 and keeps most of what the widening gains at novel views.
 
+Where the image terms are exactly zero at every view the fit renders (a Gaussian behind the
+surfaces from all of them, inside all of their frusta), nothing opposes that pull, and a few
+dozen steps take such a Gaussian only a tenth of the way down; once the fit ends it is
+scaled by ``UNSEEN_SHRINK`` at once. The renders at those views stay the same bit for bit
+(:mod:`phgs_cli.raster.visibility`); a renderer walks such a Gaussian wherever it lies in
+front of a tile's slowest pixel, and a smaller one lies in fewer tiles.
+
 The iterate kept is the one closest to the source image among those rendered at the source
 view, the set as given included, so the fit never writes a set that matches the source image
 worse than the reduction it started from.
@@ -55,6 +62,11 @@ MAX_ANTIALIAS_PX = 4.0
 # Flash3D-layout and slambook2 scenes at r = 0.5, the weakest that leaves fewer Gaussian-tile
 # pairs than splat-transform's output with the widening on (1e-3: as many; 1e-2: -0.15 dB).
 DEFAULT_FOOTPRINT_WEIGHT = 2e-3
+# Scale factor for the Gaussians no fit view shows, under the footprint term (module doc).
+# On two Flash3D-layout and two slambook2 scenes at r = 0.5, 0.5 / 0.25 / 0.1 left the
+# target-view PSNR the same to 4 decimals and walked 1.0-1.9% / 1.3-2.3% / 1.4-2.5% fewer
+# kernel entries than none.
+UNSEEN_SHRINK = 0.25
 
 
 @dataclass(frozen=True)
@@ -141,6 +153,8 @@ class FitResult:
         antialias_px: the widening of the set returned (0: none).
         antialias_dropped: a widening was asked for but not kept: the widened set's fit
             ended below the set as given at the source view, so the set as given was fitted.
+        unseen_shrunk: how many Gaussians no fit view shows were scaled by
+            ``UNSEEN_SHRINK`` after the fit (module doc).
     """
 
     gaussians: GaussianSet
@@ -152,6 +166,7 @@ class FitResult:
     views: int
     antialias_px: float = 0.0
     antialias_dropped: bool = False
+    unseen_shrunk: int = 0
 
 
 def nearby_cameras(camera: Camera, depth: float, n: int, baseline: float) -> list[Camera]:
@@ -298,7 +313,7 @@ def fit_source_view(
     run = _fit_numpy if backend == "numpy" else _fit_torch
     width = options.antialias
     if width == 0:
-        return run(gs, views, options, eps2d, on_step)
+        return _shrink_unseen(run(gs, views, options, eps2d, on_step), views, options, eps2d)
     # The widened set is where the fit starts and what it may fall back to (iterate 0): the
     # widening trades some source-view PSNR for novel views by design. What is written is
     # never below the set as given at the source view, though: where the fit cannot win the
@@ -310,8 +325,28 @@ def fit_source_view(
     plain = render_image(gs, views[0].camera, eps2d).astype(np.float32)
     if kept_psnr(fitted) < psnr_of_mse(_mse(plain, views[0].image)):
         unwidened = run(gs, views, options, eps2d, on_step)
-        return replace(unwidened, antialias_px=0.0, antialias_dropped=True)
-    return replace(fitted, initial_render=plain, antialias_px=width)
+        result = replace(unwidened, antialias_px=0.0, antialias_dropped=True)
+    else:
+        result = replace(fitted, initial_render=plain, antialias_px=width)
+    return _shrink_unseen(result, views, options, eps2d)
+
+
+def _shrink_unseen(result: FitResult, views, options: FitOptions, eps2d: float) -> FitResult:
+    """``result`` with the Gaussians no fit view shows scaled by ``UNSEEN_SHRINK``: the
+    footprint term's pull where nothing opposes it (module doc; none without the term)."""
+    if options.footprint == 0 or options.iterations == 0 or len(result.gaussians) == 0:
+        return result
+    from phgs_cli.raster.visibility import unseen_in
+
+    gs = result.gaussians
+    unseen = unseen_in(gs, [v.camera for v in views], eps2d)
+    if not unseen.any():
+        return result
+    log_scales = gs.log_scales.copy()
+    log_scales[unseen] += np.float32(np.log(UNSEEN_SHRINK))
+    return replace(
+        result, gaussians=replace(gs, log_scales=log_scales), unseen_shrunk=int(unseen.sum())
+    )
 
 
 def kept_psnr(result: FitResult) -> float:

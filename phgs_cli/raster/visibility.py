@@ -1,0 +1,86 @@
+"""Which Gaussians a set of views never shows.
+
+A Gaussian draws nothing at a view when its blending weight there is zero: every pixel it
+reaches has stopped before it, or sees it below the alpha threshold. One more case leaves the
+weight zero yet matters: gsplat ends a pixel at the Gaussian that would take its
+transmittance to 1e-4 or below, without drawing it, so that Gaussian still decides what lies
+behind it at that pixel. Such a Gaussian "ends" the pixel and counts as shown.
+
+A Gaussian shown at none of the views and inside all of their frusta can be made smaller
+(scales down, nothing else changed) and every one of those renders stays the same bit for
+bit: a narrower Gaussian has no larger alpha at any pixel, so it still reaches only pixels
+that have stopped, or none above the threshold.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from phgs_cli.jit import prange_only
+from phgs_cli.raster import _consts as consts
+from phgs_cli.raster.forward import pixel_alpha, tile_box
+from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays
+from phgs_cli.raster.project import CA, CB, CC, MX, MY, OP
+
+# The scan below evaluates alpha in scalar code, the compositing kernel in vector code: a
+# float32 rounding apart. A slightly lower bar marks every Gaussian the kernel might have
+# stopped a pixel at (and perhaps a few more), never fewer.
+_AMIN_SCAN = np.float32(consts.ALPHA_MIN * (1.0 - 1e-3))
+_SIGMA_SCAN = np.float32(-1e-6)
+_CLIP = (consts.NEAR, consts.FAR)
+
+
+@njit(parallel=prange_only(), cache=True)
+def pixel_enders(proj, offsets, ids, width, height, last, out):
+    """Mark the Gaussians that end a pixel without drawing it.
+
+    A pixel still running takes every later Gaussian its alpha test passes, so the first
+    entry after a pixel's last contributor that passes the test is the one it stopped at
+    (none when the pixel ran to the end of its list).
+
+    Args:
+        proj: [M, 16] packed projection rows in depth order; offsets, ids: the tile lists.
+        last: [H, W] int32 tile-list position of each pixel's last contributor (-1: none).
+        out: [M] uint8, set to 1 at each row that ends a pixel (others left as they are).
+    """
+    tiles_x = (width + consts.TILE - 1) // consts.TILE
+    for t in prange(offsets.shape[0] - 1):
+        x0, y0, tw, th = tile_box(t, tiles_x, width, height)
+        start, end = offsets[t], offsets[t + 1]
+        for iy in range(th):
+            for ix in range(tw):
+                x = np.float32(x0 + ix) + np.float32(0.5)
+                y = np.float32(y0 + iy) + np.float32(0.5)
+                for k in range(start + last[y0 + iy, x0 + ix] + 1, end):
+                    g = ids[k]
+                    _, _, sigma, _, _, alpha = pixel_alpha(
+                        x, y, proj[g, MX], proj[g, MY], proj[g, CA], proj[g, CB],
+                        proj[g, CC], proj[g, OP],
+                    )  # fmt: skip
+                    if sigma >= _SIGMA_SCAN and alpha >= _AMIN_SCAN:
+                        out[g] = 1
+                        break
+
+
+def unseen_in(gs, cameras, eps2d: float) -> np.ndarray:
+    """[N] bool: the Gaussians inside every camera's frustum that none of them shows.
+
+    Shown at a view: a non-zero blending weight there, or ending a pixel (module doc).
+
+    Args:
+        gs: the set (a GaussianSet).
+        cameras: the views, each at its image size.
+        eps2d: rasterizer dilation.
+    """
+    arrays = gaussian_arrays(gs)
+    unseen = np.ones(len(gs), bool)
+    for cam in cameras:
+        fwd = forward_numpy(*arrays, Settings.make(cam, gs.sh_degree, eps2d, *_CLIP))
+        ends = np.zeros(len(fwd["order"]), np.uint8)
+        h, w = fwd["last"].shape
+        pixel_enders(fwd["proj"], fwd["offsets"], fwd["ids"], w, h, fwd["last"], ends)
+        shown = fwd["weight_sum"] > 0
+        shown[fwd["order"][ends == 1]] = True
+        unseen &= (fwd["radii"][:, 0] > 0) & ~shown
+    return unseen
