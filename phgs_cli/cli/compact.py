@@ -355,6 +355,8 @@ def _print_report(rep: dict) -> None:
         how += f" (the weights' default at r = {rep['keep_ratio']:.2f}; -T N sets it)"
     if "fit_step_kept" in rep:
         how += f", fit step {rep['fit_step_kept']} kept"
+    if rep.get("fit_unseen_shrunk"):
+        how += f", {rep['fit_unseen_shrunk']:,} Gaussians no fit view shows shrunk"
     if rep.get("antialias_dropped"):
         how += f" ({rep['antialias_dropped']})"
     method = "merge" if rep["method"] == "merge" else f"prune by {rep['score']}, seed {rep['seed']}"

@@ -20,11 +20,11 @@ layout scenes at r = 0.5 it takes the 0.5 px widening's 2.5% of extra Gaussian-t
 and keeps most of what the widening gains at novel views.
 
 Where the image terms are exactly zero at every view the fit renders (a Gaussian behind the
-surfaces from all of them, inside all of their frusta), nothing opposes that pull, and a few
-dozen steps take such a Gaussian only a tenth of the way down; once the fit ends it is
-scaled by ``UNSEEN_SHRINK`` at once. The renders at those views stay the same bit for bit
-(:mod:`phgs_cli.raster.visibility`); a renderer walks such a Gaussian wherever it lies in
-front of a tile's slowest pixel, and a smaller one lies in fewer tiles.
+surfaces from all of them, inside all of their frusta), nothing opposes that pull, yet 20
+Adam steps at the scales' rate make such a Gaussian only about 10% smaller; once the fit
+ends it is scaled by ``UNSEEN_SHRINK`` at once. The renders at those views stay the same
+bit for bit (:mod:`phgs_cli.raster.visibility`); a renderer walks such a Gaussian wherever
+it lies in front of a tile's slowest pixel, and a smaller one lies in fewer tiles.
 
 The iterate kept is the one closest to the source image among those rendered at the source
 view, the set as given included, so the fit never writes a set that matches the source image
