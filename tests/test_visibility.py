@@ -39,7 +39,8 @@ def _at_pixel(u, v, z):
 
 
 def _render(gs, cam, eps2d):
-    return forward_numpy(*gaussian_arrays(gs), Settings.make(cam, gs.sh_degree, eps2d, 0.01, 1e10))
+    s = Settings.make(cam, gs.sh_degree, eps2d, consts.NEAR, consts.FAR)
+    return forward_numpy(*gaussian_arrays(gs), s)
 
 
 def _shrunk(gs, which, factor=0.25):

@@ -28,7 +28,6 @@ from phgs_cli.raster.project import CA, CB, CC, MX, MY, OP
 # stopped a pixel at (and perhaps a few more), never fewer.
 _AMIN_SCAN = np.float32(consts.ALPHA_MIN * (1.0 - 1e-3))
 _SIGMA_SCAN = np.float32(-1e-6)
-_CLIP = (consts.NEAR, consts.FAR)
 
 
 @njit(parallel=prange_only(), cache=True)
@@ -76,7 +75,8 @@ def unseen_in(gs, cameras, eps2d: float) -> np.ndarray:
     arrays = gaussian_arrays(gs)
     unseen = np.ones(len(gs), bool)
     for cam in cameras:
-        fwd = forward_numpy(*arrays, Settings.make(cam, gs.sh_degree, eps2d, *_CLIP))
+        settings = Settings.make(cam, gs.sh_degree, eps2d, consts.NEAR, consts.FAR)
+        fwd = forward_numpy(*arrays, settings)
         ends = np.zeros(len(fwd["order"]), np.uint8)
         h, w = fwd["last"].shape
         pixel_enders(fwd["proj"], fwd["offsets"], fwd["ids"], w, h, fwd["last"], ends)
