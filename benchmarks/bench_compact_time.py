@@ -6,15 +6,25 @@ state; one warm-up run of each first (numba's compile cache, node's module cache
 the median and range of wall seconds and peak RSS per command and the median of the paired
 ratios phgs / splat-transform.
 
+``--profile`` instead runs ``compact_file`` in this process (after one warm-up run, so
+numba's compile and cache loading are left out) and prints the median seconds of every
+stage (the report's ``timings_s``) and of every kernel span inside them
+(:mod:`phgs_cli.profiling`: k-NN, merge costs, matching and merging per pass; the fit's
+dense target renders, forward and backward per view, Adam, the visibility pass), for each
+scene and keep ratio; ``--out`` writes the table as Markdown and JSON.
+
 Usage::
 
     python benchmarks/bench_compact_time.py SCENE_DIR --keep 0.5 --runs 5 --cache /work/st \\
         [--config "merge-only=--fit-steps 0"]
+    python benchmarks/bench_compact_time.py SCENE_DIR [SCENE_DIR ...] --profile \\
+        --keep 0.1 0.25 0.5 --runs 3 --out benchmarks/results/profile_compact
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shlex
 import statistics
@@ -40,14 +50,90 @@ def run(cmd: list[str]) -> tuple[float, float]:
     return wall, usage.ru_maxrss / 1024.0
 
 
+def profile_once(scene: Path, keep: float, out: Path, fields: dict) -> dict[str, float]:
+    """Stage and kernel seconds of one in-process ``compact_file`` run."""
+    from phgs_cli.pipeline import CompactOptions, compact_file
+    from phgs_cli.profiling import collect
+
+    options = CompactOptions(keep=keep, **fields)
+    with collect() as spans:
+        rep = compact_file(
+            scene / "dense.ply", scene / "source.png", options,
+            camera_path=scene / "camera.json", output=out, force=True,
+        )  # fmt: skip
+    row = {f"stage.{k}": v for k, v in rep["timings_s"].items()}
+    for name, secs in spans.items():
+        row[name] = sum(secs)
+        row[f"{name} (calls)"] = len(secs)
+    row["gaussians"] = rep["gaussians_before"]
+    return row
+
+
+def profile(args) -> None:
+    """The per-stage, per-kernel table of ``--profile``."""
+    rows: dict[str, dict[str, float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "p.ply"
+        for scene in args.scene:
+            for keep in args.keep:
+                extra = {}
+                for o in args.option:
+                    name, _, value = o.partition("=")
+                    extra[name] = json.loads(value)
+                profile_once(scene, keep, out, extra)  # warm-up: compile, caches
+                runs = [profile_once(scene, keep, out, extra) for _ in range(args.runs)]
+                key = f"{scene.name} r={keep:g}"
+                rows[key] = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in runs[0]}
+                print(f"{key}: total {rows[key]['stage.total']:.2f} s", file=sys.stderr)
+    names = sorted({k for r in rows.values() for k in r if not k.endswith("(calls)")})
+    names = [n for n in names if n.startswith("stage.")] + [
+        n for n in names if not n.startswith("stage.") and n != "gaussians"
+    ]
+    head = f"median of {args.runs} in-process runs after a warm-up, {os.cpu_count()} CPUs"
+    lines = [f"# compact profile ({head})", "", "| span | " + " | ".join(rows) + " |"]
+    lines.append("|---|" + "---|" * len(rows))
+    lines.append(
+        "| Gaussians | " + " | ".join(f"{r['gaussians']:.0f}" for r in rows.values()) + " |"
+    )
+    for n in names:
+        cells = []
+        for r in rows.values():
+            calls = r.get(f"{n} (calls)")
+            cell = f"{r.get(n, 0.0):.3f}"
+            cells.append(cell if not calls or calls == 1 else f"{cell} ({calls:.0f}x)")
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out:
+        args.out.with_suffix(".md").write_text(
+            text
+            + f"\nCommand: `python benchmarks/{Path(__file__).name} {shlex.join(sys.argv[1:])}`\n"
+        )
+        args.out.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("scene", type=Path, help="folder with dense.ply, source.png, camera.json")
-    ap.add_argument("--keep", type=float, default=0.5)
+    ap.add_argument(
+        "scene", type=Path, nargs="+", help="folder with dense.ply, source.png, camera.json"
+    )
+    ap.add_argument("--keep", type=float, nargs="+", default=[0.5])
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--config", action="append", default=[], metavar="NAME=ARGS")
     ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="npm install folder")
+    ap.add_argument("--profile", action="store_true", help="stage and kernel table, in-process")
+    ap.add_argument(
+        "--option", action="append", default=[], metavar="FIELD=JSON",
+        help="--profile: a CompactOptions field, e.g. fit_steps=0",
+    )  # fmt: skip
+    ap.add_argument("--out", type=Path, help="--profile: output prefix (.md, .json)")
     args = ap.parse_args()
+    if args.profile:
+        profile(args)
+        return
+    if len(args.scene) != 1 or len(args.keep) != 1:
+        raise SystemExit("bench_compact_time: one scene and one --keep without --profile")
+    args.scene, args.keep = args.scene[0], args.keep[0]
     st = splat_transform(args.cache)
     with tempfile.TemporaryDirectory() as tmp:
         pct = f"{round(args.keep * 100, 4):g}%"

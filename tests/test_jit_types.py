@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from numba.core import types
 from test_merge import make_set
 
 from phgs_cli.io.camera import Camera
@@ -21,7 +20,7 @@ from phgs_cli.synth.raycast import camera_rays, cast
 from phgs_cli.synth.scene import random_scene
 
 
-def test_the_tile_kernels_compile_at_most_once_per_index_type():
+def test_the_tile_kernels_compile_once():
     rng = np.random.default_rng(0)
     n = 64
     gs = make_set(
@@ -32,13 +31,13 @@ def test_the_tile_kernels_compile_at_most_once_per_index_type():
     params = {k: v.requires_grad_(True) for k, v in gaussian_tensors(gs).items()}
     rasterize(**params, camera=cam).image.sum().backward()
     assert params["means"].grad.abs().sum() > 0
-    # Compiled with their drivers on a cold cache; from a warm one the drivers bring them
-    # linked in, and they load nothing (0). Two at most: the prange index as the parfor body
-    # and as the typing pass see it (uint64, int64), which the drivers leave uncast because
-    # the cast version runs 2.5x slower (forward.raster_forward).
+    # Compiled with their chunk drivers on a cold cache; from a warm one the drivers bring
+    # them linked in and they load nothing (0). Under numba's prange they compiled twice (the
+    # chunk index typed uint64 and int64); called from Python threads, once.
     for kernel in (forward._forward_tiles, backward._backward_tiles):
-        assert len(kernel.signatures) <= 2
-        assert all(sig[0] in (types.int64, types.uint64) for sig in kernel.signatures)
+        assert len(kernel.signatures) <= 1
+    for driver in (forward._forward_chunk, backward._backward_chunk):
+        assert len(driver.signatures) == 1
 
 
 def test_the_merge_kernels_compile_once_for_any_memory_order():
@@ -52,7 +51,8 @@ def test_the_merge_kernels_compile_once_for_any_memory_order():
     gs = dataclasses.replace(gs, means=np.asfortranarray(gs.means))
     merge.merge_reduce(gs, n // 2)
     assert len(merge.merge_pairs.signatures) == 1
-    assert len(merge.kl_costs.signatures) == 1
+    assert len(merge._kl_rows.signatures) == 1
+    assert len(merge._contract_rows.signatures) == 1
 
 
 def test_the_ray_kernels_compile_once_for_shared_and_per_ray_origins():

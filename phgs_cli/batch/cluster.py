@@ -131,7 +131,7 @@ class WarmWorker(_WorkerPlugin):
 def warm_up(options: CompactOptions) -> None:
     """Import the kernels (and, when ``options`` may refine, torch and the refiner), so that
     the first row on a worker pays no more than the rest."""
-    import phgs_cli.reduce.merge  # noqa: F401 - numba kernels and scipy's tree of the merge
+    import phgs_cli.reduce.merge  # noqa: F401 - numba kernels and the k-d tree of the merge
     import phgs_cli.reduce.scores  # noqa: F401
 
     if options.refine_steps == 0 and not options.check:

@@ -12,9 +12,9 @@ whose last contributor is at or past the batch (the others take no update).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from phgs_cli.jit import prange_only
+from phgs_cli.parallel import for_chunks
 from phgs_cli.raster import _consts as consts
 from phgs_cli.raster.forward import (
     F_AMAX,
@@ -181,7 +181,6 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
                     pair_grad[start + kk, c] = acc[c]
 
 
-@njit(parallel=prange_only(), cache=True)
 def raster_backward(
     proj, offsets, ids, width, height, trans, last, v_color, v_alpha, v_depth, pair_grad
 ):
@@ -193,10 +192,14 @@ def raster_backward(
         pair_grad: [pairs, 10] float32 out (zero-filled): d/d(mx, my, conic a, b, c, opacity,
             r, g, b, depth) of each tile pair.
     """
-    n_chunks = 64
-    for c in prange(n_chunks):
-        # c goes in untouched although the parfor body types it uint64 and its typing pass
-        # int64 (two compiles of the tile loop on a cold cache): cast to one type, the
-        # loop ran 2.5x slower (Flash3D-size fit at r = 0.5: 13.8 s against 5.5 s).
-        _backward_tiles(c, n_chunks, proj, offsets, ids, width, height, trans, last,
-                        v_color, v_alpha, v_depth, pair_grad)  # fmt: skip
+    for_chunks(_backward_chunk, 64, proj, offsets, ids, width, height, trans, last, v_color,
+               v_alpha, v_depth, pair_grad)  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def _backward_chunk(
+    c, _n, proj, offsets, ids, width, height, trans, last, v_color, v_alpha, v_depth, pair_grad
+):
+    # The stride as a literal: the tile loop compiles with it as a constant.
+    _backward_tiles(c, 64, proj, offsets, ids, width, height, trans, last, v_color, v_alpha,
+                    v_depth, pair_grad)  # fmt: skip

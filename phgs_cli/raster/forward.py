@@ -19,9 +19,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from phgs_cli.jit import prange_only
+from phgs_cli.parallel import for_chunks
 from phgs_cli.raster import _consts as consts
 from phgs_cli.raster._fastmath import exp_neg
 from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP, PROJ_COLS
@@ -200,7 +200,6 @@ def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans,
                 last[yy, xx] = lk[p]
 
 
-@njit(parallel=prange_only(), cache=True)
 def raster_forward(proj, offsets, ids, width, height, color, trans, depth, last, pair_w):
     """Composite every tile.
 
@@ -212,14 +211,15 @@ def raster_forward(proj, offsets, ids, width, height, color, trans, depth, last,
         last: [H, W] int32 out, tile-list position of each pixel's last contributor (-1: none).
         pair_w: [pairs] float32 out (zero-filled), blending-weight sum of each tile pair.
     """
-    # Interleaved strides balance busy and empty image regions across threads.
-    n_chunks = 64
-    for c in prange(n_chunks):
-        # c goes in untouched although the parfor body types it uint64 and its typing pass
-        # int64 (two compiles of the tile loop on a cold cache): cast to one type, the
-        # loop ran 2.5x slower (Flash3D-size fit at r = 0.5: 13.8 s against 5.5 s).
-        _forward_tiles(c, n_chunks, proj, offsets, ids, width, height, color, trans,
-                       depth, last, pair_w)  # fmt: skip
+    # Interleaved strides of tiles balance busy and empty image regions across threads.
+    for_chunks(_forward_chunk, 64, proj, offsets, ids, width, height, color, trans,
+               depth, last, pair_w)  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def _forward_chunk(c, _n, proj, offsets, ids, width, height, color, trans, depth, last, pair_w):
+    # The stride as a literal: the tile loop compiles with it as a constant.
+    _forward_tiles(c, 64, proj, offsets, ids, width, height, color, trans, depth, last, pair_w)
 
 
 @njit(cache=True)

@@ -10,17 +10,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from phgs_cli.profiling import span
 from phgs_cli.raster._consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS
 from phgs_cli.raster.backward import N_GRAD, raster_backward
 from phgs_cli.raster.forward import raster_forward, reduce_pairs
 from phgs_cli.raster.project import PROJ_COLS, project_backward, project_forward
 from phgs_cli.raster.tiles import bin_gaussians
-
-# Tiles differ a lot in cost (empty sky vs. dense foreground); small chunks balance the threads.
-_TILE_CHUNK = 4
 
 
 @dataclass
@@ -62,22 +59,21 @@ def forward_numpy(means, quats, log_scales, logits, sh, s: Settings):
     n = means.shape[0]
     proj = np.empty((n, PROJ_COLS), np.float32)
     radii = np.empty((n, 2), np.int32)
-    project_forward(
-        means, quats, log_scales, logits, sh, s.degree, s.view, s.campos, s.intr,
-        s.eps2d, s.near, s.far, proj, radii,
-    )  # fmt: skip
-    order, proj_s, offsets, ids = bin_gaussians(proj, radii, s.width, s.height)
+    with span("raster.project"):
+        project_forward(
+            means, quats, log_scales, logits, sh, s.degree, s.view, s.campos, s.intr,
+            s.eps2d, s.near, s.far, proj, radii,
+        )  # fmt: skip
+    with span("raster.bin"):
+        order, proj_s, offsets, ids = bin_gaussians(proj, radii, s.width, s.height)
     h, w = s.height, s.width
     color = np.empty((h, w, 3), np.float32)
     trans = np.empty((h, w), np.float32)
     depth = np.empty((h, w), np.float32)
     last = np.empty((h, w), np.int32)
     pair_w = np.zeros(ids.shape[0], np.float32)
-    old = numba.set_parallel_chunksize(_TILE_CHUNK)
-    try:
+    with span("raster.composite"):
         raster_forward(proj_s, offsets, ids, w, h, color, trans, depth, last, pair_w)
-    finally:
-        numba.set_parallel_chunksize(old)
     weight_sum = np.zeros(n, np.float64)
     weight_sum[order] = reduce_pairs(ids, pair_w, len(order))[:, 0]
     return {
@@ -93,21 +89,19 @@ def backward_numpy(params, fwd, v_color, v_alpha, v_depth, s: Settings):
     n = means.shape[0]
     ids = fwd["ids"]
     pair_grad = np.zeros((ids.shape[0], N_GRAD), np.float32)
-    old = numba.set_parallel_chunksize(_TILE_CHUNK)
-    try:
+    with span("raster.backward.composite"):
         raster_backward(
             fwd["proj"], fwd["offsets"], ids, s.width, s.height, fwd["trans"], fwd["last"],
             v_color, v_alpha, v_depth, pair_grad,
         )  # fmt: skip
-    finally:
-        numba.set_parallel_chunksize(old)
     vg = np.zeros((n, N_GRAD), np.float64)
     vg[fwd["order"]] = reduce_pairs(ids, pair_grad, len(fwd["order"]))
     out = [np.zeros(a.shape, np.float64) for a in params]
-    project_backward(
-        means, quats, log_scales, logits, sh, s.degree, s.view, s.campos, s.intr, s.eps2d,
-        fwd["radii"], vg, *out,
-    )  # fmt: skip
+    with span("raster.backward.project"):
+        project_backward(
+            means, quats, log_scales, logits, sh, s.degree, s.view, s.campos, s.intr, s.eps2d,
+            fwd["radii"], vg, *out,
+        )  # fmt: skip
     return out
 
 

@@ -11,10 +11,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from phgs_cli.gaussians import rotmat_entries
-from phgs_cli.jit import prange_only
+from phgs_cli.parallel import for_ranges
 from phgs_cli.raster import _consts as consts
 from phgs_cli.raster.sh import sh_basis, sh_basis_vjp
 
@@ -178,12 +178,6 @@ def _cov2d(xc, yc, zc, cv, fx, fy, limits, eps2d):
     return a, b, c, j00, j02, j11, j12, rz, u, v, ur, vr
 
 
-# Per-Gaussian loops run as chunks of a plain function under a thin parallel driver: numba's
-# parfor analysis of these long bodies would cost many seconds of first compile.
-_CHUNKS = 64
-
-
-@njit(parallel=prange_only(), cache=True)
 def project_forward(
     means, quats, log_scales, logits, sh, degree, view, campos, intr, eps2d, near, far, proj, radii
 ):
@@ -198,16 +192,13 @@ def project_forward(
 
     Culled Gaussians get radii (0, 0); their ``proj`` rows are left untouched.
     """
-    n = means.shape[0]
-    size = (n + _CHUNKS - 1) // _CHUNKS
-    for c in prange(_CHUNKS):
-        _project_forward_range(
-            c * size, min(n, (c + 1) * size), means, quats, log_scales, logits, sh, degree,
-            view, campos, intr, eps2d, near, far, proj, radii,
-        )  # fmt: skip
+    for_ranges(
+        _project_forward_range, means.shape[0], means, quats, log_scales, logits, sh,
+        int(degree), view, campos, intr, float(eps2d), float(near), float(far), proj, radii,
+    )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _project_forward_range(
     lo, hi, means, quats, log_scales, logits, sh, degree, view, campos, intr, eps2d, near, far,
     proj, radii,
@@ -257,7 +248,6 @@ def _project_forward_range(
         radii[i, 1] = np.int32(ry)
 
 
-@njit(parallel=prange_only(), cache=True)
 def project_backward(
     means, quats, log_scales, logits, sh, degree, view, campos, intr, eps2d, radii, vg,
     v_means, v_quats, v_log_scales, v_logits, v_sh,
@@ -269,17 +259,14 @@ def project_backward(
             r, g, b, depth`` (the quantities the pixel kernels read).
         v_*: float64 outputs, zero-filled, shaped as the parameters.
     """
-    n = means.shape[0]
-    size = (n + _CHUNKS - 1) // _CHUNKS
-    for c in prange(_CHUNKS):
-        _project_backward_range(
-            c * size, min(n, (c + 1) * size), means, quats, log_scales, logits, sh, degree,
-            view, campos, intr, eps2d, radii, vg, v_means, v_quats, v_log_scales, v_logits,
-            v_sh,
-        )  # fmt: skip
+    for_ranges(
+        _project_backward_range, means.shape[0], means, quats, log_scales, logits, sh,
+        int(degree), view, campos, intr, float(eps2d), radii, vg, v_means, v_quats,
+        v_log_scales, v_logits, v_sh,
+    )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _project_backward_range(
     lo, hi, means, quats, log_scales, logits, sh, degree, view, campos, intr, eps2d, radii, vg,
     v_means, v_quats, v_log_scales, v_logits, v_sh,

@@ -15,9 +15,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from phgs_cli.jit import prange_only
+from phgs_cli.parallel import for_chunks, for_ranges
 from phgs_cli.raster._consts import TILE
 from phgs_cli.raster.project import CA, CB, CC, DZ, EX, EY, MX, MY, SMAX
 
@@ -110,9 +110,9 @@ def _tile_rows(proj, g, radii, height, tiles_y):
     return int(i0) // TILE, min(int(i1) // TILE + 1, tiles_y)
 
 
-@njit(parallel=prange_only(), cache=True)
-def _count_pairs(proj, radii, order, width, height, tiles_x, tiles_y, counts):
-    for k in prange(order.shape[0]):
+@njit(cache=True, nogil=True)
+def _count_pairs(lo, hi, proj, radii, order, width, height, tiles_x, tiles_y, counts):
+    for k in range(lo, hi):
         g = order[k]
         r0, r1 = _tile_rows(proj, g, radii, height, tiles_y)
         n = 0
@@ -122,9 +122,11 @@ def _count_pairs(proj, radii, order, width, height, tiles_x, tiles_y, counts):
         counts[k] = n
 
 
-@njit(parallel=prange_only(), cache=True)
-def _fill_pairs(proj, radii, order, width, height, tiles_x, tiles_y, starts, tile_of, gid_of):
-    for k in prange(order.shape[0]):
+@njit(cache=True, nogil=True)
+def _fill_pairs(
+    lo, hi, proj, radii, order, width, height, tiles_x, tiles_y, starts, tile_of, gid_of
+):
+    for k in range(lo, hi):
         g = order[k]
         j = starts[k]
         r0, r1 = _tile_rows(proj, g, radii, height, tiles_y)
@@ -139,20 +141,32 @@ def _fill_pairs(proj, radii, order, width, height, tiles_x, tiles_y, starts, til
 _SCATTER_CHUNKS = 16
 
 
-@njit(parallel=prange_only(), cache=True)
 def _stable_tile_sort(tile_of, gid_of, n_tiles):
     """Stable counting sort of the pairs by tile, in parallel over contiguous chunks.
 
     Each chunk counts its pairs per tile; chunk c of tile t then writes after the tile's pairs
     from chunks before c, which keeps the input (depth) order within every tile.
     """
-    n_pairs = tile_of.shape[0]
     nc = _SCATTER_CHUNKS
-    size = (n_pairs + nc - 1) // nc
     counts = np.zeros((nc, n_tiles), np.int64)
-    for c in prange(nc):
-        for j in range(c * size, min(n_pairs, (c + 1) * size)):
-            counts[c, tile_of[j]] += 1
+    for_chunks(_count_tiles, nc, tile_of, counts)
+    offsets, base = _tile_bases(counts)
+    ids = np.empty(tile_of.shape[0], np.int32)
+    for_chunks(_scatter_tiles, nc, tile_of, gid_of, base, ids)
+    return offsets, ids
+
+
+@njit(cache=True, nogil=True)
+def _count_tiles(c, nc, tile_of, counts):
+    size = (tile_of.shape[0] + nc - 1) // nc
+    for j in range(c * size, min(tile_of.shape[0], (c + 1) * size)):
+        counts[c, tile_of[j]] += 1
+
+
+@njit(cache=True)
+def _tile_bases(counts):
+    """Tile list offsets [n_tiles + 1] and where each chunk's pairs of each tile start."""
+    nc, n_tiles = counts.shape
     offsets = np.zeros(n_tiles + 1, np.int64)
     base = np.empty((nc, n_tiles), np.int64)
     acc = 0
@@ -162,19 +176,22 @@ def _stable_tile_sort(tile_of, gid_of, n_tiles):
             base[c, t] = acc
             acc += counts[c, t]
     offsets[n_tiles] = acc
-    ids = np.empty(n_pairs, np.int32)
-    for c in prange(nc):
-        cur = base[c].copy()
-        for j in range(c * size, min(n_pairs, (c + 1) * size)):
-            t = tile_of[j]
-            ids[cur[t]] = gid_of[j]
-            cur[t] += 1
-    return offsets, ids
+    return offsets, base
 
 
-@njit(parallel=prange_only(), cache=True)
-def _gather_rows(proj, radii, order, proj_s, radii_s):
-    for k in prange(order.shape[0]):
+@njit(cache=True, nogil=True)
+def _scatter_tiles(c, nc, tile_of, gid_of, base, ids):
+    size = (tile_of.shape[0] + nc - 1) // nc
+    cur = base[c].copy()
+    for j in range(c * size, min(tile_of.shape[0], (c + 1) * size)):
+        t = tile_of[j]
+        ids[cur[t]] = gid_of[j]
+        cur[t] += 1
+
+
+@njit(cache=True, nogil=True)
+def _gather_rows(lo, hi, proj, radii, order, proj_s, radii_s):
+    for k in range(lo, hi):
         g = order[k]
         for j in range(proj.shape[1]):
             proj_s[k, j] = proj[g, j]
@@ -203,16 +220,18 @@ def bin_gaussians(proj, radii, width, height):
     order = vis[_radix_argsort_f32(np.ascontiguousarray(proj[vis, DZ]))]
     proj_s = np.empty((len(order), proj.shape[1]), proj.dtype)
     radii_s = np.empty((len(order), 2), radii.dtype)
-    _gather_rows(proj, radii, order, proj_s, radii_s)
+    for_ranges(_gather_rows, len(order), proj, radii, order, proj_s, radii_s)
     seq = np.arange(len(order), dtype=np.int32)
     # Pairs in depth order (Gaussian-major), filled in parallel ...
     per_g = np.empty(len(order), np.int64)
-    _count_pairs(proj_s, radii_s, seq, width, height, tiles_x, tiles_y, per_g)
+    for_ranges(_count_pairs, len(order), proj_s, radii_s, seq, width, height, tiles_x, tiles_y,
+               per_g)  # fmt: skip
     starts = np.zeros(len(order) + 1, np.int64)
     np.cumsum(per_g, out=starts[1:])
     tile_of = np.empty(starts[-1], np.int32)
     gid_of = np.empty(starts[-1], np.int32)
-    _fill_pairs(proj_s, radii_s, seq, width, height, tiles_x, tiles_y, starts, tile_of, gid_of)
+    for_ranges(_fill_pairs, len(order), proj_s, radii_s, seq, width, height, tiles_x, tiles_y,
+               starts, tile_of, gid_of)  # fmt: skip
     # ... then a stable sort by tile keeps each tile's list front to back.
     offsets, ids = _stable_tile_sort(tile_of, gid_of, tiles_x * tiles_y)
     return order, proj_s, offsets, ids

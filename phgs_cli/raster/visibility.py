@@ -15,9 +15,9 @@ that have stopped, or none above the threshold.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from phgs_cli.jit import prange_only
+from phgs_cli.parallel import for_ranges
 from phgs_cli.raster import _consts as consts
 from phgs_cli.raster.forward import pixel_alpha, tile_box
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays
@@ -30,7 +30,6 @@ _AMIN_SCAN = np.float32(consts.ALPHA_MIN * (1.0 - 1e-3))
 _SIGMA_SCAN = np.float32(-1e-6)
 
 
-@njit(parallel=prange_only(), cache=True)
 def pixel_enders(proj, offsets, ids, width, height, last, out):
     """Mark the Gaussians that end a pixel without drawing it.
 
@@ -43,8 +42,13 @@ def pixel_enders(proj, offsets, ids, width, height, last, out):
         last: [H, W] int32 tile-list position of each pixel's last contributor (-1: none).
         out: [M] uint8, set to 1 at each row that ends a pixel (others left as they are).
     """
+    for_ranges(_enders_range, offsets.shape[0] - 1, proj, offsets, ids, width, height, last, out)
+
+
+@njit(cache=True, nogil=True)
+def _enders_range(lo, hi, proj, offsets, ids, width, height, last, out):
     tiles_x = (width + consts.TILE - 1) // consts.TILE
-    for t in prange(offsets.shape[0] - 1):
+    for t in range(lo, hi):
         x0, y0, tw, th = tile_box(t, tiles_x, width, height)
         start, end = offsets[t], offsets[t + 1]
         for iy in range(th):

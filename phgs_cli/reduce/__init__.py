@@ -1,6 +1,6 @@
 """Reducing a set to ``m`` Gaussians: by merging neighbours (the default) or by pruning.
 
-The merge's names load :mod:`.merge` when first used: it imports numba and scipy, which
+The merge's names load :mod:`.merge` when first used: it imports numba and pykdtree, which
 ``phgs stats`` (through :mod:`phgs_cli.reduce.pixels`) does not need. :func:`prune` and
 :func:`merge_for_view` (which loads the merge only when called) are imported here; ``prune``
 shares its name with its module.

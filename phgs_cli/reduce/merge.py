@@ -4,13 +4,17 @@ Deleting a Gaussian leaves its footprint uncovered; merging it into a neighbour 
 coverage (a 2-per-pixel backbone grid is full of near-duplicates). The reduction works in
 passes until exactly ``m`` remain:
 
-1. candidate pairs: each Gaussian and its ``k`` nearest centres in 3D (a k-d tree, so any
-   file works, grid-ordered or not);
-2. the cost of merging each pair: the squared L2 distance between the pair's emitted field
-   ``sum_i alpha_i c_i G_i`` and the merged one's (closed form in Gaussian products, as
-   splat-transform's decimator scores it), plus a small colour-difference term, scaled up
-   where the source image has edges so flat regions merge first and detail stays;
+1. candidate pairs: each Gaussian and its ``k`` nearest centres in 3D (a k-d tree on the
+   first pass, so any file works, grid-ordered or not; later passes carry the lists through
+   the merges, :func:`contract_neighbours`);
+2. the cost of merging each pair: how far the merged Gaussian is from the pair's mixture as
+   densities (KL, :func:`kl_costs`) plus their colour difference (``cost="l2"``: the squared
+   L2 distance between the emitted fields, as splat-transform's decimator scores it), scaled
+   up where the source image has edges so flat regions merge first and detail stays;
 3. the cheapest disjoint pairs are merged (at most ``pass_share`` of the set per pass).
+
+The Gaussians are put in Z-order first (:func:`spatial_order`), so that a Gaussian's
+candidates lie near it in memory too.
 
 A merge is the weighted moment match of Runnalls (2007) with weights ``w_i = alpha_i *
 area_i`` (opacity times ellipsoid surface area, the splat's "ink"): ``mu = sum w_i mu_i / w``,
@@ -25,17 +29,20 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from phgs_cli.errors import UsageError
 from phgs_cli.gaussians import SH_C0, GaussianSet, logit, sigmoid
-from phgs_cli.jit import prange_only
+from phgs_cli.parallel import for_ranges
+from phgs_cli.profiling import span
 
 # splat-transform's colour weight (4 pi 1e-6 in base-colour space): keeps light and dark
 # splats from merging colour-blind where the field term is tiny.
 COLOR_WEIGHT = 4.0 * np.pi * 1e-6
 EPS_COV = 1e-8
 _ELLIPSOID_P = 1.6075  # Knud Thomsen's approximation of an ellipsoid's surface area
+# fastmath without nnan / ninf: the cost kernels store inf for a Gaussian's own index.
+_FAST = {"contract", "arcp", "nsz", "reassoc", "afn"}
 
 
 @dataclass(frozen=True)
@@ -101,17 +108,16 @@ def covariances(quats: np.ndarray, log_scales: np.ndarray) -> np.ndarray:
     Returns:
         ``xx, xy, xz, yy, yz, zz`` of ``R diag(s^2) R^T``, float64.
     """
-    return _covariances(
-        np.ascontiguousarray(quats, dtype=np.float64),
-        np.ascontiguousarray(log_scales, dtype=np.float64),
-    )
+    q = np.ascontiguousarray(quats, dtype=np.float64)
+    out = np.empty((q.shape[0], 6))
+    for_ranges(_covariances_range, q.shape[0], q,
+               np.ascontiguousarray(log_scales, dtype=np.float64), out)  # fmt: skip
+    return out
 
 
-@njit(cache=True, parallel=prange_only())
-def _covariances(quats, log_scales):
-    n = quats.shape[0]
-    out = np.empty((n, 6))
-    for i in prange(n):
+@njit(cache=True, nogil=True)
+def _covariances_range(lo, hi, quats, log_scales, out):
+    for i in range(lo, hi):
         w, x, y, z = quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3]
         inv = 1.0 / max(np.sqrt(w * w + x * x + y * y + z * z), 1e-12)
         w, x, y, z = w * inv, x * inv, y * inv, z * inv
@@ -139,7 +145,6 @@ def _covariances(quats, log_scales):
             for b in range(a, 3):
                 out[i, o] = r[a, 0] * r[b, 0] * v0 + r[a, 1] * r[b, 1] * v1 + r[a, 2] * r[b, 2] * v2
                 o += 1
-    return out
 
 
 def ellipsoid_area(s0, s1, s2):
@@ -216,24 +221,23 @@ def _overlap(sd_a, sd_b, xx, xy, xz, yy, yz, zz, dx, dy, dz):
 
 
 @njit(cache=True, inline="always")
-def _pair_moments(mu, cov, mass, i, j):
-    """Weight share of i, the merged mean and the merged covariance of the pair (i, j)."""
+def _pair_moments(mu, cov, mass, i, j, m, s):
+    """Weight share of i and summed weight of the pair (i, j); the merged mean into ``m`` [3]
+    and the merged covariance into ``s`` [6] (scalar code: no temporary arrays)."""
     w = mass[i] + mass[j]
     pi = mass[i] / w if w > 0 else 0.5
     pj = 1.0 - pi
-    m = np.empty(3)
     for a in range(3):
         m[a] = pi * mu[i, a] + pj * mu[j, a]
-    di = mu[i] - m
-    dj = mu[j] - m
-    s = np.empty(6)
-    s[0] = pi * (di[0] * di[0] + cov[i, 0]) + pj * (dj[0] * dj[0] + cov[j, 0]) + EPS_COV
-    s[1] = pi * (di[0] * di[1] + cov[i, 1]) + pj * (dj[0] * dj[1] + cov[j, 1])
-    s[2] = pi * (di[0] * di[2] + cov[i, 2]) + pj * (dj[0] * dj[2] + cov[j, 2])
-    s[3] = pi * (di[1] * di[1] + cov[i, 3]) + pj * (dj[1] * dj[1] + cov[j, 3]) + EPS_COV
-    s[4] = pi * (di[1] * di[2] + cov[i, 4]) + pj * (dj[1] * dj[2] + cov[j, 4])
-    s[5] = pi * (di[2] * di[2] + cov[i, 5]) + pj * (dj[2] * dj[2] + cov[j, 5]) + EPS_COV
-    return pi, m, s, w
+    di0, di1, di2 = mu[i, 0] - m[0], mu[i, 1] - m[1], mu[i, 2] - m[2]
+    dj0, dj1, dj2 = mu[j, 0] - m[0], mu[j, 1] - m[1], mu[j, 2] - m[2]
+    s[0] = pi * (di0 * di0 + cov[i, 0]) + pj * (dj0 * dj0 + cov[j, 0]) + EPS_COV
+    s[1] = pi * (di0 * di1 + cov[i, 1]) + pj * (dj0 * dj1 + cov[j, 1])
+    s[2] = pi * (di0 * di2 + cov[i, 2]) + pj * (dj0 * dj2 + cov[j, 2])
+    s[3] = pi * (di1 * di1 + cov[i, 3]) + pj * (dj1 * dj1 + cov[j, 3]) + EPS_COV
+    s[4] = pi * (di1 * di2 + cov[i, 4]) + pj * (dj1 * dj2 + cov[j, 4])
+    s[5] = pi * (di2 * di2 + cov[i, 5]) + pj * (dj2 * dj2 + cov[j, 5]) + EPS_COV
+    return pi, w
 
 
 @njit(cache=True, inline="always")
@@ -271,7 +275,6 @@ def _guided(cost, edge, depth, i, j, pi, edge_weight, depth_power):
     return cost
 
 
-@njit(cache=True, parallel=True)
 def pair_costs(mu, cov, alpha, mass, base, edge, depth, nbr, edge_weight, depth_power):
     """[N, k] merge cost of each Gaussian with each of its neighbours (inf for itself).
 
@@ -282,10 +285,20 @@ def pair_costs(mu, cov, alpha, mass, base, edge, depth, nbr, edge_weight, depth_
         nbr: [N, k] neighbour indices. edge_weight: cost multiplier per unit of edge
         response. depth_power: the cost is divided by the pair's mean depth to this power.
     """
-    n, k = nbr.shape
-    out = np.empty((n, k))
+    out = np.empty(nbr.shape)
+    for_ranges(
+        _l2_rows, nbr.shape[0], mu, cov, alpha, mass, base, edge, depth, nbr,
+        float(edge_weight), float(depth_power), out,
+    )  # fmt: skip
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _l2_rows(lo, hi, mu, cov, alpha, mass, base, edge, depth, nbr, edge_weight, depth_power, out):
+    k = nbr.shape[1]
     pi15 = np.pi**1.5
-    for i in prange(n):
+    m, s = np.empty(3), np.empty(6)
+    for i in range(lo, hi):
         sdi = np.sqrt(
             max(_det_sym(cov[i, 0], cov[i, 1], cov[i, 2], cov[i, 3], cov[i, 4], cov[i, 5]), 0.0)
         )
@@ -295,7 +308,7 @@ def pair_costs(mu, cov, alpha, mass, base, edge, depth, nbr, edge_weight, depth_
             if j == i or j < 0:
                 out[i, c] = np.inf
                 continue
-            pi, m, s, w = _pair_moments(mu, cov, mass, i, j)
+            pi, w = _pair_moments(mu, cov, mass, i, j, m, s)
             pj = 1.0 - pi
             am = _merged_alpha(s, w)
             sdm = np.sqrt(max(_det_sym(s[0], s[1], s[2], s[3], s[4], s[5]), 1e-30))
@@ -328,7 +341,6 @@ def pair_costs(mu, cov, alpha, mass, base, edge, depth, nbr, edge_weight, depth_
             dc2 = max(bni + bnj - 2.0 * bij, 0.0)
             cost = max(e, 0.0) + COLOR_WEIGHT * dc2
             out[i, c] = _guided(cost, edge, depth, i, j, pi, edge_weight, depth_power)
-    return out
 
 
 @njit(cache=True)
@@ -359,24 +371,27 @@ def _chol_inv(cov):
 
 
 @njit(cache=True, inline="always")
-def _log_gauss(x0, x1, x2, mu, inv, logdet, j):
-    d0, d1, d2 = x0 - mu[j, 0], x1 - mu[j, 1], x2 - mu[j, 2]
-    q = (
-        inv[j, 0] * d0 * d0 + inv[j, 3] * d1 * d1 + inv[j, 5] * d2 * d2
-        + 2.0 * (inv[j, 1] * d0 * d1 + inv[j, 2] * d0 * d2 + inv[j, 4] * d1 * d2)
-    )  # fmt: skip
-    return -0.5 * (3.0 * np.log(2.0 * np.pi) + logdet[j] + q)
-
-
-@njit(cache=True, inline="always")
-def _mixture_entropy_term(mu, chol, inv, logdet, i, j, pi, pj):
+def _mixture_entropy_term(mu, chol, inv, logdet, i, j, log_pi, log_pj):
     """E_{x ~ N_i}[log(pi N_i(x) + pj N_j(x))] by the 6 sigma points of N_i (exact for
-    quadratics, so exact when the pair coincides)."""
-    acc = 0.0
-    r3 = np.sqrt(3.0)
+    quadratics, so exact when the pair coincides).
+
+    The sigma points are ``mu_i +- sqrt(3) L_a`` (``L_a`` the columns of N_i's Cholesky
+    factor); their Mahalanobis distances under N_j expand to ``d'Pd +- 2 sqrt(3) L_a'Pd +
+    3 L_a'PL_a`` with ``d = mu_i - mu_j`` and ``P`` N_j's inverse covariance, so the six
+    come from one ``Pd`` and three ``PL_a``.
+    """
     # Every sigma point lies at Mahalanobis distance sqrt(3) from mu_i: N_i is the same there.
-    a = np.log(pi) - 0.5 * (3.0 * np.log(2.0 * np.pi) + logdet[i] + 3.0)
-    log_pj = np.log(pj)
+    a = log_pi - 0.5 * (3.0 * np.log(2.0 * np.pi) + logdet[i] + 3.0)
+    cj = log_pj - 0.5 * (3.0 * np.log(2.0 * np.pi) + logdet[j])
+    p00, p01, p02 = inv[j, 0], inv[j, 1], inv[j, 2]
+    p11, p12, p22 = inv[j, 3], inv[j, 4], inv[j, 5]
+    d0, d1, d2 = mu[i, 0] - mu[j, 0], mu[i, 1] - mu[j, 1], mu[i, 2] - mu[j, 2]
+    pd0 = p00 * d0 + p01 * d1 + p02 * d2
+    pd1 = p01 * d0 + p11 * d1 + p12 * d2
+    pd2 = p02 * d0 + p12 * d1 + p22 * d2
+    dpd = d0 * pd0 + d1 * pd1 + d2 * pd2
+    r12 = 2.0 * np.sqrt(3.0)
+    acc = 0.0
     for axis in range(3):
         if axis == 0:
             c0, c1, c2 = chol[i, 0], chol[i, 1], chol[i, 3]
@@ -384,16 +399,18 @@ def _mixture_entropy_term(mu, chol, inv, logdet, i, j, pi, pj):
             c0, c1, c2 = 0.0, chol[i, 2], chol[i, 4]
         else:
             c0, c1, c2 = 0.0, 0.0, chol[i, 5]
-        for sign in (-1.0, 1.0):
-            x0 = mu[i, 0] + sign * r3 * c0
-            x1 = mu[i, 1] + sign * r3 * c1
-            x2 = mu[i, 2] + sign * r3 * c2
-            b = log_pj + _log_gauss(x0, x1, x2, mu, inv, logdet, j)
+        u = c0 * pd0 + c1 * pd1 + c2 * pd2
+        pl0 = p00 * c0 + p01 * c1 + p02 * c2
+        pl1 = p01 * c0 + p11 * c1 + p12 * c2
+        pl2 = p02 * c0 + p12 * c1 + p22 * c2
+        w = c0 * pl0 + c1 * pl1 + c2 * pl2
+        base = dpd + 3.0 * w
+        for q in (base - r12 * u, base + r12 * u):
+            b = cj - 0.5 * max(q, 0.0)
             acc += max(a, b) + np.log1p(np.exp(-abs(a - b)))
     return acc / 6.0
 
 
-@njit(cache=True, parallel=prange_only())
 def kl_costs(mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power):
     """[N, k] merge cost: KL(pair mixture || merged Gaussian) + |colour_i - colour_j|^2.
 
@@ -401,35 +418,53 @@ def kl_costs(mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power):
     ``(3 log 2 pi + log|S_m| + 3) / 2``; ``E_p[log p]`` comes from sigma points. Inf for a
     Gaussian's own index.
     """
-    n, k = nbr.shape
     chol, inv, logdet = _chol_inv(cov)
-    out = np.empty((n, k))
+    out = np.empty(nbr.shape)
+    for_ranges(
+        _kl_rows, nbr.shape[0], mu, cov, mass, color, edge, depth, nbr, float(edge_weight),
+        float(depth_power), chol, inv, logdet, out,
+    )  # fmt: skip
+    for_ranges(_mirror_rows, nbr.shape[0], nbr, out)
+    return out
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _kl_rows(
+    lo, hi, mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power, chol, inv, logdet,
+    out,
+):  # fmt: skip
+    """Rows ``lo..hi-1`` of :func:`kl_costs`, but the entries another row holds (symmetric)."""
+    k = nbr.shape[1]
     d = color.shape[1]
-    for i in prange(n):
+    for i in range(lo, hi):
         for c in range(k):
             j = nbr[i, c]
             if j == i or j < 0:
                 out[i, c] = np.inf
                 continue
             if j < i and _listed(nbr, j, i):
-                continue  # the cost is symmetric: filled in from j's row below
+                continue  # the cost is symmetric: filled in from j's row (_mirror_rows)
             pi, detm = _pair_share_det(mu, cov, mass, i, j)
             pi = min(max(pi, 1e-12), 1.0 - 1e-12)
             pj = 1.0 - pi
+            log_pi, log_pj = np.log(pi), np.log(pj)
             detm = max(detm, 1e-300)
             neg_log_q = 0.5 * (3.0 * np.log(2.0 * np.pi) + np.log(detm) + 3.0)
-            ei = _mixture_entropy_term(mu, chol, inv, logdet, i, j, pi, pj)
-            ej = _mixture_entropy_term(mu, chol, inv, logdet, j, i, pj, pi)
+            ei = _mixture_entropy_term(mu, chol, inv, logdet, i, j, log_pi, log_pj)
+            ej = _mixture_entropy_term(mu, chol, inv, logdet, j, i, log_pj, log_pi)
             cost = max(pi * ei + pj * ej + neg_log_q, 0.0)
             for a in range(d):
                 cost += (color[i, a] - color[j, a]) ** 2
             out[i, c] = _guided(cost, edge, depth, i, j, pi, edge_weight, depth_power)
-    for i in prange(n):
-        for c in range(k):
+
+
+@njit(cache=True, nogil=True)
+def _mirror_rows(lo, hi, nbr, out):
+    for i in range(lo, hi):
+        for c in range(nbr.shape[1]):
             j = nbr[i, c]
             if 0 <= j < i and _listed(nbr, j, i):
                 out[i, c] = cost_of(out, nbr, j, i)
-    return out
 
 
 @njit(cache=True, inline="always")
@@ -441,7 +476,6 @@ def _listed(nbr, i, j):
     return False
 
 
-@njit(cache=True)
 def greedy_pairs(cost, nbr, budget):
     """Disjoint pairs, cheapest first: [N] partner index, -1 for unpaired.
 
@@ -455,6 +489,19 @@ def greedy_pairs(cost, nbr, budget):
         cost: [N, k] pair costs (inf: not a candidate). nbr: [N, k] neighbour indices.
         budget: the most pairs to take.
     """
+    partner, pair_cost = _dominant_pairs(cost, nbr)
+    lead = np.flatnonzero(partner > np.arange(len(partner)))
+    if len(lead) > budget:
+        drop = lead[np.argsort(pair_cost[lead], kind="stable")[budget:]]
+        partner[partner[drop]] = -1
+        partner[drop] = -1
+    return partner
+
+
+@njit(cache=True)
+def _dominant_pairs(cost, nbr):
+    """The locally dominant matching of :func:`greedy_pairs`, before the budget: [N]
+    partners (-1: unpaired) and [N] each pair's cost at its lower index."""
     n, k = nbr.shape
     partner = np.full(n, -1, dtype=np.int64)
     best = np.full(n, -1, dtype=np.int64)
@@ -494,17 +541,7 @@ def greedy_pairs(cost, nbr, budget):
                 changed = True
         if not changed:
             break
-    taken = 0
-    for i in range(n):
-        if partner[i] > i:
-            taken += 1
-    if taken > budget:
-        lead = np.flatnonzero(partner > np.arange(n))
-        drop = lead[np.argsort(pair_cost[lead], kind="mergesort")[budget:]]
-        for i in drop:
-            partner[partner[i]] = -1
-            partner[i] = -1
-    return partner
+    return partner, pair_cost
 
 
 @njit(cache=True, inline="always")
@@ -543,22 +580,22 @@ def merge_pairs(mu, cov, alpha, mass, color, edge, depth, rep, parts, partner):
     for i in range(n):
         j = partner[i]
         if j < 0:
-            mu2[o] = mu[i]
-            cov2[o] = cov[i]
+            for a in range(3):
+                mu2[o, a] = mu[i, a]
+            for a in range(6):
+                cov2[o, a] = cov[i, a]
+            for c in range(d):
+                color2[o, c] = color[i, c]
             alpha2[o] = alpha[i]
             mass2[o] = mass[i]
-            color2[o] = color[i]
             edge2[o] = edge[i]
             depth2[o] = depth[i]
             rep2[o] = rep[i]
             parts2[o] = parts[i]
             o += 1
         elif j > i:
-            pi, mm, s, w = _pair_moments(mu, cov, mass, i, j)
-            mu2[o] = mm
-            cov2[o] = s
-            am = _merged_alpha(s, w)
-            alpha2[o] = am
+            pi, w = _pair_moments(mu, cov, mass, i, j, mu2[o], cov2[o])
+            alpha2[o] = _merged_alpha(cov2[o], w)
             mass2[o] = w
             for c in range(d):
                 color2[o, c] = pi * color[i, c] + (1.0 - pi) * color[j, c]
@@ -568,6 +605,126 @@ def merge_pairs(mu, cov, alpha, mass, color, edge, depth, rep, parts, partner):
             parts2[o] = parts[i] + parts[j]
             o += 1
     return mu2, cov2, alpha2, mass2, color2, edge2, depth2, rep2, parts2
+
+
+def contract_neighbours(nbr, partner, mu_new, k):
+    """[m, k] candidate partners of the merged set, from the pass's own neighbour lists.
+
+    After a pass every output is one input Gaussian or a merged pair, and its neighbours are
+    among the outputs its parts' neighbours went to: the lists carry over through the
+    contraction instead of a new k-d tree query (most of a pass's time on a grid file).
+    Where one hop gives fewer than ``k`` distinct outputs, the parts' neighbours'
+    neighbours fill in. Of the candidates, the ``k`` nearest to the output's mean are kept,
+    nearest first (ties: lower index); -1 pads a list that is still short.
+
+    Args:
+        nbr: [N, K] the pass's neighbour lists (-1: none). partner: [N] the pass's pairing
+            (-1: unpaired), as :func:`merge_pairs` applies it. mu_new: [m, 3] the merged
+            means. k: list length.
+    """
+    new, first, second = _contraction_map(partner, mu_new.shape[0])
+    out = np.full((mu_new.shape[0], k), -1, dtype=np.int64)
+    for_ranges(_contract_rows, mu_new.shape[0], nbr, new, first, second, mu_new, out)
+    return out
+
+
+@njit(cache=True)
+def _contraction_map(partner, m):
+    """Each input's output index, and each output's first and second part (-1: none), in
+    :func:`merge_pairs`' output order."""
+    n = partner.shape[0]
+    new = np.empty(n, dtype=np.int64)
+    first = np.empty(m, dtype=np.int64)
+    second = np.full(m, -1, dtype=np.int64)
+    o = 0
+    for i in range(n):
+        j = partner[i]
+        if j < 0 or j > i:
+            new[i] = o
+            first[o] = i
+            if j > i:
+                new[j] = o
+                second[o] = j
+            o += 1
+    return new, first, second
+
+
+@njit(cache=True, nogil=True)
+def _contract_rows(lo, hi, nbr, new, first, second, mu_new, out):
+    kk = nbr.shape[1]
+    k = out.shape[1]
+    for q in range(lo, hi):
+        cand = np.empty(2 * kk * (kk + 1), dtype=np.int64)
+        dist = np.empty(2 * kk * (kk + 1))
+        c = 0
+        for hop in range(2):
+            if hop == 1 and c >= k:
+                break
+            for part in (first[q], second[q]):
+                if part < 0:
+                    continue
+                for a in range(kk):
+                    x = nbr[part, a]
+                    if x < 0:
+                        continue
+                    for b in range(kk if hop == 1 else 1):
+                        y = nbr[x, b] if hop == 1 else x
+                        if y < 0:
+                            continue
+                        t = new[y]
+                        if t == q:
+                            continue
+                        seen = False
+                        for e in range(c):
+                            if cand[e] == t:
+                                seen = True
+                                break
+                        if seen:
+                            continue
+                        d0 = mu_new[t, 0] - mu_new[q, 0]
+                        d1 = mu_new[t, 1] - mu_new[q, 1]
+                        d2 = mu_new[t, 2] - mu_new[q, 2]
+                        cand[c] = t
+                        dist[c] = d0 * d0 + d1 * d1 + d2 * d2
+                        c += 1
+        # Partial selection sort: the k nearest of c candidates, ties to the lower index.
+        for r in range(min(k, c)):
+            best = r
+            for e in range(r + 1, c):
+                if dist[e] < dist[best] or (dist[e] == dist[best] and cand[e] < cand[best]):
+                    best = e
+            cand[r], cand[best] = cand[best], cand[r]
+            dist[r], dist[best] = dist[best], dist[r]
+            out[q, r] = cand[r]
+
+
+@njit(cache=True)
+def _morton_codes(mu):
+    """[N] 30-bit Morton codes of the means on a 1024^3 grid over their bounding box."""
+    n = mu.shape[0]
+    lo = np.empty(3)
+    ext = np.empty(3)
+    for a in range(3):
+        lo[a] = np.inf
+        hi = -np.inf
+        for i in range(n):
+            lo[a] = min(lo[a], mu[i, a])
+            hi = max(hi, mu[i, a])
+        ext[a] = max(hi - lo[a], 1e-30)
+    out = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        code = 0
+        for a in range(3):
+            q = int(min(max((mu[i, a] - lo[a]) / ext[a], 0.0), 1.0) * 1023.0)
+            for b in range(10):
+                code |= ((q >> b) & 1) << (3 * b + a)
+        out[i] = code
+    return out
+
+
+def spatial_order(mu: np.ndarray) -> np.ndarray:
+    """[N] int64 permutation listing the [N, 3] means along a Z-order curve (stable)."""
+    return np.argsort(_morton_codes(mu), kind="stable").astype(np.int64)
 
 
 def merge_reduce(
@@ -595,7 +752,7 @@ def merge_reduce(
     Raises:
         UsageError: ``m`` outside ``0..N`` or bad options.
     """
-    from scipy.spatial import cKDTree
+    from pykdtree.kdtree import KDTree
 
     options = options or MergeOptions()
     n = len(gs)
@@ -604,8 +761,9 @@ def merge_reduce(
     if m == 0:
         empty = np.empty(0, dtype=np.int64)
         return MergeResult(gs.subset(empty), empty, empty, 0)
-    mu = np.ascontiguousarray(gs.means, dtype=np.float64)  # one layout, one compile
-    cov = covariances(gs.quats, gs.log_scales)
+    with span("merge.prepare"):
+        mu = np.ascontiguousarray(gs.means, dtype=np.float64)  # one layout, one compile
+        cov = covariances(gs.quats, gs.log_scales)
     alpha = sigmoid(gs.opacity_logits.astype(np.float64))
     scales = np.exp(gs.log_scales.astype(np.float64))
     mass = alpha * ellipsoid_area(*np.maximum(scales, 1e-12).T) + 1e-30
@@ -614,36 +772,54 @@ def merge_reduce(
     color = np.concatenate([gs.sh_dc, rest], axis=1).astype(np.float64)
     edge = np.zeros(n) if edge is None else np.asarray(edge, dtype=np.float64)
     depth = np.ones(n) if depth is None else np.abs(np.asarray(depth, dtype=np.float64))
-    rep = np.arange(n, dtype=np.int64)
+    with span("merge.prepare"):
+        # Neighbours in space become neighbours in memory: the cost kernels read each
+        # Gaussian's partners' rows, which a file's own order (pixel rows, layer after
+        # layer) scatters across the arrays.
+        rep = spatial_order(mu)
+        mu, cov, alpha, mass = mu[rep], cov[rep], alpha[rep], mass[rep]
+        color, edge, depth = color[rep], edge[rep], depth[rep]
     parts = np.ones(n, dtype=np.int64)
     passes = 0
+    nbr = None
     while len(mu) > m:
         cur = len(mu)
         k = min(options.neighbours, cur - 1)
-        _, nbr = cKDTree(mu).query(mu, k=k + 1, workers=-1)
-        nbr = np.ascontiguousarray(nbr[:, 1:], dtype=np.int64)
-        if options.cost == "kl":
-            cost = kl_costs(
-                mu, cov, mass, color, edge, depth, nbr, options.edge_weight, options.depth_power
-            )
-        else:
-            base = 0.5 + SH_C0 * color[:, :3]
-            cost = pair_costs(
-                mu, cov, alpha, mass, base, edge, depth, nbr, options.edge_weight,
-                options.depth_power,
-            )  # fmt: skip
+        if nbr is None or nbr.shape[1] != k:
+            with span("merge.knn"):
+                _, nbr = KDTree(mu).query(mu, k=k + 1)
+                nbr = np.ascontiguousarray(nbr[:, 1:], dtype=np.int64).reshape(cur, k)
+        with span("merge.costs"):
+            if options.cost == "kl":
+                cost = kl_costs(
+                    mu, cov, mass, color, edge, depth, nbr, options.edge_weight,
+                    options.depth_power,
+                )  # fmt: skip
+            else:
+                base = 0.5 + SH_C0 * color[:, :3]
+                cost = pair_costs(
+                    mu, cov, alpha, mass, base, edge, depth, nbr, options.edge_weight,
+                    options.depth_power,
+                )  # fmt: skip
         budget = min(cur - m, max(1, int(cur * options.pass_share)))
-        partner = greedy_pairs(cost, nbr, budget)
+        with span("merge.matching"):
+            partner = greedy_pairs(cost, nbr, budget)
         if not (partner >= 0).any():
             # Only coincident duplicates the tree returns as their own neighbours remain.
             raise UsageError(f"cannot merge {cur} Gaussians down to {m}: no mergeable pairs")
-        mu, cov, alpha, mass, color, edge, depth, rep, parts = merge_pairs(
-            mu, cov, alpha, mass, color, edge, depth, rep, parts, partner
-        )
+        with span("merge.apply"):
+            mu, cov, alpha, mass, color, edge, depth, rep, parts = merge_pairs(
+                mu, cov, alpha, mass, color, edge, depth, rep, parts, partner
+            )
+        if len(mu) > m:
+            with span("merge.contract"):
+                nbr = contract_neighbours(nbr, partner, mu, min(options.neighbours, len(mu) - 1))
         passes += 1
     order = np.argsort(rep, kind="stable")
+    with span("merge.output"):
+        out = _to_gaussians(gs, order, mu, cov, alpha, color, rep, parts > 1)
     return MergeResult(
-        _to_gaussians(gs, order, mu, cov, alpha, color, rep, parts > 1),
+        out,
         rep[order],
         parts[order],
         passes,
@@ -657,15 +833,7 @@ def _to_gaussians(gs, order, mu, cov, alpha, color, rep, merged) -> GaussianSet:
     idx = np.flatnonzero(merged)
     if len(idx) == 0:
         return out
-    c = cov[order][idx]
-    full = np.empty((len(idx), 3, 3))
-    full[:, 0, 0], full[:, 0, 1], full[:, 0, 2] = c[:, 0], c[:, 1], c[:, 2]
-    full[:, 1, 0], full[:, 1, 1], full[:, 1, 2] = c[:, 1], c[:, 3], c[:, 4]
-    full[:, 2, 0], full[:, 2, 1], full[:, 2, 2] = c[:, 2], c[:, 4], c[:, 5]
-    vals, vecs = np.linalg.eigh(full)
-    # Right-handed rotation: flip the last axis where the eigenvectors form a reflection.
-    flip = np.linalg.det(vecs) < 0
-    vecs[flip, :, 2] *= -1.0
+    vals, vecs = sym_eigh(np.ascontiguousarray(cov[order][idx]))
     dt = gs.means.dtype
     means, quats, log_scales = out.means.copy(), out.quats.copy(), out.log_scales.copy()
     logits, sh_dc, sh_rest = out.opacity_logits.copy(), out.sh_dc.copy(), out.sh_rest.copy()
@@ -686,6 +854,73 @@ def _to_gaussians(gs, order, mu, cov, alpha, color, rep, merged) -> GaussianSet:
         sh_dc=sh_dc,
         sh_rest=sh_rest,
     )
+
+
+def sym_eigh(cov):
+    """Eigen-decompositions of [M, 6] symmetric 3x3 matrices (xx xy xz yy yz zz).
+
+    Cyclic Jacobi rotations to float64 round-off (a handful of sweeps for a 3x3), one
+    matrix per iteration in parallel: numpy's batched ``eigh`` spends most of its time in
+    per-matrix LAPACK overhead at this size.
+
+    Returns:
+        ``vals`` [M, 3] eigenvalues, ``vecs`` [M, 3, 3] with eigenvector ``a`` in column
+        ``a``, a right-handed rotation (determinant +1).
+    """
+    m = cov.shape[0]
+    vals = np.empty((m, 3))
+    vecs = np.empty((m, 3, 3))
+    for_ranges(_eigh_range, m, np.ascontiguousarray(cov, dtype=np.float64), vals, vecs)
+    return vals, vecs
+
+
+@njit(cache=True, nogil=True)
+def _eigh_range(lo, hi, cov, vals, vecs):
+    for t in range(lo, hi):
+        a = np.empty((3, 3))
+        a[0, 0], a[0, 1], a[0, 2] = cov[t, 0], cov[t, 1], cov[t, 2]
+        a[1, 0], a[1, 1], a[1, 2] = cov[t, 1], cov[t, 3], cov[t, 4]
+        a[2, 0], a[2, 1], a[2, 2] = cov[t, 2], cov[t, 4], cov[t, 5]
+        v = np.eye(3)
+        for _ in range(32):
+            off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
+            diag = a[0, 0] ** 2 + a[1, 1] ** 2 + a[2, 2] ** 2
+            if off <= 1e-30 * diag or off == 0.0:
+                break
+            for p, q in ((0, 1), (0, 2), (1, 2)):
+                apq = a[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (a[q, q] - a[p, p]) / (2.0 * apq)
+                tt = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                if theta < 0.0:
+                    tt = -tt
+                c = 1.0 / np.sqrt(tt * tt + 1.0)
+                s = tt * c
+                for r in range(3):  # A <- A J: columns p, q
+                    arp, arq = a[r, p], a[r, q]
+                    a[r, p] = c * arp - s * arq
+                    a[r, q] = s * arp + c * arq
+                for r in range(3):  # A <- J^T A: rows p, q
+                    apr, aqr = a[p, r], a[q, r]
+                    a[p, r] = c * apr - s * aqr
+                    a[q, r] = s * apr + c * aqr
+                for r in range(3):
+                    vrp, vrq = v[r, p], v[r, q]
+                    v[r, p] = c * vrp - s * vrq
+                    v[r, q] = s * vrp + c * vrq
+        det = (
+            v[0, 0] * (v[1, 1] * v[2, 2] - v[1, 2] * v[2, 1])
+            - v[0, 1] * (v[1, 0] * v[2, 2] - v[1, 2] * v[2, 0])
+            + v[0, 2] * (v[1, 0] * v[2, 1] - v[1, 1] * v[2, 0])
+        )
+        for r in range(3):
+            vals[t, r] = a[r, r]
+            for col in range(3):
+                vecs[t, r, col] = v[r, col]
+        if det < 0.0:
+            for r in range(3):
+                vecs[t, r, 2] = -vecs[t, r, 2]
 
 
 def rotmat_to_quat(rot: np.ndarray) -> np.ndarray:

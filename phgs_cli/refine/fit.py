@@ -46,6 +46,7 @@ from phgs_cli.errors import UsageError
 from phgs_cli.evaluate.metrics import psnr_of_mse
 from phgs_cli.gaussians import GaussianSet, quat_to_rotmat
 from phgs_cli.io.camera import Camera
+from phgs_cli.profiling import span
 from phgs_cli.raster import DEFAULT_EPS2D, FAR, NEAR
 from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX, widen_footprints
 
@@ -90,6 +91,9 @@ class FitOptions:
         footprint: weight of the footprint term (module doc): the loss adds ``footprint``
             times the set's summed extent in source-view pixels (:func:`footprint_rates`)
             over the number of image samples; 0: none. Acts through the scales only.
+        nearby_downscale: the views beside the source are fitted at the source view's
+            size divided by this (1..4); their targets average the dense set's render over
+            each of their pixels (``supersample`` times as many samples a side).
     """
 
     iterations: int = 20
@@ -99,6 +103,7 @@ class FitOptions:
     supersample: int | None = None
     antialias: float = DEFAULT_ANTIALIAS_PX
     footprint: float = DEFAULT_FOOTPRINT_WEIGHT
+    nearby_downscale: int = 1
 
     def __post_init__(self):
         if not 0 <= self.iterations <= 10_000:
@@ -122,6 +127,8 @@ class FitOptions:
             )
         if not (np.isfinite(self.footprint) and self.footprint >= 0):
             raise UsageError(f"fit footprint weight must be >= 0, got {self.footprint}")
+        if self.nearby_downscale not in (1, 2, 3, 4):
+            raise UsageError(f"fit nearby downscale must be 1..4, got {self.nearby_downscale}")
 
 
 @dataclass
@@ -215,8 +222,12 @@ def fit_views(
         return views
     depth = median_depth(dense, camera)
     supersample = options.supersample or (2 if eps2d == 0 else 1)
+    d = options.nearby_downscale
     for cam in nearby_cameras(camera, depth, options.nearby_views, options.baseline):
-        views.append(FitView(dense_target(dense, cam, eps2d, supersample), cam))
+        if d > 1:
+            cam = cam.scaled_to(max(camera.width // d, 1), max(camera.height // d, 1))
+        with span("fit.dense_targets"):
+            views.append(FitView(dense_target(dense, cam, eps2d, supersample * d), cam))
     return views
 
 
@@ -319,10 +330,13 @@ def fit_source_view(
     # never below the set as given at the source view, though: where the fit cannot win the
     # widening's cost back (SHARP-layout files at r = 0.75 ended 2.4-4.6 dB below the merged
     # set there), the set as given is fitted instead.
-    fitted = run(widen_footprints(gs, camera, width), views, options, eps2d, on_step)
+    with span("fit.widen"):
+        widened = widen_footprints(gs, camera, width)
+    fitted = run(widened, views, options, eps2d, on_step)
     from phgs_cli.raster.numpy_api import render_image
 
-    plain = render_image(gs, views[0].camera, eps2d).astype(np.float32)
+    with span("fit.unwidened_render"):
+        plain = render_image(gs, views[0].camera, eps2d).astype(np.float32)
     if kept_psnr(fitted) < psnr_of_mse(_mse(plain, views[0].image)):
         unwidened = run(gs, views, options, eps2d, on_step)
         result = replace(unwidened, antialias_px=0.0, antialias_dropped=True)
@@ -339,7 +353,8 @@ def _shrink_unseen(result: FitResult, views, options: FitOptions, eps2d: float) 
     from phgs_cli.raster.visibility import unseen_in
 
     gs = result.gaussians
-    unseen = unseen_in(gs, [v.camera for v in views], eps2d)
+    with span("fit.unseen"):
+        unseen = unseen_in(gs, [v.camera for v in views], eps2d)
     if not unseen.any():
         return result
     log_scales = gs.log_scales.copy()
@@ -371,7 +386,8 @@ def _fit_numpy(gs, views, options, eps2d, on_step) -> FitResult:
     zeros = [np.zeros(v.image.shape[:2], np.float32) for v in views]
     coef = _footprint_coefficients(gs, views, options)
     for it, j in enumerate(view_schedule(options.iterations, len(views))):
-        fwd = forward_numpy(*params, settings[j])
+        with span(f"fit.forward.view{j}"):
+            fwd = forward_numpy(*params, settings[j])
         img = fwd["color"]
         if j == 0:
             finite = all(np.isfinite(_view(params, k)).all() for k in rates)
@@ -380,11 +396,13 @@ def _fit_numpy(gs, views, options, eps2d, on_step) -> FitResult:
             break
         diff = img - views[j].image
         v_color = (2.0 / diff.size) * diff  # d mean((img - target)^2) / d img
-        grads = backward_numpy(params, fwd, v_color, zeros[j], zeros[j], settings[j])
-        if coef is not None:  # d (coef . exp(log_s)) / d log_s
-            grads[2] = grads[2] + coef * np.exp(params[2])
-        for k, opt in adam.items():
-            opt.step(_view(params, k), _view(grads, k))
+        with span(f"fit.backward.view{j}"):
+            grads = backward_numpy(params, fwd, v_color, zeros[j], zeros[j], settings[j])
+        with span("fit.adam"):
+            if coef is not None:  # d (coef . exp(log_s)) / d log_s
+                grads[2] = grads[2] + coef * np.exp(params[2])
+            for k, opt in adam.items():
+                opt.step(_view(params, k), _view(grads, k))
         if on_step is not None:
             on_step(it + 1)
     return track.result(gs, len(views))

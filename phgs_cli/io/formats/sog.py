@@ -41,7 +41,7 @@ from phgs_cli.io.formats.packing import (
     smallest_three,
     write_order,
 )
-from phgs_cli.jit import prange_only
+from phgs_cli.parallel import for_ranges
 
 SH_ITERATIONS = 10
 CODEBOOK_ITERATIONS = 30
@@ -122,11 +122,15 @@ def codebook_1d(
     return book, np.minimum(labels, k - 1).astype(np.uint8).reshape(values.shape)
 
 
-@numba.njit(cache=True, nogil=True, parallel=prange_only())
 def _assign(points, centroids, labels):
     """labels[i] = index of the nearest centroid to points[i] (squared Euclidean)."""
+    for_ranges(_assign_range, len(points), points, centroids, labels)
+
+
+@numba.njit(cache=True, nogil=True)
+def _assign_range(lo, hi, points, centroids, labels):
     k, d = centroids.shape
-    for i in numba.prange(len(points)):
+    for i in range(lo, hi):
         best, best_j = np.inf, 0
         for j in range(k):
             dist = 0.0

@@ -1,0 +1,112 @@
+"""The merge's helper kernels against slow references: the neighbour-list contraction, the
+batched 3x3 eigen-decomposition and the Z-order permutation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phgs_cli.reduce.merge import (
+    contract_neighbours,
+    greedy_pairs,
+    kl_costs,
+    merge_pairs,
+    spatial_order,
+    sym_eigh,
+)
+
+
+def _pass(n=400, k=6, seed=0):
+    """One merge pass on random points: neighbour lists, pairing and merged means."""
+    rng = np.random.default_rng(seed)
+    mu = rng.normal(size=(n, 3))
+    d2 = ((mu[:, None] - mu[None]) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    nbr = np.argsort(d2, axis=1, kind="stable")[:, :k].astype(np.int64)
+    cov = np.tile([0.01, 0, 0, 0.01, 0, 0.01], (n, 1)).astype(np.float64)
+    mass = rng.uniform(0.5, 1.0, n)
+    color = rng.uniform(size=(n, 3))
+    zeros, ones = np.zeros(n), np.ones(n)
+    cost = kl_costs(mu, cov, mass, color, zeros, ones, nbr, 0.0, 0.0)
+    partner = greedy_pairs(cost, nbr, n // 3)
+    alpha = np.full(n, 0.5)
+    rep, parts = np.arange(n, dtype=np.int64), np.ones(n, dtype=np.int64)
+    merged = merge_pairs(mu, cov, alpha, mass, color, zeros, ones, rep, parts, partner)
+    return nbr, partner, merged[0]
+
+
+def _reference_contraction(nbr, partner, mu_new, k):
+    """The same rule written out in Python: outputs of the parts' neighbours (and of their
+    neighbours' neighbours where fewer than k), the k nearest, ties to the lower index."""
+    n = len(partner)
+    new, o = np.empty(n, dtype=np.int64), 0
+    parts = []
+    for i in range(n):
+        j = partner[i]
+        if j < 0 or j > i:
+            new[i] = o
+            if j > i:
+                new[j] = o
+            parts.append([i] if j < 0 else [i, j])
+            o += 1
+    out = np.full((o, k), -1, dtype=np.int64)
+    for q, ps in enumerate(parts):
+        one = {int(new[x]) for p in ps for x in nbr[p] if x >= 0} - {q}
+        cand = one
+        if len(one) < k:
+            two = {int(new[y]) for p in ps for x in nbr[p] if x >= 0 for y in nbr[x] if y >= 0}
+            cand = one | (two - {q})
+        ranked = sorted(cand, key=lambda t: (((mu_new[t] - mu_new[q]) ** 2).sum(), t))[:k]
+        out[q, : len(ranked)] = ranked
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_contracted_lists_match_the_python_rule(seed):
+    nbr, partner, mu_new = _pass(seed=seed)
+    assert (partner >= 0).sum() > 100  # a real pass: many pairs merged
+    got = contract_neighbours(nbr, partner, mu_new, 6)
+    want = _reference_contraction(nbr, partner, mu_new, 6)
+    np.testing.assert_array_equal(got, want)
+
+
+def test_contracted_lists_never_name_the_output_itself_and_pad_with_minus_one():
+    # Three points, one merged pair: the pair's only possible partner is the third point.
+    nbr = np.array([[1, 2], [0, 2], [0, 1]], dtype=np.int64)
+    partner = np.array([1, 0, -1], dtype=np.int64)
+    mu_new = np.array([[0.0, 0, 0], [5.0, 0, 0]])
+    got = contract_neighbours(nbr, partner, mu_new, 2)
+    np.testing.assert_array_equal(got, [[1, -1], [0, -1]])
+
+
+def test_sym_eigh_matches_numpy_on_random_and_degenerate_matrices():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(500, 3, 3))
+    s = a @ a.transpose(0, 2, 1) * np.exp(rng.uniform(-12, 2, (500, 1, 1)))
+    s[:5] = np.eye(3) * 1e-6  # isotropic: any rotation
+    s[5:10] = np.diag([1.0, 1.0, 1e-9])  # two equal axes, one flat
+    s[10] = np.diag([3.0, 2.0, 1.0])  # already diagonal
+    packed = np.stack([s[:, 0, 0], s[:, 0, 1], s[:, 0, 2], s[:, 1, 1], s[:, 1, 2], s[:, 2, 2]], 1)
+    vals, vecs = sym_eigh(packed)
+    scale = np.abs(s).max(axis=(1, 2))
+    back = vecs @ (vals[:, :, None] * vecs.transpose(0, 2, 1))
+    assert (np.abs(back - s).max(axis=(1, 2)) / scale).max() < 1e-12
+    np.testing.assert_allclose(
+        vecs.transpose(0, 2, 1) @ vecs, np.tile(np.eye(3), (500, 1, 1)), atol=1e-12
+    )
+    np.testing.assert_allclose(np.linalg.det(vecs), 1.0, atol=1e-12)
+    want = np.linalg.eigvalsh(s)
+    assert (np.abs(np.sort(vals, axis=1) - want).max(axis=1) / scale).max() < 1e-12
+
+
+def test_spatial_order_is_a_permutation_along_the_z_curve():
+    # The 8 corners of a cube: Morton order is x fastest, then y, then z.
+    corners = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)
+    shuffled = corners[[5, 2, 7, 0, 3, 6, 1, 4]]
+    order = spatial_order(shuffled)
+    np.testing.assert_array_equal(shuffled[order], corners)
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(1000, 3))
+    assert sorted(spatial_order(pts).tolist()) == list(range(1000))
+    # Coincident points (zero extent) keep their order.
+    np.testing.assert_array_equal(spatial_order(np.zeros((5, 3))), np.arange(5))
