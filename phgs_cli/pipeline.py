@@ -298,6 +298,11 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
 
     Both work at the source view with the image downscaled to ``options.refine_size``.
     """
+    from phgs_cli import warmup
+
+    waited = warmup.wait()  # a cold cache's rasterizer kernels, compiled beside the merge
+    if waited:
+        timings["compile_wait"] = waited
     t = time.perf_counter()
     from phgs_cli.evaluate.metrics import psnr
     from phgs_cli.raster import default_eps2d

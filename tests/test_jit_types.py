@@ -50,7 +50,7 @@ def test_the_merge_kernels_compile_once_for_any_memory_order():
     merge.merge_reduce(gs, n // 2)
     gs = dataclasses.replace(gs, means=np.asfortranarray(gs.means))
     merge.merge_reduce(gs, n // 2)
-    assert len(merge.merge_pairs.signatures) == 1
+    assert len(merge._merge_into.signatures) == 1
     assert len(merge._kl_rows.signatures) == 1
     assert len(merge._contract_rows.signatures) == 1
 

@@ -246,6 +246,7 @@ def compact(
         spz_version=spz_version,
         ply_format=ply_format,
     )
+    _announce_cold_cache(opts, quiet)
     if manifest is None:
         if workers is not None or scheduler is not None or skip_existing or results is not None:
             raise UsageError("--workers, --scheduler, --skip-existing, --results need --manifest")
@@ -289,6 +290,23 @@ def compact(
     if report is not None:
         _write_json(report, doc, force)
     return code
+
+
+# Rough first-compile seconds of each kernel group on a 2-core machine (docs/first-run.md).
+_COMPILE_S = {"merge": 10, "raster": 15}
+
+
+def _announce_cold_cache(opts, quiet: bool) -> None:
+    """Start the background compile of a cold cache and say so in one stderr line."""
+    from phgs_cli import warmup
+
+    cold = warmup.start(fit=opts.fit_steps > 0 or opts.check, merge=opts.method == "merge")
+    if cold is None or quiet:
+        return
+    secs = [_COMPILE_S[g] for g in cold.groups]
+    about = max(secs) if cold.background else sum(secs)
+    where = f"; cached in {cold.folder}" if cold.folder else ""
+    sys.stderr.write(f"phgs: compiling phgs's CPU kernels once, about {about} s{where}\n")
 
 
 def _write_json(path: Path, doc: dict, force: bool) -> None:

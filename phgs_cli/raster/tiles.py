@@ -30,7 +30,7 @@ def _radix_argsort_f32(keys):
     bits = keys.view(np.uint32)
     idx = np.arange(m).astype(np.int32)
     tmp = np.empty(m, np.int32)
-    for shift in (0, 11, 22):
+    for shift in range(0, 33, 11):  # a range, not a tuple: one loop body to compile
         count = np.zeros(2049, np.int64)
         for i in range(m):
             count[((bits[idx[i]] >> shift) & 0x7FF) + 1] += 1

@@ -553,7 +553,6 @@ def cost_of(cost, nbr, i, j):
     return np.inf
 
 
-@njit(cache=True)
 def merge_pairs(mu, cov, alpha, mass, color, edge, depth, rep, parts, partner):
     """Apply the pairing: the unpaired carry over, each pair becomes its moment match.
 
@@ -561,21 +560,25 @@ def merge_pairs(mu, cov, alpha, mass, color, edge, depth, rep, parts, partner):
         The new ``mu, cov, alpha, mass, color, edge, depth, rep, parts`` arrays (an output
         with ``parts > 1`` is a merge).
     """
+    m = int(np.count_nonzero((partner < 0) | (partner > np.arange(len(partner)))))
+    out = (
+        np.empty((m, 3)), np.empty((m, 6)), np.empty(m), np.empty(m),
+        np.empty((m, color.shape[1])), np.empty(m), np.empty(m),
+        np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64),
+    )  # fmt: skip
+    _merge_into(mu, cov, alpha, mass, color, edge, depth, rep, parts, partner, *out)
+    return out
+
+
+@njit(cache=True)
+def _merge_into(
+    mu, cov, alpha, mass, color, edge, depth, rep, parts, partner,
+    mu2, cov2, alpha2, mass2, color2, edge2, depth2, rep2, parts2,
+):  # fmt: skip
+    """:func:`merge_pairs`' loop, into outputs allocated by the caller (fewer array
+    implementations for numba to compile)."""
     n = mu.shape[0]
-    m = 0
-    for i in range(n):
-        if partner[i] < 0 or partner[i] > i:
-            m += 1
     d = color.shape[1]
-    mu2 = np.empty((m, 3))
-    cov2 = np.empty((m, 6))
-    alpha2 = np.empty(m)
-    mass2 = np.empty(m)
-    color2 = np.empty((m, d))
-    edge2 = np.empty(m)
-    depth2 = np.empty(m)
-    rep2 = np.empty(m, dtype=np.int64)
-    parts2 = np.empty(m, dtype=np.int64)
     o = 0
     for i in range(n):
         j = partner[i]
@@ -604,7 +607,6 @@ def merge_pairs(mu, cov, alpha, mass, color, edge, depth, rep, parts, partner):
             rep2[o] = rep[i] if mass[i] >= mass[j] else rep[j]
             parts2[o] = parts[i] + parts[j]
             o += 1
-    return mu2, cov2, alpha2, mass2, color2, edge2, depth2, rep2, parts2
 
 
 def contract_neighbours(nbr, partner, mu_new, k):
@@ -660,7 +662,8 @@ def _contract_rows(lo, hi, nbr, new, first, second, mu_new, out):
         for hop in range(2):
             if hop == 1 and c >= k:
                 break
-            for part in (first[q], second[q]):
+            for side in range(2):
+                part = first[q] if side == 0 else second[q]
                 if part < 0:
                     continue
                 for a in range(kk):
@@ -887,7 +890,8 @@ def _eigh_range(lo, hi, cov, vals, vecs):
             diag = a[0, 0] ** 2 + a[1, 1] ** 2 + a[2, 2] ** 2
             if off <= 1e-30 * diag or off == 0.0:
                 break
-            for p, q in ((0, 1), (0, 2), (1, 2)):
+            for pair in range(3):  # (p, q) = (0, 1), (0, 2), (1, 2); a range: one body
+                p, q = pair // 2, 1 + (pair + 1) // 2
                 apq = a[p, q]
                 if apq == 0.0:
                     continue
