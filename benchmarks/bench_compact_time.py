@@ -52,8 +52,16 @@ def run(cmd: list[str]) -> tuple[float, float]:
 
 def profile_once(scene: Path, keep: float, out: Path, fields: dict) -> dict[str, float]:
     """Stage and kernel seconds of one in-process ``compact_file`` run."""
+    from contextlib import nullcontext
+
     from phgs_cli.pipeline import CompactOptions, compact_file
-    from phgs_cli.profiling import collect
+
+    try:
+        from phgs_cli.profiling import collect
+    except ImportError:  # a tree from before the kernel spans: stages only
+
+        def collect():
+            return nullcontext({})
 
     options = CompactOptions(keep=keep, **fields)
     with collect() as spans:
@@ -82,7 +90,7 @@ def profile(args) -> None:
                     extra[name] = json.loads(value)
                 profile_once(scene, keep, out, extra)  # warm-up: compile, caches
                 runs = [profile_once(scene, keep, out, extra) for _ in range(args.runs)]
-                key = f"{scene.name} r={keep:g}"
+                key = f"{scene.parent.name}/{scene.name} r={keep:g}"
                 rows[key] = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in runs[0]}
                 print(f"{key}: total {rows[key]['stage.total']:.2f} s", file=sys.stderr)
     names = sorted({k for r in rows.values() for k in r if not k.endswith("(calls)")})

@@ -107,7 +107,7 @@ def _backward_span(p0, p1, pxc, pyc, mx, my, ca, cb, cc, op, r, gr, bl, z, kk,
     acc[9] = g_z
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last, v_color,
                     v_alpha, v_depth, pair_grad):  # fmt: skip
     """Back-propagate tiles ``first, first + step, ...`` (a plain function, as the forward's)."""
@@ -198,7 +198,7 @@ def raster_backward(
                v_alpha, v_depth, pair_grad)  # fmt: skip
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _backward_chunk(
     c, _n, proj, offsets, ids, width, height, trans, last, v_color, v_alpha, v_depth, pair_grad
 ):

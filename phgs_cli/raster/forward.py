@@ -139,7 +139,7 @@ def _composite_span(p0, p1, pxc, pyc, mx, my, ca, cb, cc, op, r, gr, bl, z, kk,
     return wsum
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans, depth, last,
                    pair_w):  # fmt: skip
     """Composite tiles ``first, first + step, ...``.
@@ -216,7 +216,7 @@ def raster_forward(proj, offsets, ids, width, height, color, trans, depth, last,
                depth, last, pair_w)  # fmt: skip
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _forward_chunk(c, _n, proj, offsets, ids, width, height, color, trans, depth, last, pair_w):
     # The stride as a literal: the tile loop compiles with it as a constant.
     _forward_tiles(c, 64, proj, offsets, ids, width, height, color, trans, depth, last, pair_w)

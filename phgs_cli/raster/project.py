@@ -198,7 +198,7 @@ def project_forward(
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _project_forward_range(
     lo, hi, means, quats, log_scales, logits, sh, degree, view, campos, intr, eps2d, near, far,
     proj, radii,
@@ -266,7 +266,7 @@ def project_backward(
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _project_backward_range(
     lo, hi, means, quats, log_scales, logits, sh, degree, view, campos, intr, eps2d, radii, vg,
     v_means, v_quats, v_log_scales, v_logits, v_sh,

@@ -110,7 +110,7 @@ def _tile_rows(proj, g, radii, height, tiles_y):
     return int(i0) // TILE, min(int(i1) // TILE + 1, tiles_y)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _count_pairs(lo, hi, proj, radii, order, width, height, tiles_x, tiles_y, counts):
     for k in range(lo, hi):
         g = order[k]
@@ -122,7 +122,7 @@ def _count_pairs(lo, hi, proj, radii, order, width, height, tiles_x, tiles_y, co
         counts[k] = n
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _fill_pairs(
     lo, hi, proj, radii, order, width, height, tiles_x, tiles_y, starts, tile_of, gid_of
 ):
@@ -156,7 +156,7 @@ def _stable_tile_sort(tile_of, gid_of, n_tiles):
     return offsets, ids
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _count_tiles(c, nc, tile_of, counts):
     size = (tile_of.shape[0] + nc - 1) // nc
     for j in range(c * size, min(tile_of.shape[0], (c + 1) * size)):
@@ -179,7 +179,7 @@ def _tile_bases(counts):
     return offsets, base
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _scatter_tiles(c, nc, tile_of, gid_of, base, ids):
     size = (tile_of.shape[0] + nc - 1) // nc
     cur = base[c].copy()
@@ -189,7 +189,7 @@ def _scatter_tiles(c, nc, tile_of, gid_of, base, ids):
         cur[t] += 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _gather_rows(lo, hi, proj, radii, order, proj_s, radii_s):
     for k in range(lo, hi):
         g = order[k]

@@ -45,7 +45,7 @@ def pixel_enders(proj, offsets, ids, width, height, last, out):
     for_ranges(_enders_range, offsets.shape[0] - 1, proj, offsets, ids, width, height, last, out)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _enders_range(lo, hi, proj, offsets, ids, width, height, last, out):
     tiles_x = (width + consts.TILE - 1) // consts.TILE
     for t in range(lo, hi):

@@ -115,7 +115,7 @@ def covariances(quats: np.ndarray, log_scales: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _covariances_range(lo, hi, quats, log_scales, out):
     for i in range(lo, hi):
         w, x, y, z = quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3]
@@ -293,7 +293,7 @@ def pair_costs(mu, cov, alpha, mass, base, edge, depth, nbr, edge_weight, depth_
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _l2_rows(lo, hi, mu, cov, alpha, mass, base, edge, depth, nbr, edge_weight, depth_power, out):
     k = nbr.shape[1]
     pi15 = np.pi**1.5
@@ -428,7 +428,7 @@ def kl_costs(mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power):
     return out
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def _kl_rows(
     lo, hi, mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power, chol, inv, logdet,
     out,
@@ -458,7 +458,7 @@ def _kl_rows(
             out[i, c] = _guided(cost, edge, depth, i, j, pi, edge_weight, depth_power)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _mirror_rows(lo, hi, nbr, out):
     for i in range(lo, hi):
         for c in range(nbr.shape[1]):
@@ -651,7 +651,7 @@ def _contraction_map(partner, m):
     return new, first, second
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _contract_rows(lo, hi, nbr, new, first, second, mu_new, out):
     kk = nbr.shape[1]
     k = out.shape[1]
@@ -877,7 +877,7 @@ def sym_eigh(cov):
     return vals, vecs
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _eigh_range(lo, hi, cov, vals, vecs):
     for t in range(lo, hi):
         a = np.empty((3, 3))

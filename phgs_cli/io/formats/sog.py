@@ -127,7 +127,7 @@ def _assign(points, centroids, labels):
     for_ranges(_assign_range, len(points), points, centroids, labels)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _assign_range(lo, hi, points, centroids, labels):
     k, d = centroids.shape
     for i in range(lo, hi):
