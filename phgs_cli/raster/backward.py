@@ -183,6 +183,17 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
                     pair_grad[start + kk, c] = acc[c]
 
 
+@njit(cache=True)
+def reduce_gradients(ids, order, pair_grad, out):
+    """Add each tile pair's [pairs, N_GRAD] gradients into ``out`` [N, N_GRAD] (float64) at
+    its Gaussian's row in the input (``order[ids[k]]``): the per-Gaussian reduction and the
+    scatter back to input order in one pass, the column loop a compile-time constant."""
+    for k in range(ids.shape[0]):
+        g = order[ids[k]]
+        for c in range(N_GRAD):
+            out[g, c] += pair_grad[k, c]
+
+
 def raster_backward(
     proj, offsets, ids, width, height, trans, last, v_color, v_alpha, v_depth, pair_grad
 ):

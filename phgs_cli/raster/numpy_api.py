@@ -14,7 +14,7 @@ import numpy as np
 
 from phgs_cli.profiling import span
 from phgs_cli.raster._consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS
-from phgs_cli.raster.backward import N_GRAD, raster_backward
+from phgs_cli.raster.backward import N_GRAD, raster_backward, reduce_gradients
 from phgs_cli.raster.forward import raster_forward, reduce_pairs
 from phgs_cli.raster.project import PROJ_COLS, project_backward, project_forward
 from phgs_cli.raster.tiles import bin_gaussians
@@ -95,7 +95,7 @@ def backward_numpy(params, fwd, v_color, v_alpha, v_depth, s: Settings):
             v_color, v_alpha, v_depth, pair_grad,
         )  # fmt: skip
     vg = np.zeros((n, N_GRAD), np.float64)
-    vg[fwd["order"]] = reduce_pairs(ids, pair_grad, len(fwd["order"]))
+    reduce_gradients(ids, fwd["order"], pair_grad, vg)
     out = [np.zeros(a.shape, np.float64) for a in params]
     with span("raster.backward.project"):
         project_backward(
