@@ -391,7 +391,10 @@ def _mixture_entropy_term(mu, chol, inv, logdet, i, j, log_pi, log_pj):
     pd2 = p02 * d0 + p12 * d1 + p22 * d2
     dpd = d0 * pd0 + d1 * pd1 + d2 * pd2
     r12 = 2.0 * np.sqrt(3.0)
+    # log-sum-exp of each pair of terms, the six softplus terms as one log of their product
+    # (each factor in (1, 2]): one log instead of six log1p.
     acc = 0.0
+    prod = 1.0
     for axis in range(3):
         if axis == 0:
             c0, c1, c2 = chol[i, 0], chol[i, 1], chol[i, 3]
@@ -407,8 +410,9 @@ def _mixture_entropy_term(mu, chol, inv, logdet, i, j, log_pi, log_pj):
         base = dpd + 3.0 * w
         for q in (base - r12 * u, base + r12 * u):
             b = cj - 0.5 * max(q, 0.0)
-            acc += max(a, b) + np.log1p(np.exp(-abs(a - b)))
-    return acc / 6.0
+            acc += max(a, b)
+            prod *= 1.0 + np.exp(-abs(a - b))
+    return (acc + np.log(prod)) / 6.0
 
 
 def kl_costs(mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power):
