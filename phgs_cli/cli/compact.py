@@ -246,7 +246,6 @@ def compact(
         spz_version=spz_version,
         ply_format=ply_format,
     )
-    _announce_cold_cache(opts, quiet)
     if manifest is None:
         if workers is not None or scheduler is not None or skip_existing or results is not None:
             raise UsageError("--workers, --scheduler, --skip-existing, --results need --manifest")
@@ -260,7 +259,7 @@ def compact(
         with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(
                 ply, image, opts, camera_path=camera, output=output, force=force,
-                report_path=report, stage=stage,
+                report_path=report, stage=_warming(stage, opts, quiet),
             )  # fmt: skip
         if json_out:
             print_json(rep)
@@ -294,6 +293,20 @@ def compact(
 
 # Rough first-compile seconds of each kernel group on a 2-core machine (docs/first-run.md).
 _COMPILE_S = {"merge": 10, "raster": 15}
+
+
+def _warming(stage, opts, quiet: bool):
+    """``stage``, which also starts a cold cache's background compile (and says so) once the
+    inputs are read and valid: a refused input gets its one error line and nothing else."""
+    started = [False]
+
+    def wrapped(name: str) -> None:
+        if name != "read" and not started[0]:
+            started[0] = True
+            _announce_cold_cache(opts, quiet)
+        stage(name)
+
+    return wrapped
 
 
 def _announce_cold_cache(opts, quiet: bool) -> None:
