@@ -91,9 +91,6 @@ class FitOptions:
         footprint: weight of the footprint term (module doc): the loss adds ``footprint``
             times the set's summed extent in source-view pixels (:func:`footprint_rates`)
             over the number of image samples; 0: none. Acts through the scales only.
-        nearby_downscale: the views beside the source are fitted at the source view's
-            size divided by this (1..4); their targets average the dense set's render over
-            each of their pixels (``supersample`` times as many samples a side).
     """
 
     iterations: int = 20
@@ -103,7 +100,6 @@ class FitOptions:
     supersample: int | None = None
     antialias: float = DEFAULT_ANTIALIAS_PX
     footprint: float = DEFAULT_FOOTPRINT_WEIGHT
-    nearby_downscale: int = 1
 
     def __post_init__(self):
         if not 0 <= self.iterations <= 10_000:
@@ -127,8 +123,6 @@ class FitOptions:
             )
         if not (np.isfinite(self.footprint) and self.footprint >= 0):
             raise UsageError(f"fit footprint weight must be >= 0, got {self.footprint}")
-        if self.nearby_downscale not in (1, 2, 3, 4):
-            raise UsageError(f"fit nearby downscale must be 1..4, got {self.nearby_downscale}")
 
 
 @dataclass
@@ -222,12 +216,9 @@ def fit_views(
         return views
     depth = median_depth(dense, camera)
     supersample = options.supersample or (2 if eps2d == 0 else 1)
-    d = options.nearby_downscale
     for cam in nearby_cameras(camera, depth, options.nearby_views, options.baseline):
-        if d > 1:
-            cam = cam.scaled_to(max(camera.width // d, 1), max(camera.height // d, 1))
         with span("fit.dense_targets"):
-            views.append(FitView(dense_target(dense, cam, eps2d, supersample * d), cam))
+            views.append(FitView(dense_target(dense, cam, eps2d, supersample), cam))
     return views
 
 
