@@ -3,14 +3,14 @@
 Every parallel kernel is a plain ``@njit(nogil=True)`` function over one chunk of its loop;
 the threads here call it chunk after chunk (each takes the next unclaimed chunk, so busy and
 empty chunks balance), and numba releases the GIL inside it. The same loops under numba's
-``prange`` cost a second or more of first compile each (its parfor analysis and gufunc
-wrapper), and typed the tile loops' chunk index twice (int64 and uint64), compiling them
-twice; a plain function compiles once.
+``prange`` cost far more first compile each (its parfor analysis and gufunc wrapper), and
+typed the tile loops' chunk index twice (int64 and uint64), compiling them twice; a plain
+function compiles once.
 
 The chunk kernels are compiled with ``error_model="numpy"`` (a division by zero gives inf
 or NaN, as under ``prange``, whose loop bodies numba compiles that way): the default
 ``"python"`` model checks every division to raise, which stopped LLVM from vectorising the
-backward's pixel loops (about 2.5x slower).
+backward's pixel loops.
 
 The thread count is numba's (``NUMBA_NUM_THREADS``, else the CPU count), so the settings
 that bound numba's threads bound these too.

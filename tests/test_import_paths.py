@@ -11,7 +11,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
-# Deprecated path -> the module that owns its names (README.md, "Import paths").
+# Deprecated path -> the module that owns its names (docs/library.md, "Import paths").
 SHIMS = {
     "phgs_cli.atomic": "phgs_cli.io.atomic",
     "phgs_cli.camera": "phgs_cli.io.camera",

@@ -153,7 +153,7 @@ def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last,
                 else:
                     pxc[p] = F_FAR  # never reached; lk = -1 keeps them out as well
                     pyc[p] = F_FAR
-        kmax = -1  # a loop, not row_last.max(): np.max costs most of a second to compile
+        kmax = -1  # a loop, not row_last.max(): np.max is one more implementation to compile
         for r in range(TILE):
             kmax = max(kmax, row_last[r])
         # Batches from the back: entries [b0, b0 + nb) of the list, walked last to first.

@@ -121,7 +121,7 @@ def encode(gs: GaussianSet) -> bytes:
     table = np.empty((n_chunks, 18), dtype=np.float32)
     packed = np.empty((n, 4), dtype=np.uint32)
     # One row per Gaussian, gathered in Morton order once: a random-order gather from five
-    # separate arrays costs five cache misses a Gaussian (4x slower on a SHARP-size set).
+    # separate arrays costs five cache misses a Gaussian.
     rows = np.concatenate(
         [gs.means, gs.log_scales, gs.sh_dc, gs.opacity_logits[:, None], gs.quats],
         axis=1,

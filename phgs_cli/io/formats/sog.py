@@ -75,10 +75,10 @@ def codebook_1d(
     Weighted Lloyd's algorithm on a fine histogram (``2^14`` bins, each at its values' mean),
     a bin weighing ``count ** alpha``: ``alpha = 1`` minimises the squared error, smaller
     values give sparse tails more entries and the dense middle fewer, so the label images
-    compress better (splat-transform weighs its codebook so too, with 0.5). 0.25, measured
-    on a SHARP-size scene: 12.41 MB at 17.040 dB (alpha 1: 12.97 MB; splat-transform 12.43 MB
-    at 17.038 dB, benchmarks/bench_formats.py). Cluster
-    bounds are binary searches and means differences of prefix sums, O(k log B) a step.
+    compress better (splat-transform weighs its codebook so too, with 0.5); the default's
+    size and PSNR beside alpha 1 and splat-transform are in ``docs/formats.md``.
+    Cluster bounds are binary searches and means differences of prefix sums, O(k log B) a
+    step.
 
     Returns:
         (codebook [k] float32 ascending, labels with ``values``' shape, uint8).
