@@ -91,6 +91,10 @@ def start(fit: bool, merge: bool) -> ColdCache | None:
         _children.extend(
             subprocess.Popen(
                 [sys.executable, "-m", "phgs_cli.warmup", step],
+                # -m imports from the working folder first: run it where this process's
+                # phgs_cli lives, so the child compiles the same files into the same cache
+                # (from a checkout's root it would take the checkout's copy, not the install).
+                cwd=Path(__file__).resolve().parent.parent,
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,

@@ -80,17 +80,24 @@ def test_a_read_only_install_caches_its_kernels_in_the_user_folder(tmp_path):
 def test_the_cold_cache_notice_appears_once_and_names_the_cache(tmp_path):
     example = Path(__file__).resolve().parent.parent / "examples" / "room"
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    script = Path(sys.executable).parent / "phgs"  # the installed command, as a user runs it
+    if not script.exists():
+        pytest.skip("no installed phgs command beside this interpreter")
     cmd = [
-        sys.executable, "-m", "phgs_cli", "compact", str(example / "dense.ply"),
+        str(script), "compact", str(example / "dense.ply"),
         "--image", str(example / "source.png"), "--camera", str(example / "camera.json"),
         "--keep", "0.25", "-o", str(tmp_path / "out.ply"), "--json",
     ]  # fmt: skip
-    cold = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    # Run from a folder holding another copy of the package, as the README's example runs from
+    # a checkout beside an install: the helpers must compile the running copy's kernels.
+    work = _copy_package(tmp_path / "checkout")
+    cold = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=work)
     assert cold.returncode == 0, cold.stderr
+    assert len(list((tmp_path / "cache").glob("raster_*"))) == 1
     notices = [x for x in cold.stderr.splitlines() if "compiling phgs's CPU kernels" in x]
     assert len(notices) == 1
     assert str(tmp_path / "cache") in notices[0]
-    warm = subprocess.run([*cmd, "--force"], env=env, capture_output=True, text=True)
+    warm = subprocess.run([*cmd, "--force"], env=env, capture_output=True, text=True, cwd=work)
     assert warm.returncode == 0, warm.stderr
     assert "compiling" not in warm.stderr
     # The warm run compiled nothing: the fit waited for no background compile.
