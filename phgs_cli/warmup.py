@@ -41,9 +41,9 @@ def _probes(group: str) -> list:
         from phgs_cli.reduce import merge
 
         return [merge._kl_rows, merge.merge_pairs, merge._contract_rows]
-    from phgs_cli.raster import backward, forward, project
+    from phgs_cli.raster import backward, fixed, forward
 
-    return [forward._forward_chunk, backward._backward_chunk, project._project_backward_range]
+    return [forward._forward_chunk, backward._backward_chunk, fixed._backward_range]
 
 
 def _index_path(dispatcher) -> Path | None:
@@ -148,15 +148,23 @@ def compile_forward() -> None:
 
 
 def compile_backward() -> None:
-    """Compile the gradient path on arrays typed as the fit's forward leaves them."""
+    """Compile the fit's path (its fixed-geometry projection and the compositing's backward)
+    on arrays typed as the fit passes them; the forward compositing is the other child's."""
     import numpy as np
 
-    from phgs_cli.raster.numpy_api import Settings, backward_numpy, gaussian_arrays
+    from phgs_cli.parallel import for_ranges
+    from phgs_cli.raster import fixed
+    from phgs_cli.raster.numpy_api import Settings, backward_fixed, fixed_view, gaussian_arrays
+    from phgs_cli.refine.adam import adam_range
 
     gs, cam = _tiny_scene()
-    params = gaussian_arrays(gs)
+    means, quats, log_scales, logits, sh = gaussian_arrays(gs)
+    dc = sh[:, 0, :].copy()
     s = Settings.make(cam, gs.sh_degree, 0.3, 0.01, 1e10)
+    fv = fixed_view(means, quats, sh, s)
     h, w, m = cam.height, cam.width, len(gs)
+    radii = np.empty((m, 2), np.int32)
+    fixed.project(fv, log_scales, logits, dc, np.empty((m, 16), np.float32), radii)
     tiles = ((w + 15) // 16) * ((h + 15) // 16)
     fwd = {
         "proj": np.zeros((m, 16), np.float32),
@@ -167,8 +175,10 @@ def compile_backward() -> None:
         "order": np.arange(m, dtype=np.int32),
         "radii": np.zeros((m, 2), np.int32),
     }
-    zero = np.zeros((h, w), np.float32)
-    backward_numpy(params, fwd, np.zeros((h, w, 3), np.float32), zero, zero, s)
+    grads = backward_fixed(fv, log_scales, logits, dc, fwd, np.zeros((h, w, 3), np.float32), w, h)
+    m = np.zeros(dc.size, np.float32)
+    for_ranges(adam_range, dc.size, dc.reshape(-1), grads[2].reshape(-1), m, m.copy(),
+               0.01, 0.9, 0.999, 1e-8, 1.0)  # fmt: skip
 
 
 _STEPS = {"forward": compile_forward, "backward": compile_backward}

@@ -13,8 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from phgs_cli.profiling import span
+from phgs_cli.raster import fixed
 from phgs_cli.raster._consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS
 from phgs_cli.raster.backward import N_GRAD, raster_backward, reduce_gradients
+from phgs_cli.raster.fixed import FixedView
 from phgs_cli.raster.forward import raster_forward, reduce_pairs
 from phgs_cli.raster.project import PROJ_COLS, project_backward, project_forward
 from phgs_cli.raster.tiles import bin_gaussians
@@ -64,9 +66,15 @@ def forward_numpy(means, quats, log_scales, logits, sh, s: Settings):
             means, quats, log_scales, logits, sh, s.degree, s.view, s.campos, s.intr,
             s.eps2d, s.near, s.far, proj, radii,
         )  # fmt: skip
+    return _bin_and_composite(proj, radii, s.width, s.height)
+
+
+def _bin_and_composite(proj, radii, width, height, candidates=None):
+    """The pixel stage of a render from the packed projection (``forward_numpy``'s dict)."""
+    n = proj.shape[0]
     with span("raster.bin"):
-        order, proj_s, offsets, ids = bin_gaussians(proj, radii, s.width, s.height)
-    h, w = s.height, s.width
+        order, proj_s, offsets, ids = bin_gaussians(proj, radii, width, height, candidates)
+    h, w = height, width
     color = np.empty((h, w, 3), np.float32)
     trans = np.empty((h, w), np.float32)
     depth = np.empty((h, w), np.float32)
@@ -83,19 +91,63 @@ def forward_numpy(means, quats, log_scales, logits, sh, s: Settings):
     }  # fmt: skip
 
 
-def backward_numpy(params, fwd, v_color, v_alpha, v_depth, s: Settings):
-    """Parameter gradients (float64 numpy, shaped as ``params``) from image gradients."""
-    means, quats, log_scales, logits, sh = params
-    n = means.shape[0]
+def fixed_view(means, quats, sh, s: Settings) -> FixedView:
+    """The part of the projection at ``s``'s camera that scales, opacity and colour DC leave
+    fixed (:mod:`phgs_cli.raster.fixed`)."""
+    with span("raster.prepare"):
+        return fixed.prepare(
+            means, quats, sh, s.degree, s.view, s.campos, s.intr, s.eps2d, s.near, s.far
+        )
+
+
+def forward_fixed(fv: FixedView, log_scales, logits, sh_dc, width: int, height: int):
+    """``forward_numpy`` where only scales, opacity and colour DC differ from ``fv``'s set.
+
+    Args:
+        fv: the view's fixed part (:func:`phgs_cli.raster.fixed.prepare`).
+        log_scales [N, 3], logits [N], sh_dc [N, 3]: float32 (any strides).
+    """
+    n = log_scales.shape[0]
+    proj = np.empty((n, PROJ_COLS), np.float32)
+    radii = np.empty((n, 2), np.int32)
+    with span("raster.project"):
+        fixed.project(fv, log_scales, logits, sh_dc, proj, radii)
+    return _bin_and_composite(proj, radii, width, height, fv.order)
+
+
+def backward_fixed(fv: FixedView, log_scales, logits, sh_dc, fwd, v_color, width, height):
+    """Gradients (float64) of ``log_scales`` [N, 3], ``logits`` [N] and ``sh_dc`` [N, 3] from
+    the colour image's gradient ``v_color`` [H, W, 3] (alpha and depth take none)."""
+    vg = _pixel_gradients(fwd, v_color, None, None, width, height)
+    n = log_scales.shape[0]
+    out = np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3))
+    with span("raster.backward.project"):
+        fixed.project_backward(fv, log_scales, logits, sh_dc, fwd["radii"], vg, *out)
+    return out
+
+
+def _pixel_gradients(fwd, v_color, v_alpha, v_depth, width, height):
+    """[N, N_GRAD] float64 gradients of the packed projection's quantities (None: zero)."""
     ids = fwd["ids"]
+    zeros = None
+    if v_alpha is None or v_depth is None:
+        zeros = np.zeros((height, width), np.float32)
     pair_grad = np.zeros((ids.shape[0], N_GRAD), np.float32)
     with span("raster.backward.composite"):
         raster_backward(
-            fwd["proj"], fwd["offsets"], ids, s.width, s.height, fwd["trans"], fwd["last"],
-            v_color, v_alpha, v_depth, pair_grad,
+            fwd["proj"], fwd["offsets"], ids, width, height, fwd["trans"], fwd["last"],
+            v_color, zeros if v_alpha is None else v_alpha,
+            zeros if v_depth is None else v_depth, pair_grad,
         )  # fmt: skip
-    vg = np.zeros((n, N_GRAD), np.float64)
+    vg = np.zeros((fwd["radii"].shape[0], N_GRAD), np.float64)
     reduce_gradients(ids, fwd["order"], pair_grad, vg)
+    return vg
+
+
+def backward_numpy(params, fwd, v_color, v_alpha, v_depth, s: Settings):
+    """Parameter gradients (float64 numpy, shaped as ``params``) from image gradients."""
+    means, quats, log_scales, logits, sh = params
+    vg = _pixel_gradients(fwd, v_color, v_alpha, v_depth, s.width, s.height)
     out = [np.zeros(a.shape, np.float64) for a in params]
     with span("raster.backward.project"):
         project_backward(

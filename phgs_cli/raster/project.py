@@ -35,7 +35,7 @@ _rotmat_entries = njit(cache=True, inline="always")(rotmat_entries)
 
 
 @njit(cache=True, inline="always")
-def _rotmat(qw, qx, qy, qz):
+def rotmat(qw, qx, qy, qz):
     """The rotation's 9 entries, then the normalised ``w, x, y, z`` and ``1 / |q|``."""
     inv = 1.0 / max(math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz), 1e-12)
     w, x, y, z = qw * inv, qx * inv, qy * inv, qz * inv
@@ -76,7 +76,7 @@ def _sandwich(m, s00, s01, s02, s11, s12, s22):
 def _camera_cov(rm, s0, s1, s2, v):
     """Camera-frame covariance ``V R S S R^T V^T`` (6 unique entries) of one Gaussian.
 
-    ``rm``: the rotation tuple of ``_rotmat``; ``v``: [4, 4] world-to-camera matrix.
+    ``rm``: the rotation tuple of ``rotmat``; ``v``: [4, 4] world-to-camera matrix.
     """
     # M = R diag(s); Sigma = M M^T.
     m00, m01, m02 = rm[0] * s0, rm[1] * s1, rm[2] * s2
@@ -93,7 +93,7 @@ def _camera_cov(rm, s0, s1, s2, v):
 
 
 @njit(cache=True, inline="always")
-def _clip_limits(intr):
+def clip_limits(intr):
     fx, fy, cx, cy, w, h = intr[0], intr[1], intr[2], intr[3], intr[4], intr[5]
     tan_x = 0.5 * w / fx
     tan_y = 0.5 * h / fy
@@ -106,7 +106,7 @@ def _clip_limits(intr):
 
 
 @njit(cache=True, inline="always")
-def _camera_point(means, i, view):
+def camera_point(means, i, view):
     """Mean ``i`` in float64, world then camera frame: ``px, py, pz, xc, yc, zc``."""
     px, py, pz = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
     xc = view[0, 0] * px + view[0, 1] * py + view[0, 2] * pz + view[0, 3]
@@ -116,7 +116,7 @@ def _camera_point(means, i, view):
 
 
 @njit(cache=True, inline="always")
-def _opacity(logit):
+def opacity_of(logit):
     return 1.0 / (1.0 + math.exp(-np.float64(logit)))
 
 
@@ -144,8 +144,8 @@ def _sh_colour(sh, i, nb, px, py, pz, campos):
 
 @njit(cache=True, inline="always")
 def _gaussian_cov(quats, log_scales, i, view):
-    """Gaussian ``i``'s rotation tuple (``_rotmat``), scales and camera covariance tuple."""
-    rm = _rotmat(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
+    """Gaussian ``i``'s rotation tuple (``rotmat``), scales and camera covariance tuple."""
+    rm = rotmat(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
     s0 = math.exp(log_scales[i, 0])
     s1 = math.exp(log_scales[i, 1])
     s2 = math.exp(log_scales[i, 2])
@@ -156,7 +156,7 @@ def _gaussian_cov(quats, log_scales, i, view):
 def _cov2d(xc, yc, zc, cv, fx, fy, limits, eps2d):
     """EWA screen covariance ``J C J^T + eps2d I`` with gsplat's clipped Jacobian.
 
-    ``cv``: the camera covariance tuple of ``_camera_cov``; ``limits``: ``_clip_limits``.
+    ``cv``: the camera covariance tuple of ``_camera_cov``; ``limits``: ``clip_limits``.
 
     Returns:
         ``a, b, c`` (its upper triangle), the Jacobian's ``j00, j02, j11, j12``, ``rz = 1/z``,
@@ -176,6 +176,46 @@ def _cov2d(xc, yc, zc, cv, fx, fy, limits, eps2d):
     b = j00 * (j11 * c01 + j12 * c02) + j02 * (j11 * c12 + j12 * c22)
     c = j11 * (j11 * c11 + j12 * c12) + j12 * (j11 * c12 + j12 * c22) + eps2d
     return a, b, c, j00, j02, j11, j12, rz, u, v, ur, vr
+
+
+@njit(cache=True, inline="always")
+def pack_row(row, mx, my, a, b, c, det, op, r, g, bl, z):
+    """Write one visible Gaussian's packed row: position, conic (the inverse of the screen
+    covariance ``a, b, c`` of determinant ``det``), opacity, clamped colour, depth, span."""
+    idet = 1.0 / det
+    smax = math.log(op / ALPHA_MIN) * (1.0 + SPAN_REL) + SPAN_ABS
+    row[MX] = mx
+    row[MY] = my
+    row[CA] = c * idet
+    row[CB] = -b * idet
+    row[CC] = a * idet
+    row[OP] = op
+    row[CR] = max(r, 0.0)
+    row[CG] = max(g, 0.0)
+    row[CBL] = max(bl, 0.0)
+    row[DZ] = z
+    row[SMAX] = smax
+    # Half extents of the ellipse sigma <= smax (as a quadratic form: sqrt(2 smax cov_ii)).
+    row[EX] = math.sqrt(2.0 * smax * a)
+    row[EY] = math.sqrt(2.0 * smax * c)
+
+
+@njit(cache=True, inline="always")
+def cov_gradient(a, b, c, g_ca, g_cb, g_cc):
+    """dL/dS (``w00, w01, w11``) of the screen covariance ``S = [[a, b], [b, c]]`` from the
+    gradients of its conic's packed entries (``CA, CB, CC``).
+
+    Conic Q = S^-1 with dL/dQ as a symmetric matrix G (the off-diagonal entry is used once in
+    sigma, so each of G01, G10 gets half of its gradient); dL/dS = -Q G Q.
+    """
+    idet = 1.0 / (a * c - b * b)
+    q00, q01, q11 = c * idet, -b * idet, a * idet
+    g00, g01, g11 = g_ca, 0.5 * g_cb, g_cc
+    t00 = g00 * q00 + g01 * q01
+    t01 = g00 * q01 + g01 * q11
+    t10 = g01 * q00 + g11 * q01
+    t11 = g01 * q01 + g11 * q11
+    return -(q00 * t00 + q01 * t10), -(q00 * t01 + q01 * t11), -(q01 * t01 + q11 * t11)
 
 
 def project_forward(
@@ -204,15 +244,15 @@ def _project_forward_range(
     proj, radii,
 ):  # fmt: skip
     fx, fy, cx, cy, w, h = intr[0], intr[1], intr[2], intr[3], intr[4], intr[5]
-    limits = _clip_limits(intr)
+    limits = clip_limits(intr)
     nb = (degree + 1) * (degree + 1)
     for i in range(lo, hi):
         radii[i, 0] = 0
         radii[i, 1] = 0
-        px, py, pz, xc, yc, zc = _camera_point(means, i, view)
+        px, py, pz, xc, yc, zc = camera_point(means, i, view)
         if not (zc > near and zc < far):
             continue
-        op = _opacity(logits[i])
+        op = opacity_of(logits[i])
         if op < ALPHA_MIN:
             continue
         cv = _gaussian_cov(quats, log_scales, i, view)[4]
@@ -226,24 +266,8 @@ def _project_forward_range(
         my = fy * yc * rz + cy
         if not (mx + rx > 0 and mx - rx < w and my + ry > 0 and my - ry < h):
             continue
-        idet = 1.0 / det
         r, g, bl = _sh_colour(sh, i, nb, px, py, pz, campos)[:3]
-        smax = math.log(op / ALPHA_MIN) * (1.0 + SPAN_REL) + SPAN_ABS
-        row = proj[i]
-        row[MX] = mx
-        row[MY] = my
-        row[CA] = c * idet
-        row[CB] = -b * idet
-        row[CC] = a * idet
-        row[OP] = op
-        row[CR] = max(r, 0.0)
-        row[CG] = max(g, 0.0)
-        row[CBL] = max(bl, 0.0)
-        row[DZ] = zc
-        row[SMAX] = smax
-        # Half extents of the ellipse sigma <= smax (as a quadratic form: sqrt(2 smax cov_ii)).
-        row[EX] = math.sqrt(2.0 * smax * a)
-        row[EY] = math.sqrt(2.0 * smax * c)
+        pack_row(proj[i], mx, my, a, b, c, det, op, r, g, bl, zc)
         radii[i, 0] = np.int32(rx)
         radii[i, 1] = np.int32(ry)
 
@@ -272,7 +296,7 @@ def _project_backward_range(
     v_means, v_quats, v_log_scales, v_logits, v_sh,
 ):  # fmt: skip
     fx, fy = intr[0], intr[1]
-    limits = _clip_limits(intr)
+    limits = clip_limits(intr)
     lxn, lxp, lyn, lyp = limits
     view_t = view.T
     nb = (degree + 1) * (degree + 1)
@@ -281,8 +305,8 @@ def _project_backward_range(
             continue
         g_mx, g_my, g_ca, g_cb, g_cc = vg[i, 0], vg[i, 1], vg[i, 2], vg[i, 3], vg[i, 4]
         g_op, g_r, g_g, g_b, g_z = vg[i, 5], vg[i, 6], vg[i, 7], vg[i, 8], vg[i, 9]
-        px, py, pz, xc, yc, zc = _camera_point(means, i, view)
-        op = _opacity(logits[i])
+        px, py, pz, xc, yc, zc = camera_point(means, i, view)
+        op = opacity_of(logits[i])
         v_logits[i] = g_op * op * (1.0 - op)
 
         # --- SH colour: rgb = max(sum_k b_k(d) sh_k + 0.5, 0), d = (p - campos) / |p - campos|
@@ -308,18 +332,7 @@ def _project_backward_range(
         a, b, c, j00, j02, j11, j12, rz, u, v, ur, vr_ = _cov2d(
             xc, yc, zc, cv, fx, fy, limits, eps2d
         )
-        idet = 1.0 / (a * c - b * b)
-        q00, q01, q11 = c * idet, -b * idet, a * idet
-        # Conic Q = S^-1 with dL/dQ as a symmetric matrix G (the off-diagonal entry is used once
-        # in sigma, so each of G01, G10 gets half of its gradient); dL/dS = -Q G Q.
-        g00, g01, g11 = g_ca, 0.5 * g_cb, g_cc
-        t00 = g00 * q00 + g01 * q01
-        t01 = g00 * q01 + g01 * q11
-        t10 = g01 * q00 + g11 * q01
-        t11 = g01 * q01 + g11 * q11
-        w00 = -(q00 * t00 + q01 * t10)
-        w01 = -(q00 * t01 + q01 * t11)
-        w11 = -(q01 * t01 + q11 * t11)
+        w00, w01, w11 = cov_gradient(a, b, c, g_ca, g_cb, g_cc)
         # S = J C J^T (+ eps I): dL/dC = J^T W J, dL/dJ = 2 W J C.
         # J rows: r0 = (j00, 0, j02), r1 = (0, j11, j12).
         vc00 = j00 * j00 * w00

@@ -199,7 +199,12 @@ def _gather_rows(lo, hi, proj, radii, order, proj_s, radii_s):
         radii_s[k, 1] = radii[g, 1]
 
 
-def bin_gaussians(proj, radii, width, height):
+def depth_order(depths: np.ndarray) -> np.ndarray:
+    """Stable argsort (int32) of positive float32 depths [M]: front to back, ties by index."""
+    return _radix_argsort_f32(np.ascontiguousarray(depths, dtype=np.float32))
+
+
+def bin_gaussians(proj, radii, width, height, candidates=None):
     """Per-tile, front-to-back Gaussian lists.
 
     The visible Gaussians' rows are first gathered into depth order: the binning and the tile
@@ -208,6 +213,9 @@ def bin_gaussians(proj, radii, width, height):
     Args:
         proj: [N, 16] float32 packed projection (``project.project_forward``).
         radii: [N, 2] int32; 0 marks culled Gaussians.
+        candidates: [M] int32 a superset of the visible Gaussians already front to back
+            (:func:`depth_order` of their depths); None: sorted here. The fit passes its
+            view's order, which moving no mean leaves the same.
 
     Returns:
         ``(order [M] int32, proj_s [M, 16], offsets [n_tiles + 1] int64, ids [pairs] int32)``:
@@ -216,8 +224,12 @@ def bin_gaussians(proj, radii, width, height):
     """
     tiles_x = (width + TILE - 1) // TILE
     tiles_y = (height + TILE - 1) // TILE
-    vis = np.flatnonzero(radii[:, 0] > 0).astype(np.int32)
-    order = vis[_radix_argsort_f32(np.ascontiguousarray(proj[vis, DZ]))]
+    if candidates is None:
+        vis = np.flatnonzero(radii[:, 0] > 0).astype(np.int32)
+        order = vis[depth_order(proj[vis, DZ])]
+    else:
+        # A stable sort of a subset keeps the subset's order in the sorted whole.
+        order = candidates[radii[candidates, 0] > 0]
     proj_s = np.empty((len(order), proj.shape[1]), proj.dtype)
     radii_s = np.empty((len(order), 2), radii.dtype)
     for_ranges(_gather_rows, len(order), proj, radii, order, proj_s, radii_s)

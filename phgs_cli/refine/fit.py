@@ -363,37 +363,48 @@ def kept_psnr(result: FitResult) -> float:
 def _fit_numpy(gs, views, options, eps2d, on_step) -> FitResult:
     from phgs_cli.raster.numpy_api import (
         Settings,
-        backward_numpy,
-        forward_numpy,
+        backward_fixed,
+        fixed_view,
+        forward_fixed,
         gaussian_arrays,
     )
 
-    params = gaussian_arrays(gs)  # means, quats, log_scales, opacity_logits, sh
-    params[2], params[3] = params[2].copy(), params[3].copy()  # may share gs's memory
+    means, quats, log_scales, logits, sh = gaussian_arrays(gs)
+    # The fitted arrays may share gs's memory; the fit updates them in place.
+    params = {"log_scales": log_scales.copy(), "opacity_logits": logits.copy(),
+              "sh_dc": sh[:, 0, :].copy()}  # fmt: skip
     settings = [Settings.make(v.camera, gs.sh_degree, eps2d, NEAR, FAR) for v in views]
+    # Means, rotations and the SH beyond DC stay fixed: each view's share of the projection
+    # that depends only on them is computed once, at the view's first visit.
+    fixed = [None] * len(views)
     rates = dict(options.rates)
-    adam = {k: _Adam(_view(params, k), r) for k, r in rates.items()}
+    adam = {k: _Adam(params[k], r) for k, r in rates.items()}
     track = _Best()
-    zeros = [np.zeros(v.image.shape[:2], np.float32) for v in views]
     coef = _footprint_coefficients(gs, views, options)
+    fitted = (params["log_scales"], params["opacity_logits"], params["sh_dc"])
     for it, j in enumerate(view_schedule(options.iterations, len(views))):
+        s = settings[j]
+        if fixed[j] is None:
+            fixed[j] = fixed_view(means, quats, sh, s)
         with span(f"fit.forward.view{j}"):
-            fwd = forward_numpy(*params, settings[j])
+            fwd = forward_fixed(fixed[j], *fitted, s.width, s.height)
         img = fwd["color"]
         if j == 0:
-            finite = all(np.isfinite(_view(params, k)).all() for k in rates)
-            track.see(it, img, views[0].image, finite, lambda: {k: _view(params, k) for k in rates})
+            finite = all(np.isfinite(params[k]).all() for k in rates)
+            track.see(it, img, views[0].image, finite, lambda: {k: params[k] for k in rates})
         if it == options.iterations:
             break
         diff = img - views[j].image
         v_color = (2.0 / diff.size) * diff  # d mean((img - target)^2) / d img
         with span(f"fit.backward.view{j}"):
-            grads = backward_numpy(params, fwd, v_color, zeros[j], zeros[j], settings[j])
+            g_scales, g_logits, g_dc = backward_fixed(fixed[j], *fitted, fwd, v_color,
+                                                      s.width, s.height)  # fmt: skip
+        grads = {"log_scales": g_scales, "opacity_logits": g_logits, "sh_dc": g_dc}
         with span("fit.adam"):
             if coef is not None:  # d (coef . exp(log_s)) / d log_s
-                grads[2] = grads[2] + coef * np.exp(params[2])
+                grads["log_scales"] += coef * np.exp(params["log_scales"])
             for k, opt in adam.items():
-                opt.step(_view(params, k), _view(grads, k))
+                opt.step(params[k], grads[k])
         if on_step is not None:
             on_step(it + 1)
     return track.result(gs, len(views))
@@ -478,31 +489,26 @@ class _Best:
         )
 
 
-def _view(arrays: list[np.ndarray], name: str) -> np.ndarray:
-    """The part of ``arrays`` (gaussian_arrays order, or gradients shaped alike) that holds
-    ``name``, as a view: SH DC is coefficient 0 of the SH array."""
-    if name == "sh_dc":
-        return arrays[4][:, 0, :]
-    return arrays[{"log_scales": 2, "opacity_logits": 3}[name]]
-
-
 class _Adam:
-    """torch.optim.Adam's update (defaults betas 0.9 / 0.999, eps 1e-8) on one float32 array."""
+    """torch.optim.Adam's update (defaults betas 0.9 / 0.999, eps 1e-8) on one float32 array,
+    in one compiled pass over its elements instead of numpy's dozen."""
 
     def __init__(self, like: np.ndarray, lr: float, betas=(0.9, 0.999), eps=1e-8):
-        self.m = np.zeros(like.shape, np.float32)
-        self.v = np.zeros(like.shape, np.float32)
+        self.m = np.zeros(like.size, np.float32)
+        self.v = np.zeros(like.size, np.float32)
         self.lr, self.b1, self.b2, self.eps, self.t = lr, betas[0], betas[1], eps, 0
 
     def step(self, p: np.ndarray, grad: np.ndarray) -> None:
-        """Update ``p`` in place from ``grad`` (same shape, any float dtype)."""
+        """Update ``p`` (C-contiguous) in place from ``grad`` (same shape, float64)."""
+        from phgs_cli.parallel import for_ranges
+        from phgs_cli.refine.adam import adam_range
+
         self.t += 1
-        g = grad.astype(np.float32, copy=False)
-        self.m *= self.b1
-        self.m += (1.0 - self.b1) * g
-        self.v *= self.b2
-        self.v += (1.0 - self.b2) * (g * g)
         c1 = 1.0 - self.b1**self.t
         c2 = 1.0 - self.b2**self.t
-        denom = np.sqrt(self.v) / np.float32(np.sqrt(c2)) + np.float32(self.eps)
-        p -= np.float32(self.lr / c1) * (self.m / denom)
+        if not p.flags.c_contiguous:
+            raise ValueError("Adam updates C-contiguous arrays in place")
+        for_ranges(
+            adam_range, p.size, p.reshape(-1), np.ascontiguousarray(grad, np.float64).reshape(-1),
+            self.m, self.v, self.lr / c1, self.b1, self.b2, self.eps, np.sqrt(c2),
+        )  # fmt: skip

@@ -1,0 +1,228 @@
+"""The fit's projection: means, rotations and SH beyond DC held fixed, per view.
+
+The fit changes colour DC, opacity and scales only. At a given camera everything else the
+projection computes is then fixed: the mean's pixel position and depth, the depth order, the
+clipped Jacobian times the view and rotation matrices (``T = J V R``, so the screen
+covariance is ``T diag(s^2) T^T + eps2d I``) and the view-dependent SH terms. :func:`prepare`
+computes them once per view; :func:`project` and :func:`project_backward` then cost a few
+products per Gaussian instead of the rotation, the 3x3 sandwich and the SH basis, and the
+binning walks the view's depth order instead of sorting again.
+
+The packed rows and radii are those of :func:`phgs_cli.raster.project.project_forward` up to
+rounding (``T`` is stored in float32); the tests compare both, outputs and gradients.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from phgs_cli.parallel import for_ranges
+from phgs_cli.raster import _consts as consts
+from phgs_cli.raster.project import (
+    PROJ_COLS,
+    camera_point,
+    clip_limits,
+    cov_gradient,
+    opacity_of,
+    pack_row,
+    rotmat,
+)
+from phgs_cli.raster.sh import sh_basis
+
+ALPHA_MIN = consts.ALPHA_MIN
+EXTEND = consts.EXTEND
+SH_C0 = consts.SH_C0
+# Columns of the per-view geometry table: pixel position, depth, T (2 x 3, row-major) and the
+# colour without its DC term.
+GX, GY, GZ, T00, T01, T02, T10, T11, T12, RR, RG, RB = range(12)
+GEOM_COLS = 12
+
+
+@dataclass
+class FixedView:
+    """What stays fixed at one camera while colour DC, opacity and scales are fitted.
+
+    Attributes:
+        geom: [N, 12] float32 rows (module constants ``GX .. RB``).
+        inside: [N] uint8, 1 where the mean lies between the clipping planes.
+        order: [M] int32 the Gaussians inside, front to back (ties by index).
+        intr: [6] float64 ``fx, fy, cx, cy, width, height``.
+        eps2d: rasterizer dilation.
+    """
+
+    geom: np.ndarray
+    inside: np.ndarray
+    order: np.ndarray
+    intr: np.ndarray
+    eps2d: float
+
+
+def prepare(means, quats, sh, degree, view, campos, intr, eps2d, near, far) -> FixedView:
+    """The fixed part of the projection of N Gaussians at one camera.
+
+    Args:
+        means, quats, sh: float32 [N, 3], [N, 4], [N, K, 3].
+        degree: SH degree evaluated (0..3).
+        view: [4, 4] float64 world-to-camera; campos: [3] float64 camera centre.
+        intr: [6] float64 ``fx, fy, cx, cy, width, height``.
+    """
+    from phgs_cli.raster.tiles import depth_order
+
+    n = means.shape[0]
+    geom = np.empty((n, GEOM_COLS), np.float32)
+    inside = np.empty(n, np.uint8)
+    for_ranges(
+        _prepare_range, n, means, quats, sh, int(degree), view, campos, intr,
+        float(near), float(far), geom, inside,
+    )  # fmt: skip
+    cand = np.flatnonzero(inside).astype(np.int32)
+    order = cand[depth_order(np.ascontiguousarray(geom[cand, GZ]))]
+    return FixedView(geom, inside, order, np.asarray(intr, np.float64), float(eps2d))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _prepare_range(lo, hi, means, quats, sh, degree, view, campos, intr, near, far, geom,
+                   inside):  # fmt: skip
+    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+    lxn, lxp, lyn, lyp = clip_limits(intr)
+    nb = (degree + 1) * (degree + 1)
+    for i in range(lo, hi):
+        px, py, pz, xc, yc, zc = camera_point(means, i, view)
+        inside[i] = 0
+        if not (zc > near and zc < far):
+            continue
+        inside[i] = 1
+        rz = 1.0 / zc
+        u = min(max(xc * rz, -lxn), lxp)
+        v = min(max(yc * rz, -lyn), lyp)
+        j00, j02 = fx * rz, -fx * u * rz
+        j11, j12 = fy * rz, -fy * v * rz
+        rm = rotmat(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
+        row = geom[i]
+        for k in range(3):
+            # Column k of V R: the camera-frame direction of the Gaussian's axis k.
+            a0 = view[0, 0] * rm[k] + view[0, 1] * rm[3 + k] + view[0, 2] * rm[6 + k]
+            a1 = view[1, 0] * rm[k] + view[1, 1] * rm[3 + k] + view[1, 2] * rm[6 + k]
+            a2 = view[2, 0] * rm[k] + view[2, 1] * rm[3 + k] + view[2, 2] * rm[6 + k]
+            row[T00 + k] = j00 * a0 + j02 * a2
+            row[T10 + k] = j11 * a1 + j12 * a2
+        row[GX] = fx * xc * rz + cx
+        row[GY] = fy * yc * rz + cy
+        row[GZ] = zc
+        dx, dy, dz = px - campos[0], py - campos[1], pz - campos[2]
+        dn = 1.0 / max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-12)
+        bs = sh_basis(dx * dn, dy * dn, dz * dn)
+        r, g, bl = 0.5, 0.5, 0.5
+        for k in range(1, nb):
+            r += bs[k] * sh[i, k, 0]
+            g += bs[k] * sh[i, k, 1]
+            bl += bs[k] * sh[i, k, 2]
+        row[RR] = r
+        row[RG] = g
+        row[RB] = bl
+
+
+def project(fv: FixedView, log_scales, logits, sh_dc, proj, radii) -> None:
+    """Fill ``proj`` [N, 16] and ``radii`` [N, 2] as ``project_forward`` would.
+
+    Args:
+        fv: the view's fixed part (:func:`prepare`).
+        log_scales: [N, 3] float32; logits: [N] float32; sh_dc: [N, 3] float32 (any strides).
+    """
+    for_ranges(
+        _project_range, log_scales.shape[0], fv.geom, fv.inside, log_scales, logits, sh_dc,
+        fv.intr, fv.eps2d, proj, radii,
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _screen_cov(row, s0, s1, s2, eps2d):
+    """``T diag(s^2) T^T + eps2d I``: its ``a, b, c``."""
+    v0, v1, v2 = s0 * s0, s1 * s1, s2 * s2
+    t00, t01, t02 = np.float64(row[T00]), np.float64(row[T01]), np.float64(row[T02])
+    t10, t11, t12 = np.float64(row[T10]), np.float64(row[T11]), np.float64(row[T12])
+    a = t00 * t00 * v0 + t01 * t01 * v1 + t02 * t02 * v2 + eps2d
+    b = t00 * t10 * v0 + t01 * t11 * v1 + t02 * t12 * v2
+    c = t10 * t10 * v0 + t11 * t11 * v1 + t12 * t12 * v2 + eps2d
+    return a, b, c
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _project_range(lo, hi, geom, inside, log_scales, logits, sh_dc, intr, eps2d, proj, radii):
+    w, h = intr[4], intr[5]
+    for i in range(lo, hi):
+        radii[i, 0] = 0
+        radii[i, 1] = 0
+        if inside[i] == 0:
+            continue
+        op = opacity_of(logits[i])
+        if op < ALPHA_MIN:
+            continue
+        g = geom[i]
+        s0 = math.exp(log_scales[i, 0])
+        s1 = math.exp(log_scales[i, 1])
+        s2 = math.exp(log_scales[i, 2])
+        a, b, c = _screen_cov(g, s0, s1, s2, eps2d)
+        det = a * c - b * b
+        if not det > 0.0:
+            continue
+        rx = math.ceil(EXTEND * math.sqrt(a))
+        ry = math.ceil(EXTEND * math.sqrt(c))
+        mx, my = np.float64(g[GX]), np.float64(g[GY])
+        if not (mx + rx > 0 and mx - rx < w and my + ry > 0 and my - ry < h):
+            continue
+        r = g[RR] + SH_C0 * sh_dc[i, 0]
+        gr = g[RG] + SH_C0 * sh_dc[i, 1]
+        bl = g[RB] + SH_C0 * sh_dc[i, 2]
+        pack_row(proj[i], mx, my, a, b, c, det, op, r, gr, bl, g[GZ])
+        radii[i, 0] = np.int32(rx)
+        radii[i, 1] = np.int32(ry)
+
+
+def project_backward(fv: FixedView, log_scales, logits, sh_dc, radii, vg, v_log_scales,
+                     v_logits, v_sh_dc) -> None:  # fmt: skip
+    """Chain the pixel stage's per-Gaussian gradients to scales, opacity logits and SH DC.
+
+    Args:
+        vg: [N, 10] float64 gradients with respect to ``mx, my, conic a, b, c, opacity,
+            r, g, b, depth`` (``project.project_backward``'s; the first two and the last
+            move only the fixed means and are not read).
+        v_log_scales [N, 3], v_logits [N], v_sh_dc [N, 3]: float64 outputs, zero-filled.
+    """
+    for_ranges(
+        _backward_range, log_scales.shape[0], fv.geom, log_scales, logits, sh_dc, fv.eps2d,
+        radii, vg, v_log_scales, v_logits, v_sh_dc,
+    )  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _backward_range(lo, hi, geom, log_scales, logits, sh_dc, eps2d, radii, vg, v_log_scales,
+                    v_logits, v_sh_dc):  # fmt: skip
+    for i in range(lo, hi):
+        if radii[i, 0] == 0:
+            continue
+        g = geom[i]
+        op = opacity_of(logits[i])
+        v_logits[i] = vg[i, 5] * op * (1.0 - op)
+        # The clamp at 0 passes the gradient where its input is >= 0, as torch.clamp_min.
+        for ch in range(3):
+            col = np.float64(g[RR + ch]) + SH_C0 * np.float64(sh_dc[i, ch])
+            v_sh_dc[i, ch] = SH_C0 * vg[i, 6 + ch] if col >= 0.0 else 0.0
+        s0 = math.exp(log_scales[i, 0])
+        s1 = math.exp(log_scales[i, 1])
+        s2 = math.exp(log_scales[i, 2])
+        a, b, c = _screen_cov(g, s0, s1, s2, eps2d)
+        w00, w01, w11 = cov_gradient(a, b, c, vg[i, 2], vg[i, 3], vg[i, 4])
+        # S = sum_k s_k^2 t_k t_k^T: dL/d(log s_k) = 2 s_k^2 t_k^T W t_k.
+        for k in range(3):
+            sk = s0 if k == 0 else (s1 if k == 1 else s2)
+            ta, tb = np.float64(g[T00 + k]), np.float64(g[T10 + k])
+            v_log_scales[i, k] = 2.0 * sk * sk * (w00 * ta * ta + 2.0 * w01 * ta * tb
+                                                  + w11 * tb * tb)  # fmt: skip
+
+
+__all__ = ["FixedView", "prepare", "project", "project_backward", "PROJ_COLS"]

@@ -1,0 +1,104 @@
+"""The fit's fixed-geometry projection (phgs_cli.raster.fixed) against the general kernels:
+packed rows, radii, tile lists, renders and gradients."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phgs_cli.io.camera import Camera
+from phgs_cli.raster.numpy_api import (
+    Settings,
+    backward_fixed,
+    backward_numpy,
+    fixed_view,
+    forward_fixed,
+    forward_numpy,
+)
+from phgs_cli.raster.project import CBL, CR, EY, PROJ_COLS, project_forward
+from phgs_cli.raster.tiles import bin_gaussians
+
+
+def _scene(n, degree, seed, behind=True):
+    """Float32 parameters in front of (and, with ``behind``, some behind) a rotated camera."""
+    rng = np.random.default_rng(seed)
+    q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    w2c = np.eye(4)
+    w2c[:3, :3] = q if np.linalg.det(q) > 0 else -q
+    w2c[:3, 3] = [0.1, -0.2, 0.3]
+    cam = Camera(72, 50, 60.0, 62.0, 36.3, 24.7, w2c)
+    z = rng.uniform(0.8, 4.0, n)
+    if behind:
+        z[: n // 20] *= -1.0
+    pc = np.stack([rng.normal(0, 0.5, n) * z, rng.normal(0, 0.4, n) * z, z], 1)
+    means = (pc - w2c[:3, 3]) @ w2c[:3, :3]
+    arrays = [
+        means,
+        rng.normal(size=(n, 4)),
+        np.log(rng.uniform(0.005, 0.12, (n, 3))),
+        rng.normal(0.5, 1.8, n),  # some below the alpha threshold
+        rng.normal(0, 0.4, (n, (degree + 1) ** 2, 3)),
+    ]
+    return [np.ascontiguousarray(a, np.float32) for a in arrays], cam
+
+
+CASES = [(0, 0.0), (1, 0.3), (3, 0.3), (2, 0.0)]
+
+
+@pytest.mark.parametrize(("degree", "eps2d"), CASES)
+def test_the_fixed_projection_packs_the_rows_the_general_one_does(degree, eps2d):
+    (means, quats, log_scales, logits, sh), cam = _scene(3000, degree, seed=degree)
+    s = Settings.make(cam, degree, eps2d, 0.01, 1e10)
+    n = len(means)
+    ref = np.zeros((n, PROJ_COLS), np.float32)
+    ref_r = np.empty((n, 2), np.int32)
+    project_forward(means, quats, log_scales, logits, sh, degree, s.view, s.campos, s.intr,
+                    eps2d, s.near, s.far, ref, ref_r)  # fmt: skip
+    fv = fixed_view(means, quats, sh, s)
+    got = np.zeros((n, PROJ_COLS), np.float32)
+    got_r = np.empty((n, 2), np.int32)
+    from phgs_cli.raster import fixed
+
+    fixed.project(fv, log_scales, logits, sh[:, 0, :], got, got_r)
+    vis = ref_r[:, 0] > 0
+    assert 0.5 * n < vis.sum() < n  # culled ones present: behind, faint, off screen
+    np.testing.assert_array_equal(got_r, ref_r)
+    np.testing.assert_allclose(got[vis, : EY + 1], ref[vis, : EY + 1], rtol=2e-5, atol=2e-5)
+    np.testing.assert_allclose(got[vis, CR : CBL + 1], ref[vis, CR : CBL + 1], atol=1e-6)
+    # The binning in the view's order lists the same tiles, front to back, as sorting anew.
+    a = bin_gaussians(ref, ref_r, cam.width, cam.height)
+    b = bin_gaussians(got, got_r, cam.width, cam.height, fv.order)
+    for x, y in zip((a[0], a[2], a[3]), (b[0], b[2], b[3]), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize(("degree", "eps2d"), CASES)
+def test_the_fixed_render_and_gradients_match_the_general_kernels(degree, eps2d):
+    params, cam = _scene(2000, degree, seed=10 + degree)
+    means, quats, log_scales, logits, sh = params
+    s = Settings.make(cam, degree, eps2d, 0.01, 1e10)
+    ref = forward_numpy(*params, s)
+    fv = fixed_view(means, quats, sh, s)
+    dc = np.ascontiguousarray(sh[:, 0, :])
+    got = forward_fixed(fv, log_scales, logits, dc, cam.width, cam.height)
+    np.testing.assert_allclose(got["color"], ref["color"], atol=2e-5)
+    np.testing.assert_allclose(got["trans"], ref["trans"], atol=2e-5)
+    target = np.random.default_rng(degree).uniform(0, 1, ref["color"].shape).astype(np.float32)
+    v_color = ((2.0 / target.size) * (ref["color"] - target)).astype(np.float32)
+    zeros = np.zeros(target.shape[:2], np.float32)
+    g_ref = backward_numpy(params, ref, v_color, zeros, zeros, s)
+    g_scales, g_logits, g_dc = backward_fixed(fv, log_scales, logits, dc, ref, v_color,
+                                              cam.width, cam.height)  # fmt: skip
+    for got_g, want in ((g_scales, g_ref[2]), (g_logits, g_ref[3]), (g_dc, g_ref[4][:, 0])):
+        scale = np.abs(want).max()
+        assert scale > 0
+        np.testing.assert_allclose(got_g, want, atol=1e-4 * scale, rtol=1e-3)
+
+
+def test_a_strided_colour_view_reads_the_same_as_a_copy():
+    (means, quats, log_scales, logits, sh), cam = _scene(500, 1, seed=3, behind=False)
+    s = Settings.make(cam, 1, 0.3, 0.01, 1e10)
+    fv = fixed_view(means, quats, sh, s)
+    a = forward_fixed(fv, log_scales, logits, sh[:, 0, :], cam.width, cam.height)
+    b = forward_fixed(fv, log_scales, logits, sh[:, 0, :].copy(), cam.width, cam.height)
+    np.testing.assert_array_equal(a["color"], b["color"])
