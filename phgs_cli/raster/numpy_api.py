@@ -69,8 +69,9 @@ def forward_numpy(means, quats, log_scales, logits, sh, s: Settings):
     return _bin_and_composite(proj, radii, s.width, s.height)
 
 
-def _bin_and_composite(proj, radii, width, height, candidates=None):
-    """The pixel stage of a render from the packed projection (``forward_numpy``'s dict)."""
+def _bin_and_composite(proj, radii, width, height, candidates=None, weights=True):
+    """The pixel stage of a render from the packed projection (``forward_numpy``'s dict;
+    ``weights`` False: ``weight_sum`` None)."""
     n = proj.shape[0]
     with span("raster.bin"):
         order, proj_s, offsets, ids = bin_gaussians(proj, radii, width, height, candidates)
@@ -82,8 +83,10 @@ def _bin_and_composite(proj, radii, width, height, candidates=None):
     pair_w = np.zeros(ids.shape[0], np.float32)
     with span("raster.composite"):
         raster_forward(proj_s, offsets, ids, w, h, color, trans, depth, last, pair_w)
-    weight_sum = np.zeros(n, np.float64)
-    weight_sum[order] = reduce_pairs(ids, pair_w, len(order))[:, 0]
+    weight_sum = None
+    if weights:
+        weight_sum = np.zeros(n, np.float64)
+        weight_sum[order] = reduce_pairs(ids, pair_w, len(order))[:, 0]
     return {
         "color": color, "trans": trans, "depth": depth, "last": last, "radii": radii,
         "weight_sum": weight_sum, "proj": proj_s, "order": order, "offsets": offsets,
@@ -101,7 +104,8 @@ def fixed_view(means, quats, sh, s: Settings) -> FixedView:
 
 
 def forward_fixed(fv: FixedView, log_scales, logits, sh_dc, width: int, height: int):
-    """``forward_numpy`` where only scales, opacity and colour DC differ from ``fv``'s set.
+    """``forward_numpy`` where only scales, opacity and colour DC differ from ``fv``'s set
+    (``weight_sum`` None).
 
     Args:
         fv: the view's fixed part (:func:`phgs_cli.raster.fixed.prepare`).
@@ -112,7 +116,8 @@ def forward_fixed(fv: FixedView, log_scales, logits, sh_dc, width: int, height: 
     radii = np.empty((n, 2), np.int32)
     with span("raster.project"):
         fixed.project(fv, log_scales, logits, sh_dc, proj, radii)
-    return _bin_and_composite(proj, radii, width, height, fv.order)
+    # The fit reads no blending weights.
+    return _bin_and_composite(proj, radii, width, height, fv.order, weights=False)
 
 
 def backward_fixed(fv: FixedView, log_scales, logits, sh_dc, fwd, v_color, width, height):
