@@ -356,7 +356,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         if warnings:
             extra["warnings"] = warnings
         # The refiner rendered the pruned and the refined set at the source view already;
-        # clipped as evaluate.render clips.
+        # clipped as render_image clips.
         pruned_render = np.clip(refined.initial_render.astype(np.float64), 0.0, 1.0)
         out_render = np.clip(refined.render.astype(np.float64), 0.0, 1.0)
         pruned = refined.gaussians

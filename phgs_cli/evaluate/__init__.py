@@ -11,13 +11,6 @@ _EXPORTS = {
     "evaluate_gaussians": "phgs_cli.evaluate.quality",
     "evaluate_many": "phgs_cli.evaluate.quality",
     "lpips_status": "phgs_cli.evaluate.quality",
-    # Deprecated names, kept for one release: use phgs_cli.io.scene and phgs_cli.raster.
-    "View": "phgs_cli.io.scene",
-    "load_source": "phgs_cli.io.scene",
-    "load_targets": "phgs_cli.io.scene",
-    "scenes_of": "phgs_cli.io.scene",
-    "default_eps2d": "phgs_cli.raster",
-    "render": "phgs_cli.raster",
 }
 
 __all__ = ["evaluate", "evaluate_gaussians", "evaluate_many", "lpips_status"]
@@ -27,5 +20,4 @@ def __getattr__(name: str):
     mod = _EXPORTS.get(name)
     if mod is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    # ``render`` is the rasterizer's render_image under the name callers of this package know.
-    return getattr(import_module(mod), "render_image" if name == "render" else name)
+    return getattr(import_module(mod), name)
