@@ -2,44 +2,15 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
-import shutil
 
 import numpy as np
 import pytest
-from conftest import BASE_PROPS
+from helpers import BASE_PROPS, digest, ply_bytes, run
 
 from phgs_cli.cli import main
 
 PROPS = BASE_PROPS
-
-
-def ply_bytes(n_header: int, n_body: int, props=PROPS, values=None) -> bytes:
-    head = "ply\nformat binary_little_endian 1.0\n" + f"element vertex {n_header}\n"
-    head += "".join(f"property float {p}\n" for p in props) + "end_header\n"
-    if values is None:
-        values = np.random.default_rng(0).standard_normal((n_body, len(props)))
-        values[:, 2] = np.abs(values[:, 2]) + 1  # in front of the camera
-    return head.encode() + np.asarray(values, "<f4").tobytes()
-
-
-@pytest.fixture
-def scene(tmp_path, example_dir):
-    for name in ("source.png", "camera.json"):
-        shutil.copy(example_dir / name, tmp_path / name)
-    (tmp_path / "good.ply").write_bytes(ply_bytes(40, 40))
-    return tmp_path
-
-
-def run(capsys, *args):
-    code = main([str(a) for a in args])
-    cap = capsys.readouterr()
-    return code, cap.out, cap.err
-
-
-def digest(path):
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _nan_values():

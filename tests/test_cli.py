@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import random_gaussians
+from helpers import random_gaussians
 from plyfile import PlyData
 
 from phgs_cli.cli import main

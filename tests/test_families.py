@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import random_gaussians
+from helpers import random_gaussians
 
 from phgs_cli.synth.families import FamilyDraw, apply_family, draw_family
 from phgs_cli.synth.generate import generate_scene

@@ -18,16 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT
-from test_bad_input import digest, ply_bytes, run
-
-
-@pytest.fixture
-def scene(tmp_path, example_dir):
-    for name in ("source.png", "camera.json"):
-        shutil.copy(example_dir / name, tmp_path / name)
-    (tmp_path / "good.ply").write_bytes(ply_bytes(40, 40))
-    return tmp_path
+from helpers import ROOT, digest, ply_bytes, run
 
 
 def compact_args(scene, *extra, ply=None):

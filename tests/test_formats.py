@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import random_gaussians
+from helpers import random_gaussians
 
 from phgs_cli.cli import main
 from phgs_cli.gaussians import SH_C0, sigmoid

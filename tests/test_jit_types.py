@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from test_merge import make_set
+from helpers import make_set
 
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import backward, forward, gaussian_tensors, rasterize

@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 import pytest
+from helpers import logit, make_set
 
 from phgs_cli.errors import UsageError
-from phgs_cli.gaussians import GaussianSet
 from phgs_cli.reduce.merge import MergeOptions, covariances, merge_reduce, rotmat_to_quat
 
 P = 1.6075  # Thomsen's exponent, written out here independently of the module
@@ -16,23 +16,6 @@ P = 1.6075  # Thomsen's exponent, written out here independently of the module
 
 def thomsen_area(a, b, c):
     return 4 * math.pi * (((a * b) ** P + (a * c) ** P + (b * c) ** P) / 3) ** (1 / P)
-
-
-def logit(a):
-    return math.log(a / (1 - a))
-
-
-def make_set(means, log_scales, alphas, dc, quats=None, sh_rest=None):
-    n = len(means)
-    quats = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)) if quats is None else quats
-    return GaussianSet(
-        means=np.asarray(means, dtype=np.float32),
-        quats=np.asarray(quats, dtype=np.float32),
-        log_scales=np.asarray(log_scales, dtype=np.float32),
-        opacity_logits=np.asarray([logit(a) for a in alphas], dtype=np.float32),
-        sh_dc=np.asarray(dc, dtype=np.float32),
-        sh_rest=np.zeros((n, 0, 3), np.float32) if sh_rest is None else sh_rest,
-    )
 
 
 def full_cov(gs, i):

@@ -15,7 +15,7 @@ import os
 
 import numpy as np
 import pytest
-from conftest import random_gaussians
+from helpers import random_gaussians
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from ply_mutants import mutate

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import BASE_PROPS as BASE
+from helpers import BASE_PROPS as BASE
 from plyfile import PlyData
 
 from phgs_cli.cli import main

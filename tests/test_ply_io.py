@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import BASE_PROPS as BASE
-from conftest import random_gaussians
+from helpers import BASE_PROPS as BASE
+from helpers import random_gaussians
 from plyfile import PlyData
 
 from phgs_cli.io.ply import read_gaussians, read_ply, write_gaussians

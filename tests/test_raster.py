@@ -334,7 +334,7 @@ def test_eps2d_zero_matches_reference():
 
 
 def test_rasterize_gaussians_from_gaussian_set():
-    from conftest import random_gaussians
+    from helpers import random_gaussians
 
     gs = random_gaussians(200, k=3, seed=3)
     gs.means[:, :2] *= 0.5
@@ -352,7 +352,7 @@ def test_rasterize_gaussians_from_gaussian_set():
 
 
 def test_numpy_render_matches_the_torch_reference():
-    from conftest import random_gaussians
+    from helpers import random_gaussians
 
     from phgs_cli.raster.numpy_api import render_layers
 

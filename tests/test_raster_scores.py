@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from conftest import random_gaussians
+from helpers import random_gaussians
 
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera

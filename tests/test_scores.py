@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import random_gaussians
+from helpers import random_gaussians
 
 from phgs_cli.io.camera import Camera
 from phgs_cli.reduce.pixels import grid_layers, source_pixels

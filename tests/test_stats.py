@@ -46,7 +46,7 @@ def test_summary_counts_nan_and_inf_and_ignores_them():
 
 @pytest.mark.parametrize("fmt", ["binary_little_endian", "binary_big_endian", "ascii"])
 def test_file_stats_match_numpy_on_the_set(tmp_path, fmt):
-    from conftest import random_gaussians
+    from helpers import random_gaussians
 
     from phgs_cli.gaussians import sigmoid
     from phgs_cli.io.ply import read_ply, write_gaussians
@@ -83,7 +83,7 @@ def test_file_stats_match_numpy_on_the_set(tmp_path, fmt):
 
 
 def test_file_stats_count_invalid_gaussians(tmp_path):
-    from conftest import random_gaussians
+    from helpers import random_gaussians
 
     from phgs_cli.io.ply import write_gaussians
     from phgs_cli.stats import file_stats
