@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _installed import byte_compile  # noqa: E402 - benchmarks/ is on sys.path
+from installed import byte_compile  # noqa: E402 - benchmarks/ is on sys.path
 
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera, save_camera

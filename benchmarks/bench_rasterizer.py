@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _installed import byte_compile  # noqa: E402 - benchmarks/ is on sys.path
+from installed import byte_compile  # noqa: E402 - benchmarks/ is on sys.path
 
 from phgs_cli.io.camera import Camera
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _installed import byte_compile  # noqa: E402 - benchmarks/ is on sys.path
+from installed import byte_compile  # noqa: E402 - benchmarks/ is on sys.path
 
 from phgs_cli.evaluate import evaluate_gaussians
 from phgs_cli.io.ply import read_gaussians

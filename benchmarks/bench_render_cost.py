@@ -36,8 +36,12 @@ from bench_peers import DEFAULT_CACHE, phgs_cmd, score, splat_transform, timed  
 
 from phgs_cli.io.ply import read_gaussians  # noqa: E402
 from phgs_cli.io.scene import load_source, load_targets  # noqa: E402
-from phgs_cli.raster import FAR, NEAR, default_eps2d  # noqa: E402
-from phgs_cli.raster import _consts as consts  # noqa: E402
+from phgs_cli.raster import (  # noqa: E402
+    FAR,
+    NEAR,
+    consts,  # noqa: E402
+    default_eps2d,
+)
 from phgs_cli.raster.forward import (  # noqa: E402
     GATHER,
     live_rows,

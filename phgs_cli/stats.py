@@ -111,7 +111,7 @@ _PARAMS = (
 _CHUNK = 16384
 
 
-def _param_block(gs: GaussianSet, vertex=None) -> tuple[list[np.ndarray], np.ndarray, bool]:
+def param_block(gs: GaussianSet, vertex=None) -> tuple[list[np.ndarray], np.ndarray, bool]:
     """Every summarised value in contiguous rows, and whether all raw values are finite.
 
     Returns the parameters of ``_PARAMS``, activated, 14 rows ``[N]``; the ``f_rest`` values,
@@ -222,7 +222,7 @@ def file_stats(path: str | Path) -> dict:
 
         header, gs = as_ply(path, fmt)
     layout_id, layout = describe_layout(gs)
-    params, rest, raw_finite = _param_block(gs, header.element("vertex"))
+    params, rest, raw_finite = param_block(gs, header.element("vertex"))
     opac = params[3].copy()
     names = [name for name, *_ in _PARAMS]
     rows = list(params)

@@ -13,7 +13,7 @@ import torch
 
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import rasterize, rasterize_gaussians
-from phgs_cli.raster._torch_impl import project as torch_project
+from phgs_cli.raster.torch_impl import project as torch_project
 
 SH_C0 = 0.28209479177387814
 SH_C1 = 0.48860251190292

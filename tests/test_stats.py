@@ -50,7 +50,7 @@ def test_file_stats_match_numpy_on_the_set(tmp_path, fmt):
 
     from phgs_cli.gaussians import sigmoid
     from phgs_cli.io.ply import read_ply, write_gaussians
-    from phgs_cli.stats import _param_block, file_stats
+    from phgs_cli.stats import file_stats, param_block
 
     gs = random_gaussians(3001, k=3, seed=4, normals=True)
     path = tmp_path / "g.ply"
@@ -75,8 +75,8 @@ def test_file_stats_match_numpy_on_the_set(tmp_path, fmt):
 
     # The record-matrix fast path and the per-column path build the same block.
     header = read_ply(path)
-    fast = _param_block(gs, header.element("vertex"))
-    slow = _param_block(gs, None)
+    fast = param_block(gs, header.element("vertex"))
+    slow = param_block(gs, None)
     np.testing.assert_array_equal(np.stack(fast[0]), np.stack(slow[0]))
     np.testing.assert_array_equal(fast[1], slow[1])
     assert fast[2] and slow[2]

@@ -320,9 +320,9 @@ def test_layer1_duplicates_walls_when_nothing_is_behind(small_scene):
 def test_every_seed_lays_out_a_scene():
     # Train seeds 121 and 146 drew a cabinet too large for the room's free floor and raised
     # "high - low < 0" in phgs synth; every seed of a split must give a scene.
-    from phgs_cli.synth.generate import _streams
+    from phgs_cli.synth.generate import rng_streams
 
     seeds = [*range(0, 400), *SPLITS["val"][:100], *SPLITS["test"][:100]]
     for seed in seeds:
-        scene = random_scene(_streams(seed)["scene"])
+        scene = random_scene(rng_streams(seed)["scene"])
         assert len(scene.primitives) > 1, seed

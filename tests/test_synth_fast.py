@@ -6,7 +6,7 @@ import pytest
 from phgs_cli.io.camera import Camera
 from phgs_cli.synth import generate as G
 from phgs_cli.synth import kernels, noise
-from phgs_cli.synth.raycast import _texture_lut, camera_rays, cast, shade, shade_numpy
+from phgs_cli.synth.raycast import camera_rays, cast, shade, shade_numpy, texture_lut
 from phgs_cli.synth.scene import random_scene
 from phgs_cli.synth.textures import KINDS, random_texture
 
@@ -75,7 +75,7 @@ def test_group_by_texture_is_a_stable_argsort():
     packed = kernels.pack(scene.primitives)
     o3 = np.ascontiguousarray(np.broadcast_to(o, d.shape))
     normal, face, uv = kernels.surface_info(*packed, o3, np.ascontiguousarray(d), hits.t, hits.prim)
-    lut_off, lut, nface = _texture_lut(scene)
+    lut_off, lut, nface = texture_lut(scene)
     order, bounds, uv_sorted = kernels.group_by_texture(
         hits.prim, face, uv, lut_off, lut, nface, len(scene.textures)
     )

@@ -10,7 +10,7 @@ from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera, load_camera
 from phgs_cli.io.image import load_image
 from phgs_cli.io.ply import read_gaussians
-from phgs_cli.raster import _consts as consts
+from phgs_cli.raster import consts
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays
 from phgs_cli.raster.project import CA, CB, CC, MX, MY, OP
 from phgs_cli.raster.visibility import pixel_enders, unseen_in

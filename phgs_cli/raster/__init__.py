@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from phgs_cli.raster._consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS, FAR, NEAR, SHARP_EPS2D
+from phgs_cli.raster.consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS, FAR, NEAR, SHARP_EPS2D
 
 if TYPE_CHECKING:  # torch is imported by the calls that take tensors, not by this package
     import torch
@@ -103,7 +103,7 @@ def rasterize(
 
     degree = sh_degree_of(sh, sh_degree)
     if backend == "torch":
-        from phgs_cli.raster._torch_impl import rasterize_torch
+        from phgs_cli.raster.torch_impl import rasterize_torch
 
         image, alpha, depth, radii, wsum = rasterize_torch(
             means, quats, log_scales, opacity_logits, sh, camera, sh_degree=degree,

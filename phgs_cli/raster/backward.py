@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from phgs_cli.parallel import for_chunks
-from phgs_cli.raster import _consts as consts
+from phgs_cli.raster import consts
 from phgs_cli.raster.forward import (
     F_AMAX,
     F_AMIN,

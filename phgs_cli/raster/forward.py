@@ -22,8 +22,8 @@ import numpy as np
 from numba import njit
 
 from phgs_cli.parallel import for_chunks
-from phgs_cli.raster import _consts as consts
-from phgs_cli.raster._fastmath import exp_neg
+from phgs_cli.raster import consts
+from phgs_cli.raster.fastmath import exp_neg
 from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP, PROJ_COLS
 
 TILE = consts.TILE

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from phgs_cli.profiling import span
-from phgs_cli.raster._consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS
 from phgs_cli.raster.backward import N_GRAD, raster_backward, reduce_gradients
+from phgs_cli.raster.consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS
 from phgs_cli.raster.forward import raster_forward, reduce_pairs
 from phgs_cli.raster.project import PROJ_COLS, project_backward, project_forward
 from phgs_cli.raster.tiles import bin_gaussians

@@ -1,7 +1,7 @@
 """Per-Gaussian EWA projection and SH colour (numba), forward and hand-written backward.
 
 Per-Gaussian arithmetic runs in float64 (it is a small share of the time) and is stored in
-float32 for the pixel kernels. Conventions are gsplat 1.5.3's; see ``_torch_impl.project``.
+float32 for the pixel kernels. Conventions are gsplat 1.5.3's; see ``torch_impl.project``.
 The backward recomputes the forward quantities instead of storing them, so the forward writes
 only what the pixel kernels read.
 """
@@ -15,7 +15,7 @@ from numba import njit
 
 from phgs_cli.gaussians import rotmat_entries
 from phgs_cli.parallel import for_ranges
-from phgs_cli.raster import _consts as consts
+from phgs_cli.raster import consts
 from phgs_cli.raster.sh import sh_basis, sh_basis_vjp
 
 # Columns of the packed [N, 16] float32 array the tile kernels read (one 64-byte row each).

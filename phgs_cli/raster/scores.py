@@ -26,9 +26,9 @@ import math
 import numpy as np
 from numba import njit
 
-from phgs_cli.raster import _consts as consts
-from phgs_cli.raster._consts import DEFAULT_EPS2D
+from phgs_cli.raster import consts
 from phgs_cli.raster.backward import N_GRAD
+from phgs_cli.raster.consts import DEFAULT_EPS2D
 from phgs_cli.raster.forward import reduce_pairs, tile_box, tile_rows
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays
 from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, EX, EY, MX, MY, OP, project_backward

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from numba import njit
 
-from phgs_cli.raster import _consts as consts
+from phgs_cli.raster import consts
 
 C0, C1 = consts.SH_C0, consts.SH_C1
 C2XY, C2ZZ, C2K, C2XX = consts.SH_C2_XY, consts.SH_C2_ZZ, consts.SH_C2_K, consts.SH_C2_XX

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from phgs_cli.parallel import for_chunks, for_ranges
-from phgs_cli.raster._consts import TILE
+from phgs_cli.raster.consts import TILE
 from phgs_cli.raster.project import CA, CB, CC, DZ, EX, EY, MX, MY, SMAX
 
 

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from phgs_cli.parallel import for_ranges
-from phgs_cli.raster import _consts as consts
+from phgs_cli.raster import consts
 from phgs_cli.raster.forward import pixel_alpha, tile_box
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays
 from phgs_cli.raster.project import CA, CB, CC, MX, MY, OP

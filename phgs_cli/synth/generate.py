@@ -64,7 +64,7 @@ def write_png(path: Path, img: np.ndarray) -> None:
         raise OutputError("cannot write image", path)
 
 
-def _streams(seed: int) -> dict[str, np.random.Generator]:
+def rng_streams(seed: int) -> dict[str, np.random.Generator]:
     # Independent streams: changing how many numbers one stage draws leaves the others alone.
     # "family" came last: spawned children depend on their index only, so the others kept
     # their streams.
@@ -134,7 +134,7 @@ def generate_scene(
     style = style or BackboneStyle()
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
-    rng = _streams(seed)
+    rng = rng_streams(seed)
     draw = None
     if family in DRAWN_FAMILIES:
         draw = draw_family(rng["family"])

@@ -67,10 +67,10 @@ def _nearest_numba(scene, o, d, after, exclude) -> tuple[np.ndarray, np.ndarray]
 def prepare(scene) -> None:
     """Pack the scene for the kernels now (before threads share it)."""
     _packed(scene)
-    _texture_lut(scene)
+    texture_lut(scene)
 
 
-def _texture_lut(scene):
+def texture_lut(scene):
     lut = scene.__dict__.get("_texture_lut")
     if lut is None:
         lut_off = np.cumsum([0] + [len(p.textures) for p in scene.primitives])
@@ -112,7 +112,7 @@ def _cast_chunk(scene, o, d, after, exclude, reference: bool = False) -> Hits:
         normal, face, uv = kernels.surface_info(*_packed(scene), o, d, t, prim)
     albedo = np.zeros((m, 3))
     # One texture per (primitive, face): gather the rays of each and evaluate once.
-    lut_off, lut, nface = _texture_lut(scene)
+    lut_off, lut, nface = texture_lut(scene)
     if reference:
         tex_id = np.full(m, -1, np.int64)
         hit = prim >= 0

@@ -15,8 +15,8 @@ import torch
 import torch.nn.functional as F
 
 from phgs_cli.gaussians import rotmat_entries
-from phgs_cli.raster import _consts as consts
-from phgs_cli.raster._consts import DEFAULT_EPS2D
+from phgs_cli.raster import consts
+from phgs_cli.raster.consts import DEFAULT_EPS2D
 
 
 def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
