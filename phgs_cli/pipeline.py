@@ -408,8 +408,9 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
 def _outside_trained_ratios(ratio: float, meta: dict[str, str]) -> str | None:
     """A warning when refining above the keep ratios the weights were trained at.
 
-    The bundled refiner, trained at 0.25-0.75, lowers PSNR at r = 0.9 (-0.14 dB at T=4 on the
-    test scenes), so a ratio more than 0.05 above the highest trained one is flagged.
+    The bundled refiner, trained at 0.25-0.75, lowers PSNR at r = 0.9 on the test scenes
+    (benchmarks/results/refiner_2180_vs_2080_test30_r09_256x384.md), so a ratio more than 0.05
+    above the highest trained one is flagged.
     """
     try:
         trained = [float(r) for r in json.loads(meta.get("keep_ratios", "[]"))]

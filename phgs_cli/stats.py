@@ -162,7 +162,7 @@ def _map_threads(fn, items: list) -> list:
 
     numpy's sorts and reductions release the GIL, so the rows of a large file are
     summarised on every core. Plain threads rather than ``concurrent.futures``, whose import
-    alone costs ~10 ms of the start-up this command is timed on.
+    would add to the start-up this command is timed on.
     """
     import threading
 

@@ -27,7 +27,7 @@ def load_image(path: str | Path, max_megapixels: float = DEFAULT_MAX_MEGAPIXELS)
     Raises:
         ImageError: missing, undecodable, too large, or NaN / Inf in a float image.
     """
-    import cv2  # noqa: PLC0415 - cv2 costs ~0.1 s to import; only commands with images pay it
+    import cv2  # noqa: PLC0415 - cv2 is slow to import; only commands with images pay it
 
     path = str(path)
     if not Path(path).is_file():

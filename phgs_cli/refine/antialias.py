@@ -1,11 +1,14 @@
 """Footprints widened to the source view's pixel: Mip-Splatting's 3D smoothing filter.
 
-A file rendered without 2D dilation (SHARP layout, eps2d 0) keeps Gaussians far smaller than
-a pixel (1,179,648 of them for a 384x256 source view). At the source view they were fitted
-to, that is harmless; at a novel view each one samples the image at a single point, and the
-render aliases. Mip-Splatting (Yu et al., CVPR 2024) bounds every Gaussian's size from below
-by the sampling rate of the views it was trained from: it adds an isotropic variance of
-``s * (z / f)^2`` to each covariance (``z`` the depth, ``f`` the focal length in pixels, ``s``
+A backbone's Gaussians are fitted to one view, and many are smaller than a pixel there; in a
+file rendered without 2D dilation (SHARP layout, eps2d 0) nearly all are. At the source view
+that is harmless; at a novel view each one samples the image at a single point, and the
+render aliases. The fit widens every reduced set, dilated or not, before it starts
+(``FitOptions.antialias``, :mod:`phgs_cli.refine.fit`); 0 turns the widening off.
+
+Mip-Splatting (Yu et al., CVPR 2024) bounds every Gaussian's size from below by the sampling
+rate of the views it was trained from: it adds an isotropic variance of ``s * (z / f)^2`` to
+each covariance (``z`` the depth, ``f`` the focal length in pixels, ``s``
 = 0.2 px^2), which a rotation leaves unchanged: ``R diag(s_i^2) R^T + v I`` is
 ``R diag(s_i^2 + v) R^T``. Here the one view is the source camera and the widening is given
 as a standard deviation in its pixels.
@@ -26,9 +29,9 @@ from phgs_cli.errors import UsageError
 from phgs_cli.gaussians import GaussianSet, logit, sigmoid
 from phgs_cli.io.camera import Camera
 
-# Standard deviation, in source-view pixels, of the widening that files rendered without
-# dilation get by default: near Mip-Splatting's sqrt(0.2) = 0.45 px, and best of 0.3 / 0.5 /
-# 0.8 px on SHARP-layout train scenes (at r = 0.1, +0.06-0.08 dB at the target views).
+# Standard deviation, in source-view pixels, of the widening every reduced set gets by
+# default: near Mip-Splatting's sqrt(0.2) = 0.45 px, and the best of 0.3 / 0.5 / 0.8 px at the
+# target views of SHARP-layout train scenes (docs/how-it-works.md).
 DEFAULT_ANTIALIAS_PX = 0.5
 
 

@@ -1,38 +1,24 @@
 """Test-time fitting: a few Adam steps on the reduced set at the source view and beside it.
 
-The training-free counterpart of the learned refiner: the rasterizer's backward gives the
-gradient of the image error with respect to every kept Gaussian's colour, opacity and scales,
-and a few dozen Adam steps pull the reduced set back towards its targets. Means and rotations
-stay fixed: one view cannot tell a move along the ray from a change of size.
+The training-free counterpart of the learned refiner. The rasterizer's backward gives the
+gradient of the image error with respect to every kept Gaussian's colour, opacity and scales;
+means and rotations stay fixed, since one view cannot tell a move along the ray from a change
+of size. The targets are the source image at the source camera and the dense set's own
+renders at a few cameras beside it: fitted to one view alone, a reduced set trades the novel
+views away for the source. The steps visit the views in turn, so a step costs one render.
 
-The targets are the source image at the source camera and, at a few cameras moved a short way
-beside it, the dense set's own renders. Fitted to the source view alone, the reduced set learns
-that one view (on SHARP-layout scenes it then scores below the unfitted merge at novel views);
-the dense set's renders beside it say what the reduction should still look like off the
-source view, which it must not trade away for the last fraction of a dB at the source. The
-steps visit the views in turn, so a step costs one render whatever the number of views.
-
-The image terms leave a Gaussian's size all but free where it barely changes the picture
-(overlapped by others, behind a surface, inside a flat patch), and every pixel of extent costs
-the renderer a tile at every view. A small pull on each Gaussian's extent in source-view
-pixels (the footprint term) makes those Gaussians as small as the image allows: on Flash3D-
-layout scenes at r = 0.5 it takes the 0.5 px widening's 2.5% of extra Gaussian-tile pairs back
-and keeps most of what the widening gains at novel views.
-
-Where the image terms are exactly zero at every view the fit renders (a Gaussian behind the
-surfaces from all of them, inside all of their frusta), nothing opposes that pull, yet 20
-Adam steps at the scales' rate make such a Gaussian only about 10% smaller; once the fit
-ends it is scaled by ``UNSEEN_SHRINK`` at once. The renders at those views stay the same
-bit for bit (:mod:`phgs_cli.raster.visibility`); a renderer walks such a Gaussian wherever
-it lies in front of a tile's slowest pixel, and a smaller one lies in fewer tiles.
-
-The iterate kept is the one closest to the source image among those rendered at the source
-view, the set as given included, so the fit never writes a set that matches the source image
-worse than the reduction it started from.
+The image terms leave a Gaussian's size all but free where it barely changes the picture, and
+every pixel of extent is a tile to composite at every view: a small pull on each extent (the
+footprint term) makes those Gaussians as small as the image allows, and the ones no fit view
+shows at all are scaled by ``UNSEEN_SHRINK`` once the fit ends (their renders stay the same
+bit for bit, :mod:`phgs_cli.raster.visibility`). The iterate kept is the one closest to the
+source image, the set as given included, so the fit never writes a set that matches it worse
+than the reduction it started from.
 
 The loop runs on the numpy kernels and a numpy Adam (torch's update rule), so the default
 ``phgs compact`` never imports torch; ``backend="torch"`` runs the same fit through
-``torch.autograd`` and ``torch.optim.Adam``, the reference the tests compare against.
+``torch.autograd`` and ``torch.optim.Adam``, the reference the tests compare against. The
+fit's figures are in docs/how-it-works.md.
 """
 
 from __future__ import annotations
@@ -59,14 +45,14 @@ _NEARBY_DIRECTIONS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (
 MAX_NEARBY_VIEWS = len(_NEARBY_DIRECTIONS)
 MAX_ANTIALIAS_PX = 4.0
 # Weight of the footprint term: one source-view pixel more extent on one Gaussian costs as much
-# as this much more squared error on one image sample. Of 1e-4 / 3e-4 / 1e-3 / 2e-3 / 1e-2 on
-# Flash3D-layout and slambook2 scenes at r = 0.5, the weakest that leaves fewer Gaussian-tile
-# pairs than splat-transform's output with the widening on (1e-3: as many; 1e-2: -0.15 dB).
+# as this much more squared error on one image sample. The weakest weight tried that leaves
+# fewer Gaussian-tile pairs than splat-transform's output with the widening on; heavier ones
+# cost target-view PSNR (docs/how-it-works.md).
 DEFAULT_FOOTPRINT_WEIGHT = 2e-3
-# Scale factor for the Gaussians no fit view shows, under the footprint term (module doc).
-# On two Flash3D-layout and two slambook2 scenes at r = 0.5, 0.5 / 0.25 / 0.1 left the
-# target-view PSNR the same to 4 decimals and walked 1.0-1.9% / 1.3-2.3% / 1.4-2.5% fewer
-# kernel entries than none.
+# Scale factor for the Gaussians no fit view shows, under the footprint term (module doc):
+# their renders stay the same bit for bit, and smaller ones lie in fewer tiles; of the factors
+# tried none changed the target views, and smaller ones saved little more
+# (docs/how-it-works.md).
 UNSEEN_SHRINK = 0.25
 
 
@@ -319,8 +305,8 @@ def fit_source_view(
     # The widened set is where the fit starts and what it may fall back to (iterate 0): the
     # widening trades some source-view PSNR for novel views by design. What is written is
     # never below the set as given at the source view, though: where the fit cannot win the
-    # widening's cost back (SHARP-layout files at r = 0.75 ended 2.4-4.6 dB below the merged
-    # set there), the set as given is fitted instead.
+    # widening's cost back (SHARP-layout files at high keep ratios, docs/how-it-works.md),
+    # the set as given is fitted instead.
     with span("fit.widen"):
         widened = widen_footprints(gs, camera, width)
     fitted = run(widened, views, options, eps2d, on_step)

@@ -103,7 +103,7 @@ def generate_scene(
         preset: ``flash3d`` (padded grid, K=2, SH 1) or ``sharp`` (768x768x2, SHARP layout).
         size: ``(height, width)`` of the source and target views.
         n_targets: number of target views (at least 4 for the benchmark).
-        fit_steps: optimiser steps of the brief fit (0: none, about 15x faster but the
+        fit_steps: optimiser steps of the brief fit (0: none, much faster but the
             backbone then renders blurrier than a trained one), see :mod:`phgs_cli.synth.fit`.
         supersample: rays per pixel along each axis for the ground-truth views.
         style: backbone simulation knobs.

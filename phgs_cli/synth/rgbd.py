@@ -167,9 +167,9 @@ def rgbd_gaussians(
     log_z = np.log(fill_depth(depth)).astype(np.float32)
     log_z = cv2.copyMakeBorder(log_z, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
     # A sensor's depth is quantised: neighbours tie, and the fit then leans on an exact
-    # front-to-back order that a 0.1% move breaks (source view 31.2 -> 27.2 dB on a 7-Scenes
-    # frame). A CNN's depth is soft across edges and noisy per Gaussian; so is this one, with
-    # the simulated backbone's settings.
+    # front-to-back order that a 0.1% move breaks (the source view's PSNR drops by several dB
+    # on a 7-Scenes frame). A CNN's depth is soft across edges and noisy per Gaussian; so is
+    # this one, with the simulated backbone's settings.
     if style.depth_edge_blur > 0:
         log_z = cv2.GaussianBlur(
             log_z, (0, 0), style.depth_edge_blur, borderType=cv2.BORDER_REPLICATE
