@@ -270,7 +270,7 @@ def test_debug_shows_traceback(tmp_path):
             ["--resume", "{tmp}/dict.ckpt"],
             "{tmp}/dict.ckpt: checkpoint is a pickle (torch.save) file; phgs never unpickles "
             "files (they can run code): convert a file you trust with "
-            "benchmarks/convert_checkpoint.py",
+            "scripts/convert_checkpoint.py",
         ),
         (["--train-steps", "0"], "--train-steps and --batch must be at least 1"),
         (["--steps", "0"], "--train-steps and --batch must be at least 1"),

@@ -73,7 +73,7 @@ def _pickles(tmp_path) -> dict[str, Path]:
 
 PICKLE_MSG = (
     "{what} is a pickle (torch.save) file; phgs never unpickles files (they can run code): "
-    "convert a file you trust with benchmarks/convert_checkpoint.py"
+    "convert a file you trust with scripts/convert_checkpoint.py"
 )
 
 
@@ -130,30 +130,23 @@ def test_a_safetensors_header_whose_length_starts_like_a_pickle_loads(tmp_path, 
     assert info.value.message == "not a safetensors weights file (bad header length)"
 
 
-@pytest.mark.parametrize(
-    "ckpt, weights, step",
-    [
-        ("refiner.ckpt", "refiner.safetensors", 2180),
-        ("refiner_merge.ckpt", "refiner_merge.safetensors", 160),
-    ],
-)
-def test_the_bundled_checkpoints_are_safetensors_and_hold_the_bundled_weights(ckpt, weights, step):
-    from safetensors.torch import load_file
+@pytest.fixture(scope="module")
+def ckpt_2180(tmp_path_factory) -> Path:
+    """A training checkpoint of the default refiner at step 2180, as ``phgs train`` writes."""
+    import random
 
-    from phgs_cli.refine.checkpoint import load_checkpoint
+    import torch
 
-    path = ROOT / "checkpoints" / ckpt
-    assert path.read_bytes()[8:9] == b"{"  # a safetensors header, no pickle
-    state = load_checkpoint(path)
-    assert state["step"] == step and state["config"]["hidden"] == 128
-    # The bundled weights are the checkpoint's model: the same tensors, bit for bit.
-    bundled = load_file(str(ROOT / "weights" / weights))
-    assert sorted(bundled) == sorted(state["model"])
-    for k, v in bundled.items():
-        assert np.array_equal(v.numpy(), state["model"][k].numpy()), k
-    adam = state["optimizer"]["state"]
-    assert {int(s["step"]) for s in adam.values()} == {step}
-    assert state["optimizer"]["param_groups"][0]["betas"] == (0.9, 0.999)
+    from phgs_cli.refine import RefinerModel
+    from phgs_cli.refine.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)
+    model = RefinerModel()
+    opt = torch.optim.Adam(model.parameters(), lr=3e-4)
+    rngs = (random.Random(0).getstate(), torch.get_rng_state())
+    path = tmp_path_factory.mktemp("ckpt") / "refiner.ckpt"
+    save_checkpoint(path, model, opt, 2180, rngs, {})
+    return path
 
 
 def test_a_checkpoint_round_trips_model_adam_and_rng(tmp_path):
@@ -482,14 +475,16 @@ def test_a_failing_report_leaves_no_ply_either(scene, capsys, monkeypatch):
          "{tmp}/no/c.ckpt: checkpoint folder '{tmp}/no' does not exist"),
         (["--log", "{tmp}/w.safetensors"], 1,
          "{tmp}/w.safetensors: log is the same file as the output ({tmp}/w.safetensors)"),
-        (["--resume", "{bundled}", "--steps", "100"], 2,
+        (["--resume", "{ckpt}", "--steps", "100"], 2,
          "the checkpoint is at step 2180, past --steps 100: pass --steps 2180 to write its "
          "weights, more to train on"),
     ],
 )  # fmt: skip
-def test_train_bad_arguments_are_one_line(example_dir, tmp_path, capsys, extra, code, message):
+def test_train_bad_arguments_are_one_line(
+    example_dir, tmp_path, capsys, ckpt_2180, extra, code, message
+):
     (tmp_path / "old.csv").write_text("step\n")
-    fmt = {"tmp": tmp_path, "bundled": ROOT / "checkpoints" / "refiner.ckpt"}
+    fmt = {"tmp": tmp_path, "ckpt": ckpt_2180}
     args = [a.format(**fmt) for a in extra]
     got, out, err = run(capsys, "train", example_dir, "--out", tmp_path / "w.safetensors", *args)
     assert (got, out, err) == (code, "", f"phgs: {message.format(**fmt)}\n")
@@ -515,10 +510,10 @@ def test_train_out_paths(example_dir, tmp_path, capsys, case):
     assert digest(scene_copy / "dense.ply") == before
 
 
-def test_a_checkpoint_with_a_hostile_config_is_one_line(example_dir, tmp_path, capsys):
+def test_a_checkpoint_with_a_hostile_config_is_one_line(example_dir, tmp_path, capsys, ckpt_2180):
     from phgs_cli.refine.checkpoint import load_checkpoint, write_checkpoint
 
-    state = load_checkpoint(ROOT / "checkpoints" / "refiner.ckpt")
+    state = load_checkpoint(ckpt_2180)
     for config, why in [
         ({"feat_dim": 64, "hidden": -3}, "config hidden must be an integer in 1..8192, got -3"),
         ({"feat_dim": "64", "hidden": 128},

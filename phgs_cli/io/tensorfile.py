@@ -17,7 +17,7 @@ from phgs_cli.errors import PhgsError
 
 # A safetensors header is JSON; even a large model's is a few hundred KB.
 MAX_HEADER_BYTES = 100 * 1024 * 1024
-CONVERT_HINT = "convert a file you trust with benchmarks/convert_checkpoint.py"
+CONVERT_HINT = "convert a file you trust with scripts/convert_checkpoint.py"
 _DTYPE_BYTES = {
     "BOOL": 1, "U8": 1, "I8": 1, "F8_E5M2": 1, "F8_E4M3": 1, "I16": 2, "U16": 2, "F16": 2,
     "BF16": 2, "I32": 4, "U32": 4, "F32": 4, "I64": 8, "U64": 8, "F64": 8,

@@ -9,7 +9,7 @@ checkpoint's step with the new width.
 
 Usage::
 
-    python benchmarks/widen_refiner.py checkpoints/refiner.ckpt w256.ckpt --hidden 256
+    python scripts/widen_refiner.py refiner.ckpt w256.ckpt --hidden 256
     phgs train mix.json --out w256.safetensors --steps 2600 --run-steps 120 \\
         --resume w256.ckpt --checkpoint w256.ckpt
 """

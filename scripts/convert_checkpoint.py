@@ -11,8 +11,8 @@ run it only on files you made or trust:
 
 Usage::
 
-    python benchmarks/convert_checkpoint.py --trust old.ckpt new.ckpt
-    python benchmarks/convert_checkpoint.py --state-dict vgg16-397923af.pth vgg16.safetensors
+    python scripts/convert_checkpoint.py --trust old.ckpt new.ckpt
+    python scripts/convert_checkpoint.py --state-dict vgg16-397923af.pth vgg16.safetensors
 """
 
 from __future__ import annotations
