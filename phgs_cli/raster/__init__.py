@@ -4,7 +4,7 @@
 opacity logits and SH coefficients); ``rasterize_gaussians`` renders a
 :class:`~phgs_cli.gaussians.GaussianSet`. Backends: ``"numba"`` (compiled tile kernels, the
 default for CPU tensors) and ``"torch"`` (a slow pure-PyTorch twin for tests; any dtype).
-See ``DESIGN.md``, "Rasterizer conventions", for the exact rules both follow.
+See docs/conventions.md, "Rasterizer", for the exact rules both follow.
 """
 
 from __future__ import annotations

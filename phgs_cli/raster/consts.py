@@ -27,5 +27,5 @@ SH_C3_D0 = 1.119528997770346
 DEFAULT_EPS2D = 0.3
 SHARP_EPS2D = 0.0
 
-# Clipping planes (DESIGN.md): Gaussians nearer than NEAR or farther than FAR are culled.
+# Clipping planes (docs/conventions.md): Gaussians nearer than NEAR or farther than FAR are culled.
 NEAR, FAR = 0.01, 1e10

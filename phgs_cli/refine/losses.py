@@ -1,4 +1,4 @@
-"""Training losses in torch: MSE and D-SSIM (LPIPS's stand-in, see DESIGN.md)."""
+"""Training losses in torch: MSE and D-SSIM (LPIPS's stand-in, see docs/conventions.md)."""
 
 from __future__ import annotations
 
