@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from phgs_cli.parallel import for_ranges
-from phgs_cli.raster import _consts as consts
+from phgs_cli.raster import consts
 from phgs_cli.raster.project import (
     PROJ_COLS,
     camera_point,

@@ -64,7 +64,7 @@ def write_png(path: Path, img: np.ndarray) -> None:
         raise OutputError("cannot write image", path)
 
 
-def _streams(seed: int) -> dict[str, np.random.Generator]:
+def rng_streams(seed: int) -> dict[str, np.random.Generator]:
     # Independent streams: changing how many numbers one stage draws leaves the others alone.
     # "family" came last: spawned children depend on their index only, so the others kept
     # their streams.
@@ -103,7 +103,7 @@ def generate_scene(
         preset: ``flash3d`` (padded grid, K=2, SH 1) or ``sharp`` (768x768x2, SHARP layout).
         size: ``(height, width)`` of the source and target views.
         n_targets: number of target views (at least 4 for the benchmark).
-        fit_steps: optimiser steps of the brief fit (0: none, about 15x faster but the
+        fit_steps: optimiser steps of the brief fit (0: none, much faster but the
             backbone then renders blurrier than a trained one), see :mod:`phgs_cli.synth.fit`.
         supersample: rays per pixel along each axis for the ground-truth views.
         style: backbone simulation knobs.
@@ -134,7 +134,7 @@ def generate_scene(
     style = style or BackboneStyle()
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
-    rng = _streams(seed)
+    rng = rng_streams(seed)
     draw = None
     if family in DRAWN_FAMILIES:
         draw = draw_family(rng["family"])
