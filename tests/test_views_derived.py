@@ -84,6 +84,19 @@ def test_a_few_gaussians_off_their_rays_still_make_a_grid():
     assert_camera(fit.camera, padded, rtol=1e-3)
 
 
+def test_two_views_concatenated_give_the_first_views_camera():
+    us, vs = pixel_grid(CAM)
+    (first,) = layers(CAM, us, vs, 1)
+    (second,) = layers(CAM, us, vs, 1, seed=4)
+    # The second view's grid in the first one's frame: turned 10 degrees, moved sideways.
+    t = np.radians(10)
+    rot = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
+    views = derive_views(np.concatenate([first, second @ rot.T + [0.3, 0, 0]]))
+    assert views.source == "grid"
+    assert_camera(views[0].camera, CAM)
+    assert "2 blocks of cells, 1 on the first block's rays" in views.notes[0]
+
+
 def test_reordered_or_mirrored_files_are_no_grid():
     us, vs = pixel_grid(CAM)
     means = np.concatenate(layers(CAM, us, vs, 2))

@@ -13,7 +13,9 @@ The rules, tried in this order (:func:`derive_views`):
    interleaved per pixel (``(h, w, k)``). The camera returned covers the whole grid (a padded
    grid, as Flash3D writes, gives a camera wider than the photo by the padding) with square
    pixels (a grid stretched over a wider photo, as SHARP's 768 x 768, is given the photo's
-   aspect ratio). A file whose rows were reordered is no grid.
+   aspect ratio). A file whose rows were reordered is no grid. Several views' grids
+   concatenated (multi-view backbones, all in the first view's frame) give the first view's
+   camera; the other blocks are counted as off its rays.
 2. **Origin.** Almost every centre in front of the origin (z > 0), the nearest of them (2nd
    percentile) at least a twentieth of the median depth away, and spread over a field of view
    wider than 30 degrees: a backbone's output in its camera frame, rows reordered. One camera
@@ -286,9 +288,14 @@ def derive_views(means: np.ndarray, size: int = DEFAULT_SIZE) -> Views:
     grid = detect_grid(m)
     if grid is not None:
         cam = grid.camera
-        layers = f"{grid.blocks * grid.interleave} per cell"
+        layers = f"{grid.blocks * grid.interleave} Gaussians per cell"
         if grid.fitted_blocks < grid.blocks:
-            layers += f"; {grid.blocks - grid.fitted_blocks} of {grid.blocks} blocks off its rays"
+            # Feed-forward models of several views concatenate one grid per view; the others
+            # are in the first view's world, off its rays, and get no camera of their own.
+            layers = (
+                f"{grid.blocks} blocks of cells, {grid.fitted_blocks} on the first block's "
+                "rays; the others (another view's grid?) get no camera"
+            )
         note = (
             f"camera derived from the per-pixel grid in the file's order: {grid.cols}x{grid.rows} "
             f"cells ({layers}), {cam.width}x{cam.height} at fx {cam.fx:.4g}"
