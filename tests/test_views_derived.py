@@ -153,6 +153,14 @@ def test_object_gets_cameras_around_it_that_see_all_of_it():
         assert project_inside(v.camera, pts).mean() > 0.95
 
 
+def test_a_large_object_is_judged_on_a_sample():
+    pts = torus(np.array([0.0, 0.0, -4.0]), n=260_000, seed=5)
+    views = derive_views(pts, size=64)
+    assert views.source == "orbit"
+    for v in views:
+        assert project_inside(v.camera, pts).mean() > 0.95
+
+
 def box_walls(centre, size, n=6000, seed=0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     pts = rng.uniform(-0.5, 0.5, (n, 3))

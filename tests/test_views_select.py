@@ -118,7 +118,7 @@ def test_attach_images_rules(tmp_path):
     assert out.notes == (
         f"photos: 6 of 9 found in {tmp_path}",
         "2 cameras have no photo there ('missing', '00009'): fitted to the dense render instead",
-        "1 cameras match several files ('dup'): fitted to the dense render instead",
+        "1 camera matches several files ('dup'): fitted to the dense render instead",
     )
 
 

@@ -61,6 +61,7 @@ GRID_HEAD = 1 << 16
 GRID_MIN_SHARE = 0.8
 GRID_SAMPLE = 20_000
 MAX_INTERLEAVE = 4
+ANALYSIS_SAMPLE = 200_000
 
 
 @dataclass(frozen=True)
@@ -301,7 +302,12 @@ def derive_views(means: np.ndarray, size: int = DEFAULT_SIZE) -> Views:
             f"cells ({layers}), {cam.width}x{cam.height} at fx {cam.fx:.4g}"
         )
         return Views([SourceView(cam, None, "grid camera")], "grid", (note,))
-    pts = m[finite].astype(np.float64)
+    pts = m[finite]
+    if len(pts) > ANALYSIS_SAMPLE:
+        # A strided sample: the medians, percentiles and direction counts below barely move,
+        # and the 26-direction test would otherwise hold 26 floats per Gaussian.
+        pts = pts[np.linspace(0, len(pts) - 1, ANALYSIS_SAMPLE).astype(np.int64)]
+    pts = pts.astype(np.float64)
     centre = np.median(pts, axis=0)
     dist = np.linalg.norm(pts - centre, axis=1)
     radius = float(np.percentile(dist, 95))

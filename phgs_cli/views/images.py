@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from dataclasses import replace
+from itertools import islice
 from pathlib import Path
 
 from phgs_cli.errors import UsageError
@@ -38,9 +39,7 @@ class _Index:
         self.by_stem: dict[str, list[Path]] = defaultdict(list)
         self.by_lower: dict[str, list[Path]] = defaultdict(list)
         self.by_first: dict[str, list[Path]] = defaultdict(list)
-        for n, p in enumerate(sorted(folder.iterdir())):
-            if n >= MAX_LISTED:
-                break
+        for p in sorted(islice(folder.iterdir(), MAX_LISTED)):
             if p.suffix.lower() not in IMAGE_SUFFIXES or not p.is_file():
                 continue
             self.by_stem[p.stem].append(p)
@@ -106,17 +105,22 @@ def attach_images(views: Views, folder: str | Path) -> Views:
             folder,
         )
     notes = [f"photos: {found} of {len(views)} found in {folder}"]
-    if missing:
-        notes.append(
-            f"{len(missing)} cameras have no photo there ({_some(missing)}): "
-            "fitted to the dense render instead"
-        )
-    if ambiguous:
-        notes.append(
-            f"{len(ambiguous)} cameras match several files ({_some(ambiguous)}): "
-            "fitted to the dense render instead"
-        )
+    cases = (
+        (missing, "has no photo there", "have no photo there"),
+        (ambiguous, "matches several files", "match several files"),
+    )
+    for names, one, many in cases:
+        if names:
+            verb = one if len(names) == 1 else many
+            notes.append(
+                f"{_count(len(names), 'camera')} {verb} ({_some(names)}): "
+                "fitted to the dense render instead"
+            )
     return Views(out, views.source, (*views.notes, *notes))
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
 
 
 def _some(names: list[str], n: int = 3) -> str:
