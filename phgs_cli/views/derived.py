@@ -41,6 +41,7 @@ Such a file should come with its cameras (``--cameras``).
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,6 +62,8 @@ GRID_HEAD = 1 << 16
 GRID_MIN_SHARE = 0.8
 GRID_SAMPLE = 20_000
 MAX_INTERLEAVE = 4
+# Fewer rows or columns than this is no image a backbone ran on, and too few to fit a line.
+MIN_GRID_SIDE = 8
 ANALYSIS_SAMPLE = 200_000
 
 
@@ -145,7 +148,7 @@ def detect_grid(means: np.ndarray) -> GridFit | None:
     if n % s:
         return None
     cells = n // s
-    a_head, b_head = _ratios(m[: s * GRID_HEAD : s])
+    a_head, _ = _ratios(m[: s * GRID_HEAD : s])
     if np.isnan(a_head).mean() > 0.05:
         return None
     span = float(np.nanpercentile(a_head, 99) - np.nanpercentile(a_head, 1))
@@ -159,7 +162,7 @@ def detect_grid(means: np.ndarray) -> GridFit | None:
     gaps, counts = np.unique(np.diff(wraps), return_counts=True)
     cols = int(gaps[np.argmax(counts)])
     ends = np.arange(cols - 1, len(a_head) - 1, cols)
-    if cols < 2 or cells % cols or ends.size < 2 or np.isin(ends, wraps).mean() < 0.8:
+    if cols < MIN_GRID_SIDE or cells % cols or ends.size < 2 or np.isin(ends, wraps).mean() < 0.8:
         return None
     total_rows = cells // cols
     # One b per row (a few columns' median), for every row of the file: cheap, and it finds
@@ -167,14 +170,19 @@ def detect_grid(means: np.ndarray) -> GridFit | None:
     picks = np.unique(np.linspace(0, cols - 1, min(cols, 16)).astype(np.int64))
     idx = (np.arange(total_rows)[:, None] * cols + picks[None, :]) * s
     _, b_rows = _ratios(m[idx.ravel()])
-    with np.errstate(all="ignore"):
+    if np.isnan(b_rows).mean() > 0.05:
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a row of only NaN is told below
         b_rows = np.nanmedian(b_rows.reshape(total_rows, -1), axis=1)
-    b_span = float(np.nanpercentile(b_rows, 99) - np.nanpercentile(b_rows, 1))
+    if np.isnan(b_rows).any():
+        return None
+    b_span = float(np.percentile(b_rows, 99) - np.percentile(b_rows, 1))
     if not b_span > 0:
         return None
     drops = np.flatnonzero(np.diff(b_rows) < -0.5 * b_span)
     rows = int(drops[0]) + 1 if drops.size else total_rows
-    if rows < 2 or total_rows % rows:
+    if rows < MIN_GRID_SIDE or total_rows % rows:
         return None
     blocks = total_rows // rows
     head_rows = min(rows, max(2, len(a_head) // cols))
@@ -192,7 +200,8 @@ def detect_grid(means: np.ndarray) -> GridFit | None:
     a, b = _ratios(m[t])
     with np.errstate(invalid="ignore"):
         on = (np.abs(a - (ax * c + bx)) < 0.5 * ax) & (np.abs(b - (ay * r + by)) < 0.5 * ay)
-    shares = np.array([on[block == k].mean() if (block == k).any() else 0.0 for k in range(blocks)])
+    sampled = np.bincount(block, minlength=blocks)
+    shares = np.bincount(block, weights=on, minlength=blocks) / np.maximum(sampled, 1)
     if shares[0] < GRID_MIN_SHARE:
         return None
     fx, cx = 1.0 / ax, 0.5 - bx / ax
@@ -289,7 +298,8 @@ def derive_views(means: np.ndarray, size: int = DEFAULT_SIZE) -> Views:
     grid = detect_grid(m)
     if grid is not None:
         cam = grid.camera
-        layers = f"{grid.blocks * grid.interleave} Gaussians per cell"
+        per = grid.blocks * grid.interleave
+        layers = f"{per} Gaussian{'s' if per > 1 else ''} per cell"
         if grid.fitted_blocks < grid.blocks:
             # Feed-forward models of several views concatenate one grid per view; the others
             # are in the first view's world, off its rays, and get no camera of their own.
