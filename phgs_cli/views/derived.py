@@ -7,15 +7,15 @@ The rules, tried in this order (:func:`derive_views`):
    centres then lie on the pixels' rays: ``x / z`` grows by ``1 / fx`` from column to column
    and ``y / z`` by ``1 / fy`` from row to row. :func:`detect_grid` reads the row length
    from where ``x / z`` jumps back (the end of each row), the layer size from where ``y / z``
-   jumps back, fits ``fx, cx`` and ``fy, cy`` by least squares on the first rows, and accepts
-   the grid when most centres of the first layer (and of any others) lie within half a cell of
-   the ray of their pixel. Layers may come one after the other (``(k, h, w)`` order) or
-   interleaved per pixel (``(h, w, k)``). The camera returned covers the whole grid (a padded
-   grid, as Flash3D writes, gives a camera wider than the photo by the padding) with square
-   pixels (a grid stretched over a wider photo, as SHARP's 768 x 768, is given the photo's
-   aspect ratio). A file whose rows were reordered is no grid. Several views' grids
-   concatenated (multi-view backbones, all in the first view's frame) give the first view's
-   camera; the other blocks are counted as off its rays.
+   jumps back (at least 8 x 8 cells), fits ``fx, cx`` and ``fy, cy`` by least squares on the
+   first rows, and accepts the grid when at least 80 % of the first layer's centres (sampled)
+   lie within half a cell of the ray of their pixel. Layers may come one after the other
+   (``(k, h, w)`` order) or interleaved per pixel (``(h, w, k)``). The camera returned covers
+   the whole grid (a padded grid, as Flash3D writes, gives a camera wider than the photo by
+   the padding) with square pixels (a grid stretched over a wider photo, as SHARP's
+   768 x 768, is given the photo's aspect ratio). A file whose rows were reordered is no
+   grid. Several views' grids concatenated (multi-view backbones, all in the first view's
+   frame) give the first view's camera; the other blocks are counted as off its rays.
 2. **Origin.** Almost every centre in front of the origin (z > 0), the nearest of them (2nd
    percentile) at least a twentieth of the median depth away, and spread over a field of view
    wider than 30 degrees: a backbone's output in its camera frame, rows reordered. One camera
