@@ -51,10 +51,12 @@ def run(cmd: list[str]) -> tuple[float, float]:
 
 
 def profile_once(scene: Path, keep: float, out: Path, fields: dict) -> dict[str, float]:
-    """Stage and kernel seconds of one in-process ``compact_file`` run."""
+    """Stage and kernel seconds of one in-process ``compact_file`` run; ``fields`` maps
+    dotted CompactOptions paths (``fit.iterations``) to values."""
     from contextlib import nullcontext
 
-    from phgs_cli.pipeline import CompactOptions, compact_file
+    from phgs_cli.options import CompactOptions, ReduceOptions, replace_field
+    from phgs_cli.pipeline import compact_file
 
     try:
         from phgs_cli.profiling import collect
@@ -63,7 +65,9 @@ def profile_once(scene: Path, keep: float, out: Path, fields: dict) -> dict[str,
         def collect():
             return nullcontext({})
 
-    options = CompactOptions(keep=keep, **fields)
+    options = CompactOptions(reduce=ReduceOptions(keep=keep))
+    for path, value in fields.items():
+        options = replace_field(options, path, value)
     with collect() as spans:
         rep = compact_file(
             scene / "dense.ply", scene / "source.png", options,
@@ -132,7 +136,7 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true", help="stage and kernel table, in-process")
     ap.add_argument(
         "--option", action="append", default=[], metavar="FIELD=JSON",
-        help="--profile: a CompactOptions field, e.g. fit_steps=0",
+        help="--profile: a CompactOptions field by its dotted path, e.g. fit.iterations=0",
     )  # fmt: skip
     ap.add_argument("--out", type=Path, help="--profile: output prefix (.md, .json)")
     args = ap.parse_args()

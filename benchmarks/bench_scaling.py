@@ -22,7 +22,8 @@ import numpy as np
 
 from phgs_cli.io.ply import read_gaussians
 from phgs_cli.io.scene import load_source
-from phgs_cli.pipeline import CompactOptions, compact_gaussians
+from phgs_cli.options import CompactOptions, ReduceOptions
+from phgs_cli.pipeline import compact_gaussians
 
 
 def main() -> None:
@@ -34,7 +35,7 @@ def main() -> None:
     args = ap.parse_args()
     dense = read_gaussians(args.scene / "dense.ply")
     src = load_source(args.scene)
-    options = CompactOptions(keep=args.keep)
+    options = CompactOptions(reduce=ReduceOptions(keep=args.keep))
     compact_gaussians(dense.subset(np.arange(0, len(dense), 64)), src.image, src.camera, options)
     print(f"{args.scene}, keep {args.keep}, median of {args.runs}, {os.cpu_count()} CPUs")
     print("| N | merge s | fit s | total s | us per Gaussian (merge / fit / total) |")

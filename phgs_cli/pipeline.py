@@ -7,11 +7,10 @@ is the in-memory core for library users who already hold a :class:`GaussianSet`.
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,18 +19,17 @@ from phgs_cli.errors import CameraError, OutputError, UsageError
 from phgs_cli.gaussians import GaussianSet, check_valid
 from phgs_cli.io.atomic import staged
 from phgs_cli.io.camera import Camera, camera_from_ply, load_camera
-from phgs_cli.io.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
+from phgs_cli.io.image import fit_long_side, load_image
+from phgs_cli.options import METHODS, CompactOptions
 from phgs_cli.reduce.sampling import keep_count
-from phgs_cli.reduce.scores import ScoreContext, score_names, select
-from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX
-from phgs_cli.refine.fit import DEFAULT_FOOTPRINT_WEIGHT, MAX_ANTIALIAS_PX, MAX_NEARBY_VIEWS
+from phgs_cli.reduce.scores import ScoreContext, select
 
-# check_valid lives with GaussianSet; the pipeline re-exports it as one of its stages.
+# check_valid lives with GaussianSet, CompactOptions with its parts in phgs_cli.options; the
+# pipeline re-exports them.
 __all__ = [
     "METHODS",
     "CompactOptions",
     "Stage",
-    "check_options",
     "check_output",
     "check_valid",
     "compact_file",
@@ -42,47 +40,7 @@ __all__ = [
 ]
 
 
-@dataclass
-class CompactOptions:
-    """How to compact. Exactly one of ``keep``, ``count``, ``max_mb`` is set."""
-
-    keep: float | None = None
-    count: int | None = None
-    max_mb: float | None = None
-    method: str = "merge"  # "merge" (neighbours merged into kept ones) or "prune" (the paper's)
-    score: str = "im"  # the prune method's sampling criterion
-    seed: int = 0
-    refine_steps: int | None = None  # None: the weights' default for the keep ratio
-    # Adam steps on colour, opacity and scales after the reduction, at the source view and at
-    # ``fit_views`` cameras beside it whose targets are the dense set's renders
-    # (phgs_cli.refine.fit says why both).
-    fit_steps: int = 20
-    fit_views: int = 4
-    # Widening of every Gaussian before the fit, in source-view pixels (phgs_cli.refine.
-    # antialias); 0: none.
-    antialias: float = DEFAULT_ANTIALIAS_PX
-    # The fit's pull on every Gaussian's extent (phgs_cli.refine.fit's footprint term); 0: none.
-    footprint: float = DEFAULT_FOOTPRINT_WEIGHT
-    sh_degree: int | None = None
-    drop_normals: bool = False
-    drop_invalid: bool = False
-    weights: str | None = None  # refiner weights (default: the bundled ones)
-    check: bool = False  # render the source view of dense and compacted sets (imports torch)
-    eps2d: float | None = None  # rasterizer dilation (default: 0 for SHARP files, else 0.3)
-    # Refinement and the check work at the source image downscaled to this long side: the
-    # bundled refiner was trained at 384x256, and its time and memory grow with the pixels
-    # (a SHARP-size file with a 1536x1024 image: 18.5 s and 3.3 GB at full size, 6 s and
-    # 1.0 GB at 512). None or 0: full size.
-    refine_size: int | None = 512
-    max_image_megapixels: float = DEFAULT_MAX_MEGAPIXELS  # checked from the image's header
-    # Output file format (phgs_cli.io.formats name); None: from the output's extension.
-    out_format: str | None = None
-    spz_version: int = 4
-    ply_format: str | None = None  # "binary_little_endian" etc.; None: the input's
-
-
 Stage = Callable[[str], None]
-METHODS = ("merge", "prune")
 
 
 def _noop(_: str) -> None:
@@ -143,35 +101,6 @@ def resolve_camera(
     return cam.scaled_to(w, h, where), origin
 
 
-def check_options(options: CompactOptions) -> None:
-    """Refuse options that no input can make valid.
-
-    Raises:
-        UsageError: an unknown method or score, negative steps, a refine size below 16
-            pixels or an SH degree outside 0..3.
-    """
-    if options.method not in METHODS:
-        raise UsageError(f"unknown method {options.method!r}; choose from {', '.join(METHODS)}")
-    if options.score not in score_names():
-        raise UsageError(f"unknown score {options.score!r}; choose from {', '.join(score_names())}")
-    if options.refine_steps is not None and options.refine_steps < 0:
-        raise UsageError("--refine-steps must be >= 0")
-    if not 0 <= options.fit_steps <= 10_000:
-        raise UsageError(f"--fit-steps must be 0..10000, got {options.fit_steps}")
-    if not 0 <= options.fit_views <= MAX_NEARBY_VIEWS:
-        raise UsageError(f"--fit-views must be 0..{MAX_NEARBY_VIEWS}, got {options.fit_views}")
-    if not (math.isfinite(options.antialias) and 0 <= options.antialias <= MAX_ANTIALIAS_PX):
-        raise UsageError(f"--antialias must be 0..{MAX_ANTIALIAS_PX:g} px, got {options.antialias}")
-    if not (math.isfinite(options.footprint) and options.footprint >= 0):
-        raise UsageError(f"--footprint must be a number >= 0, got {options.footprint}")
-    if options.refine_size is not None and 0 < options.refine_size < 16:
-        raise UsageError(
-            f"--refine-size must be 0 (full size) or at least 16 pixels, got {options.refine_size}"
-        )
-    if options.sh_degree is not None and options.sh_degree not in (0, 1, 2, 3):
-        raise UsageError(f"--sh-degree must be 0, 1, 2 or 3, got {options.sh_degree}")
-
-
 def compact_gaussians(
     gs: GaussianSet,
     image: np.ndarray,
@@ -192,14 +121,14 @@ def compact_gaussians(
         The compacted set (input order preserved) and a report fragment with counts, kept
         share per layer and per-stage timings.
     """
-    check_options(options)
     timings: dict[str, float] = {}
     n = len(gs)
+    red, ref = options.reduce, options.refiner
     m = keep_count(
         n,
-        keep=options.keep,
-        count=options.count,
-        max_mb=options.max_mb,
+        keep=red.keep,
+        count=red.count,
+        max_mb=red.max_mb,
         floats_per_gaussian=_out_floats(gs, options),
     )
     stage("score")
@@ -209,10 +138,10 @@ def compact_gaussians(
     timings["pixels"] = time.perf_counter() - t
     stage("sample")
     t = time.perf_counter()
-    if options.method == "merge":
+    if red.method == "merge":
         from phgs_cli.reduce import merge_for_view
 
-        merged = merge_for_view(gs, image, camera, m, ctx)
+        merged = merge_for_view(gs, image, camera, m, ctx, options.merge_options())
         kept, out = merged.representative, merged.gaussians
         timings["merge"] = time.perf_counter() - t
         merge_report = {
@@ -220,7 +149,7 @@ def compact_gaussians(
             "merged_outputs": int((merged.parts > 1).sum()),
         }
     else:
-        kept = select(options.score, ctx, m, options.seed)
+        kept = select(red.score, ctx, m, red.seed)
         out = gs.subset(kept)
         timings["score_and_sample"] = time.perf_counter() - t
         merge_report = {}
@@ -232,24 +161,20 @@ def compact_gaussians(
         **merge_report,
     }
     del ctx, layers  # the per-Gaussian lookups are done with
-    steps = (
-        default_refine_steps(m / n, options.weights, options.method)
-        if options.refine_steps is None
-        else options.refine_steps
-    )
+    steps = default_refine_steps(m / n, ref.weights, red.method) if ref.steps is None else ref.steps
     extra: dict = {}
-    if steps > 0 or options.check or options.fit_steps > 0:
+    if steps > 0 or ref.check or options.fit.iterations > 0:
         out, extra = _refine_and_check(gs, out, image, camera, options, steps, stage, timings)
-    if options.sh_degree is not None:
-        out = out.with_sh_degree(options.sh_degree)
-    if options.drop_normals:
+    if options.output.sh_degree is not None:
+        out = out.with_sh_degree(options.output.sh_degree)
+    if options.output.drop_normals:
         out = out.without_normals()
     report = {
-        "method": options.method,
-        "score": options.score,
-        "seed": options.seed,
+        "method": red.method,
+        "score": red.score,
+        "seed": red.seed,
         "refine_steps": steps,
-        "refine_steps_default": options.refine_steps is None,
+        "refine_steps_default": ref.steps is None,
         "gaussians_before": n,
         "gaussians_after": len(out),
         "keep_ratio": len(out) / n,
@@ -296,7 +221,7 @@ def default_refine_steps(
 def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings):
     """Refine ``steps`` times and measure the source view (imports torch).
 
-    Both work at the source view with the image downscaled to ``options.refine_size``.
+    Both work at the source view with the image downscaled to ``options.refiner.size``.
     """
     from phgs_cli import warmup
 
@@ -313,8 +238,9 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
     import phgs_cli.raster.numpy_api  # noqa: F401 - the compiled kernels
 
     timings["import_torch_and_kernels" if steps > 0 else "import_kernels"] = time.perf_counter() - t
-    eps2d = default_eps2d(gs) if options.eps2d is None else options.eps2d
-    image = fit_long_side(image, options.refine_size)
+    ref = options.refiner
+    eps2d = default_eps2d(gs) if ref.eps2d is None else ref.eps2d
+    image = fit_long_side(image, ref.size)
     h, w = image.shape[:2]
     camera = camera.scaled_to(w, h)
     extra: dict = {"eps2d": eps2d}
@@ -325,7 +251,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         stage("refine")
         t = time.perf_counter()
         # once a process for a batch
-        model, meta = load_refiner_shared(options.weights, options.method)
+        model, meta = load_refiner_shared(ref.weights, options.reduce.method)
         timings["load_refiner"] = time.perf_counter() - t
         t = time.perf_counter()
         refined = refine_gaussians(pruned, image, camera, model, steps, eps2d)
@@ -360,18 +286,12 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         pruned_render = np.clip(refined.initial_render.astype(np.float64), 0.0, 1.0)
         out_render = np.clip(refined.render.astype(np.float64), 0.0, 1.0)
         pruned = refined.gaussians
-    if options.fit_steps > 0:
-        from phgs_cli.refine.fit import FitOptions, fit_source_view
+    if options.fit.iterations > 0:
+        from phgs_cli.refine.fit import fit_source_view
 
         stage("fit")
         t = time.perf_counter()
-        fit_options = FitOptions(
-            options.fit_steps,
-            nearby_views=options.fit_views,
-            antialias=options.antialias,
-            footprint=options.footprint,
-        )
-        fit = fit_source_view(pruned, image, camera, fit_options, eps2d, dense=gs)
+        fit = fit_source_view(pruned, image, camera, options.fit, eps2d, dense=gs)
         timings["fit"] = time.perf_counter() - t
         if pruned_render is None:
             pruned_render = np.clip(fit.initial_render.astype(np.float64), 0.0, 1.0)
@@ -382,7 +302,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         extra["fit_unseen_shrunk"] = fit.unseen_shrunk
         if fit.antialias_dropped:
             extra["antialias_dropped"] = (
-                f"the {options.antialias:g} px widening ended below the reduced set at the "
+                f"the {options.fit.antialias:g} px widening ended below the reduced set at the "
                 "source view, so the reduced set was fitted without it"
             )
         pruned = fit.gaussians
@@ -425,9 +345,9 @@ def _outside_trained_ratios(ratio: float, meta: dict[str, str]) -> str | None:
 
 
 def _out_floats(gs: GaussianSet, options: CompactOptions) -> int:
-    if options.sh_degree is None:
+    if options.output.sh_degree is None:
         return gs.stored_floats
-    return gs.with_sh_degree(options.sh_degree).stored_floats
+    return gs.with_sh_degree(options.output.sh_degree).stored_floats
 
 
 def _layer_counts(layers: np.ndarray) -> dict[str, int]:
@@ -442,12 +362,11 @@ def _finite_or_unrefined(gs, image, camera, options, stage, out, report):
     from the refiner (extreme positions overflowing its normalisation, bad weights); no output
     ever carries one.
     """
-    from dataclasses import replace
-
     bad = int(out.invalid_mask().sum())
     if bad == 0 or report["refine_steps"] == 0:
         return out, report
-    out, again = compact_gaussians(gs, image, camera, replace(options, refine_steps=0), stage)
+    unrefined = replace(options, refiner=replace(options.refiner, steps=0))
+    out, again = compact_gaussians(gs, image, camera, unrefined, stage)
     again["refine_steps_default"] = report["refine_steps_default"]
     warning = (
         f"refinement gave {bad} of {len(out)} Gaussians NaN or Inf parameters; "
@@ -462,9 +381,8 @@ def _write_out(gs: GaussianSet, tmp: Path, path: Path, fmt, options: CompactOpti
     from phgs_cli.io.formats import write_any
 
     try:
-        return write_any(
-            gs, tmp, fmt, spz_version=options.spz_version, ply_format=options.ply_format
-        )
+        out = options.output
+        return write_any(gs, tmp, fmt, spz_version=out.spz_version, ply_format=out.ply_format)
     except OutputError as exc:  # it names the temporary file
         raise OutputError(exc.message, path) from None
 
@@ -513,45 +431,41 @@ def compact_file(
 
     t0 = time.perf_counter()
     ply_path = str(ply_path)
+    red, ref, wo = options.reduce, options.refiner, options.output
     out_path = check_output(
         ply_path,
         output or default_output(ply_path),
         force,
-        inputs=(image_path, camera_path, options.weights),
+        inputs=(image_path, camera_path, ref.weights),
         report=report_path,
     )
     # An extension phgs cannot write is refused before any work, as is a bad --format.
-    fmt = format_for_output(out_path, options.out_format)
-    check_write_options(fmt, spz_version=options.spz_version, ply_format=options.ply_format)
-    check_options(options)
+    fmt = format_for_output(out_path, wo.format)
+    check_write_options(fmt, spz_version=wo.spz_version, ply_format=wo.ply_format)
     # Ratio errors are usage errors: report them before reading a large file.
-    keep_count(10**9, keep=options.keep, count=options.count, max_mb=options.max_mb)
-    if not (options.max_image_megapixels > 0):  # NaN too
-        raise UsageError(
-            f"--max-megapixels must be a positive number, got {options.max_image_megapixels}"
-        )
-    if options.weights is not None:
+    keep_count(10**9, keep=red.keep, count=red.count, max_mb=red.max_mb)
+    if ref.weights is not None:
         # A pickle, a broken file or absurd sizes: refused before the work, from the header.
         from phgs_cli.refine.weights import check_weights, read_metadata
 
-        if options.refine_steps == 0:
-            read_metadata(options.weights)
+        if ref.steps == 0:
+            read_metadata(ref.weights)
         else:
-            check_weights(options.weights)
+            check_weights(ref.weights)
     stage("read")
     t = time.perf_counter()
     gs = read_any(ply_path)
-    if options.sh_degree is not None and options.sh_degree > gs.sh_degree:
+    if wo.sh_degree is not None and wo.sh_degree > gs.sh_degree:
         raise UsageError(
-            f"--sh-degree {options.sh_degree} keeps more bands than the input has "
+            f"--sh-degree {wo.sh_degree} keeps more bands than the input has "
             f"(SH degree {gs.sh_degree}); phgs never adds bands"
         )
     needs_sidecar = fmt.name != "ply" and sidecar_document(gs) is not None
     if needs_sidecar:
         check_sidecar(out_path, force)
-    image = load_image(image_path, options.max_image_megapixels)
+    image = load_image(image_path, options.limits.max_image_megapixels)
     camera, origin = resolve_camera(gs, camera_path, image, ply_path)
-    gs, n_bad = check_valid(gs, ply_path, options.drop_invalid)
+    gs, n_bad = check_valid(gs, ply_path, options.limits.drop_invalid)
     t_read = time.perf_counter() - t
     out, report = compact_gaussians(gs, image, camera, options, stage)
     out, report = _finite_or_unrefined(gs, image, camera, options, stage, out, report)

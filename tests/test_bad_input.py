@@ -321,30 +321,51 @@ def test_train_bad_options(example_dir, tmp_path, capsys, extra, message):
 
 def _library_calls():
     """(call, message) pairs: public library calls with bad options."""
-    from phgs_cli.pipeline import CompactOptions, compact_gaussians
+    from phgs_cli.options import (
+        CompactOptions,
+        Limits,
+        OutputOptions,
+        ReduceOptions,
+        RefinerOptions,
+    )
+    from phgs_cli.pipeline import compact_gaussians
     from phgs_cli.reduce import MergeOptions, merge_reduce, prune
     from phgs_cli.refine.fit import FitOptions
 
-    def compact(**kw):
-        return lambda gs, img, cam: compact_gaussians(gs, img, cam, CompactOptions(**kw))
+    def compact(keep=0.5, **parts):
+        """A compaction whose options are built inside the call (so their checks run there)."""
+
+        def call(gs, img, cam):
+            built = {name: kind(**kw) for name, (kind, kw) in parts.items()}
+            opts = CompactOptions(reduce=ReduceOptions(keep=keep), **built)
+            return compact_gaussians(gs, img, cam, opts)
+
+        return call
+
+    def kw(kind, **values):
+        return kind, values
 
     return [
-        (compact(keep=0.5, sh_degree=5), "--sh-degree must be 0, 1, 2 or 3, got 5"),
-        (compact(keep=0.5, score="x"), "unknown score 'x'; choose from im, "),
-        (compact(keep=0.5, method="y"), "unknown method 'y'; choose from merge, prune"),
+        (compact(output=kw(OutputOptions, sh_degree=5)), "--sh-degree must be 0, 1, 2 or 3, got 5"),
+        (lambda gs, img, cam: ReduceOptions(score="x"), "unknown score 'x'; choose from im, "),
+        (lambda gs, img, cam: ReduceOptions(method="y"), "unknown method 'y'; choose from merge, "),
         (compact(keep=2.0), "keep ratio must be in (0, 1], got 2.0"),
-        (compact(keep=0.5, fit_steps=-1), "--fit-steps must be 0..10000, got -1"),
-        (compact(keep=0.5, refine_steps=-1), "--refine-steps must be >= 0"),
+        (compact(fit=kw(FitOptions, iterations=-1)), "fit iterations must be 0..10000, got -1"),
+        (compact(refiner=kw(RefinerOptions, steps=-1)), "--refine-steps must be >= 0"),
+        (compact(refiner=kw(RefinerOptions, size=8)), "--refine-size must be 0 (full size) or "),
+        (compact(limits=kw(Limits, max_image_megapixels=0.0)), "--max-megapixels must be a "),
+        (lambda gs, img, cam: CompactOptions(fit=20), "CompactOptions.fit must be a FitOptions"),
+        (
+            lambda gs, img, cam: CompactOptions(merge=FitOptions()),
+            "CompactOptions.merge must be a MergeOptions, got FitOptions",
+        ),
         (lambda gs, img, cam: merge_reduce(gs, len(gs) + 1), "cannot keep 40961 of 40960"),
         (lambda gs, img, cam: MergeOptions(neighbours=0), "merge neighbours must be 1..64"),
-        (lambda gs, img, cam: FitOptions(iterations=-2), "fit iterations must be 0..10000"),
-        (compact(keep=0.5, fit_views=7), "--fit-views must be 0..6, got 7"),
-        (compact(keep=0.5, antialias=-1.0), "--antialias must be 0..4 px, got -1.0"),
-        (compact(keep=0.5, antialias=float("nan")), "--antialias must be 0..4 px, got nan"),
-        (compact(keep=0.5, footprint=-0.1), "--footprint must be a number >= 0, got -0.1"),
-        (compact(keep=0.5, footprint=float("inf")), "--footprint must be a number >= 0, got inf"),
+        (compact(fit=kw(FitOptions, nearby_views=7)), "fit nearby views must be 0..6, got 7"),
+        (compact(fit=kw(FitOptions, antialias=-1.0)), "fit antialias must be 0..4 px, got -1.0"),
+        (compact(fit=kw(FitOptions, antialias=float("nan"))), "fit antialias must be 0..4 px"),
         (lambda gs, img, cam: FitOptions(footprint=-1.0), "fit footprint weight must be >= 0"),
-        (lambda gs, img, cam: FitOptions(nearby_views=-1), "fit nearby views must be 0..6"),
+        (lambda gs, img, cam: FitOptions(footprint=float("inf")), "fit footprint weight must"),
         (lambda gs, img, cam: FitOptions(baseline=0.0), "fit baseline must be in (0, 1]"),
         (lambda gs, img, cam: prune(gs, img, cam, 0.5, score="z"), "unknown score 'z'"),
         (lambda gs, img, cam: gs.with_sh_degree(4), "SH degree must be 0, 1, 2 or 3, got 4"),

@@ -6,6 +6,7 @@ import functools
 import json
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -16,13 +17,16 @@ from phgs_cli.batch.resume import output_complete
 from phgs_cli.cli import main
 from phgs_cli.io.manifest import read_manifest
 from phgs_cli.io.ply import read_gaussians
-from phgs_cli.pipeline import CompactOptions
+from phgs_cli.options import CompactOptions, ReduceOptions, RefinerOptions
+from phgs_cli.refine.fit import FitOptions
 
 distributed = pytest.importorskip("distributed")
 
 # No refinement and no fit: their float sums depend on the thread count, which differs
 # between this process and a 1-thread worker; the merge does not.
-T0 = CompactOptions(keep=0.5, refine_steps=0, fit_steps=0)
+T0 = CompactOptions(
+    reduce=ReduceOptions(keep=0.5), refiner=RefinerOptions(steps=0), fit=FitOptions(iterations=0)
+)
 
 
 @pytest.fixture(scope="module")
@@ -254,8 +258,8 @@ def test_output_complete_reads_the_header_and_the_size(scenes, tmp_path):
     out = Path(row["output"])
     good = out.read_bytes()
     assert output_complete(row, T0)
-    assert not output_complete(row, CompactOptions(keep=0.25))  # another count asked
-    assert output_complete(row, CompactOptions(count=len(read_gaussians(out))))
+    assert not output_complete(row, replace(T0, reduce=ReduceOptions(keep=0.25)))  # another count
+    assert output_complete(row, replace(T0, reduce=ReduceOptions(count=len(read_gaussians(out)))))
     out.write_bytes(good + b"\0")  # padded
     assert not output_complete(row, T0)
     out.write_bytes(good[:-1])  # one byte short
@@ -338,7 +342,8 @@ def test_refiner_is_loaded_once_per_worker(scenes, client, tmp_path):
 
     assert set(client.run(count_loads).values()) == {0}
     rows = read_manifest(write_manifest(tmp_path / "m.csv", scenes, tmp_path / "out", 4))
-    got = list(compact_many(rows, CompactOptions(keep=0.5, refine_steps=1), client))
+    opts = replace(T0, refiner=RefinerOptions(steps=1))
+    got = list(compact_many(rows, opts, client))
     assert {r.status for r in got} == {"ok"} and {r.report["refine_steps"] for r in got} == {1}
     # The plugin loaded the refiner once on each worker as it registered; no row did again.
     assert set(client.run(restore).values()) == {1}

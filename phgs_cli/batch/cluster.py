@@ -134,7 +134,7 @@ def warm_up(options: CompactOptions) -> None:
     import phgs_cli.reduce.merge  # noqa: F401 - numba kernels and the k-d tree of the merge
     import phgs_cli.reduce.scores  # noqa: F401
 
-    if options.refine_steps == 0 and not options.check:
+    if options.refiner.steps == 0 and not options.refiner.check:
         from phgs_cli.memory import return_freed_memory
 
         return_freed_memory()  # as `phgs compact -T 0` does: peak memory is the figure there
@@ -142,11 +142,11 @@ def warm_up(options: CompactOptions) -> None:
     import phgs_cli.raster  # noqa: F401
     import phgs_cli.refine.refine  # noqa: F401 - torch
 
-    if options.refine_steps != 0:
+    if options.refiner.steps != 0:
         from phgs_cli.refine.weights import WeightsError, load_refiner_shared
 
         with contextlib.suppress(WeightsError):  # each row reports it on its own line
-            load_refiner_shared(options.weights, options.method)
+            load_refiner_shared(options.refiner.weights, options.reduce.method)
 
 
 def usable_cores() -> int:

@@ -21,7 +21,7 @@ def output_complete(row: dict, options: CompactOptions) -> bool:
 
     Args:
         row: a manifest row (``ply``, optional ``output``).
-        options: the row's options (``keep``, ``count`` or ``max_mb``; ``drop_invalid``).
+        options: the row's options (``reduce``'s target; ``limits.drop_invalid``).
 
     Returns:
         False for a missing, unreadable, truncated or padded output, or one of another count;
@@ -37,14 +37,14 @@ def output_complete(row: dict, options: CompactOptions) -> bool:
         n_rest = sum(p.name.startswith("f_rest_") for p in header.element("vertex").properties)
         expected = keep_count(
             n_in,
-            keep=options.keep,
-            count=options.count,
-            max_mb=options.max_mb,
+            keep=options.reduce.keep,
+            count=options.reduce.count,
+            max_mb=options.reduce.max_mb,
             floats_per_gaussian=14 + n_rest,
         )
     except (OSError, PhgsError, ValueError):
         return False
-    if options.drop_invalid:
+    if options.limits.drop_invalid:
         # The count is taken of the finite Gaussians, which only reading the input tells.
         return 0 < n_out <= expected
     return n_out == expected

@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 
 from phgs_cli.errors import PhgsError
 from phgs_cli.io.manifest import row_output
-from phgs_cli.pipeline import CompactOptions, check_options, compact_file
+from phgs_cli.pipeline import CompactOptions, compact_file
 
 LOCAL = "local"  # the worker name of rows run in this process
 
@@ -65,7 +65,8 @@ def row_options(row: dict, options: CompactOptions) -> CompactOptions:
     """The options for one row: a manifest ``keep`` replaces the command line's target."""
     if row.get("keep") is None:
         return options
-    return replace(options, keep=row["keep"], count=None, max_mb=None)
+    target = replace(options.reduce, keep=row["keep"], count=None, max_mb=None)
+    return replace(options, reduce=target)
 
 
 def compact_row(row: dict, options: CompactOptions, force: bool = False) -> dict:
@@ -113,13 +114,9 @@ def compact_many(
 
     Yields:
         One result per row: in manifest order without a client, in completion order with one.
-
-    Raises:
-        UsageError: options no row can use (an unknown score, negative steps).
     """
     from phgs_cli.batch.resume import output_complete
 
-    check_options(options)
     todo = []  # (row, may overwrite its output)
     for row in rows:
         if row.get("error"):  # unreadable, or its output clashes with another row's files

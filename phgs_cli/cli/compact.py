@@ -13,8 +13,18 @@ from phgs_cli.cli.console import err, human_bytes, print_json, stages
 from phgs_cli.cli.options import CameraOpt, ForceOpt, JsonOpt, QuietOpt, SeedOpt
 from phgs_cli.errors import UsageError
 from phgs_cli.memory import return_freed_memory
-from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX
-from phgs_cli.refine.fit import DEFAULT_FOOTPRINT_WEIGHT
+from phgs_cli.options import (
+    CompactOptions,
+    Limits,
+    OutputOptions,
+    ReduceOptions,
+    RefinerOptions,
+)
+from phgs_cli.refine.fit import FitOptions
+
+# The defaults of every option, read from the library's option types (defined there once).
+_REDUCE, _FIT, _REFINER = ReduceOptions(), FitOptions(), RefinerOptions()
+_OUTPUT, _LIMITS = OutputOptions(), Limits()
 
 
 def compact(
@@ -52,7 +62,7 @@ def compact(
     ] = None,
     spz_version: Annotated[
         int, typer.Option("--spz-version", help="SPZ version to write: 4 (zstd) or 3 (gzip).")
-    ] = 4,
+    ] = _OUTPUT.spz_version,
     ply_format: Annotated[
         str | None,
         typer.Option(
@@ -68,7 +78,7 @@ def compact(
             help="merge: each dropped Gaussian is merged into a kept neighbour (moment-matched; "
             "default); prune: the paper's importance-sampled deletion.",
         ),
-    ] = "merge",
+    ] = _REDUCE.method,
     score: Annotated[
         str,
         typer.Option(
@@ -76,8 +86,8 @@ def compact(
             help="Importance criterion: im, opacity, edge, entropy, random, "
             "contribution, lightgaussian, pup.",
         ),
-    ] = "im",
-    seed: SeedOpt = 0,
+    ] = _REDUCE.score,
+    seed: SeedOpt = _REDUCE.seed,
     refine_steps: Annotated[
         int | None,
         typer.Option(
@@ -95,7 +105,7 @@ def compact(
             "reduction, at the source view and beside it (the iterate closest to the source "
             "image is kept; 0 = none).",
         ),
-    ] = 20,
+    ] = _FIT.iterations,
     fit_views: Annotated[
         int,
         typer.Option(
@@ -103,7 +113,7 @@ def compact(
             help="Cameras beside the source where the fit matches the dense file's own "
             "render (0..6; 0 = the source view alone).",
         ),
-    ] = 4,
+    ] = _FIT.nearby_views,
     antialias: Annotated[
         float,
         typer.Option(
@@ -112,7 +122,7 @@ def compact(
             "before the fit, so novel views do not alias (0: none); dropped where the fit "
             "cannot keep the source view at the reduced set's PSNR.",
         ),
-    ] = DEFAULT_ANTIALIAS_PX,
+    ] = _FIT.antialias,
     footprint: Annotated[
         float,
         typer.Option(
@@ -122,19 +132,19 @@ def compact(
             "sample. Keeps Gaussians as small as the image allows, so the output renders with "
             "fewer Gaussian-tile pairs (0: none).",
         ),
-    ] = DEFAULT_FOOTPRINT_WEIGHT,
+    ] = _FIT.footprint,
     sh_degree: Annotated[
         int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")
     ] = None,
     drop_normals: Annotated[
         bool, typer.Option("--drop-normals", help="Leave nx, ny, nz out of the output.")
-    ] = False,
+    ] = _OUTPUT.drop_normals,
     drop_invalid: Annotated[
         bool,
         typer.Option(
             "--drop-invalid", help="Drop Gaussians with NaN/Inf instead of refusing the file."
         ),
-    ] = False,
+    ] = _LIMITS.drop_invalid,
     weights: Annotated[
         Path | None,
         typer.Option("--weights", help="Refiner weights (default: the bundled ones)."),
@@ -146,7 +156,7 @@ def compact(
             help="Render the source view of the dense and compacted sets and report PSNR "
             "(always on with refinement).",
         ),
-    ] = False,
+    ] = _REFINER.check,
     refine_size: Annotated[
         int,
         typer.Option(
@@ -154,7 +164,7 @@ def compact(
             help="Refine (and --check) at the source image downscaled to this long side in "
             "pixels; 0 = full size. The bundled refiner was trained at 384x256.",
         ),
-    ] = 512,
+    ] = _REFINER.size,
     eps2d: Annotated[
         float | None,
         typer.Option("--eps2d", help="Rasterizer 2D dilation (default 0 for SHARP, else 0.3)."),
@@ -166,7 +176,7 @@ def compact(
             help="Refuse source images with more pixels than this (10^6; read from the "
             "image's header before decoding).",
         ),
-    ] = 100.0,
+    ] = _LIMITS.max_image_megapixels,
     report: Annotated[
         Path | None, typer.Option("--report", help="Also write the report as JSON here.")
     ] = None,
@@ -212,7 +222,7 @@ def compact(
 
     Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25 -o scene.sog
     """
-    from phgs_cli.pipeline import CompactOptions, compact_file, default_refine_steps
+    from phgs_cli.pipeline import compact_file, default_refine_steps
 
     planned = refine_steps
     if planned is None and keep is not None and manifest is None:
@@ -223,28 +233,27 @@ def compact(
         return_freed_memory()
 
     opts = CompactOptions(
-        keep=keep,
-        count=count,
-        max_mb=max_mb,
-        method=method,
-        score=score,
-        seed=seed,
-        refine_steps=refine_steps,
-        fit_steps=fit_steps,
-        fit_views=fit_views,
-        antialias=antialias,
-        footprint=footprint,
-        sh_degree=sh_degree,
-        drop_normals=drop_normals,
-        drop_invalid=drop_invalid,
-        weights=None if weights is None else str(weights),
-        check=check,
-        eps2d=eps2d,
-        refine_size=refine_size,
-        max_image_megapixels=max_megapixels,
-        out_format=out_format,
-        spz_version=spz_version,
-        ply_format=ply_format,
+        reduce=ReduceOptions(
+            keep=keep, count=count, max_mb=max_mb, method=method, score=score, seed=seed
+        ),
+        fit=FitOptions(
+            iterations=fit_steps, nearby_views=fit_views, antialias=antialias, footprint=footprint
+        ),
+        refiner=RefinerOptions(
+            steps=refine_steps,
+            weights=None if weights is None else str(weights),
+            size=refine_size,
+            eps2d=eps2d,
+            check=check,
+        ),
+        output=OutputOptions(
+            format=out_format,
+            spz_version=spz_version,
+            ply_format=ply_format,
+            sh_degree=sh_degree,
+            drop_normals=drop_normals,
+        ),
+        limits=Limits(max_image_megapixels=max_megapixels, drop_invalid=drop_invalid),
     )
     if manifest is None:
         if workers is not None or scheduler is not None or skip_existing or results is not None:
@@ -255,7 +264,7 @@ def compact(
             raise UsageError("give one of --keep R, --count M or --max-mb X")
         refines = planned is None or planned > 0
         # read, score, sample, write; + refine and check; + fit (and check)
-        n_stages = (6 if refines else 4 + (opts.check or fit_steps > 0)) + (fit_steps > 0)
+        n_stages = (6 if refines else 4 + (check or fit_steps > 0)) + (fit_steps > 0)
         with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(
                 ply, image, opts, camera_path=camera, output=output, force=force,
@@ -313,7 +322,9 @@ def _announce_cold_cache(opts, quiet: bool) -> None:
     """Start the background compile of a cold cache and say so in one stderr line."""
     from phgs_cli import warmup
 
-    cold = warmup.start(fit=opts.fit_steps > 0 or opts.check, merge=opts.method == "merge")
+    cold = warmup.start(
+        fit=opts.fit.iterations > 0 or opts.refiner.check, merge=opts.reduce.method == "merge"
+    )
     if cold is None or quiet:
         return
     secs = [_COMPILE_S[g] for g in cold.groups]

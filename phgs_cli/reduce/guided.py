@@ -10,7 +10,12 @@ from phgs_cli.reduce.scores import ScoreContext, laplacian_edges
 
 
 def merge_for_view(
-    gs: GaussianSet, image: np.ndarray, camera: Camera, m: int, ctx: ScoreContext | None = None
+    gs: GaussianSet,
+    image: np.ndarray,
+    camera: Camera,
+    m: int,
+    ctx: ScoreContext | None = None,
+    options=None,
 ):
     """Merge ``gs`` to exactly ``m`` Gaussians, harder where the source image is flat.
 
@@ -20,6 +25,7 @@ def merge_for_view(
         camera: the source camera at the image's size.
         m: how many to keep.
         ctx: a :class:`ScoreContext` of ``gs`` at this view to reuse (built when None).
+        options: the merge's :class:`phgs_cli.reduce.merge.MergeOptions` (None: defaults).
 
     Returns:
         The :class:`phgs_cli.reduce.merge.MergeResult`.
@@ -27,4 +33,5 @@ def merge_for_view(
     from phgs_cli.reduce.merge import merge_reduce
 
     ctx = ScoreContext(gs, camera, image) if ctx is None else ctx
-    return merge_reduce(gs, m, ctx.gather(laplacian_edges(image)), depth=ctx.pixels.depth)
+    edges = ctx.gather(laplacian_edges(image))
+    return merge_reduce(gs, m, edges, options, depth=ctx.pixels.depth)
