@@ -311,11 +311,20 @@ def test_cluster_options_without_dask_say_how_to_install(tmp_path, capsys, monke
     assert not (tmp_path / "out" / "r0.ply").exists()
 
 
-def test_batch_options_need_a_manifest(scenes, capsys):
+@pytest.mark.parametrize(
+    "option",
+    [["--workers", "2"], ["--scheduler", "tcp://127.0.0.1:1"], ["--skip-existing"],
+     ["--results", "r.jsonl"]],
+)  # fmt: skip
+def test_batch_options_need_a_manifest(scenes, capsys, tmp_path, option):
     s = scenes[0]
+    out = tmp_path / "o.ply"
     args = ["compact", str(s / "dense.ply"), "-i", str(s / "source.png"), "--keep", "0.5"]
-    assert main([*args, "--workers", "2"]) == 2
-    assert "need --manifest" in capsys.readouterr().err
+    for argv in ([*args, *option, "-o", str(out)], ["compact", *option, *args[1:], "-o", str(out)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err == f"phgs: {option[0]} needs --manifest: it applies to a batch of scenes\n"
+    assert not out.exists()
 
 
 def test_refiner_is_loaded_once_per_worker(scenes, client, tmp_path):

@@ -299,3 +299,29 @@ def test_torch_is_not_imported(example_dir, tmp_path, args):
         "assert 'torch' not in sys.modules, 'torch was imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_compact_help_groups_its_options_in_panels(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "120")
+    assert main(["compact", "--help"]) == 0
+    out = capsys.readouterr().out
+    titles = ["Input", "Reduction", "Fit", "Refiner", "Output", "Limits", "Batch (with --manifest)"]
+    at = [out.find(f"─ {t} ─") for t in titles]
+    assert all(i >= 0 for i in at) and at == sorted(at), dict(zip(titles, at, strict=True))
+    # Each option in its own group's panel: the text between two panel titles.
+    panels = dict(zip(titles, [out[a:b] for a, b in zip(at, [*at[1:], len(out)], strict=True)],
+                      strict=True))  # fmt: skip
+    expect = {
+        "Input": ["--image", "--camera"],
+        "Reduction": ["--keep", "--count", "--max-mb", "--method", "--score", "--seed"],
+        "Fit": ["--fit-steps", "--fit-views", "--antialias", "--footprint"],
+        "Refiner": ["--refine-steps", "--weights", "--refine-size", "--eps2d", "--check"],
+        "Output": ["--output", "--format", "--spz-version", "--ply-format", "--sh-degree",
+                   "--drop-normals", "--report", "--json", "--quiet", "--force"],
+        "Limits": ["--max-megapixels", "--drop-invalid"],
+        "Batch (with --manifest)": ["--manifest", "--workers", "--scheduler", "--skip-existing",
+                                    "--results"],
+    }  # fmt: skip
+    for title, flags in expect.items():
+        for flag in flags:
+            assert f"{flag} " in panels[title], (title, flag)

@@ -10,7 +10,13 @@ from typing import Annotated
 import typer
 
 from phgs_cli.cli.console import err, human_bytes, print_json, stages
-from phgs_cli.cli.options import CameraOpt, ForceOpt, JsonOpt, QuietOpt, SeedOpt
+from phgs_cli.cli.options import (
+    camera_option,
+    force_option,
+    json_option,
+    quiet_option,
+    seed_option,
+)
 from phgs_cli.errors import UsageError
 from phgs_cli.memory import return_freed_memory
 from phgs_cli.options import (
@@ -26,55 +32,56 @@ from phgs_cli.refine.fit import FitOptions
 _REDUCE, _FIT, _REFINER = ReduceOptions(), FitOptions(), RefinerOptions()
 _OUTPUT, _LIMITS = OutputOptions(), Limits()
 
+# Help panels, in the order ``phgs compact --help`` shows them.
+INPUT, REDUCTION, FIT, REFINER = "Input", "Reduction", "Fit", "Refiner"
+OUTPUT, LIMITS, BATCH = "Output", "Limits", "Batch (with --manifest)"
+
+
+def _needs_manifest(ctx: typer.Context, param: typer.CallbackParam, value):
+    """The callback of every batch option: one given without ``--manifest`` is refused."""
+    source = ctx.get_parameter_source(param.name)
+    if source is not None and source.name != "DEFAULT" and ctx.params.get("manifest") is None:
+        raise UsageError(f"{param.opts[0]} needs --manifest: it applies to a batch of scenes")
+    return value
+
 
 def compact(
     ply: Annotated[
         Path | None,
-        typer.Argument(help="Dense Gaussian file to compact (.ply or a compressed format)."),
+        typer.Argument(
+            help="Dense Gaussian file to compact (.ply or a compressed format).",
+        ),
     ] = None,
-    image: Annotated[Path | None, typer.Option("--image", "-i", help="Source image.")] = None,
-    camera: CameraOpt = None,
+    image: Annotated[
+        Path | None, typer.Option("--image", "-i", rich_help_panel=INPUT, help="Source image.")
+    ] = None,
+    camera: camera_option(INPUT) = None,
     keep: Annotated[
-        float | None, typer.Option("--keep", "-r", help="Keep ratio r in (0, 1]: keeps floor(r*N).")
+        float | None,
+        typer.Option(
+            "--keep",
+            "-r",
+            rich_help_panel=REDUCTION,
+            help="Keep ratio r in (0, 1]: keeps floor(r*N).",
+        ),
     ] = None,
-    count: Annotated[int | None, typer.Option("--count", help="Keep exactly M Gaussians.")] = None,
+    count: Annotated[
+        int | None,
+        typer.Option("--count", rich_help_panel=REDUCTION, help="Keep exactly M Gaussians."),
+    ] = None,
     max_mb: Annotated[
         float | None,
         typer.Option(
-            "--max-mb", help="Keep the most Gaussians whose float32 storage fits X MB (10^6 bytes)."
-        ),
-    ] = None,
-    output: Annotated[
-        Path | None,
-        typer.Option(
-            "--output",
-            "-o",
-            help="Output file; its extension picks the format (.ply, .compressed.ply, .spz, "
-            ".sog, .splat). Default IN.compact.EXT.",
-        ),
-    ] = None,
-    out_format: Annotated[
-        str | None,
-        typer.Option(
-            "--format",
-            help="Output format whatever the extension: ply, compressed.ply, spz, sog, splat.",
-        ),
-    ] = None,
-    spz_version: Annotated[
-        int, typer.Option("--spz-version", help="SPZ version to write: 4 (zstd) or 3 (gzip).")
-    ] = _OUTPUT.spz_version,
-    ply_format: Annotated[
-        str | None,
-        typer.Option(
-            "--ply-format",
-            help="Write .ply as binary_little_endian, binary_big_endian or ascii "
-            "(default: the input's; splat-transform refuses ASCII, SHARP big-endian).",
+            "--max-mb",
+            rich_help_panel=REDUCTION,
+            help="Keep the most Gaussians whose float32 storage fits X MB (10^6 bytes).",
         ),
     ] = None,
     method: Annotated[
         str,
         typer.Option(
             "--method",
+            rich_help_panel=REDUCTION,
             help="merge: each dropped Gaussian is merged into a kept neighbour (moment-matched; "
             "default); prune: the paper's importance-sampled deletion.",
         ),
@@ -83,24 +90,17 @@ def compact(
         str,
         typer.Option(
             "--score",
+            rich_help_panel=REDUCTION,
             help="Importance criterion: im, opacity, edge, entropy, random, "
             "contribution, lightgaussian, pup.",
         ),
     ] = _REDUCE.score,
-    seed: SeedOpt = _REDUCE.seed,
-    refine_steps: Annotated[
-        int | None,
-        typer.Option(
-            "--refine-steps",
-            "-T",
-            help="Refinement steps (0 = prune only). Default: the weights' measured default "
-            "for the keep ratio (bundled: 4 at r <= 0.5, else 0).",
-        ),
-    ] = None,
+    seed: seed_option(REDUCTION) = _REDUCE.seed,
     fit_steps: Annotated[
         int,
         typer.Option(
             "--fit-steps",
+            rich_help_panel=FIT,
             help="Adam steps on the kept Gaussians' colour, opacity and scales after the "
             "reduction, at the source view and beside it (the iterate closest to the source "
             "image is kept; 0 = none).",
@@ -110,6 +110,7 @@ def compact(
         int,
         typer.Option(
             "--fit-views",
+            rich_help_panel=FIT,
             help="Cameras beside the source where the fit matches the dense file's own "
             "render (0..6; 0 = the source view alone).",
         ),
@@ -118,6 +119,7 @@ def compact(
         float,
         typer.Option(
             "--antialias",
+            rich_help_panel=FIT,
             help="Widen every Gaussian by this many source-view pixels (standard deviation) "
             "before the fit, so novel views do not alias (0: none); dropped where the fit "
             "cannot keep the source view at the reduced set's PSNR.",
@@ -127,32 +129,36 @@ def compact(
         float,
         typer.Option(
             "--footprint",
+            rich_help_panel=FIT,
             help="During the fit, pull every Gaussian's extent down by this weight: one "
             "source-view pixel of extent costs as much as this much squared error on one image "
             "sample. Keeps Gaussians as small as the image allows, so the output renders with "
             "fewer Gaussian-tile pairs (0: none).",
         ),
     ] = _FIT.footprint,
-    sh_degree: Annotated[
-        int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")
-    ] = None,
-    drop_normals: Annotated[
-        bool, typer.Option("--drop-normals", help="Leave nx, ny, nz out of the output.")
-    ] = _OUTPUT.drop_normals,
-    drop_invalid: Annotated[
-        bool,
+    refine_steps: Annotated[
+        int | None,
         typer.Option(
-            "--drop-invalid", help="Drop Gaussians with NaN/Inf instead of refusing the file."
+            "--refine-steps",
+            "-T",
+            rich_help_panel=REFINER,
+            help="Refinement steps (0 = prune only). Default: the weights' measured default "
+            "for the keep ratio (bundled: 4 at r <= 0.5, else 0).",
         ),
-    ] = _LIMITS.drop_invalid,
+    ] = None,
     weights: Annotated[
         Path | None,
-        typer.Option("--weights", help="Refiner weights (default: the bundled ones)."),
+        typer.Option(
+            "--weights",
+            rich_help_panel=REFINER,
+            help="Refiner weights (default: the bundled ones).",
+        ),
     ] = None,
     check: Annotated[
         bool,
         typer.Option(
             "--check/--no-check",
+            rich_help_panel=REFINER,
             help="Render the source view of the dense and compacted sets and report PSNR "
             "(always on with refinement).",
         ),
@@ -161,48 +167,125 @@ def compact(
         int,
         typer.Option(
             "--refine-size",
+            rich_help_panel=REFINER,
             help="Refine (and --check) at the source image downscaled to this long side in "
             "pixels; 0 = full size. The bundled refiner was trained at 384x256.",
         ),
     ] = _REFINER.size,
     eps2d: Annotated[
         float | None,
-        typer.Option("--eps2d", help="Rasterizer 2D dilation (default 0 for SHARP, else 0.3)."),
+        typer.Option(
+            "--eps2d",
+            rich_help_panel=REFINER,
+            help="Rasterizer 2D dilation (default 0 for SHARP, else 0.3).",
+        ),
     ] = None,
+    output: Annotated[
+        Path | None,
+        typer.Option(
+            "--output",
+            "-o",
+            rich_help_panel=OUTPUT,
+            help="Output file; its extension picks the format (.ply, .compressed.ply, .spz, "
+            ".sog, .splat). Default IN.compact.EXT.",
+        ),
+    ] = None,
+    out_format: Annotated[
+        str | None,
+        typer.Option(
+            "--format",
+            rich_help_panel=OUTPUT,
+            help="Output format whatever the extension: ply, compressed.ply, spz, sog, splat.",
+        ),
+    ] = None,
+    spz_version: Annotated[
+        int,
+        typer.Option(
+            "--spz-version",
+            rich_help_panel=OUTPUT,
+            help="SPZ version to write: 4 (zstd) or 3 (gzip).",
+        ),
+    ] = _OUTPUT.spz_version,
+    ply_format: Annotated[
+        str | None,
+        typer.Option(
+            "--ply-format",
+            rich_help_panel=OUTPUT,
+            help="Write .ply as binary_little_endian, binary_big_endian or ascii "
+            "(default: the input's; splat-transform refuses ASCII, SHARP big-endian).",
+        ),
+    ] = None,
+    sh_degree: Annotated[
+        int | None,
+        typer.Option(
+            "--sh-degree", rich_help_panel=OUTPUT, help="Drop SH bands above D in the output."
+        ),
+    ] = None,
+    drop_normals: Annotated[
+        bool,
+        typer.Option(
+            "--drop-normals", rich_help_panel=OUTPUT, help="Leave nx, ny, nz out of the output."
+        ),
+    ] = _OUTPUT.drop_normals,
+    report: Annotated[
+        Path | None,
+        typer.Option(
+            "--report", rich_help_panel=OUTPUT, help="Also write the report as JSON here."
+        ),
+    ] = None,
+    json_out: json_option(OUTPUT) = False,
+    quiet: quiet_option(OUTPUT) = False,
+    force: force_option(OUTPUT) = False,
     max_megapixels: Annotated[
         float,
         typer.Option(
             "--max-megapixels",
+            rich_help_panel=LIMITS,
             help="Refuse source images with more pixels than this (10^6; read from the "
             "image's header before decoding).",
         ),
     ] = _LIMITS.max_image_megapixels,
-    report: Annotated[
-        Path | None, typer.Option("--report", help="Also write the report as JSON here.")
-    ] = None,
+    drop_invalid: Annotated[
+        bool,
+        typer.Option(
+            "--drop-invalid",
+            rich_help_panel=LIMITS,
+            help="Drop Gaussians with NaN/Inf instead of refusing the file.",
+        ),
+    ] = _LIMITS.drop_invalid,
     manifest: Annotated[
         Path | None,
         typer.Option(
             "--manifest",
+            rich_help_panel=BATCH,
+            is_eager=True,  # read first, so the other batch options' callback sees it
             help="CSV or JSONL with columns ply, image, camera, output, keep: run many scenes.",
         ),
     ] = None,
     workers: Annotated[
         int | None,
         typer.Option(
-            "--workers", help="With --manifest: run rows on N local worker processes (Dask)."
+            "--workers",
+            rich_help_panel=BATCH,
+            callback=_needs_manifest,
+            help="With --manifest: run rows on N local worker processes (Dask).",
         ),
     ] = None,
     scheduler: Annotated[
         str | None,
         typer.Option(
-            "--scheduler", help="With --manifest: run rows on the Dask cluster at tcp://HOST:8786."
+            "--scheduler",
+            rich_help_panel=BATCH,
+            callback=_needs_manifest,
+            help="With --manifest: run rows on the Dask cluster at tcp://HOST:8786.",
         ),
     ] = None,
     skip_existing: Annotated[
         bool,
         typer.Option(
             "--skip-existing",
+            rich_help_panel=BATCH,
+            callback=_needs_manifest,
             help="With --manifest: skip rows whose output is already a complete file of the "
             "expected count.",
         ),
@@ -210,12 +293,12 @@ def compact(
     results: Annotated[
         Path | None,
         typer.Option(
-            "--results", help="With --manifest: append one JSON line per row here as rows finish."
+            "--results",
+            rich_help_panel=BATCH,
+            callback=_needs_manifest,
+            help="With --manifest: append one JSON line per row here as rows finish.",
         ),
     ] = None,
-    json_out: JsonOpt = False,
-    quiet: QuietOpt = False,
-    force: ForceOpt = False,
 ) -> int:
     """Reduce IN to floor(r*N) Gaussians by image-guided merging, fit them to the source image,
     and write .ply in the input's layout or a compressed format chosen by the extension.
@@ -256,8 +339,6 @@ def compact(
         limits=Limits(max_image_megapixels=max_megapixels, drop_invalid=drop_invalid),
     )
     if manifest is None:
-        if workers is not None or scheduler is not None or skip_existing or results is not None:
-            raise UsageError("--workers, --scheduler, --skip-existing, --results need --manifest")
         if ply is None or image is None:
             raise UsageError("give IN.ply and --image SRC.png (or --manifest FILE)")
         if keep is None and count is None and max_mb is None:
