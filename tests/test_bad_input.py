@@ -11,6 +11,7 @@ import pytest
 from conftest import BASE_PROPS
 
 from phgs_cli.cli import main
+from phgs_cli.errors import PhgsError
 
 PROPS = BASE_PROPS
 
@@ -280,6 +281,21 @@ def test_debug_shows_traceback(tmp_path):
 
     with pytest.raises(PlyError):
         main(["--debug", "stats", str(p)])
+
+
+def test_debug_is_the_root_option_not_a_word_anywhere(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    # A file called --debug is a file: no traceback, one line.
+    assert main(["stats", "--", "--debug"]) == 1
+    assert capsys.readouterr().err == "phgs: --debug: no such file\n"
+    # After the command it is no option of the command (as before): a usage error.
+    assert main(["stats", "--debug", "x.ply"]) == 2
+    assert "No such option: --debug" in capsys.readouterr().err
+    # The root option ends with the run: the next run without it reports one line again.
+    with pytest.raises(PhgsError):
+        main(["--debug", "stats", "x.ply"])
+    assert main(["stats", "x.ply"]) == 1
+    assert capsys.readouterr().err.endswith("phgs: x.ply: no such file\n")
 
 
 @pytest.mark.parametrize(

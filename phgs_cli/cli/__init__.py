@@ -14,16 +14,16 @@ def main(argv: list[str] | None = None) -> int:
     """
     import typer
 
-    from phgs_cli.cli.app import app
+    from phgs_cli.cli.app import Session, app
     from phgs_cli.errors import PhgsError, UsageError
     from phgs_cli.io.atomic import install_signal_cleanup
 
     args = list(sys.argv[1:] if argv is None else argv)
-    debug = "--debug" in args
+    session = Session()  # the root callback records --debug in it
     if argv is None:
         install_signal_cleanup()
     try:
-        rv = app(args=args, prog_name="phgs", standalone_mode=False)
+        rv = app(args=args, prog_name="phgs", standalone_mode=False, obj=session)
     except BrokenPipeError:
         # The reader of stdout went away (``phgs stats --json | head -c 10``): nothing
         # left to tell anyone, and no second error when the interpreter flushes stdout.
@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
         silence_stdout()
         code = 1
     except PhgsError as exc:
-        if debug:
+        if session.debug:
             raise
         sys.stderr.write(f"phgs: {exc}\n")
         code = 2 if isinstance(exc, UsageError) else 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+from dataclasses import dataclass
 
 import typer
 from typer.core import TyperGroup
@@ -51,6 +52,14 @@ app = typer.Typer(
 )
 
 
+@dataclass
+class Session:
+    """What the root options say about the whole run: :func:`phgs_cli.cli.main` passes one as
+    the context's ``obj`` and reads it once the command has ended, however it ended."""
+
+    debug: bool = False
+
+
 def _version(value: bool) -> None:
     if value:
         typer.echo(f"phgs {__version__}")
@@ -59,9 +68,14 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _root(
-    debug: bool = typer.Option(False, "--debug", help="Show tracebacks for errors."),
+    ctx: typer.Context,
+    debug: bool = typer.Option(
+        False, "--debug", help="Show tracebacks for errors (before the command: phgs --debug ...)."
+    ),
     version: bool = typer.Option(
         False, "--version", callback=_version, is_eager=True, help="Print the version."
     ),
 ) -> None:
     """phgs: prune and refine feed-forward Gaussian scenes (PhGS)."""
+    if isinstance(ctx.obj, Session):
+        ctx.obj.debug = debug
