@@ -40,7 +40,9 @@ class ReduceOptions:
     Attributes:
         keep: keep ratio r in (0, 1]: floor(r * N) are kept.
         count: keep exactly this many.
-        max_mb: keep the most Gaussians whose output file fits this many MB (10^6 bytes).
+        max_mb: keep the most Gaussians whose output file, in ``OutputOptions.format`` (ply
+            when None; :func:`~phgs_cli.pipeline.compact_file` sets the format it writes),
+            is at most this many MB (10^6 bytes) (:mod:`phgs_cli.io.formats.budget`).
         method: ``merge`` (dropped Gaussians merged into kept neighbours) or ``prune``
             (the paper's importance-sampled deletion).
         score: the prune method's sampling criterion (:func:`phgs_cli.reduce.scores.score_names`).

@@ -7,6 +7,7 @@ is the in-memory core for library users who already hold a :class:`GaussianSet`.
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from collections.abc import Callable
@@ -21,7 +22,7 @@ from phgs_cli.io.atomic import staged
 from phgs_cli.io.camera import Camera, camera_from_ply, load_camera
 from phgs_cli.io.image import fit_long_side, load_image
 from phgs_cli.options import METHODS, CompactOptions
-from phgs_cli.reduce.sampling import keep_count
+from phgs_cli.reduce.sampling import budget_bytes, keep_count
 from phgs_cli.reduce.scores import ScoreContext, select
 
 # check_valid lives with GaussianSet, CompactOptions with its parts in phgs_cli.options; the
@@ -129,7 +130,7 @@ def compact_gaussians(
         keep=red.keep,
         count=red.count,
         max_mb=red.max_mb,
-        floats_per_gaussian=_out_floats(gs, options),
+        fits=lambda max_bytes: _count_within(gs, options, max_bytes),
     )
     stage("score")
     t = time.perf_counter()
@@ -344,10 +345,70 @@ def _outside_trained_ratios(ratio: float, meta: dict[str, str]) -> str | None:
     )
 
 
-def _out_floats(gs: GaussianSet, options: CompactOptions) -> int:
-    if options.output.sh_degree is None:
-        return gs.stored_floats
-    return gs.with_sh_degree(options.output.sh_degree).stored_floats
+def _count_within(gs: GaussianSet, options: CompactOptions, max_bytes: int) -> int:
+    """How many Gaussians of ``gs``, as the output keeps them, the output's format (ply when
+    none is set) holds in a file of ``max_bytes``."""
+    from phgs_cli.io.formats import format_from_name
+    from phgs_cli.io.formats.budget import count_within
+
+    wo = options.output
+
+    def shaped(part: GaussianSet) -> GaussianSet:
+        part = part if wo.sh_degree is None else part.with_sh_degree(wo.sh_degree)
+        return part.without_normals() if wo.drop_normals else part
+
+    fmt = format_from_name(wo.format or "ply")
+    return count_within(
+        gs, fmt, max_bytes, shape=shaped, spz_version=wo.spz_version, ply_format=wo.ply_format,
+        seed=options.reduce.seed,
+    )  # fmt: skip
+
+
+def _written(out: GaussianSet, fmt) -> GaussianSet:
+    """``out`` as ``fmt`` stores it."""
+    if out.layout == "sharp":
+        from phgs_cli.io.ply.sharp import with_sharp_disparity
+
+        out = with_sharp_disparity(out)  # SHARP's writer derives it from the set it writes
+    if out.sh_degree > fmt.max_sh_degree:
+        out = out.with_sh_degree(fmt.max_sh_degree)  # so C and sh_degree report what is stored
+    return out
+
+
+# How often a file over its --max-mb budget (a format whose size depends on the values) is
+# made again with fewer Gaussians, and the share of the measured ratio aimed at each time.
+BUDGET_TRIES = 4
+BUDGET_AIM = 0.99
+
+
+def _write_within(gs, image, camera, options, stage, out, report, tmp, path, fmt):
+    """Write ``out`` to ``tmp``; a file over the ``--max-mb`` budget is reduced again with
+    fewer Gaussians (in proportion to how far over it was) and written again.
+
+    Returns:
+        The set written (as :func:`_written`), its report and the file's bytes.
+
+    Raises:
+        UsageError: still over the budget after :data:`BUDGET_TRIES` reductions.
+    """
+    red = options.reduce
+    budget = None if red.max_mb is None else budget_bytes(red.max_mb)
+    for _ in range(BUDGET_TRIES):
+        written = _written(out, fmt)
+        size = _write_out(written, tmp, path, fmt, options)
+        if budget is None or size <= budget:
+            return written, report, size
+        m = min(len(out) - 1, math.floor(len(out) * budget / size * BUDGET_AIM))
+        if m < 1:
+            break
+        stage("reduce again")
+        fewer = replace(options, reduce=replace(red, max_mb=None, count=m))
+        out, report = compact_gaussians(gs, image, camera, fewer, stage)
+        out, report = _finite_or_unrefined(gs, image, camera, fewer, stage, out, report)
+    raise UsageError(
+        f"--max-mb {red.max_mb:g}: the {fmt.name} file of {len(out):,} Gaussians is {size:,} "
+        "bytes, and fewer did not fit either; allow more"
+    )
 
 
 def _layer_counts(layers: np.ndarray) -> dict[str, int]:
@@ -467,20 +528,18 @@ def compact_file(
     camera, origin = resolve_camera(gs, camera_path, image, ply_path)
     gs, n_bad = check_valid(gs, ply_path, options.limits.drop_invalid)
     t_read = time.perf_counter() - t
+    # A --max-mb budget is counted in the format written.
+    options = replace(options, output=replace(wo, format=fmt.name))
     out, report = compact_gaussians(gs, image, camera, options, stage)
     out, report = _finite_or_unrefined(gs, image, camera, options, stage, out, report)
     stage("write")
     t = time.perf_counter()
-    if out.layout == "sharp":
-        from phgs_cli.io.ply.sharp import with_sharp_disparity
-
-        out = with_sharp_disparity(out)  # SHARP's writer derives it from the set it writes
     format_warnings = losses(out, fmt, sidecar=sidecar_path_of(out_path))
-    if out.sh_degree > fmt.max_sh_degree:
-        out = out.with_sh_degree(fmt.max_sh_degree)  # so C and sh_degree report what is stored
     # The .ply and the report are published together: a failure writing either leaves neither.
     with staged(out_path, overwrite=force) as tmp, _report_stage(report_path, force) as tmp_rep:
-        file_bytes_after = _write_out(out, tmp, out_path, fmt, options)
+        out, report, file_bytes_after = _write_within(
+            gs, image, camera, options, stage, out, report, tmp, out_path, fmt
+        )
         sidecar = write_sidecar(out, out_path) if needs_sidecar else None
         t_write = time.perf_counter() - t
         c_in, c_out = gs.stored_floats, out.stored_floats
@@ -503,6 +562,7 @@ def compact_file(
             "float32_bytes_after": f32_after,
             "file_bytes_before": file_before,
             "file_bytes_after": file_bytes_after,
+            "max_file_bytes": None if red.max_mb is None else budget_bytes(red.max_mb),
             "format": fmt.name,
             "bytes_per_gaussian_after": file_bytes_after / max(len(out), 1),
             "sidecar": None if sidecar is None else str(sidecar),

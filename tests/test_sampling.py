@@ -82,8 +82,15 @@ def test_keep_count_rules():
     assert keep_count(286_720, keep=0.25) == 71_680
     assert keep_count(10, keep=1.0) == 10
     assert keep_count(10, count=50) == 10
-    # 23 floats * 4 bytes = 92 bytes each: 1 MB holds floor(1e6 / 92) = 10869.
-    assert keep_count(10**6, max_mb=1.0, floats_per_gaussian=23) == 10869
+    # A budget is handed to ``fits`` in bytes of the decimal typed; the count is capped at N.
+    asked = []
+    assert keep_count(10**6, max_mb=0.3, fits=lambda b: asked.append(b) or 10869) == 10869
+    assert asked == [300_000]
+    assert keep_count(50, max_mb=4.35, fits=lambda b: b // 92) == 50
+    assert keep_count(10**6, max_mb=4.35, fits=lambda b: b // 92) == 4_350_000 // 92
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(UsageError, match="--max-mb must be positive"):
+            keep_count(10, max_mb=bad, fits=lambda b: 1)
     for bad in (0.0, -0.1, 1.0001, float("nan")):
         with pytest.raises(UsageError, match="keep ratio must be in"):
             keep_count(10, keep=bad)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from phgs_cli.errors import PhgsError
+from phgs_cli.io.ply.gaussian_io import binary_file_bytes
 from phgs_cli.io.ply.header import MAX_HEADER_BYTES, PlyHeader, parse_header
 from phgs_cli.pipeline import CompactOptions, default_output
 from phgs_cli.reduce.sampling import keep_count
@@ -21,7 +22,8 @@ def output_complete(row: dict, options: CompactOptions) -> bool:
 
     Args:
         row: a manifest row (``ply``, optional ``output``).
-        options: the row's options (``reduce``'s target; ``limits.drop_invalid``).
+        options: the row's options (``reduce``'s target; ``limits.drop_invalid``). Under a
+            ``max_mb`` budget the count is the one a binary file of the output's shape holds.
 
     Returns:
         False for a missing, unreadable, truncated or padded output, or one of another count;
@@ -34,13 +36,12 @@ def output_complete(row: dict, options: CompactOptions) -> bool:
         n_out = _vertex_count(header)
         if header.format != "ascii" and out.stat().st_size != body + _body_bytes(header):
             return False
-        n_rest = sum(p.name.startswith("f_rest_") for p in header.element("vertex").properties)
         expected = keep_count(
             n_in,
             keep=options.reduce.keep,
             count=options.reduce.count,
             max_mb=options.reduce.max_mb,
-            floats_per_gaussian=14 + n_rest,
+            fits=lambda max_bytes: _count_within(header, n_in, max_bytes),
         )
     except (OSError, PhgsError, ValueError):
         return False
@@ -48,6 +49,16 @@ def output_complete(row: dict, options: CompactOptions) -> bool:
         # The count is taken of the finite Gaussians, which only reading the input tells.
         return 0 < n_out <= expected
     return n_out == expected
+
+
+def _count_within(header: PlyHeader, n: int, max_bytes: int) -> int:
+    """How many vertices, at most ``n``, a binary PLY file of ``header``'s shape holds in
+    ``max_bytes`` (the count ``phgs compact --max-mb`` writes it with)."""
+    from phgs_cli.io.formats.budget import largest_fitting
+
+    if header.format == "ascii":
+        raise ValueError("an ASCII file's count under a budget depends on its values")
+    return largest_fitting(lambda k: binary_file_bytes(header, k), n, max_bytes)
 
 
 def _read_header(path: Path) -> tuple[PlyHeader, int]:

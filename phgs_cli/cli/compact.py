@@ -74,7 +74,8 @@ def compact(
         typer.Option(
             "--max-mb",
             rich_help_panel=REDUCTION,
-            help="Keep the most Gaussians whose float32 storage fits X MB (10^6 bytes).",
+            help="Keep the most Gaussians whose output file, in the format written, is at "
+            "most X MB (10^6 bytes).",
         ),
     ] = None,
     method: Annotated[

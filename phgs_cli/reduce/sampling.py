@@ -10,6 +10,7 @@ with ``argpartition``, and is deterministic for a seed. Keys are compared as
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from fractions import Fraction
 
 import numpy as np
@@ -81,18 +82,32 @@ def stratified_uniform_sample(groups: np.ndarray, per_group: dict[int, int], see
     return np.sort(np.concatenate(out)).astype(np.int64) if out else np.empty(0, np.int64)
 
 
+def budget_bytes(max_mb: float) -> int:
+    """The bytes of a ``--max-mb`` budget: 10**6 a megabyte, of the decimal the user typed.
+
+    Raises:
+        UsageError: not a positive number.
+    """
+    if not (isinstance(max_mb, (int, float)) and math.isfinite(max_mb) and max_mb > 0):
+        raise UsageError(f"--max-mb must be positive, got {max_mb}")
+    return math.floor(Fraction(repr(float(max_mb))) * 10**6)
+
+
 def keep_count(
     n: int,
     *,
     keep: float | None = None,
     count: int | None = None,
     max_mb: float | None = None,
-    floats_per_gaussian: int = 14,
+    fits: Callable[[int], int] | None = None,
 ) -> int:
-    """How many Gaussians to keep: ``floor(r * N)``, an exact count, or a storage budget.
+    """How many Gaussians to keep: ``floor(r * N)``, an exact count, or a file-size budget.
 
     ``keep`` is read as the decimal the user typed (``0.29 * 100`` keeps 29, not 28).
-    ``max_mb`` is in megabytes of 10**6 bytes of float32 storage (``n * C * 4``).
+    ``max_mb`` is in megabytes of 10**6 bytes (:func:`budget_bytes`) of the file written;
+    ``fits(max_bytes)`` says how many Gaussians such a file holds
+    (:func:`phgs_cli.io.formats.budget.count_within`). Without ``fits`` a budget is only
+    checked, and all ``n`` are kept.
 
     Raises:
         UsageError: none or several of the options, or a value out of range.
@@ -111,9 +126,8 @@ def keep_count(
             raise UsageError(f"--count must be at least 1, got {count}")
         m = min(int(count), n)
     else:
-        if not (math.isfinite(max_mb) and max_mb > 0):
-            raise UsageError(f"--max-mb must be positive, got {max_mb}")
-        m = min(n, int(max_mb * 1_000_000) // (floats_per_gaussian * 4))
+        max_bytes = budget_bytes(max_mb)
+        m = n if fits is None else min(n, fits(max_bytes))
     if m < 1:
         raise UsageError(f"that keeps 0 of {n} Gaussians; ask for more")
     return m

@@ -56,6 +56,11 @@ def decode(rec: np.ndarray) -> GaussianSet:
     )
 
 
+def file_bytes(n: int) -> int:
+    """Bytes of the file of ``n`` Gaussians."""
+    return n * RECORD.itemsize
+
+
 def write(gs: GaussianSet, path: str | Path) -> int:
     """Write ``gs`` to ``path`` atomically; returns the bytes written."""
     rec = encode(gs)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import io
 import os
 import stat
 from pathlib import Path
@@ -322,3 +323,42 @@ def write_gaussians(gs: GaussianSet, path: str | Path, *, format: str | None = N
 
 
 WRITE_CHUNK = 16384
+
+
+def binary_file_bytes(header: PlyHeader, n: int) -> int:
+    """Bytes of the binary PLY file of ``header`` with ``n`` vertices: the header's text at
+    that count, ``n`` vertex records and every other element as :func:`write_gaussians`
+    writes it.
+
+    Raises:
+        ValueError: an ASCII header (its size depends on the values).
+    """
+    if header.format == "ascii":
+        raise ValueError("an ASCII PLY file's size depends on its values")
+    sized = copy.copy(header)
+    sized.elements = [copy.copy(e) for e in header.elements]
+    vertex = sized.element(VERTEX)
+    vertex.count = n
+    others = io.BytesIO()  # list rows vary in length: as written
+    fixed = 0
+    for el in sized.elements:
+        if el.name == VERTEX:
+            continue
+        if el.has_lists:
+            write_element(el, others, FORMATS[header.format])
+        else:
+            fixed += el.count * el.dtype().itemsize
+    body = n * vertex.dtype().itemsize + fixed + len(others.getvalue())
+    return len(sized.to_bytes()) + body
+
+
+def file_bytes(gs: GaussianSet, n: int, *, format: str | None = None) -> int | None:
+    """Bytes :func:`write_gaussians` writes for ``n`` Gaussians with the properties, header
+    and extra elements of ``gs`` (``format`` as there); None for ASCII, whose size depends
+    on the values."""
+    fmt = format or (gs.header.format if gs.header is not None else "binary_little_endian")
+    if fmt == "ascii":
+        return None
+    header = to_ply_header(gs.subset(np.arange(min(1, len(gs)))), fill=False)
+    header.format = fmt
+    return binary_file_bytes(header, n)
