@@ -11,7 +11,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,18 +20,17 @@ from phgs_cli.errors import CameraError, OutputError, UsageError
 from phgs_cli.gaussians import GaussianSet, check_valid
 from phgs_cli.io.atomic import staged
 from phgs_cli.io.camera import Camera, camera_from_ply, load_camera
-from phgs_cli.io.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
-from phgs_cli.reduce.sampling import keep_count
-from phgs_cli.reduce.scores import ScoreContext, score_names, select
-from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX
-from phgs_cli.refine.fit import DEFAULT_FOOTPRINT_WEIGHT, MAX_ANTIALIAS_PX, MAX_NEARBY_VIEWS
+from phgs_cli.io.image import fit_long_side, load_image
+from phgs_cli.options import METHODS, CompactOptions
+from phgs_cli.reduce.sampling import budget_bytes, keep_count
+from phgs_cli.reduce.scores import ScoreContext, select
 
-# check_valid lives with GaussianSet; the pipeline re-exports it as one of its stages.
+# check_valid lives with GaussianSet, CompactOptions with its parts in phgs_cli.options; the
+# pipeline re-exports them.
 __all__ = [
     "METHODS",
     "CompactOptions",
     "Stage",
-    "check_options",
     "check_output",
     "check_valid",
     "compact_file",
@@ -42,47 +41,7 @@ __all__ = [
 ]
 
 
-@dataclass
-class CompactOptions:
-    """How to compact. Exactly one of ``keep``, ``count``, ``max_mb`` is set."""
-
-    keep: float | None = None
-    count: int | None = None
-    max_mb: float | None = None
-    method: str = "merge"  # "merge" (neighbours merged into kept ones) or "prune" (the paper's)
-    score: str = "im"  # the prune method's sampling criterion
-    seed: int = 0
-    refine_steps: int | None = None  # None: the weights' default for the keep ratio
-    # Adam steps on colour, opacity and scales after the reduction, at the source view and at
-    # ``fit_views`` cameras beside it whose targets are the dense set's renders
-    # (phgs_cli.refine.fit says why both).
-    fit_steps: int = 20
-    fit_views: int = 4
-    # Widening of every Gaussian before the fit, in source-view pixels (phgs_cli.refine.
-    # antialias); 0: none.
-    antialias: float = DEFAULT_ANTIALIAS_PX
-    # The fit's pull on every Gaussian's extent (phgs_cli.refine.fit's footprint term); 0: none.
-    footprint: float = DEFAULT_FOOTPRINT_WEIGHT
-    sh_degree: int | None = None
-    drop_normals: bool = False
-    drop_invalid: bool = False
-    weights: str | None = None  # refiner weights (default: the bundled ones)
-    check: bool = False  # render the source view of dense and compacted sets (imports torch)
-    eps2d: float | None = None  # rasterizer dilation (default: 0 for SHARP files, else 0.3)
-    # Refinement and the check work at the source image downscaled to this long side: the
-    # bundled refiner was trained at 384x256, and its time and memory grow with the pixels
-    # (a SHARP-size file with a 1536x1024 image: 18.5 s and 3.3 GB at full size, 6 s and
-    # 1.0 GB at 512). None or 0: full size.
-    refine_size: int | None = 512
-    max_image_megapixels: float = DEFAULT_MAX_MEGAPIXELS  # checked from the image's header
-    # Output file format (phgs_cli.io.formats name); None: from the output's extension.
-    out_format: str | None = None
-    spz_version: int = 4
-    ply_format: str | None = None  # "binary_little_endian" etc.; None: the input's
-
-
 Stage = Callable[[str], None]
-METHODS = ("merge", "prune")
 
 
 def _noop(_: str) -> None:
@@ -143,35 +102,6 @@ def resolve_camera(
     return cam.scaled_to(w, h, where), origin
 
 
-def check_options(options: CompactOptions) -> None:
-    """Refuse options that no input can make valid.
-
-    Raises:
-        UsageError: an unknown method or score, negative steps, a refine size below 16
-            pixels or an SH degree outside 0..3.
-    """
-    if options.method not in METHODS:
-        raise UsageError(f"unknown method {options.method!r}; choose from {', '.join(METHODS)}")
-    if options.score not in score_names():
-        raise UsageError(f"unknown score {options.score!r}; choose from {', '.join(score_names())}")
-    if options.refine_steps is not None and options.refine_steps < 0:
-        raise UsageError("--refine-steps must be >= 0")
-    if not 0 <= options.fit_steps <= 10_000:
-        raise UsageError(f"--fit-steps must be 0..10000, got {options.fit_steps}")
-    if not 0 <= options.fit_views <= MAX_NEARBY_VIEWS:
-        raise UsageError(f"--fit-views must be 0..{MAX_NEARBY_VIEWS}, got {options.fit_views}")
-    if not (math.isfinite(options.antialias) and 0 <= options.antialias <= MAX_ANTIALIAS_PX):
-        raise UsageError(f"--antialias must be 0..{MAX_ANTIALIAS_PX:g} px, got {options.antialias}")
-    if not (math.isfinite(options.footprint) and options.footprint >= 0):
-        raise UsageError(f"--footprint must be a number >= 0, got {options.footprint}")
-    if options.refine_size is not None and 0 < options.refine_size < 16:
-        raise UsageError(
-            f"--refine-size must be 0 (full size) or at least 16 pixels, got {options.refine_size}"
-        )
-    if options.sh_degree is not None and options.sh_degree not in (0, 1, 2, 3):
-        raise UsageError(f"--sh-degree must be 0, 1, 2 or 3, got {options.sh_degree}")
-
-
 def compact_gaussians(
     gs: GaussianSet,
     image: np.ndarray,
@@ -192,15 +122,15 @@ def compact_gaussians(
         The compacted set (input order preserved) and a report fragment with counts, kept
         share per layer and per-stage timings.
     """
-    check_options(options)
     timings: dict[str, float] = {}
     n = len(gs)
+    red, ref = options.reduce, options.refiner
     m = keep_count(
         n,
-        keep=options.keep,
-        count=options.count,
-        max_mb=options.max_mb,
-        floats_per_gaussian=_out_floats(gs, options),
+        keep=red.keep,
+        count=red.count,
+        max_mb=red.max_mb,
+        fits=lambda max_bytes: _count_within(gs, options, max_bytes),
     )
     stage("score")
     t = time.perf_counter()
@@ -209,10 +139,10 @@ def compact_gaussians(
     timings["pixels"] = time.perf_counter() - t
     stage("sample")
     t = time.perf_counter()
-    if options.method == "merge":
+    if red.method == "merge":
         from phgs_cli.reduce import merge_for_view
 
-        merged = merge_for_view(gs, image, camera, m, ctx)
+        merged = merge_for_view(gs, image, camera, m, ctx, options.merge_options())
         kept, out = merged.representative, merged.gaussians
         timings["merge"] = time.perf_counter() - t
         merge_report = {
@@ -220,7 +150,7 @@ def compact_gaussians(
             "merged_outputs": int((merged.parts > 1).sum()),
         }
     else:
-        kept = select(options.score, ctx, m, options.seed)
+        kept = select(red.score, ctx, m, red.seed)
         out = gs.subset(kept)
         timings["score_and_sample"] = time.perf_counter() - t
         merge_report = {}
@@ -232,24 +162,20 @@ def compact_gaussians(
         **merge_report,
     }
     del ctx, layers  # the per-Gaussian lookups are done with
-    steps = (
-        default_refine_steps(m / n, options.weights, options.method)
-        if options.refine_steps is None
-        else options.refine_steps
-    )
+    steps = default_refine_steps(m / n, ref.weights, red.method) if ref.steps is None else ref.steps
     extra: dict = {}
-    if steps > 0 or options.check or options.fit_steps > 0:
+    if steps > 0 or ref.check or options.fit.iterations > 0:
         out, extra = _refine_and_check(gs, out, image, camera, options, steps, stage, timings)
-    if options.sh_degree is not None:
-        out = out.with_sh_degree(options.sh_degree)
-    if options.drop_normals:
+    if options.output.sh_degree is not None:
+        out = out.with_sh_degree(options.output.sh_degree)
+    if options.output.drop_normals:
         out = out.without_normals()
     report = {
-        "method": options.method,
-        "score": options.score,
-        "seed": options.seed,
+        "method": red.method,
+        "score": red.score,
+        "seed": red.seed,
         "refine_steps": steps,
-        "refine_steps_default": options.refine_steps is None,
+        "refine_steps_default": ref.steps is None,
         "gaussians_before": n,
         "gaussians_after": len(out),
         "keep_ratio": len(out) / n,
@@ -296,7 +222,7 @@ def default_refine_steps(
 def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings):
     """Refine ``steps`` times and measure the source view (imports torch).
 
-    Both work at the source view with the image downscaled to ``options.refine_size``.
+    Both work at the source view with the image downscaled to ``options.refiner.size``.
     """
     from phgs_cli import warmup
 
@@ -313,8 +239,9 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
     import phgs_cli.raster.numpy_api  # noqa: F401 - the compiled kernels
 
     timings["import_torch_and_kernels" if steps > 0 else "import_kernels"] = time.perf_counter() - t
-    eps2d = default_eps2d(gs) if options.eps2d is None else options.eps2d
-    image = fit_long_side(image, options.refine_size)
+    ref = options.refiner
+    eps2d = default_eps2d(gs) if ref.eps2d is None else ref.eps2d
+    image = fit_long_side(image, ref.size)
     h, w = image.shape[:2]
     camera = camera.scaled_to(w, h)
     extra: dict = {"eps2d": eps2d}
@@ -325,7 +252,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         stage("refine")
         t = time.perf_counter()
         # once a process for a batch
-        model, meta = load_refiner_shared(options.weights, options.method)
+        model, meta = load_refiner_shared(ref.weights, options.reduce.method)
         timings["load_refiner"] = time.perf_counter() - t
         t = time.perf_counter()
         refined = refine_gaussians(pruned, image, camera, model, steps, eps2d)
@@ -360,18 +287,12 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         pruned_render = np.clip(refined.initial_render.astype(np.float64), 0.0, 1.0)
         out_render = np.clip(refined.render.astype(np.float64), 0.0, 1.0)
         pruned = refined.gaussians
-    if options.fit_steps > 0:
-        from phgs_cli.refine.fit import FitOptions, fit_source_view
+    if options.fit.iterations > 0:
+        from phgs_cli.refine.fit import fit_source_view
 
         stage("fit")
         t = time.perf_counter()
-        fit_options = FitOptions(
-            options.fit_steps,
-            nearby_views=options.fit_views,
-            antialias=options.antialias,
-            footprint=options.footprint,
-        )
-        fit = fit_source_view(pruned, image, camera, fit_options, eps2d, dense=gs)
+        fit = fit_source_view(pruned, image, camera, options.fit, eps2d, dense=gs)
         timings["fit"] = time.perf_counter() - t
         if pruned_render is None:
             pruned_render = np.clip(fit.initial_render.astype(np.float64), 0.0, 1.0)
@@ -382,7 +303,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         extra["fit_unseen_shrunk"] = fit.unseen_shrunk
         if fit.antialias_dropped:
             extra["antialias_dropped"] = (
-                f"the {options.antialias:g} px widening ended below the reduced set at the "
+                f"the {options.fit.antialias:g} px widening ended below the reduced set at the "
                 "source view, so the reduced set was fitted without it"
             )
         pruned = fit.gaussians
@@ -425,10 +346,70 @@ def _outside_trained_ratios(ratio: float, meta: dict[str, str]) -> str | None:
     )
 
 
-def _out_floats(gs: GaussianSet, options: CompactOptions) -> int:
-    if options.sh_degree is None:
-        return gs.stored_floats
-    return gs.with_sh_degree(options.sh_degree).stored_floats
+def _count_within(gs: GaussianSet, options: CompactOptions, max_bytes: int) -> int:
+    """How many Gaussians of ``gs``, as the output keeps them, the output's format (ply when
+    none is set) holds in a file of ``max_bytes``."""
+    from phgs_cli.io.formats import format_from_name
+    from phgs_cli.io.formats.budget import count_within
+
+    wo = options.output
+
+    def shaped(part: GaussianSet) -> GaussianSet:
+        part = part if wo.sh_degree is None else part.with_sh_degree(wo.sh_degree)
+        return part.without_normals() if wo.drop_normals else part
+
+    fmt = format_from_name(wo.format or "ply")
+    return count_within(
+        gs, fmt, max_bytes, shape=shaped, spz_version=wo.spz_version, ply_format=wo.ply_format,
+        seed=options.reduce.seed,
+    )  # fmt: skip
+
+
+def _written(out: GaussianSet, fmt) -> GaussianSet:
+    """``out`` as ``fmt`` stores it."""
+    if out.layout == "sharp":
+        from phgs_cli.io.ply.sharp import with_sharp_disparity
+
+        out = with_sharp_disparity(out)  # SHARP's writer derives it from the set it writes
+    if out.sh_degree > fmt.max_sh_degree:
+        out = out.with_sh_degree(fmt.max_sh_degree)  # so C and sh_degree report what is stored
+    return out
+
+
+# How often a file over its --max-mb budget (a format whose size depends on the values) is
+# made again with fewer Gaussians, and the share of the measured ratio aimed at each time.
+BUDGET_TRIES = 4
+BUDGET_AIM = 0.99
+
+
+def _write_within(gs, image, camera, options, stage, out, report, tmp, path, fmt):
+    """Write ``out`` to ``tmp``; a file over the ``--max-mb`` budget is reduced again with
+    fewer Gaussians (in proportion to how far over it was) and written again.
+
+    Returns:
+        The set written (as :func:`_written`), its report and the file's bytes.
+
+    Raises:
+        UsageError: still over the budget after :data:`BUDGET_TRIES` reductions.
+    """
+    red = options.reduce
+    budget = None if red.max_mb is None else budget_bytes(red.max_mb)
+    for _ in range(BUDGET_TRIES):
+        written = _written(out, fmt)
+        size = _write_out(written, tmp, path, fmt, options)
+        if budget is None or size <= budget:
+            return written, report, size
+        m = min(len(out) - 1, math.floor(len(out) * budget / size * BUDGET_AIM))
+        if m < 1:
+            break
+        stage("reduce again")
+        fewer = replace(options, reduce=replace(red, max_mb=None, count=m))
+        out, report = compact_gaussians(gs, image, camera, fewer, stage)
+        out, report = _finite_or_unrefined(gs, image, camera, fewer, stage, out, report)
+    raise UsageError(
+        f"--max-mb {red.max_mb:g}: the {fmt.name} file of {len(out):,} Gaussians is {size:,} "
+        "bytes, and fewer did not fit either; allow more"
+    )
 
 
 def _layer_counts(layers: np.ndarray) -> dict[str, int]:
@@ -443,12 +424,11 @@ def _finite_or_unrefined(gs, image, camera, options, stage, out, report):
     from the refiner (extreme positions overflowing its normalisation, bad weights); no output
     ever carries one.
     """
-    from dataclasses import replace
-
     bad = int(out.invalid_mask().sum())
     if bad == 0 or report["refine_steps"] == 0:
         return out, report
-    out, again = compact_gaussians(gs, image, camera, replace(options, refine_steps=0), stage)
+    unrefined = replace(options, refiner=replace(options.refiner, steps=0))
+    out, again = compact_gaussians(gs, image, camera, unrefined, stage)
     again["refine_steps_default"] = report["refine_steps_default"]
     warning = (
         f"refinement gave {bad} of {len(out)} Gaussians NaN or Inf parameters; "
@@ -463,9 +443,8 @@ def _write_out(gs: GaussianSet, tmp: Path, path: Path, fmt, options: CompactOpti
     from phgs_cli.io.formats import write_any
 
     try:
-        return write_any(
-            gs, tmp, fmt, spz_version=options.spz_version, ply_format=options.ply_format
-        )
+        out = options.output
+        return write_any(gs, tmp, fmt, spz_version=out.spz_version, ply_format=out.ply_format)
     except OutputError as exc:  # it names the temporary file
         raise OutputError(exc.message, path) from None
 
@@ -514,60 +493,54 @@ def compact_file(
 
     t0 = time.perf_counter()
     ply_path = str(ply_path)
+    red, ref, wo = options.reduce, options.refiner, options.output
     out_path = check_output(
         ply_path,
         output or default_output(ply_path),
         force,
-        inputs=(image_path, camera_path, options.weights),
+        inputs=(image_path, camera_path, ref.weights),
         report=report_path,
     )
     # An extension phgs cannot write is refused before any work, as is a bad --format.
-    fmt = format_for_output(out_path, options.out_format)
-    check_write_options(fmt, spz_version=options.spz_version, ply_format=options.ply_format)
-    check_options(options)
+    fmt = format_for_output(out_path, wo.format)
+    check_write_options(fmt, spz_version=wo.spz_version, ply_format=wo.ply_format)
     # Ratio errors are usage errors: report them before reading a large file.
-    keep_count(10**9, keep=options.keep, count=options.count, max_mb=options.max_mb)
-    if not (options.max_image_megapixels > 0):  # NaN too
-        raise UsageError(
-            f"--max-megapixels must be a positive number, got {options.max_image_megapixels}"
-        )
-    if options.weights is not None:
+    keep_count(10**9, keep=red.keep, count=red.count, max_mb=red.max_mb)
+    if ref.weights is not None:
         # A pickle, a broken file or absurd sizes: refused before the work, from the header.
         from phgs_cli.refine.weights import check_weights, read_metadata
 
-        if options.refine_steps == 0:
-            read_metadata(options.weights)
+        if ref.steps == 0:
+            read_metadata(ref.weights)
         else:
-            check_weights(options.weights)
+            check_weights(ref.weights)
     stage("read")
     t = time.perf_counter()
     gs = read_any(ply_path)
-    if options.sh_degree is not None and options.sh_degree > gs.sh_degree:
+    if wo.sh_degree is not None and wo.sh_degree > gs.sh_degree:
         raise UsageError(
-            f"--sh-degree {options.sh_degree} keeps more bands than the input has "
+            f"--sh-degree {wo.sh_degree} keeps more bands than the input has "
             f"(SH degree {gs.sh_degree}); phgs never adds bands"
         )
     needs_sidecar = fmt.name != "ply" and sidecar_document(gs) is not None
     if needs_sidecar:
         check_sidecar(out_path, force)
-    image = load_image(image_path, options.max_image_megapixels)
+    image = load_image(image_path, options.limits.max_image_megapixels)
     camera, origin = resolve_camera(gs, camera_path, image, ply_path)
-    gs, n_bad = check_valid(gs, ply_path, options.drop_invalid)
+    gs, n_bad = check_valid(gs, ply_path, options.limits.drop_invalid)
     t_read = time.perf_counter() - t
+    # A --max-mb budget is counted in the format written.
+    options = replace(options, output=replace(wo, format=fmt.name))
     out, report = compact_gaussians(gs, image, camera, options, stage)
     out, report = _finite_or_unrefined(gs, image, camera, options, stage, out, report)
     stage("write")
     t = time.perf_counter()
-    if out.layout == "sharp":
-        from phgs_cli.io.ply.sharp import with_sharp_disparity
-
-        out = with_sharp_disparity(out)  # SHARP's writer derives it from the set it writes
     format_warnings = losses(out, fmt, sidecar=sidecar_path_of(out_path))
-    if out.sh_degree > fmt.max_sh_degree:
-        out = out.with_sh_degree(fmt.max_sh_degree)  # so C and sh_degree report what is stored
     # The .ply and the report are published together: a failure writing either leaves neither.
     with staged(out_path, overwrite=force) as tmp, _report_stage(report_path, force) as tmp_rep:
-        file_bytes_after = _write_out(out, tmp, out_path, fmt, options)
+        out, report, file_bytes_after = _write_within(
+            gs, image, camera, options, stage, out, report, tmp, out_path, fmt
+        )
         sidecar = write_sidecar(out, out_path) if needs_sidecar else None
         t_write = time.perf_counter() - t
         c_in, c_out = gs.stored_floats, out.stored_floats
@@ -590,6 +563,7 @@ def compact_file(
             "float32_bytes_after": f32_after,
             "file_bytes_before": file_before,
             "file_bytes_after": file_bytes_after,
+            "max_file_bytes": None if red.max_mb is None else budget_bytes(red.max_mb),
             "format": fmt.name,
             "bytes_per_gaussian_after": file_bytes_after / max(len(out), 1),
             "sidecar": None if sidecar is None else str(sidecar),

@@ -6,6 +6,7 @@ import functools
 import json
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -16,13 +17,16 @@ from phgs_cli.batch.resume import output_complete
 from phgs_cli.cli import main
 from phgs_cli.io.manifest import read_manifest
 from phgs_cli.io.ply import read_gaussians
-from phgs_cli.pipeline import CompactOptions
+from phgs_cli.options import CompactOptions, ReduceOptions, RefinerOptions
+from phgs_cli.refine.fit import FitOptions
 
 distributed = pytest.importorskip("distributed")
 
 # No refinement and no fit: their float sums depend on the thread count, which differs
 # between this process and a 1-thread worker; the merge does not.
-T0 = CompactOptions(keep=0.5, refine_steps=0, fit_steps=0)
+T0 = CompactOptions(
+    reduce=ReduceOptions(keep=0.5), refiner=RefinerOptions(steps=0), fit=FitOptions(iterations=0)
+)
 
 
 @pytest.fixture(scope="module")
@@ -254,8 +258,8 @@ def test_output_complete_reads_the_header_and_the_size(scenes, tmp_path):
     out = Path(row["output"])
     good = out.read_bytes()
     assert output_complete(row, T0)
-    assert not output_complete(row, CompactOptions(keep=0.25))  # another count asked
-    assert output_complete(row, CompactOptions(count=len(read_gaussians(out))))
+    assert not output_complete(row, replace(T0, reduce=ReduceOptions(keep=0.25)))  # another count
+    assert output_complete(row, replace(T0, reduce=ReduceOptions(count=len(read_gaussians(out)))))
     out.write_bytes(good + b"\0")  # padded
     assert not output_complete(row, T0)
     out.write_bytes(good[:-1])  # one byte short
@@ -307,11 +311,20 @@ def test_cluster_options_without_dask_say_how_to_install(tmp_path, capsys, monke
     assert not (tmp_path / "out" / "r0.ply").exists()
 
 
-def test_batch_options_need_a_manifest(scenes, capsys):
+@pytest.mark.parametrize(
+    "option",
+    [["--workers", "2"], ["--scheduler", "tcp://127.0.0.1:1"], ["--skip-existing"],
+     ["--results", "r.jsonl"]],
+)  # fmt: skip
+def test_batch_options_need_a_manifest(scenes, capsys, tmp_path, option):
     s = scenes[0]
+    out = tmp_path / "o.ply"
     args = ["compact", str(s / "dense.ply"), "-i", str(s / "source.png"), "--keep", "0.5"]
-    assert main([*args, "--workers", "2"]) == 2
-    assert "need --manifest" in capsys.readouterr().err
+    for argv in ([*args, *option, "-o", str(out)], ["compact", *option, *args[1:], "-o", str(out)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err == f"phgs: {option[0]} needs --manifest: it applies to a batch of scenes\n"
+    assert not out.exists()
 
 
 def test_refiner_is_loaded_once_per_worker(scenes, client, tmp_path):
@@ -338,7 +351,8 @@ def test_refiner_is_loaded_once_per_worker(scenes, client, tmp_path):
 
     assert set(client.run(count_loads).values()) == {0}
     rows = read_manifest(write_manifest(tmp_path / "m.csv", scenes, tmp_path / "out", 4))
-    got = list(compact_many(rows, CompactOptions(keep=0.5, refine_steps=1), client))
+    opts = replace(T0, refiner=RefinerOptions(steps=1))
+    got = list(compact_many(rows, opts, client))
     assert {r.status for r in got} == {"ok"} and {r.report["refine_steps"] for r in got} == {1}
     # The plugin loaded the refiner once on each worker as it registered; no row did again.
     assert set(client.run(restore).values()) == {1}

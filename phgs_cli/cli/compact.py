@@ -9,29 +9,177 @@ from typing import Annotated
 
 import typer
 
-from phgs_cli.cli.console import err, human_bytes, print_json, stages
-from phgs_cli.cli.options import CameraOpt, ForceOpt, JsonOpt, QuietOpt, SeedOpt
+from phgs_cli.cli.compact_report import print_report
+from phgs_cli.cli.console import print_json, stages
+from phgs_cli.cli.options import (
+    camera_option,
+    force_option,
+    json_option,
+    quiet_option,
+    seed_option,
+)
 from phgs_cli.errors import UsageError
 from phgs_cli.memory import return_freed_memory
-from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX
-from phgs_cli.refine.fit import DEFAULT_FOOTPRINT_WEIGHT
+from phgs_cli.options import (
+    CompactOptions,
+    Limits,
+    OutputOptions,
+    ReduceOptions,
+    RefinerOptions,
+)
+from phgs_cli.refine.fit import FitOptions
+
+# The defaults of every option, read from the library's option types (defined there once).
+_REDUCE, _FIT, _REFINER = ReduceOptions(), FitOptions(), RefinerOptions()
+_OUTPUT, _LIMITS = OutputOptions(), Limits()
+
+# Help panels, in the order ``phgs compact --help`` shows them.
+INPUT, REDUCTION, FIT, REFINER = "Input", "Reduction", "Fit", "Refiner"
+OUTPUT, LIMITS, BATCH = "Output", "Limits", "Batch (with --manifest)"
+
+
+def _needs_manifest(ctx: typer.Context, param: typer.CallbackParam, value):
+    """The callback of every batch option: one given without ``--manifest`` is refused."""
+    source = ctx.get_parameter_source(param.name)
+    if source is not None and source.name != "DEFAULT" and ctx.params.get("manifest") is None:
+        raise UsageError(f"{param.opts[0]} needs --manifest: it applies to a batch of scenes")
+    return value
 
 
 def compact(
     ply: Annotated[
         Path | None,
-        typer.Argument(help="Dense Gaussian file to compact (.ply or a compressed format)."),
+        typer.Argument(
+            help="Dense Gaussian file to compact (.ply or a compressed format).",
+        ),
     ] = None,
-    image: Annotated[Path | None, typer.Option("--image", "-i", help="Source image.")] = None,
-    camera: CameraOpt = None,
+    image: Annotated[
+        Path | None, typer.Option("--image", "-i", rich_help_panel=INPUT, help="Source image.")
+    ] = None,
+    camera: camera_option(INPUT) = None,
     keep: Annotated[
-        float | None, typer.Option("--keep", "-r", help="Keep ratio r in (0, 1]: keeps floor(r*N).")
+        float | None,
+        typer.Option(
+            "--keep",
+            "-r",
+            rich_help_panel=REDUCTION,
+            help="Keep ratio r in (0, 1]: keeps floor(r*N).",
+        ),
     ] = None,
-    count: Annotated[int | None, typer.Option("--count", help="Keep exactly M Gaussians.")] = None,
+    count: Annotated[
+        int | None,
+        typer.Option("--count", rich_help_panel=REDUCTION, help="Keep exactly M Gaussians."),
+    ] = None,
     max_mb: Annotated[
         float | None,
         typer.Option(
-            "--max-mb", help="Keep the most Gaussians whose float32 storage fits X MB (10^6 bytes)."
+            "--max-mb",
+            rich_help_panel=REDUCTION,
+            help="Keep the most Gaussians whose output file, in the format written, is at "
+            "most X MB (10^6 bytes).",
+        ),
+    ] = None,
+    method: Annotated[
+        str,
+        typer.Option(
+            "--method",
+            rich_help_panel=REDUCTION,
+            help="merge: each dropped Gaussian is merged into a kept neighbour (moment-matched; "
+            "default); prune: the paper's importance-sampled deletion.",
+        ),
+    ] = _REDUCE.method,
+    score: Annotated[
+        str,
+        typer.Option(
+            "--score",
+            rich_help_panel=REDUCTION,
+            help="Importance criterion: im, opacity, edge, entropy, random, "
+            "contribution, lightgaussian, pup.",
+        ),
+    ] = _REDUCE.score,
+    seed: seed_option(REDUCTION) = _REDUCE.seed,
+    fit_steps: Annotated[
+        int,
+        typer.Option(
+            "--fit-steps",
+            rich_help_panel=FIT,
+            help="Adam steps on the kept Gaussians' colour, opacity and scales after the "
+            "reduction, at the source view and beside it (the iterate closest to the source "
+            "image is kept; 0 = none).",
+        ),
+    ] = _FIT.iterations,
+    fit_views: Annotated[
+        int,
+        typer.Option(
+            "--fit-views",
+            rich_help_panel=FIT,
+            help="Cameras beside the source where the fit matches the dense file's own "
+            "render (0..6; 0 = the source view alone).",
+        ),
+    ] = _FIT.nearby_views,
+    antialias: Annotated[
+        float,
+        typer.Option(
+            "--antialias",
+            rich_help_panel=FIT,
+            help="Widen every Gaussian by this many source-view pixels (standard deviation) "
+            "before the fit, so novel views do not alias (0: none); dropped where the fit "
+            "cannot keep the source view at the reduced set's PSNR.",
+        ),
+    ] = _FIT.antialias,
+    footprint: Annotated[
+        float,
+        typer.Option(
+            "--footprint",
+            rich_help_panel=FIT,
+            help="During the fit, pull every Gaussian's extent down by this weight: one "
+            "source-view pixel of extent costs as much as this much squared error on one image "
+            "sample. Keeps Gaussians as small as the image allows, so the output renders with "
+            "fewer Gaussian-tile pairs (0: none).",
+        ),
+    ] = _FIT.footprint,
+    refine_steps: Annotated[
+        int | None,
+        typer.Option(
+            "--refine-steps",
+            "-T",
+            rich_help_panel=REFINER,
+            help="Refinement steps (0 = prune only). Default: the weights' measured default "
+            "for the keep ratio (bundled: 4 at r <= 0.5, else 0).",
+        ),
+    ] = None,
+    weights: Annotated[
+        Path | None,
+        typer.Option(
+            "--weights",
+            rich_help_panel=REFINER,
+            help="Refiner weights (default: the bundled ones).",
+        ),
+    ] = None,
+    check: Annotated[
+        bool,
+        typer.Option(
+            "--check/--no-check",
+            rich_help_panel=REFINER,
+            help="Render the source view of the dense and compacted sets and report PSNR "
+            "(always on with refinement).",
+        ),
+    ] = _REFINER.check,
+    refine_size: Annotated[
+        int,
+        typer.Option(
+            "--refine-size",
+            rich_help_panel=REFINER,
+            help="Refine (and --check) at the source image downscaled to this long side in "
+            "pixels; 0 = full size. The bundled refiner was trained at 384x256.",
+        ),
+    ] = _REFINER.size,
+    eps2d: Annotated[
+        float | None,
+        typer.Option(
+            "--eps2d",
+            rich_help_panel=REFINER,
+            help="Rasterizer 2D dilation (default 0 for SHARP, else 0.3).",
         ),
     ] = None,
     output: Annotated[
@@ -39,6 +187,7 @@ def compact(
         typer.Option(
             "--output",
             "-o",
+            rich_help_panel=OUTPUT,
             help="Output file; its extension picks the format (.ply, .compressed.ply, .spz, "
             ".sog, .splat). Default IN.compact.EXT.",
         ),
@@ -47,152 +196,98 @@ def compact(
         str | None,
         typer.Option(
             "--format",
+            rich_help_panel=OUTPUT,
             help="Output format whatever the extension: ply, compressed.ply, spz, sog, splat.",
         ),
     ] = None,
     spz_version: Annotated[
-        int, typer.Option("--spz-version", help="SPZ version to write: 4 (zstd) or 3 (gzip).")
-    ] = 4,
+        int,
+        typer.Option(
+            "--spz-version",
+            rich_help_panel=OUTPUT,
+            help="SPZ version to write: 4 (zstd) or 3 (gzip).",
+        ),
+    ] = _OUTPUT.spz_version,
     ply_format: Annotated[
         str | None,
         typer.Option(
             "--ply-format",
+            rich_help_panel=OUTPUT,
             help="Write .ply as binary_little_endian, binary_big_endian or ascii "
             "(default: the input's; splat-transform refuses ASCII, SHARP big-endian).",
         ),
     ] = None,
-    method: Annotated[
-        str,
-        typer.Option(
-            "--method",
-            help="merge: each dropped Gaussian is merged into a kept neighbour (moment-matched; "
-            "default); prune: the paper's importance-sampled deletion.",
-        ),
-    ] = "merge",
-    score: Annotated[
-        str,
-        typer.Option(
-            "--score",
-            help="Importance criterion: im, opacity, edge, entropy, random, "
-            "contribution, lightgaussian, pup.",
-        ),
-    ] = "im",
-    seed: SeedOpt = 0,
-    refine_steps: Annotated[
+    sh_degree: Annotated[
         int | None,
         typer.Option(
-            "--refine-steps",
-            "-T",
-            help="Refinement steps (0 = prune only). Default: the weights' measured default "
-            "for the keep ratio (bundled: 4 at r <= 0.5, else 0).",
+            "--sh-degree", rich_help_panel=OUTPUT, help="Drop SH bands above D in the output."
         ),
-    ] = None,
-    fit_steps: Annotated[
-        int,
-        typer.Option(
-            "--fit-steps",
-            help="Adam steps on the kept Gaussians' colour, opacity and scales after the "
-            "reduction, at the source view and beside it (the iterate closest to the source "
-            "image is kept; 0 = none).",
-        ),
-    ] = 20,
-    fit_views: Annotated[
-        int,
-        typer.Option(
-            "--fit-views",
-            help="Cameras beside the source where the fit matches the dense file's own "
-            "render (0..6; 0 = the source view alone).",
-        ),
-    ] = 4,
-    antialias: Annotated[
-        float,
-        typer.Option(
-            "--antialias",
-            help="Widen every Gaussian by this many source-view pixels (standard deviation) "
-            "before the fit, so novel views do not alias (0: none); dropped where the fit "
-            "cannot keep the source view at the reduced set's PSNR.",
-        ),
-    ] = DEFAULT_ANTIALIAS_PX,
-    footprint: Annotated[
-        float,
-        typer.Option(
-            "--footprint",
-            help="During the fit, pull every Gaussian's extent down by this weight: one "
-            "source-view pixel of extent costs as much as this much squared error on one image "
-            "sample. Keeps Gaussians as small as the image allows, so the output renders with "
-            "fewer Gaussian-tile pairs (0: none).",
-        ),
-    ] = DEFAULT_FOOTPRINT_WEIGHT,
-    sh_degree: Annotated[
-        int | None, typer.Option("--sh-degree", help="Drop SH bands above D in the output.")
     ] = None,
     drop_normals: Annotated[
-        bool, typer.Option("--drop-normals", help="Leave nx, ny, nz out of the output.")
-    ] = False,
-    drop_invalid: Annotated[
         bool,
         typer.Option(
-            "--drop-invalid", help="Drop Gaussians with NaN/Inf instead of refusing the file."
+            "--drop-normals", rich_help_panel=OUTPUT, help="Leave nx, ny, nz out of the output."
         ),
-    ] = False,
-    weights: Annotated[
+    ] = _OUTPUT.drop_normals,
+    report: Annotated[
         Path | None,
-        typer.Option("--weights", help="Refiner weights (default: the bundled ones)."),
-    ] = None,
-    check: Annotated[
-        bool,
         typer.Option(
-            "--check/--no-check",
-            help="Render the source view of the dense and compacted sets and report PSNR "
-            "(always on with refinement).",
+            "--report", rich_help_panel=OUTPUT, help="Also write the report as JSON here."
         ),
-    ] = False,
-    refine_size: Annotated[
-        int,
-        typer.Option(
-            "--refine-size",
-            help="Refine (and --check) at the source image downscaled to this long side in "
-            "pixels; 0 = full size. The bundled refiner was trained at 384x256.",
-        ),
-    ] = 512,
-    eps2d: Annotated[
-        float | None,
-        typer.Option("--eps2d", help="Rasterizer 2D dilation (default 0 for SHARP, else 0.3)."),
     ] = None,
+    json_out: json_option(OUTPUT) = False,
+    quiet: quiet_option(OUTPUT) = False,
+    force: force_option(OUTPUT) = False,
     max_megapixels: Annotated[
         float,
         typer.Option(
             "--max-megapixels",
+            rich_help_panel=LIMITS,
             help="Refuse source images with more pixels than this (10^6; read from the "
             "image's header before decoding).",
         ),
-    ] = 100.0,
-    report: Annotated[
-        Path | None, typer.Option("--report", help="Also write the report as JSON here.")
-    ] = None,
+    ] = _LIMITS.max_image_megapixels,
+    drop_invalid: Annotated[
+        bool,
+        typer.Option(
+            "--drop-invalid",
+            rich_help_panel=LIMITS,
+            help="Drop Gaussians with NaN/Inf instead of refusing the file.",
+        ),
+    ] = _LIMITS.drop_invalid,
     manifest: Annotated[
         Path | None,
         typer.Option(
             "--manifest",
+            rich_help_panel=BATCH,
+            is_eager=True,  # read first, so the other batch options' callback sees it
             help="CSV or JSONL with columns ply, image, camera, output, keep: run many scenes.",
         ),
     ] = None,
     workers: Annotated[
         int | None,
         typer.Option(
-            "--workers", help="With --manifest: run rows on N local worker processes (Dask)."
+            "--workers",
+            rich_help_panel=BATCH,
+            callback=_needs_manifest,
+            help="With --manifest: run rows on N local worker processes (Dask).",
         ),
     ] = None,
     scheduler: Annotated[
         str | None,
         typer.Option(
-            "--scheduler", help="With --manifest: run rows on the Dask cluster at tcp://HOST:8786."
+            "--scheduler",
+            rich_help_panel=BATCH,
+            callback=_needs_manifest,
+            help="With --manifest: run rows on the Dask cluster at tcp://HOST:8786.",
         ),
     ] = None,
     skip_existing: Annotated[
         bool,
         typer.Option(
             "--skip-existing",
+            rich_help_panel=BATCH,
+            callback=_needs_manifest,
             help="With --manifest: skip rows whose output is already a complete file of the "
             "expected count.",
         ),
@@ -200,19 +295,19 @@ def compact(
     results: Annotated[
         Path | None,
         typer.Option(
-            "--results", help="With --manifest: append one JSON line per row here as rows finish."
+            "--results",
+            rich_help_panel=BATCH,
+            callback=_needs_manifest,
+            help="With --manifest: append one JSON line per row here as rows finish.",
         ),
     ] = None,
-    json_out: JsonOpt = False,
-    quiet: QuietOpt = False,
-    force: ForceOpt = False,
 ) -> int:
     """Reduce IN to floor(r*N) Gaussians by image-guided merging, fit them to the source image,
     and write .ply in the input's layout or a compressed format chosen by the extension.
 
     Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25 -o scene.sog
     """
-    from phgs_cli.pipeline import CompactOptions, compact_file, default_refine_steps
+    from phgs_cli.pipeline import compact_file, default_refine_steps
 
     planned = refine_steps
     if planned is None and keep is not None and manifest is None:
@@ -223,39 +318,36 @@ def compact(
         return_freed_memory()
 
     opts = CompactOptions(
-        keep=keep,
-        count=count,
-        max_mb=max_mb,
-        method=method,
-        score=score,
-        seed=seed,
-        refine_steps=refine_steps,
-        fit_steps=fit_steps,
-        fit_views=fit_views,
-        antialias=antialias,
-        footprint=footprint,
-        sh_degree=sh_degree,
-        drop_normals=drop_normals,
-        drop_invalid=drop_invalid,
-        weights=None if weights is None else str(weights),
-        check=check,
-        eps2d=eps2d,
-        refine_size=refine_size,
-        max_image_megapixels=max_megapixels,
-        out_format=out_format,
-        spz_version=spz_version,
-        ply_format=ply_format,
+        reduce=ReduceOptions(
+            keep=keep, count=count, max_mb=max_mb, method=method, score=score, seed=seed
+        ),
+        fit=FitOptions(
+            iterations=fit_steps, nearby_views=fit_views, antialias=antialias, footprint=footprint
+        ),
+        refiner=RefinerOptions(
+            steps=refine_steps,
+            weights=None if weights is None else str(weights),
+            size=refine_size,
+            eps2d=eps2d,
+            check=check,
+        ),
+        output=OutputOptions(
+            format=out_format,
+            spz_version=spz_version,
+            ply_format=ply_format,
+            sh_degree=sh_degree,
+            drop_normals=drop_normals,
+        ),
+        limits=Limits(max_image_megapixels=max_megapixels, drop_invalid=drop_invalid),
     )
     if manifest is None:
-        if workers is not None or scheduler is not None or skip_existing or results is not None:
-            raise UsageError("--workers, --scheduler, --skip-existing, --results need --manifest")
         if ply is None or image is None:
             raise UsageError("give IN.ply and --image SRC.png (or --manifest FILE)")
         if keep is None and count is None and max_mb is None:
             raise UsageError("give one of --keep R, --count M or --max-mb X")
         refines = planned is None or planned > 0
         # read, score, sample, write; + refine and check; + fit (and check)
-        n_stages = (6 if refines else 4 + (opts.check or fit_steps > 0)) + (fit_steps > 0)
+        n_stages = (6 if refines else 4 + (check or fit_steps > 0)) + (fit_steps > 0)
         with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(
                 ply, image, opts, camera_path=camera, output=output, force=force,
@@ -264,7 +356,7 @@ def compact(
         if json_out:
             print_json(rep)
         elif not quiet:
-            _print_report(rep)
+            print_report(rep)
         if not quiet:
             for w in rep.get("warnings", []):
                 sys.stderr.write(f"phgs: warning: {w}\n")  # one line, never wrapped
@@ -313,7 +405,9 @@ def _announce_cold_cache(opts, quiet: bool) -> None:
     """Start the background compile of a cold cache and say so in one stderr line."""
     from phgs_cli import warmup
 
-    cold = warmup.start(fit=opts.fit_steps > 0 or opts.check, merge=opts.method == "merge")
+    cold = warmup.start(
+        fit=opts.fit.iterations > 0 or opts.refiner.check, merge=opts.reduce.method == "merge"
+    )
     if cold is None or quiet:
         return
     secs = [_COMPILE_S[g] for g in cold.groups]
@@ -328,68 +422,3 @@ def _write_json(path: Path, doc: dict, force: bool) -> None:
     with atomic_output(path, "w", overwrite=force) as fh:
         json.dump(doc, fh, indent=2)
         fh.write("\n")
-
-
-def _print_report(rep: dict) -> None:
-    from rich.table import Table
-
-    t = Table(title=f"phgs compact: {rep['input']} -> {rep['output']}", title_justify="left")
-    t.add_column("")
-    t.add_column("before", justify="right")
-    t.add_column("after", justify="right")
-    t.add_column("reduction", justify="right")
-    ng0, ng1 = rep["gaussians_before"], rep["gaussians_after"]
-    t.add_row("Gaussians", f"{ng0:,}", f"{ng1:,}", f"{1 - ng1 / ng0:.1%}")
-    t.add_row(
-        "floats per Gaussian (C)",
-        str(rep["floats_per_gaussian_before"]),
-        str(rep["floats_per_gaussian_after"]),
-        "",
-    )
-    t.add_row(
-        "float32 storage n*C*4",
-        human_bytes(rep["float32_bytes_before"]),
-        human_bytes(rep["float32_bytes_after"]),
-        f"{rep['reduction_float32']:.1%}",
-    )
-    t.add_row(
-        "file size",
-        human_bytes(rep["file_bytes_before"]),
-        f"{human_bytes(rep['file_bytes_after'])} ({rep['format']})",
-        f"{rep['reduction_file']:.1%}",
-    )
-    t.add_row(
-        "bytes per Gaussian",
-        f"{rep['file_bytes_before'] / ng0:.1f}",
-        f"{rep['bytes_per_gaussian_after']:.1f}",
-        "",
-    )
-    for layer, n0 in rep["layers_before"].items():
-        n1 = rep["layers_after"].get(layer, 0)
-        t.add_row(f"layer {layer}", f"{n0:,}", f"{n1:,}", f"kept {n1 / n0:.1%}")
-    err.print(t)
-    sv = rep.get("source_view")
-    if sv:
-        parts = [f"dense {sv['psnr_dense_vs_source']:.2f} dB"]
-        if "psnr_pruned_vs_source" in sv:
-            parts.append(f"pruned {sv['psnr_pruned_vs_source']:.2f} dB")
-        parts.append(f"output {sv['psnr_output_vs_source']:.2f} dB")
-        err.print(
-            "source-view PSNR vs the source image: " + ", ".join(parts)
-            + f"; output vs dense {sv['psnr_output_vs_dense']:.2f} dB"
-        )  # fmt: skip
-    if rep.get("sidecar"):
-        err.print(f"the camera and extra elements the format cannot hold: {rep['sidecar']}")
-    steps = rep["refine_steps"]
-    how = f"refined {steps} steps" if steps else "not refined"
-    if rep["refine_steps_default"]:
-        how += f" (the weights' default at r = {rep['keep_ratio']:.2f}; -T N sets it)"
-    if "fit_step_kept" in rep:
-        how += f", fit step {rep['fit_step_kept']} kept"
-    if rep.get("fit_unseen_shrunk"):
-        how += f", {rep['fit_unseen_shrunk']:,} Gaussians no fit view shows shrunk"
-    if rep.get("antialias_dropped"):
-        how += f" ({rep['antialias_dropped']})"
-    method = "merge" if rep["method"] == "merge" else f"prune by {rep['score']}, seed {rep['seed']}"
-    timings = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in rep["timings_s"].items())
-    err.print(f"{method}, camera {rep['camera']}, {how}; {timings}")
