@@ -295,13 +295,13 @@ def test_sharp_layout_round_trips(tmp_path):
 
 
 def test_brief_fit_sharpens_the_source_view_and_never_sees_targets(small_scene):
-    from phgs_cli.synth.fit import view_schedule
+    from phgs_cli.synth.fit import source_weighted_schedule
 
     _, meta = small_scene
     fit = meta["fit"]
     assert fit["source_psnr_after"] > fit["source_psnr_before"] + 2.0
     assert not set(fit["extra_view_frames"]) & set(meta["target_frames"])
-    sched = view_schedule(3, 9)
+    sched = source_weighted_schedule(3, 9)
     assert sched.count(0) == 6 and set(sched) == {0, 1, 2}
 
 

@@ -173,10 +173,10 @@ def random_selector(ctx: ScoreContext, m: int, seed: int) -> np.ndarray:
 
 
 def _render_score(name: str) -> ScoreFn:
-    """The score ``phgs_cli.raster.scores.<name>_score(gs, camera)`` as a ScoreFn."""
+    """The score ``phgs_cli.reduce.render_scores.<name>_score(gs, camera)`` as a ScoreFn."""
 
     def score(ctx: ScoreContext) -> np.ndarray:
-        from phgs_cli.raster import scores as render_scores  # noqa: PLC0415 - the kernels
+        from phgs_cli.reduce import render_scores  # noqa: PLC0415 - the kernels
 
         fn = getattr(render_scores, f"{name}_score")
         w = np.asarray(fn(ctx.gaussians, ctx.camera), dtype=np.float64)

@@ -25,8 +25,13 @@ LR_OPACITY = 0.15  # logit units
 LR_SCALE = 0.03  # log units
 
 
-def view_schedule(n_views: int, steps: int) -> list[int]:
-    """Which view each step fits: the source two steps in three, the extra views in between."""
+def source_weighted_schedule(n_views: int, steps: int) -> list[int]:
+    """Which view each step fits: the source two steps in three, the extra views in between.
+
+    Not the compaction fit's round-robin (``phgs_cli.refine.fit.view_schedule``): the
+    generator imitates a backbone trained on its source view, and the scenes it writes are
+    benchmark data that must stay the same from one version to the next.
+    """
     if n_views == 1:
         return [0] * steps
     extra = list(range(1, n_views))
@@ -46,7 +51,7 @@ def fit_gaussians(
     Args:
         gs: the GaussianSet (not modified).
         views: ``[(camera, image [H, W, 3]), ...]``; the first is the source view.
-        steps: Adam steps, one view per step (see :func:`view_schedule`).
+        steps: Adam steps, one view per step (see :func:`source_weighted_schedule`).
         rng: unused (the fit is deterministic); accepted so callers pass their stream.
         eps2d: rasterizer dilation the scene will be rendered with.
         lr: learning rates for colour, opacity logit and log-scale.
@@ -82,7 +87,7 @@ def fit_gaussians(
 
     with torch.no_grad():
         before = psnr(render(views[0][0]).clamp(0, 1).numpy(), views[0][1])
-    for k in view_schedule(len(views), steps):
+    for k in source_weighted_schedule(len(views), steps):
         img = render(views[k][0])
         loss = (img - images[k]).abs().mean()
         opt.zero_grad(set_to_none=True)

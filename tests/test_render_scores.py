@@ -12,7 +12,7 @@ from helpers import random_gaussians
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import gaussian_tensors, rasterize
-from phgs_cli.raster.scores import contribution_score, lightgaussian_score, pup_score
+from phgs_cli.reduce.render_scores import contribution_score, lightgaussian_score, pup_score
 
 
 def one_gaussian(logit=0.0, log_scale=-2.995732) -> GaussianSet:  # log(0.05)
