@@ -29,8 +29,9 @@ from phgs_cli.raster.forward import (
     pixel_state,
     tile_box,
     tile_rows,
+    tile_scratch,
 )
-from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP, PROJ_COLS
+from phgs_cli.raster.project import CA, CB, CBL, CC, CG, CR, DZ, EY, MX, MY, OP
 
 TILE = consts.TILE
 # Per-pair gradient columns, matching project.project_backward's ``vg``.
@@ -111,13 +112,9 @@ def _backward_span(p0, p1, pxc, pyc, mx, my, ca, cb, cc, op, r, gr, bl, z, kk,
 def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last, v_color,
                     v_alpha, v_depth, pair_grad):  # fmt: skip
     """Back-propagate tiles ``first, first + step, ...`` (a plain function, as the forward's)."""
-    tiles_x = (width + TILE - 1) // TILE
-    n_tiles = offsets.shape[0] - 1
+    tiles_x, n_tiles, pxc, pyc, buf = tile_scratch(width, offsets)
     n = TILE * TILE
     acc = np.zeros(N_GRAD, np.float32)
-    pxc = np.empty(n, np.float32)
-    pyc = np.empty(n, np.float32)
-    buf = np.empty((GATHER, PROJ_COLS), np.float32)
     for t in range(first, n_tiles, step):
         x0, y0, tw, th = tile_box(t, tiles_x, width, height)
         start = offsets[t]

@@ -48,6 +48,17 @@ def tile_box(t, tiles_x, width, height):
 
 
 @njit(cache=True, inline="always")
+def tile_scratch(width, offsets):
+    """A tile loop's setup: tiles across, tile count, one thread's pixel-centre x and y
+    buffers [TILE * TILE] and its gather buffer [GATHER, 16]."""
+    n = TILE * TILE
+    return (
+        (width + TILE - 1) // TILE, offsets.shape[0] - 1, np.empty(n, np.float32),
+        np.empty(n, np.float32), np.empty((GATHER, PROJ_COLS), np.float32),
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
 def tile_rows(my, ey, y0, th):
     """Tile-local rows [r0, r1] whose pixel centres the Gaussian's ellipse reaches."""
     r0 = max(0, int(math.ceil(my - ey - 0.5)) - y0)
@@ -147,12 +158,8 @@ def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans,
     The tile loop lives in a plain (non-parallel) function: numba's parfor lowering keeps LLVM
     from vectorising the pixel loop, so the parallel driver only hands out tile strides.
     """
-    tiles_x = (width + TILE - 1) // TILE
-    n_tiles = offsets.shape[0] - 1
+    tiles_x, n_tiles, pxc, pyc, buf = tile_scratch(width, offsets)
     npx = TILE * TILE
-    pxc = np.empty(npx, np.float32)
-    pyc = np.empty(npx, np.float32)
-    buf = np.empty((GATHER, PROJ_COLS), np.float32)
     for t in range(first, n_tiles, step):
         x0, y0, tw, th = tile_box(t, tiles_x, width, height)
         start = offsets[t]
