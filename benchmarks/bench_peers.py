@@ -3,7 +3,9 @@
 For every scene folder of every named set and every keep ratio, the same dense.ply goes
 through
 
-- ``phgs compact --keep R`` (the CLI with its defaults, plus any ``--config NAME=ARGS``),
+- ``phgs compact --keep R`` (the CLI with its defaults, plus any ``--config NAME=ARGS``; the
+  token ``--no-image`` in ARGS leaves ``--image`` out, so the fit matches the dense file's
+  render at the source camera: the image-free mode),
 - ``splat-transform -g cpu dense.ply -d P%`` (3.10.2, installed with npm into a cache folder),
 
 and each output is scored at the scene's target views (PSNR / SSIM, 5% border crop) and at
@@ -17,6 +19,8 @@ Usage::
 
     python benchmarks/bench_peers.py --set flash30=DIR --set real7=DIR --n 10 \\
         --ratios 0.1 0.25 0.5 0.75 --out benchmarks/results/peers
+    # the image-free mode alone
+    python benchmarks/bench_peers.py --set ... --no-default --config "imagefree=--no-image" ...
 """
 
 from __future__ import annotations
@@ -94,9 +98,15 @@ def score(gs, views, src, eps2d: float) -> dict:
     }
 
 
+NO_IMAGE = "--no-image"  # a config token, not a phgs option: run without --image
+
+
 def phgs_cmd(scene: Path, ratio: float, out: Path, extra: list[str]) -> list[str]:
     cmd = [sys.executable, "-m", "phgs_cli", "compact", str(scene / "dense.ply")]
-    cmd += ["--image", str(scene / "source.png"), "--camera", str(scene / "camera.json")]
+    if NO_IMAGE not in extra:
+        cmd += ["--image", str(scene / "source.png")]
+    cmd += ["--camera", str(scene / "camera.json")]
+    extra = [a for a in extra if a != NO_IMAGE]
     return cmd + ["--keep", str(ratio), "-o", str(out), "--quiet", "--force", *extra]
 
 
@@ -215,11 +225,14 @@ def main() -> None:
         metavar="NAME=ARGS",
         help="an extra phgs configuration, e.g. 'prune=--method prune' (default: phgs)",
     )
+    ap.add_argument(
+        "--no-default", action="store_true", help="run only the --config configurations"
+    )
     ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="npm install folder")
     ap.add_argument("--out", type=Path, required=True, help="output prefix (.json, .md, .png)")
     ap.add_argument("--report-only", action="store_true", help="table and plot from --out's JSON")
     args = ap.parse_args()
-    configs = {"phgs": []}
+    configs = {} if args.no_default else {"phgs": []}
     for c in args.config:
         name, _, extra = c.partition("=")
         configs[name] = shlex.split(extra)

@@ -20,10 +20,11 @@ from phgs_cli.errors import CameraError, OutputError, UsageError
 from phgs_cli.gaussians import GaussianSet, check_valid
 from phgs_cli.io.atomic import staged
 from phgs_cli.io.camera import Camera, camera_from_ply, load_camera
-from phgs_cli.io.image import fit_long_side, load_image
+from phgs_cli.io.image import fit_long_side
 from phgs_cli.options import METHODS, CompactOptions
 from phgs_cli.reduce.sampling import budget_bytes, keep_count
 from phgs_cli.reduce.scores import ScoreContext, select
+from phgs_cli.views.sources import SourceArgs, check_source_args, resolve_views
 
 # check_valid lives with GaussianSet, CompactOptions with its parts in phgs_cli.options; the
 # pipeline re-exports them.
@@ -108,15 +109,21 @@ def compact_gaussians(
     camera: Camera,
     options: CompactOptions,
     stage: Stage = _noop,
+    *,
+    views: list | None = None,
 ) -> tuple[GaussianSet, dict]:
     """Prune (and later refine) ``gs`` against its source ``image``.
 
     Args:
         gs: the dense Gaussians (all finite).
-        image: [H, W, 3] source image in [0, 1].
+        image: [H, W, 3] source image in [0, 1] (or the dense render there): the merge's
+            edge guidance.
         camera: the source camera at the image's size.
         options: what to keep and how.
         stage: called with each stage's name as it starts (for progress display).
+        views: the source views' fit targets (:class:`phgs_cli.refine.fit.FitView`, each at
+            the working size ``options.refiner.size``), the first at ``camera``; the others'
+            targets guide the merge too. None: ``image`` at ``camera`` alone.
 
     Returns:
         The compacted set (input order preserved) and a report fragment with counts, kept
@@ -142,7 +149,8 @@ def compact_gaussians(
     if red.method == "merge":
         from phgs_cli.reduce import merge_for_view
 
-        merged = merge_for_view(gs, image, camera, m, ctx, options.merge_options())
+        others = [(v.image, v.camera) for v in (views or [])[1:]]
+        merged = merge_for_view(gs, image, camera, m, ctx, options.merge_options(), others)
         kept, out = merged.representative, merged.gaussians
         timings["merge"] = time.perf_counter() - t
         merge_report = {
@@ -165,7 +173,9 @@ def compact_gaussians(
     steps = default_refine_steps(m / n, ref.weights, red.method) if ref.steps is None else ref.steps
     extra: dict = {}
     if steps > 0 or ref.check or options.fit.iterations > 0:
-        out, extra = _refine_and_check(gs, out, image, camera, options, steps, stage, timings)
+        out, extra = _refine_and_check(
+            gs, out, image, camera, options, steps, stage, timings, views
+        )
     if options.output.sh_degree is not None:
         out = out.with_sh_degree(options.output.sh_degree)
     if options.output.drop_normals:
@@ -219,10 +229,12 @@ def default_refine_steps(
     return default_steps_for(ratio, meta, path)
 
 
-def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings):
+def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings, views=None):
     """Refine ``steps`` times and measure the source view (imports torch).
 
-    Both work at the source view with the image downscaled to ``options.refiner.size``.
+    Both work at the source view with the image downscaled to ``options.refiner.size``
+    (``views``' first target, where given: the refiner works there alone, the fit at every
+    view).
     """
     from phgs_cli import warmup
 
@@ -241,9 +253,12 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
     timings["import_torch_and_kernels" if steps > 0 else "import_kernels"] = time.perf_counter() - t
     ref = options.refiner
     eps2d = default_eps2d(gs) if ref.eps2d is None else ref.eps2d
-    image = fit_long_side(image, ref.size)
+    if views:
+        image, camera = views[0].image, views[0].camera
+    else:
+        image = fit_long_side(image, ref.size)
+        camera = camera.scaled_to(image.shape[1], image.shape[0])
     h, w = image.shape[:2]
-    camera = camera.scaled_to(w, h)
     extra: dict = {"eps2d": eps2d}
     pruned_render = out_render = None
     if steps > 0:
@@ -288,11 +303,12 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         out_render = np.clip(refined.render.astype(np.float64), 0.0, 1.0)
         pruned = refined.gaussians
     if options.fit.iterations > 0:
-        from phgs_cli.refine.fit import fit_source_view
+        from phgs_cli.refine.fit import FitView, fit_source_views
 
         stage("fit")
         t = time.perf_counter()
-        fit = fit_source_view(pruned, image, camera, options.fit, eps2d, dense=gs)
+        targets = views or [FitView(image, camera)]
+        fit = fit_source_views(pruned, targets, options.fit, eps2d, dense=gs)
         timings["fit"] = time.perf_counter() - t
         if pruned_render is None:
             pruned_render = np.clip(fit.initial_render.astype(np.float64), 0.0, 1.0)
@@ -301,6 +317,8 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings)
         extra["fit_views"] = fit.views
         extra["antialias_px"] = fit.antialias_px
         extra["fit_unseen_shrunk"] = fit.unseen_shrunk
+        if fit.source_psnr:  # several source views: each one's PSNR, unfitted and written
+            extra["fit_source_views_psnr"] = [list(p) for p in fit.source_psnr]
         if fit.antialias_dropped:
             extra["antialias_dropped"] = (
                 f"the {options.fit.antialias:g} px widening ended below the reduced set at the "
@@ -382,7 +400,7 @@ BUDGET_TRIES = 4
 BUDGET_AIM = 0.99
 
 
-def _write_within(gs, image, camera, options, stage, out, report, tmp, path, fmt):
+def _write_within(gs, image, camera, options, stage, out, report, tmp, path, fmt, views=None):
     """Write ``out`` to ``tmp``; a file over the ``--max-mb`` budget is reduced again with
     fewer Gaussians (in proportion to how far over it was) and written again.
 
@@ -404,8 +422,8 @@ def _write_within(gs, image, camera, options, stage, out, report, tmp, path, fmt
             break
         stage("reduce again")
         fewer = replace(options, reduce=replace(red, max_mb=None, count=m))
-        out, report = compact_gaussians(gs, image, camera, fewer, stage)
-        out, report = _finite_or_unrefined(gs, image, camera, fewer, stage, out, report)
+        out, report = compact_gaussians(gs, image, camera, fewer, stage, views=views)
+        out, report = _finite_or_unrefined(gs, image, camera, fewer, stage, out, report, views)
     raise UsageError(
         f"--max-mb {red.max_mb:g}: the {fmt.name} file of {len(out):,} Gaussians is {size:,} "
         "bytes, and fewer did not fit either; allow more"
@@ -417,7 +435,7 @@ def _layer_counts(layers: np.ndarray) -> dict[str, int]:
     return {str(k): int(c) for k, c in zip(labels.tolist(), counts.tolist(), strict=True)}
 
 
-def _finite_or_unrefined(gs, image, camera, options, stage, out, report):
+def _finite_or_unrefined(gs, image, camera, options, stage, out, report, views=None):
     """``out`` if every value is finite, else the unrefined set at the same seed, warned.
 
     The input was checked finite and pruning only selects rows, so a NaN or Inf can only come
@@ -428,7 +446,7 @@ def _finite_or_unrefined(gs, image, camera, options, stage, out, report):
     if bad == 0 or report["refine_steps"] == 0:
         return out, report
     unrefined = replace(options, refiner=replace(options.refiner, steps=0))
-    out, again = compact_gaussians(gs, image, camera, unrefined, stage)
+    out, again = compact_gaussians(gs, image, camera, unrefined, stage, views=views)
     again["refine_steps_default"] = report["refine_steps_default"]
     warning = (
         f"refinement gave {bad} of {len(out)} Gaussians NaN or Inf parameters; "
@@ -467,18 +485,84 @@ def _write_report(tmp: Path, doc: dict, path: str | Path) -> None:
         raise OutputError(exc.message, path) from None
 
 
+def _source_targets(views, gs, sources, options, stage):
+    """The merge's guidance, the fit's targets and the report's words on the source views.
+
+    Returns:
+        ``(image, camera, targets, options, report)``: the first view's guidance image and its
+        camera, every view's :class:`~phgs_cli.refine.fit.FitView` (None where no view could
+        be derived: ``options`` then merges without a fit), and the report's entries.
+    """
+    ref = options.refiner
+    notes = list(views.notes)
+    if len(views) == 0:
+        # No camera to fit at: the merge alone, its edge guidance flat (a camera that sees
+        # nothing is as good as any).
+        why = "; ".join(views.notes).removeprefix("no view derived: ")
+        options = replace(
+            options,
+            fit=replace(options.fit, iterations=0),
+            refiner=replace(ref, steps=0, check=False),
+        )
+        camera = Camera(64, 64, 32.0, 32.0, 32.0, 32.0)
+        image = np.zeros((64, 64, 3), np.float32)
+        report = {"camera": None, "source_target": None, "source_views": [],
+                  "views_source": views.source, "view_notes": notes, "timings_s": {},
+                  "warning": f"no source view ({why}): merged without a fit"}  # fmt: skip
+        return image, camera, None, options, report
+    from phgs_cli.raster import default_eps2d
+    from phgs_cli.views.targets import prepare_targets
+
+    if any(v.image is None for v in views):
+        stage("render views")
+        from phgs_cli import warmup
+
+        warmup.wait()  # a cold cache's render kernels, compiled in the background
+    eps2d = default_eps2d(gs) if ref.eps2d is None else ref.eps2d
+    given = {i: str(c) for i, c in enumerate(sources.cameras)} if sources.images else {}
+    prepared = prepare_targets(
+        views, gs, ref.size, eps2d, options.fit.supersample,
+        options.limits.max_image_megapixels, given,
+    )  # fmt: skip
+    if len(views) == 1 and views.source == "args" and sources.images and not sources.cameras:
+        origin = "embedded"  # a lone --image on a file that embeds its camera
+    elif len(views) == 1 and views.source == "args" and sources.cameras:
+        origin = str(sources.cameras[0])
+    else:
+        origin = views[0].origin
+    report = {
+        "camera": origin,
+        "source_target": prepared.kinds[0] if len(views) == 1 else "per view",
+        "source_views": [
+            {"origin": o, "target": k}
+            for o, k in zip(prepared.origins, prepared.kinds, strict=True)
+        ],
+        "views_source": views.source,
+        "view_notes": notes,
+        "timings_s": {"dense_targets": prepared.seconds} if prepared.seconds else {},
+    }
+    return prepared.image, prepared.camera, prepared.targets, options, report
+
+
 def compact_file(
     ply_path: str | Path,
-    image_path: str | Path,
+    image_path: str | Path | None,
     options: CompactOptions,
     *,
     camera_path: str | Path | None = None,
+    sources: SourceArgs | None = None,
     output: str | Path | None = None,
     force: bool = False,
     report_path: str | Path | None = None,
     stage: Stage = _noop,
 ) -> dict:
     """Compact one .ply file and write the result; return the storage report.
+
+    The source views come from ``image_path`` and ``camera_path``, or from ``sources`` (several
+    images and cameras, a views file, a trained scene's cameras); with neither, from the camera
+    the file embeds or cameras derived from the Gaussians (:mod:`phgs_cli.views.sources`). A
+    view without photo is fitted to the dense file's render there; where no view can be
+    derived the set is merged without a fit, and the report's ``notes`` say so.
 
     The output and ``report_path`` (the returned report as JSON) are checked before any work
     against the inputs and each other, written to temporary files and published together,
@@ -494,11 +578,16 @@ def compact_file(
     t0 = time.perf_counter()
     ply_path = str(ply_path)
     red, ref, wo = options.reduce, options.refiner, options.output
+    if sources is None:
+        sources = SourceArgs.of(image_path, camera_path)
+    elif image_path is not None or camera_path is not None:
+        raise UsageError("give the source views as image_path / camera_path or sources, not both")
+    check_source_args(sources)
     out_path = check_output(
         ply_path,
         output or default_output(ply_path),
         force,
-        inputs=(image_path, camera_path, ref.weights),
+        inputs=(*sources.files, ref.weights),
         report=report_path,
     )
     # An extension phgs cannot write is refused before any work, as is a bad --format.
@@ -525,21 +614,29 @@ def compact_file(
     needs_sidecar = fmt.name != "ply" and sidecar_document(gs) is not None
     if needs_sidecar:
         check_sidecar(out_path, force)
-    image = load_image(image_path, options.limits.max_image_megapixels)
-    camera, origin = resolve_camera(gs, camera_path, image, ply_path)
+    views = resolve_views(sources, gs, ply_path)
     gs, n_bad = check_valid(gs, ply_path, options.limits.drop_invalid)
     t_read = time.perf_counter() - t
+    image, camera, targets, options, view_report = _source_targets(
+        views, gs, sources, options, stage
+    )
+    view_timings = view_report.pop("timings_s")
     # A --max-mb budget is counted in the format written.
     options = replace(options, output=replace(wo, format=fmt.name))
-    out, report = compact_gaussians(gs, image, camera, options, stage)
-    out, report = _finite_or_unrefined(gs, image, camera, options, stage, out, report)
+    out, report = compact_gaussians(gs, image, camera, options, stage, views=targets)
+    out, report = _finite_or_unrefined(gs, image, camera, options, stage, out, report, targets)
+    view_warning = view_report.pop("warning", None)  # the one line the CLI prints
+    if view_report["source_target"] != "image" and "source_view" in report:
+        # The first target is the dense render itself: the dense set's PSNR against it
+        # measures only the anti-aliasing.
+        report["source_view"].pop("psnr_dense_vs_source", None)
     stage("write")
     t = time.perf_counter()
     format_warnings = losses(out, fmt, sidecar=sidecar_path_of(out_path))
     # The .ply and the report are published together: a failure writing either leaves neither.
     with staged(out_path, overwrite=force) as tmp, _report_stage(report_path, force) as tmp_rep:
         out, report, file_bytes_after = _write_within(
-            gs, image, camera, options, stage, out, report, tmp, out_path, fmt
+            gs, image, camera, options, stage, out, report, tmp, out_path, fmt, targets
         )
         sidecar = write_sidecar(out, out_path) if needs_sidecar else None
         t_write = time.perf_counter() - t
@@ -550,9 +647,12 @@ def compact_file(
         full = {
             "input": ply_path,
             "output": str(out_path),
-            "image": str(image_path),
-            "camera": origin,
+            "image": None
+            if views.source == "none" or views[0].image is None
+            else str(views[0].image),
+            "camera": view_report.pop("camera"),
             "layout": gs.layout,
+            **view_report,
             "sh_degree": out.sh_degree,
             "dropped_invalid": n_bad,
             **report,
@@ -571,12 +671,15 @@ def compact_file(
             "reduction_file": 1.0 - file_bytes_after / file_before,
         }
         read_warnings = gs.header.warnings if gs.header is not None else []
+        if view_warning:
+            read_warnings = [*read_warnings, view_warning]
         if read_warnings:
             full["warnings"] = [*read_warnings, *full.get("warnings", [])]
         if format_warnings:
             full["warnings"] = full.get("warnings", []) + format_warnings
         full["timings_s"] = {
             "read": t_read,
+            **view_timings,
             **report["timings_s"],
             "write": t_write,
             "total": time.perf_counter() - t0,

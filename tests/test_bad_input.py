@@ -150,7 +150,9 @@ IMAGE_CAMERA_OUTPUT = [
         1,
         "{f}: cannot decode the image (not a PNG/JPEG/... file, or truncated)",
     ),
-    ("missing image", "image", None, 1, "{f}: no such image file"),
+    # A named input that is not there, or two inputs that do not fit together, is a usage
+    # error (docs/views.md); one that is there but malformed is not.
+    ("missing image", "image", None, 2, "{f}: --image: no such image file"),
     (
         "bad camera json",
         "camera",
@@ -166,12 +168,12 @@ IMAGE_CAMERA_OUTPUT = [
         1,
         "{f}: camera is missing fy, cx, cy",
     ),
-    ("missing camera", "camera", None, 1, "{f}: no such camera file"),
+    ("missing camera", "camera", None, 2, "{f}: --camera: no such camera file"),
     (
         "aspect mismatch",
         "camera",
         b'{"width": 100, "height": 100, "fx": 90, "fy": 90, "cx": 50, "cy": 50}',
-        1,
+        2,
         "{f}: image is 96x64 but the camera is 100x100: aspect ratios differ (1.5000 vs 1.0000)",
     ),
 ]
@@ -198,8 +200,9 @@ def test_bad_image_and_camera(scene, capsys, name, which, data, code, message):
 def test_no_camera_anywhere(scene, capsys):
     ply = scene / "good.ply"
     got, _, err = run(capsys, "compact", ply, "--image", scene / "source.png", "--keep", "0.5")
-    assert got == 1
+    assert got == 2
     assert err == f"phgs: {ply}: the file embeds no camera: pass --camera CAM.json\n"
+    assert not (scene / "good.compact.ply").exists()
 
 
 @pytest.mark.parametrize("case", ["folder missing", "equals input", "exists"])

@@ -254,3 +254,71 @@ def test_the_numpy_fit_matches_the_autograd_fit_with_the_footprint_term(example_
         np.testing.assert_allclose(
             getattr(fast.gaussians, k), getattr(slow.gaussians, k), atol=1e-4
         )
+
+
+def _views_around(gs, cam, n=3):
+    """``cam`` and ``n - 1`` cameras beside it, each target the set's own render there."""
+    from phgs_cli.refine.fit import FitView
+
+    cams = [cam, *nearby_cameras(cam, median_depth(gs, cam), n - 1, 0.1)]
+    return [FitView(render(gs, c, 0.3).astype(np.float32), c) for c in cams]
+
+
+def test_several_source_views_are_visited_in_turn_and_all_move_towards_their_targets(
+    example_dir,
+):
+    from phgs_cli.refine.fit import fit_source_views
+
+    gs, _, cam = _scene(example_dir)
+    views = _views_around(gs, cam, 3)
+    start = _shifted(gs)
+    res = fit_source_views(start, views, FitOptions(iterations=12, nearby_views=4), dense=gs)
+    # The source views and no views beside them.
+    assert res.views == 3
+    assert res.iterations_evaluated == [0, 3, 6, 9, 12]
+    assert res.iteration_kept == 12  # the last iterate, better over the round
+    assert len(res.source_psnr) == 3
+    for given, written in res.source_psnr:
+        assert written > given + 3.0
+    # One source view is the single-view fit, with its views beside it.
+    one = fit_source_views(start, views[:1], FitOptions(iterations=4, nearby_views=2), dense=gs)
+    assert (one.views, one.source_psnr) == (3, [])
+
+
+def test_several_views_never_write_a_set_worse_than_the_unfitted_one(example_dir):
+    from phgs_cli.refine.fit import fit_source_views
+
+    gs, _, cam = _scene(example_dir)
+    views = _views_around(gs, cam, 2)
+    # The set is its own target: any step moves it away, so the unfitted set is written,
+    # widened or not.
+    for aa in (0.0, 1.0):
+        res = fit_source_views(gs, views, FitOptions(iterations=6, antialias=aa, footprint=0.0))
+        assert res.gaussians is gs and res.iteration_kept == 0 and res.antialias_px == 0.0
+        assert all(a == b for a, b in res.source_psnr)
+        np.testing.assert_array_equal(res.render, res.initial_render)
+    # Rates so large the steps overshoot: still never worse by the mean over the views.
+    wild = FitOptions(
+        iterations=6, antialias=0.0, rates=(("sh_dc", 50.0), ("opacity_logits", 50.0))
+    )
+    res = fit_source_views(_shifted(gs, 0.05, -0.1), views, wild)
+    given = np.mean([10 ** (-p / 10) for p, _ in res.source_psnr])
+    written = np.mean([10 ** (-q / 10) for _, q in res.source_psnr])
+    assert written <= given
+
+
+def test_several_views_match_between_the_numpy_and_autograd_fits(example_dir):
+    from phgs_cli.refine.fit import fit_source_views
+
+    gs, _, cam = _scene(example_dir)
+    views = _views_around(gs, cam, 2)
+    start = _shifted(gs, 0.2, -0.5)
+    opts = FitOptions(iterations=5, antialias=0.0)
+    fast = fit_source_views(start, views, opts)
+    slow = fit_source_views(start, views, opts, backend="torch")
+    assert fast.iteration_kept == slow.iteration_kept == 5
+    np.testing.assert_allclose(fast.source_psnr, slow.source_psnr, atol=1e-3)
+    for k in ("sh_dc", "opacity_logits", "log_scales"):
+        np.testing.assert_allclose(
+            getattr(fast.gaussians, k), getattr(slow.gaussians, k), atol=1e-4
+        )

@@ -12,7 +12,6 @@ import typer
 from phgs_cli.cli.compact_report import print_report
 from phgs_cli.cli.console import print_json, stages
 from phgs_cli.cli.options import (
-    camera_option,
     force_option,
     json_option,
     quiet_option,
@@ -28,6 +27,7 @@ from phgs_cli.options import (
     RefinerOptions,
 )
 from phgs_cli.refine.fit import FitOptions
+from phgs_cli.views.sources import SourceArgs
 
 # The defaults of every option, read from the library's option types (defined there once).
 _REDUCE, _FIT, _REFINER = ReduceOptions(), FitOptions(), RefinerOptions()
@@ -54,9 +54,51 @@ def compact(
         ),
     ] = None,
     image: Annotated[
-        Path | None, typer.Option("--image", "-i", rich_help_panel=INPUT, help="Source image.")
+        list[Path] | None,
+        typer.Option(
+            "--image",
+            "-i",
+            rich_help_panel=INPUT,
+            help="Source image (optional: without it the fit matches the dense file's render "
+            "at the source camera). Repeat with one --camera each for several source views.",
+        ),
     ] = None,
-    camera: camera_option(INPUT) = None,
+    camera: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--camera",
+            "-c",
+            rich_help_panel=INPUT,
+            help="Camera JSON of the --image in the same place (default: the one the file "
+            "embeds, else cameras derived from the Gaussians). Repeatable.",
+        ),
+    ] = None,
+    views: Annotated[
+        Path | None,
+        typer.Option(
+            "--views",
+            rich_help_panel=INPUT,
+            help='JSON list of {"image": PATH, "camera": CAM} source views (image optional).',
+        ),
+    ] = None,
+    cameras: Annotated[
+        Path | None,
+        typer.Option(
+            "--cameras",
+            rich_help_panel=INPUT,
+            help="A trained scene's cameras: INRIA cameras.json or a COLMAP text model "
+            "(cameras.txt + images.txt, or their folder); at most 8, spread out.",
+        ),
+    ] = None,
+    images_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--images",
+            rich_help_panel=INPUT,
+            help="With --cameras: the folder of their photos, found by the names the cameras "
+            "file gives (cameras without one fit the dense render).",
+        ),
+    ] = None,
     keep: Annotated[
         float | None,
         typer.Option(
@@ -302,8 +344,9 @@ def compact(
         ),
     ] = None,
 ) -> int:
-    """Reduce IN to floor(r*N) Gaussians by image-guided merging, fit them to the source image,
-    and write .ply in the input's layout or a compressed format chosen by the extension.
+    """Reduce IN to floor(r*N) Gaussians by image-guided merging, fit them to the source views
+    (a photo, or the dense file's render there), and write .ply in the input's layout or a
+    compressed format chosen by the extension.
 
     Example: phgs compact scene.ply --image src.png --camera cam.json --keep 0.25 -o scene.sog
     """
@@ -341,16 +384,20 @@ def compact(
         limits=Limits(max_image_megapixels=max_megapixels, drop_invalid=drop_invalid),
     )
     if manifest is None:
-        if ply is None or image is None:
-            raise UsageError("give IN.ply and --image SRC.png (or --manifest FILE)")
+        if ply is None:
+            raise UsageError("give IN.ply (or --manifest FILE)")
         if keep is None and count is None and max_mb is None:
             raise UsageError("give one of --keep R, --count M or --max-mb X")
+        sources = SourceArgs(
+            images=tuple(image or ()), cameras=tuple(camera or ()), views=views,
+            camera_set=cameras, images_dir=images_dir,
+        )  # fmt: skip
         refines = planned is None or planned > 0
         # read, score, sample, write; + refine and check; + fit (and check)
         n_stages = (6 if refines else 4 + (check or fit_steps > 0)) + (fit_steps > 0)
         with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(
-                ply, image, opts, camera_path=camera, output=output, force=force,
+                ply, None, opts, sources=sources, output=output, force=force,
                 report_path=report, stage=_warming(stage, opts, quiet),
             )  # fmt: skip
         if json_out:
@@ -362,8 +409,10 @@ def compact(
                 sys.stderr.write(f"phgs: warning: {w}\n")  # one line, never wrapped
         return 0
 
-    if ply is not None or image is not None:
-        raise UsageError("--manifest runs the scenes it lists; give no IN.ply or --image with it")
+    if ply is not None or image or camera or views or cameras or images_dir:
+        raise UsageError(
+            "--manifest runs the scenes it lists; give no IN.ply or source views with it"
+        )
     from phgs_cli.cli.batch import run_manifest
 
     doc, code = run_manifest(

@@ -46,14 +46,23 @@ def print_report(rep: dict) -> None:
     err.print(t)
     sv = rep.get("source_view")
     if sv:
-        parts = [f"dense {sv['psnr_dense_vs_source']:.2f} dB"]
+        parts = []
+        if "psnr_dense_vs_source" in sv:
+            parts.append(f"dense {sv['psnr_dense_vs_source']:.2f} dB")
         if "psnr_pruned_vs_source" in sv:
             parts.append(f"pruned {sv['psnr_pruned_vs_source']:.2f} dB")
         parts.append(f"output {sv['psnr_output_vs_source']:.2f} dB")
+        target = "image" if rep.get("source_target", "image") == "image" else "dense render"
         err.print(
-            "source-view PSNR vs the source image: " + ", ".join(parts)
+            f"source-view PSNR vs the source {target}: " + ", ".join(parts)
             + f"; output vs dense {sv['psnr_output_vs_dense']:.2f} dB"
         )  # fmt: skip
+    views = rep.get("source_views") or []
+    if len(views) > 1 or rep.get("source_target", "image") != "image":
+        names = "; ".join(f"{v['origin']} ({v['target']})" for v in views)
+        err.print(f"source views: {names or 'none'}")
+    for note in rep.get("view_notes", []):
+        err.print(f"note: {note}")
     if rep.get("sidecar"):
         err.print(f"the camera and extra elements the format cannot hold: {rep['sidecar']}")
     steps = rep["refine_steps"]

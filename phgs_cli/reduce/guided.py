@@ -16,6 +16,7 @@ def merge_for_view(
     m: int,
     ctx: ScoreContext | None = None,
     options=None,
+    other_views=(),
 ):
     """Merge ``gs`` to exactly ``m`` Gaussians, harder where the source image is flat.
 
@@ -26,6 +27,8 @@ def merge_for_view(
         m: how many to keep.
         ctx: a :class:`ScoreContext` of ``gs`` at this view to reuse (built when None).
         options: the merge's :class:`phgs_cli.reduce.merge.MergeOptions` (None: defaults).
+        other_views: more ``(image, camera)`` source views: a Gaussian's edge response is the
+            strongest any view that shows it gives (:func:`view_edges`).
 
     Returns:
         The :class:`phgs_cli.reduce.merge.MergeResult`.
@@ -33,5 +36,14 @@ def merge_for_view(
     from phgs_cli.reduce.merge import merge_reduce
 
     ctx = ScoreContext(gs, camera, image) if ctx is None else ctx
-    edges = ctx.gather(laplacian_edges(image))
+    edges = view_edges(gs, ctx, image, other_views)
     return merge_reduce(gs, m, edges, options, depth=ctx.pixels.depth)
+
+
+def view_edges(gs: GaussianSet, ctx: ScoreContext, image: np.ndarray, other_views=()) -> np.ndarray:
+    """[N] each Gaussian's edge response at its pixel in ``image`` (``ctx``'s view), and with
+    ``other_views`` (``(image, camera)`` pairs) the largest over the views it lies inside."""
+    edges = ctx.gather(laplacian_edges(image))
+    for img, cam in other_views:
+        edges = np.maximum(edges, ScoreContext(gs, cam, img).gather(laplacian_edges(img)))
+    return edges

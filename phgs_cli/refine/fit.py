@@ -15,6 +15,13 @@ bit for bit, :mod:`phgs_cli.raster.visibility`). The iterate kept is the one clo
 source image, the set as given included, so the fit never writes a set that matches it worse
 than the reduction it started from.
 
+With several source views (:func:`fit_source_views`) the steps visit the source views in turn
+and no views beside them: the source views already see the set from several sides, and each
+view more is a step that comes round less often. The last iterate is kept when its mean
+squared error over every source view (one full round, each view rendered once at the end) is
+below the unfitted set's; otherwise the unfitted set is written. Comparing every iterate by
+that measure would cost a round of renders per step.
+
 The loop runs on the numpy kernels and a numpy Adam (torch's update rule), so the default
 ``phgs compact`` never imports torch; ``backend="torch"`` runs the same fit through
 ``torch.autograd`` and ``torch.optim.Adam``, the reference the tests compare against. The
@@ -24,7 +31,7 @@ fit's figures are in docs/how-it-works.md.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -137,6 +144,8 @@ class FitResult:
         iterations_evaluated: the iterate each entry of ``psnr_by_iteration`` belongs to.
         iteration_kept: the iterate kept (0: the set as given).
         views: how many views the fit used, the source view included.
+        source_psnr: with several source views, the PSNR at each source view of the set as
+            given and of the set returned, ``[(given, returned), ...]``; empty with one.
         antialias_px: the widening of the set returned (0: none).
         antialias_dropped: a widening was asked for but not kept: the widened set's fit
             ended below the set as given at the source view, so the set as given was fitted.
@@ -154,6 +163,7 @@ class FitResult:
     antialias_px: float = 0.0
     antialias_dropped: bool = False
     unseen_shrunk: int = 0
+    source_psnr: list[tuple[float, float]] = field(default_factory=list)
 
 
 def nearby_cameras(camera: Camera, depth: float, n: int, baseline: float) -> list[Camera]:
@@ -255,13 +265,17 @@ def footprint_rates(gs: GaussianSet, camera: Camera) -> np.ndarray:
     return k
 
 
-def _footprint_coefficients(gs, views, options) -> np.ndarray | None:
+def _footprint_coefficients(gs, views, options, n_sources: int = 1) -> np.ndarray | None:
     """[N, 3] float32 ``footprint * k / samples`` (the term is their dot with the scales), or
-    None where the term is off or the scales are not fitted."""
+    None where the term is off or the scales are not fitted. With several source views, the
+    mean over them: each Gaussian's extent counts in every view that shows it."""
     if options.footprint == 0 or "log_scales" not in dict(options.rates):
         return None
-    c = footprint_rates(gs, views[0].camera) * (options.footprint / views[0].image.size)
-    return c.astype(np.float32)
+    c = sum(
+        footprint_rates(gs, v.camera) * (options.footprint / v.image.size)
+        for v in views[:n_sources]
+    )
+    return (c / n_sources).astype(np.float32)
 
 
 def view_schedule(iterations: int, n_views: int) -> list[int]:
@@ -322,6 +336,77 @@ def fit_source_view(
     return _shrink_unseen(result, views, options, eps2d)
 
 
+def fit_source_views(
+    gs: GaussianSet,
+    sources: list[FitView],
+    options: FitOptions | None = None,
+    eps2d: float = DEFAULT_EPS2D,
+    on_step: Callable[[int], None] | None = None,
+    dense: GaussianSet | None = None,
+    backend: str = "numpy",
+) -> FitResult:
+    """Fit colour, opacity and scales of ``gs`` to one or several source views.
+
+    One source view is :func:`fit_source_view` (its photo or the dense render there, and
+    ``dense``'s renders beside it). With several, the steps visit the source views in turn and
+    no views beside them, and the last iterate is kept unless the unfitted set has the lower
+    mean squared error over the source views (module doc).
+
+    Args:
+        gs: the reduced set.
+        sources: the source views' targets (a photo, or the dense set's render there), each
+            camera at its target's size; the first is the one antialiasing widens for.
+        options, eps2d, on_step, backend: as :func:`fit_source_view`.
+        dense: the set ``gs`` was reduced from (the views beside a lone source view).
+    """
+    if not sources:
+        raise UsageError("the fit needs at least one source view")
+    if len(sources) == 1:
+        return fit_source_view(gs, sources[0].image, sources[0].camera, options, eps2d,
+                               on_step, dense, backend)  # fmt: skip
+    if backend not in ("numpy", "torch"):
+        raise UsageError(f"fit backend must be numpy or torch, got {backend!r}")
+    options = options or FitOptions()
+    views = [FitView(np.ascontiguousarray(v.image, dtype=np.float32), v.camera) for v in sources]
+    k = len(views)
+
+    def run(start):
+        fn = _fit_numpy if backend == "numpy" else _fit_torch
+        return fn(start, views, options, eps2d, on_step, n_sources=k)
+
+    given, plain = _source_errors(gs, views, eps2d)
+    width = options.antialias
+    with span("fit.widen"):
+        start = gs if width == 0 else widen_footprints(gs, views[0].camera, width)
+    result = replace(run(start), antialias_px=width)
+    errors, _ = _source_errors(result.gaussians, views, eps2d)
+    if width > 0 and not np.mean(errors) < np.mean(given):
+        result = replace(run(gs), antialias_px=0.0, antialias_dropped=True)
+        errors, _ = _source_errors(result.gaussians, views, eps2d)
+    if np.mean(errors) < np.mean(given):
+        result = replace(result, initial_render=plain)
+    else:  # NaN included: the fit never writes a set worse than the unfitted one
+        result = replace(result, gaussians=gs, render=plain, initial_render=plain,
+                         iteration_kept=0, antialias_px=0.0)  # fmt: skip
+        errors = given
+    pairs = [(psnr_of_mse(a), psnr_of_mse(b)) for a, b in zip(given, errors, strict=True)]
+    return _shrink_unseen(replace(result, source_psnr=pairs), views, options, eps2d)
+
+
+def _source_errors(gs: GaussianSet, views: list[FitView], eps2d: float):
+    """The mean squared error of ``gs`` at each view against its target, and its [H, W, 3]
+    float32 render at the first view."""
+    from phgs_cli.raster.numpy_api import render_image
+
+    errors, first = [], None
+    with span("fit.judge"):
+        for v in views:
+            img = render_image(gs, v.camera, eps2d).astype(np.float32)
+            errors.append(_mse(img, v.image))
+            first = img if first is None else first
+    return errors, first
+
+
 def _shrink_unseen(result: FitResult, views, options: FitOptions, eps2d: float) -> FitResult:
     """``result`` with the Gaussians no fit view shows scaled by ``UNSEEN_SHRINK``: the
     footprint term's pull where nothing opposes it (module doc; none without the term)."""
@@ -346,7 +431,7 @@ def kept_psnr(result: FitResult) -> float:
     return result.psnr_by_iteration[result.iterations_evaluated.index(result.iteration_kept)]
 
 
-def _fit_numpy(gs, views, options, eps2d, on_step) -> FitResult:
+def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
     from phgs_cli.raster.numpy_api import (
         Settings,
         backward_fixed,
@@ -365,8 +450,8 @@ def _fit_numpy(gs, views, options, eps2d, on_step) -> FitResult:
     fixed = [None] * len(views)
     rates = dict(options.rates)
     adam = {k: _Adam(params[k], r) for k, r in rates.items()}
-    track = _Best()
-    coef = _footprint_coefficients(gs, views, options)
+    track = _Best(keep_last=n_sources > 1)
+    coef = _footprint_coefficients(gs, views, options, n_sources)
     fitted = (params["log_scales"], params["opacity_logits"], params["sh_dc"])
     for it, j in enumerate(view_schedule(options.iterations, len(views))):
         s = settings[j]
@@ -396,7 +481,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step) -> FitResult:
     return track.result(gs, len(views))
 
 
-def _fit_torch(gs, views, options, eps2d, on_step) -> FitResult:
+def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
     import torch
 
     from phgs_cli.refine.refine import make_renderer, refinable_tensors
@@ -407,9 +492,9 @@ def _fit_torch(gs, views, options, eps2d, on_step) -> FitResult:
     rates = dict(options.rates)
     fitted = {k: p[k].clone().requires_grad_(True) for k in rates}
     opt = torch.optim.Adam([{"params": [fitted[k]], "lr": r} for k, r in rates.items()])
-    coef = _footprint_coefficients(gs, views, options)
+    coef = _footprint_coefficients(gs, views, options, n_sources)
     coef = None if coef is None else torch.from_numpy(coef)
-    track = _Best()
+    track = _Best(keep_last=n_sources > 1)
     for it, j in enumerate(view_schedule(options.iterations, len(views))):
         img = renders[j]({**p, **fitted})
         if j == 0:
@@ -437,9 +522,11 @@ def _mse(img: np.ndarray, target: np.ndarray) -> float:
 
 
 class _Best:
-    """The source-view iterates seen so far and the best of them."""
+    """The source-view iterates seen so far and the best of them (``keep_last``: the last
+    finite one, for several source views, judged after the loop)."""
 
-    def __init__(self):
+    def __init__(self, keep_last: bool = False):
+        self.keep_last = keep_last
         self.err, self.params, self.render, self.first, self.kept = (
             float("inf"),
             None,
@@ -457,7 +544,7 @@ class _Best:
         self.evaluated.append(it)
         if self.first is None:
             self.first = np.array(img)
-        if finite and e < self.err:
+        if finite and (e < self.err or (self.keep_last and it > 0)):
             self.err, self.render, self.kept = e, np.array(img), it
             self.params = {k: np.array(v) for k, v in params().items()}
 
