@@ -26,6 +26,7 @@ _EXPORTS = {
     "load_image": "phgs_cli.io.image",
     "CompactOptions": "phgs_cli.options",
     "ReduceOptions": "phgs_cli.options",
+    "SourceArgs": "phgs_cli.views.sources",
     "compact_file": "phgs_cli.pipeline",
     "compact_gaussians": "phgs_cli.pipeline",
     "compact_many": "phgs_cli.batch",

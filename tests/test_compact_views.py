@@ -159,6 +159,7 @@ def test_an_object_without_cameras_gets_orbit_views(capsys, tmp_path):
     assert rep["views_source"] == "orbit" and len(rep["source_views"]) == 8
     assert rep["source_views"][0]["origin"] == "orbit view 1/8"
     assert rep["fit_views"] == 8 and len(rep["fit_source_views_psnr"]) == 8
+    assert rep["antialias_px"] == 0.0  # several source views: no widening
     assert rep["source_view"]["view_size"] == [64, 64]
 
 

@@ -16,11 +16,11 @@ source image, the set as given included, so the fit never writes a set that matc
 than the reduction it started from.
 
 With several source views (:func:`fit_source_views`) the steps visit the source views in turn
-and no views beside them: the source views already see the set from several sides, and each
-view more is a step that comes round less often. The last iterate is kept when its mean
-squared error over every source view (one full round, each view rendered once at the end) is
-below the unfitted set's; otherwise the unfitted set is written. Comparing every iterate by
-that measure would cost a round of renders per step.
+and no views beside them, and the set is not widened: the source views already see the set
+from several sides, and each view more is a step that comes round less often. The last
+iterate is kept when its mean squared error over every source view (one full round, each view
+rendered once at the end) is below the unfitted set's; otherwise the unfitted set is
+written. Comparing every iterate by that measure would cost a round of renders per step.
 
 The loop runs on the numpy kernels and a numpy Adam (torch's update rule), so the default
 ``phgs compact`` never imports torch; ``backend="torch"`` runs the same fit through
@@ -349,13 +349,14 @@ def fit_source_views(
 
     One source view is :func:`fit_source_view` (its photo or the dense render there, and
     ``dense``'s renders beside it). With several, the steps visit the source views in turn and
-    no views beside them, and the last iterate is kept unless the unfitted set has the lower
-    mean squared error over the source views (module doc).
+    no views beside them, the set is not widened (``options.antialias`` applies to one source
+    view), and the last iterate is kept unless the unfitted set has the lower mean squared
+    error over the source views (module doc).
 
     Args:
         gs: the reduced set.
         sources: the source views' targets (a photo, or the dense set's render there), each
-            camera at its target's size; the first is the one antialiasing widens for.
+            camera at its target's size.
         options, eps2d, on_step, backend: as :func:`fit_source_view`.
         dense: the set ``gs`` was reduced from (the views beside a lone source view).
     """
@@ -375,14 +376,10 @@ def fit_source_views(
         return fn(start, views, options, eps2d, on_step, n_sources=k)
 
     given, plain = _source_errors(gs, views, eps2d)
-    width = options.antialias
-    with span("fit.widen"):
-        start = gs if width == 0 else widen_footprints(gs, views[0].camera, width)
-    result = replace(run(start), antialias_px=width)
+    # No widening: it stands in for the novel views one source view cannot show, and
+    # several source views show them; widened in one view's pixels, the set blurs the others.
+    result = run(gs)
     errors, _ = _source_errors(result.gaussians, views, eps2d)
-    if width > 0 and not np.mean(errors) < np.mean(given):
-        result = replace(run(gs), antialias_px=0.0, antialias_dropped=True)
-        errors, _ = _source_errors(result.gaussians, views, eps2d)
     if np.mean(errors) < np.mean(given):
         result = replace(result, initial_render=plain)
     else:  # NaN included: the fit never writes a set worse than the unfitted one
