@@ -486,8 +486,8 @@ def greedy_pairs(cost, nbr, budget):
     A pair is taken when its edge is the cheapest free edge at both ends (a locally dominant
     edge; an edge from i's neighbour list counts at j too). Repeating this until nothing
     changes gives the greedy matching without a global sort of all N * k edges (Preis 1999).
-    Ties go to the lower index. When more pairs form than ``budget``, the cheapest
-    ``budget`` are kept.
+    Equal costs are ordered by a pseudo-random key of the edge (:func:`_before`). When more
+    pairs form than ``budget``, the cheapest ``budget`` are kept.
 
     Args:
         cost: [N, k] pair costs (inf: not a candidate). nbr: [N, k] neighbour indices.
@@ -522,7 +522,7 @@ def _dominant_pairs(cost, nbr):
                 if j < 0 or j == i or partner[j] >= 0:
                     continue
                 v = cost[i, c]
-                if v < lo[i] or (v == lo[i] and best[i] >= 0 and j < best[i]):
+                if v < lo[i] or (v == lo[i] and best[i] >= 0 and _before(i, j, best[i])):
                     lo[i] = v
                     best[i] = j
         # Edges listed only at i compete at j as well.
@@ -532,7 +532,7 @@ def _dominant_pairs(cost, nbr):
             if j < 0:
                 continue
             v = cost_of(cost, nbr, i, j)
-            if v < lo[j] or (v == lo[j] and (best[j] < 0 or i < best[j])):
+            if v < lo[j] or (v == lo[j] and (best[j] < 0 or _before(j, i, best[j]))):
                 lo[j] = v
                 best[j] = i
         changed = False
@@ -546,6 +546,31 @@ def _dominant_pairs(cost, nbr):
         if not changed:
             break
     return partner, pair_cost
+
+
+@njit(cache=True, inline="always")
+def _tie_key(i, j):
+    """A symmetric pseudo-random 64-bit key of the edge (i, j) (splitmix64 of the pair)."""
+    x = np.uint64(min(i, j)) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(max(i, j))
+    x ^= x >> np.uint64(30)
+    x *= np.uint64(0xBF58476D1CE4E5B9)
+    x ^= x >> np.uint64(27)
+    x *= np.uint64(0x94D049BB133111EB)
+    x ^= x >> np.uint64(31)
+    return x
+
+
+@njit(cache=True, inline="always")
+def _before(i, j, b):
+    """Whether at i the edge (i, j) goes before the equally cheap (i, b).
+
+    By the edges' pseudo-random keys, not their indices: with equal costs everywhere (a
+    file of identical Gaussians), "lower index first" orders the edges along the index,
+    and only the first edge of that chain is locally dominant, so a round would form a
+    single pair where random priorities form a share of all of them.
+    """
+    kj, kb = _tie_key(i, j), _tie_key(i, b)
+    return kj < kb or (kj == kb and j < b)
 
 
 @njit(cache=True, inline="always")
@@ -734,6 +759,109 @@ def spatial_order(mu: np.ndarray) -> np.ndarray:
     return np.argsort(_morton_codes(mu), kind="stable").astype(np.int64)
 
 
+def neighbour_lists(mu: np.ndarray, k: int) -> np.ndarray:
+    """[N, k] int64: each of the [N, 3] means' ``k`` nearest other means, nearest first.
+
+    A k-d tree query, unless more than ``k + 1`` means coincide exactly (a file whose
+    Gaussians share one centre): a k-d tree cannot split equal points, so its query goes
+    quadratic in the group's size, and its distance ties all go to the same few indices, so
+    every member of the group would list the same ``k`` partners and a pass could merge
+    only ``k / 2`` pairs of it. There each member lists the members next to it in the
+    group (a band, which pairs nearly all of them in one pass), then the members of the
+    nearest other centres (:func:`_coincident_lists`); -1 pads a list that is still short.
+    """
+    from pykdtree.kdtree import KDTree
+
+    n = mu.shape[0]
+    key = mu + 0.0  # -0.0 and 0.0 are the same point
+    codes = _morton_codes(key)
+    # merge_reduce's first pass has the means in Z-order already: no sort there.
+    order = np.argsort(codes, kind="stable") if (np.diff(codes) < 0).any() else np.arange(n)
+    if not _has_big_coincident_group(key, codes, order.astype(np.int64), k + 1):
+        _, nbr = KDTree(mu).query(mu, k=k + 1)
+        return np.ascontiguousarray(nbr[:, 1:], dtype=np.int64).reshape(n, k)
+    uniq, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(n).astype(np.int64)
+    members = np.argsort(inverse, kind="stable").astype(np.int64)
+    start = np.zeros(len(uniq) + 1, dtype=np.int64)
+    np.cumsum(counts, out=start[1:])
+    if len(uniq) > 1:
+        ku = min(k + 1, len(uniq))
+        _, near = KDTree(uniq).query(uniq, k=ku)
+        near = np.ascontiguousarray(near, dtype=np.int64).reshape(len(uniq), ku)
+    else:
+        near = np.zeros((1, 1), dtype=np.int64)
+    out = np.full((n, k), -1, dtype=np.int64)
+    _coincident_lists(inverse, members, start, near, out)
+    return out
+
+
+@njit(cache=True)
+def _has_big_coincident_group(key, codes, order, size):
+    """Whether more than ``size`` of the means ``key`` are one point: such a group shares a
+    Morton code, so only the codes held by more than ``size`` means (``order`` lists the
+    means by code) are looked at."""
+    n = key.shape[0]
+    a = 0
+    while a < n:
+        b = a + 1
+        while b < n and codes[order[b]] == codes[order[a]]:
+            b += 1
+        if b - a > size:
+            run = order[a:b]
+            pts = key[run]
+            # One lexicographic sort of the run's points: equal points end up adjacent.
+            idx = np.argsort(pts[:, 2], kind="mergesort")
+            idx = idx[np.argsort(pts[idx, 1], kind="mergesort")]
+            idx = idx[np.argsort(pts[idx, 0], kind="mergesort")]
+            same = 1
+            for t in range(1, b - a):
+                p, q = idx[t - 1], idx[t]
+                if pts[p, 0] == pts[q, 0] and pts[p, 1] == pts[q, 1] and pts[p, 2] == pts[q, 2]:
+                    same += 1
+                    if same > size:
+                        return True
+                else:
+                    same = 1
+        a = b
+    return False
+
+
+@njit(cache=True)
+def _coincident_lists(inverse, members, start, near, out):
+    """:func:`neighbour_lists` where means coincide: ``inverse`` [N] each mean's distinct
+    point, ``members[start[g]:start[g + 1]]`` point g's means, ``near`` [U, ku] each
+    point's nearest distinct points (itself first)."""
+    n, k = out.shape
+    pos = np.empty(n, dtype=np.int64)
+    for g in range(start.shape[0] - 1):
+        for t in range(start[g], start[g + 1]):
+            pos[members[t]] = t - start[g]
+    for i in range(n):
+        g = inverse[i]
+        s = start[g + 1] - start[g]
+        p = pos[i]
+        want = min(k, s - 1)
+        c = 0
+        d = 1
+        # The members either side of i in its group, nearest in the group's order first.
+        while c < want:
+            out[i, c] = members[start[g] + (p + d) % s]
+            c += 1
+            if c < want and (p - d) % s != (p + d) % s:
+                out[i, c] = members[start[g] + (p - d) % s]
+                c += 1
+            d += 1
+        for a in range(1, near.shape[1]):
+            if c >= k:
+                break
+            h = near[g, a]
+            sh = start[h + 1] - start[h]
+            for t in range(min(sh, k - c)):
+                out[i, c] = members[start[h] + (p + t) % sh]
+                c += 1
+
+
 def merge_reduce(
     gs: GaussianSet,
     m: int,
@@ -759,8 +887,6 @@ def merge_reduce(
     Raises:
         UsageError: ``m`` outside ``0..N`` or bad options.
     """
-    from pykdtree.kdtree import KDTree
-
     options = options or MergeOptions()
     n = len(gs)
     if not 0 <= m <= n:
@@ -794,8 +920,7 @@ def merge_reduce(
         k = min(options.neighbours, cur - 1)
         if nbr is None or nbr.shape[1] != k:
             with span("merge.knn"):
-                _, nbr = KDTree(mu).query(mu, k=k + 1)
-                nbr = np.ascontiguousarray(nbr[:, 1:], dtype=np.int64).reshape(cur, k)
+                nbr = neighbour_lists(mu, k)
         with span("merge.costs"):
             if options.cost == "kl":
                 cost = kl_costs(

@@ -1,0 +1,101 @@
+"""Files ``phgs stats`` reads that once broke ``compact`` (issue 30, found by fuzzing): one
+clear line, or a finite output of exactly floor(r * N) Gaussians, never a hang or a NaN."""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from conftest import random_gaussians
+from test_bad_input import digest, run
+
+from phgs_cli.io.ply import read_gaussians, write_gaussians
+from phgs_cli.reduce.merge import greedy_pairs, merge_reduce, neighbour_lists
+
+
+@pytest.fixture
+def scene(tmp_path, example_dir):
+    for name in ("source.png", "camera.json"):
+        shutil.copy(example_dir / name, tmp_path / name)
+    return tmp_path
+
+
+def compact(capsys, scene, ply, *extra):
+    out = scene / "out.ply"
+    args = ["compact", ply, "--image", scene / "source.png", "--camera", scene / "camera.json",
+            "--keep", "0.25", "-o", out, "--quiet", *extra]  # fmt: skip
+    code, _, err = run(capsys, *args)
+    return code, err, out
+
+
+def assert_finite(gs):
+    for name, v in gs.param_arrays().items():
+        assert np.isfinite(v).all(), name
+
+
+# --- Gaussians that share one centre ------------------------------------------------------
+
+
+def _one_centre(n: int, zero: bool):
+    gs = random_gaussians(n, seed=4)
+    if zero:  # every value -0.0: identical Gaussians at the origin, costs all equal
+        return replace(gs, **{k: np.full_like(v, -0.0) for k, v in gs.param_arrays().items()})
+    return replace(gs, means=np.tile(np.float32([0.1, -0.2, 2.0]), (n, 1)))
+
+
+def test_coincident_means_get_a_band_of_distinct_neighbours():
+    mu = np.zeros((3000, 3))
+    mu[2000:] = np.random.default_rng(0).normal(size=(1000, 3))
+    nbr = neighbour_lists(mu, 8)
+    group = nbr[:2000]
+    # Each member of the group lists 8 other members, none twice, and the lists spread
+    # over the whole group instead of naming the same few.
+    assert ((group >= 0) & (group < 2000)).all()
+    assert all(len(set(row)) == 8 and i not in row for i, row in enumerate(group.tolist()))
+    assert len(np.unique(group)) == 2000
+    # The other points list what a k-d tree over all of them gives, up to the order of
+    # equally far partners: the same distances.
+    from pykdtree.kdtree import KDTree
+
+    ref, _ = KDTree(mu).query(mu[2000:], k=9)
+    got = np.linalg.norm(mu[nbr[2000:]] - mu[2000:, None], axis=2)
+    np.testing.assert_allclose(got, ref[:, 1:], rtol=1e-6)
+
+
+def test_a_small_coincident_group_fills_up_from_the_nearest_centres():
+    mu = np.concatenate([np.zeros((10, 3)), [[1.0, 0, 0], [2.0, 0, 0]]])  # 10 at 0, 2 out
+    nbr = neighbour_lists(mu, 10)
+    assert sorted(nbr[0, :9].tolist()) == list(range(1, 10))
+    assert nbr[0, 9] == 10  # the nearest other centre next
+
+
+def test_equal_costs_pair_most_of_the_set_in_one_matching():
+    n, k = 4000, 8
+    nbr = neighbour_lists(np.zeros((n, 3)), k)
+    partner = greedy_pairs(np.ones((n, k)), nbr, n // 2)
+    assert (partner >= 0).mean() > 0.8
+
+
+@pytest.mark.parametrize("zero", [False, True], ids=["same-mean", "all-minus-zero"])
+def test_merge_of_one_centre_takes_as_many_passes_as_a_normal_file(zero):
+    gs = _one_centre(4000, zero)
+    res = merge_reduce(gs, 1000)
+    normal = merge_reduce(random_gaussians(4000, seed=4), 1000)
+    assert len(res.gaussians) == 1000 and res.parts.sum() == 4000
+    assert res.passes <= normal.passes + 1
+    assert_finite(res.gaussians)
+
+
+@pytest.mark.parametrize("zero", [False, True], ids=["same-mean", "all-minus-zero"])
+def test_compact_of_one_centre_writes_the_exact_count(capsys, scene, zero):
+    ply = scene / "one.ply"
+    write_gaussians(_one_centre(4000, zero), ply)
+    before = digest(ply)
+    code, err, out = compact(capsys, scene, ply)
+    assert (code, err) == (0, "")
+    res = read_gaussians(out)
+    assert len(res) == 1000
+    assert_finite(res)
+    assert digest(ply) == before
