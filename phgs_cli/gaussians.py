@@ -52,6 +52,19 @@ def sigmoid(x: np.ndarray) -> np.ndarray:
         return 1.0 / (1.0 + np.exp(-x))
 
 
+# The largest log-scale whose scale, exp(log-scale), is a finite float32: every renderer and
+# the fit work in float32, so a larger one is an infinite Gaussian however it is stored.
+def _max_log_scale() -> float:
+    x = np.float32(np.log(np.finfo(np.float32).max))  # rounds up, to a value exp overflows
+    with np.errstate(over="ignore"):
+        while not np.isfinite(np.exp(x)):
+            x = np.nextafter(x, np.float32(0))
+    return float(x)
+
+
+MAX_LOG_SCALE = _max_log_scale()
+
+
 def logit(p: np.ndarray) -> np.ndarray:
     """The opacity logit of ``p``, clipped to [1e-7, 1 - 1e-7] so that it stays finite."""
     p = np.clip(p, 1e-7, 1.0 - 1e-7)
@@ -128,7 +141,8 @@ class GaussianSet:
         }
 
     def invalid_mask(self) -> np.ndarray:
-        """[N] bool: rows with a NaN or Inf in any Gaussian parameter."""
+        """[N] bool: rows with a NaN or Inf in any Gaussian parameter, or a scale that is
+        infinite in float32 (a log-scale above :data:`MAX_LOG_SCALE`)."""
         bad = np.zeros(len(self), dtype=bool)
         for arr in self.param_arrays().values():
             # A float64 sum of finite float32 values is finite: one fast pass in the usual case
@@ -137,7 +151,14 @@ class GaussianSet:
                 if arr.size == 0 or np.isfinite(arr.sum(dtype=np.float64)):
                     continue
             bad |= ~np.isfinite(arr.reshape(len(self), -1)).all(axis=1)
-        return bad
+        return bad | self.overflow_mask()
+
+    def overflow_mask(self) -> np.ndarray:
+        """[N] bool: rows with a finite log-scale whose exp overflows float32."""
+        ls = self.log_scales
+        if ls.size == 0 or ls.max(initial=-np.inf) <= MAX_LOG_SCALE:  # NaN compares False
+            return np.zeros(len(self), dtype=bool)
+        return ((ls > MAX_LOG_SCALE) & np.isfinite(ls)).any(axis=1)
 
     def subset(self, index: np.ndarray) -> GaussianSet:
         """The Gaussians at ``index`` (int indices or a bool mask), in that order."""
@@ -171,7 +192,8 @@ class GaussianSet:
 
 
 def check_valid(gs: GaussianSet, path: str, drop_invalid: bool) -> tuple[GaussianSet, int]:
-    """Refuse (or drop, with ``drop_invalid``) Gaussians with NaN/Inf parameters."""
+    """Refuse (or drop, with ``drop_invalid``) Gaussians with NaN/Inf parameters or a scale
+    that overflows float32 (:meth:`GaussianSet.invalid_mask`)."""
     bad = gs.invalid_mask()
     n_bad = int(bad.sum())
     if n_bad == 0:
@@ -179,9 +201,14 @@ def check_valid(gs: GaussianSet, path: str, drop_invalid: bool) -> tuple[Gaussia
     if not drop_invalid:
         first = int(np.flatnonzero(bad)[0])
         names = [k for k, v in gs.param_arrays().items() if not np.isfinite(v[first]).all()]
+        what = "NaN or Inf parameters"
+        if gs.overflow_mask().any():
+            what = "NaN or Inf parameters or a scale that overflows float32"
+            ls = gs.log_scales[first]
+            names += [f"scale_{a} = {float(ls[a]):g}" for a in range(3) if ls[a] > MAX_LOG_SCALE]
         raise InvalidGaussiansError(
-            f"{n_bad} Gaussians have NaN or Inf parameters (first: row {first}, "
-            f"{', '.join(names)}); pass --drop-invalid to drop them",
+            f"{n_bad} Gaussians have {what} (first: row {first}, {', '.join(names)}); "
+            "pass --drop-invalid to drop them",
             path,
         )
     return gs.subset(~bad), n_bad

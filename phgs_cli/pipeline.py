@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phgs_cli.errors import CameraError, OutputError, UsageError
+from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, UsageError
 from phgs_cli.gaussians import GaussianSet, check_valid
 from phgs_cli.io.atomic import staged
 from phgs_cli.io.camera import Camera, camera_from_ply, load_camera
@@ -457,6 +457,21 @@ def _finite_or_unrefined(gs, image, camera, options, stage, out, report):
     return out, again
 
 
+def _check_finite_output(out: GaussianSet, ply_path) -> None:
+    """Refuse to write a set that phgs's own reader would refuse (NaN, Inf, an overflowing
+    scale): the input was checked, so this is the last guard, with nothing written."""
+    bad = out.invalid_mask()
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        names = [k for k, v in out.param_arrays().items() if not np.isfinite(v[first]).all()]
+        raise InvalidGaussiansError(
+            f"compaction gave {int(bad.sum())} of {len(out)} Gaussians NaN, Inf or overflowing "
+            f"parameters (first: output row {first}, {', '.join(names) or 'log_scales'}); "
+            "nothing was written",
+            ply_path,
+        )
+
+
 def _write_out(gs: GaussianSet, tmp: Path, path: Path, fmt, options: CompactOptions) -> int:
     """Write ``gs`` in ``fmt`` to the temporary ``tmp``; errors name the output ``path``."""
     from phgs_cli.io.formats import write_any
@@ -555,6 +570,7 @@ def compact_file(
     t_read = time.perf_counter() - t
     out, report = compact_gaussians(gs, image, camera, options, stage)
     out, report = _finite_or_unrefined(gs, image, camera, options, stage, out, report)
+    _check_finite_output(out, ply_path)
     stage("write")
     t = time.perf_counter()
     if out.layout == "sharp":

@@ -4,6 +4,7 @@ clear line, or a finite output of exactly floor(r * N) Gaussians, never a hang o
 from __future__ import annotations
 
 import shutil
+import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -99,3 +100,70 @@ def test_compact_of_one_centre_writes_the_exact_count(capsys, scene, zero):
     assert len(res) == 1000
     assert_finite(res)
     assert digest(ply) == before
+
+
+# --- finite log-scales whose exp overflows ------------------------------------------------
+
+
+def _huge_scales(path, value: float, rows=slice(3, None, 100)):
+    gs = random_gaussians(2000, seed=5)
+    ls = gs.log_scales.copy()
+    ls[rows, 1] = value
+    write_gaussians(replace(gs, log_scales=ls), path)
+    return int(np.zeros(2000)[rows].size)
+
+
+@pytest.mark.parametrize("value", [1e30, 88.8])
+def test_a_log_scale_whose_exp_overflows_is_refused_naming_row_and_property(capsys, scene, value):
+    ply = scene / "huge.ply"
+    n_bad = _huge_scales(ply, value)
+    before = digest(ply)
+    code, err, out = compact(capsys, scene, ply)
+    assert (code, err) == (
+        1,
+        f"phgs: {ply}: {n_bad} Gaussians have NaN or Inf parameters or a scale that overflows "
+        f"float32 (first: row 3, scale_1 = {value:g}); pass --drop-invalid to drop them\n",
+    )
+    assert not out.exists() and digest(ply) == before
+
+
+def test_drop_invalid_drops_the_overflowing_scales_and_writes_finite(capsys, scene):
+    ply = scene / "huge.ply"
+    n_bad = _huge_scales(ply, 1e30)
+    before = digest(ply)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        code, err, out = compact(capsys, scene, ply, "--drop-invalid")
+    assert (code, err) == (0, "")
+    assert not [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    res = read_gaussians(out)
+    assert len(res) == (2000 - n_bad) // 4
+    assert_finite(res)
+    assert not res.invalid_mask().any()
+    assert digest(ply) == before
+
+
+def test_large_scales_that_stay_finite_compact_without_overflow(capsys, scene):
+    ply = scene / "large.ply"
+    _huge_scales(ply, 80.0)  # exp(80) is a finite float32; its square is not
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        code, err, out = compact(capsys, scene, ply)
+    assert (code, err) == (0, "")
+    assert not [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    res = read_gaussians(out)
+    assert len(res) == 500
+    assert_finite(res)
+    assert not res.invalid_mask().any()
+
+
+def test_a_merge_of_far_apart_means_caps_the_scale_below_overflow():
+    gs = random_gaussians(2, seed=6)
+    same = {k: np.repeat(v[:1], 2, axis=0) for k, v in gs.param_arrays().items()}
+    # Equal weights: the merged spread along x is the half distance, a float32's largest.
+    big = np.finfo(np.float32).max
+    same["means"] = np.float32([[-big, 0, 0], [big, 0, 0]])
+    gs = replace(gs, **same)
+    res = merge_reduce(gs, 1)
+    assert_finite(res.gaussians)
+    assert not res.gaussians.invalid_mask().any()

@@ -32,7 +32,7 @@ import numpy as np
 from numba import njit
 
 from phgs_cli.errors import UsageError
-from phgs_cli.gaussians import SH_C0, GaussianSet, logit, sigmoid
+from phgs_cli.gaussians import MAX_LOG_SCALE, SH_C0, GaussianSet, logit, sigmoid
 from phgs_cli.parallel import for_ranges
 from phgs_cli.profiling import span
 
@@ -971,7 +971,10 @@ def _to_gaussians(gs, order, mu, cov, alpha, color, rep, merged) -> GaussianSet:
     logits, sh_dc, sh_rest = out.opacity_logits.copy(), out.sh_dc.copy(), out.sh_rest.copy()
     means[idx] = mu[order][idx].astype(dt)
     quats[idx] = rotmat_to_quat(vecs).astype(quats.dtype)
-    log_scales[idx] = (0.5 * np.log(np.maximum(vals, 1e-36))).astype(log_scales.dtype)
+    # A merged spread can exceed its parts' (far-apart means): capped where its exp, the
+    # scale, would overflow float32, which phgs's reader refuses as an infinite Gaussian.
+    var = np.clip(vals, 1e-36, np.exp(2.0 * MAX_LOG_SCALE))
+    log_scales[idx] = np.minimum(0.5 * np.log(var), MAX_LOG_SCALE).astype(log_scales.dtype)
     logits[idx] = logit(alpha[order][idx]).astype(logits.dtype)
     col = color[order][idx]
     sh_dc[idx] = col[:, :3].astype(sh_dc.dtype)

@@ -391,7 +391,8 @@ def _fit_numpy(gs, views, options, eps2d, on_step) -> FitResult:
             grads = backward_numpy(params, fwd, v_color, zeros[j], zeros[j], settings[j])
         with span("fit.adam"):
             if coef is not None:  # d (coef . exp(log_s)) / d log_s
-                grads[2] = grads[2] + coef * np.exp(params[2])
+                with np.errstate(over="ignore"):  # an infinite pull is capped in _Adam
+                    grads[2] = grads[2] + coef * np.exp(params[2])
             for k, opt in adam.items():
                 opt.step(_view(params, k), _view(grads, k))
         if on_step is not None:
@@ -486,6 +487,9 @@ def _view(arrays: list[np.ndarray], name: str) -> np.ndarray:
     return arrays[{"log_scales": 2, "opacity_logits": 3}[name]]
 
 
+_MAX_GRAD = np.float32(1e18)  # its square, summed over Adam's averages, stays finite
+
+
 class _Adam:
     """torch.optim.Adam's update (defaults betas 0.9 / 0.999, eps 1e-8) on one float32 array."""
 
@@ -497,7 +501,9 @@ class _Adam:
     def step(self, p: np.ndarray, grad: np.ndarray) -> None:
         """Update ``p`` in place from ``grad`` (same shape, any float dtype)."""
         self.t += 1
-        g = grad.astype(np.float32, copy=False)
+        # A huge Gaussian's footprint gradient squares past float32 in ``v``: Adam's step
+        # depends on g / sqrt(v), not on g's size, so capping g changes nothing but that.
+        g = np.clip(grad.astype(np.float32, copy=False), -_MAX_GRAD, _MAX_GRAD)
         self.m *= self.b1
         self.m += (1.0 - self.b1) * g
         self.v *= self.b2
