@@ -167,3 +167,44 @@ def test_a_merge_of_far_apart_means_caps_the_scale_below_overflow():
     res = merge_reduce(gs, 1)
     assert_finite(res.gaussians)
     assert not res.gaussians.invalid_mask().any()
+
+
+# --- a list property whose count is really a value -----------------------------------------
+
+
+def test_an_absurd_binary_list_length_is_one_line_for_stats_and_compact(capsys, scene):
+    good = scene / "good.ply"
+    write_gaussians(random_gaussians(2000, seed=7), good)
+    raw = good.read_bytes()
+    ply = scene / "list.ply"
+    # The opacity's float bytes become a uint count of doubles: far past the file's end.
+    data = raw.replace(b"property float opacity\n", b"property list uint double opacity\n")
+    ply.write_bytes(data)
+    before = digest(ply)
+    head = data[: data.index(b"end_header\n") + len(b"end_header\n")]
+    props = [ln.split()[-1] for ln in head.split(b"\n") if ln.startswith(b"property")]
+    at = len(head) + 4 * props.index(b"opacity")  # every property before it is a float
+    n = int(np.frombuffer(data, "<u4", 1, at)[0])
+    left = len(data) - at - 4
+    line = (
+        f"phgs: {ply}: element 'vertex', row 0, property 'opacity': list length {n} needs "
+        f"{8 * n} bytes but the file holds only {left} after it (a wrong list count type, "
+        "or a truncated file?)\n"
+    )
+    assert run(capsys, "stats", ply) == (1, "", line)
+    code, err, out = compact(capsys, scene, ply)
+    assert (code, err) == (1, line)
+    assert not out.exists() and digest(ply) == before
+
+
+def test_an_absurd_ascii_list_length_is_one_line(capsys, tmp_path):
+    ply = tmp_path / "list.ply"
+    ply.write_bytes(
+        b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n"
+        b"property list uint double y\nend_header\n1 4000000000 2\n1 1 2\n"
+    )
+    assert run(capsys, "stats", ply) == (
+        1,
+        "",
+        f"phgs: {ply}: element 'vertex', row 0, property 'y': the row ends early (3 values)\n",
+    )

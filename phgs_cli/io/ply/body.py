@@ -82,7 +82,7 @@ def read_binary(header: PlyHeader, path: str, buf: np.ndarray, offset: int) -> N
             # Bytes of 1-byte properties may all be printable; wider values practically never.
             _refuse_text_body(header, buf, pos, path)
             probed = True
-        lengths = _first_row_lengths(el, buf, pos, order) if el.has_lists else {}
+        lengths = _first_row_lengths(el, buf, pos, order, path) if el.has_lists else {}
         dt = list_dtype(el, order, lengths) if lengths is not None else None
         if dt is not None and (not el.has_lists or _lists_have_lengths(el, buf, pos, dt, lengths)):
             need = el.count * dt.itemsize
@@ -149,8 +149,16 @@ def _refuse_text_body(header: PlyHeader, buf: np.ndarray, offset: int, path: str
         )
 
 
-def _first_row_lengths(el: PlyElement, buf, pos: int, order: str) -> dict[str, int] | None:
-    """The list lengths of the element's first row, or None where they cannot be read."""
+def _first_row_lengths(
+    el: PlyElement, buf, pos: int, order: str, path: str
+) -> dict[str, int] | None:
+    """The list lengths of the element's first row, or None where they cannot be read.
+
+    Raises:
+        PlyError: a first row whose list runs past the end of the file (a count that is
+            really a value, ``property list uint double opacity``): refused here, before
+            a row dtype with that length is built (numpy refuses absurd ones untidily).
+    """
     lengths: dict[str, int] = {}
     if el.count == 0:
         return {p.name: 0 for p in el.properties if p.is_list}
@@ -164,6 +172,18 @@ def _first_row_lengths(el: PlyElement, buf, pos: int, order: str) -> dict[str, i
             return None
         n = int(np.frombuffer(buf, ct, 1, pos)[0])
         if n < 0:
+            return None
+        left = len(buf) - pos - ct.itemsize
+        if n * vt.itemsize > left:
+            raise PlyError(
+                f"list length {n} needs {n * vt.itemsize} bytes but the file holds only "
+                f"{left} after it (a wrong list count type, or a truncated file?)",
+                path,
+                element=el.name,
+                row=0,
+                prop=p.name,
+            )
+        if n > np.iinfo(np.int32).max:  # beyond a dtype's shape: the row-by-row scan
             return None
         lengths[p.name] = n
         pos += ct.itemsize + n * vt.itemsize
@@ -316,7 +336,7 @@ def _ascii_first_lengths(el: PlyElement, tokens: list[bytes]) -> dict[str, int] 
                 n = int(tokens[i])
             except (IndexError, ValueError):
                 return None
-            if n < 0:
+            if n < 0 or i + 1 + n > len(tokens):  # the row-by-row check names the row
                 return None
             lengths[p.name] = n
             i += 1 + n
