@@ -20,7 +20,12 @@ from phgs_cli.errors import CameraError, InvalidGaussiansError, OutputError, Usa
 from phgs_cli.gaussians import GaussianSet, check_valid
 from phgs_cli.io.atomic import staged
 from phgs_cli.io.camera import Camera, camera_from_ply, load_camera
-from phgs_cli.io.image import DEFAULT_MAX_MEGAPIXELS, fit_long_side, load_image
+from phgs_cli.io.image import (
+    DEFAULT_MAX_MEGAPIXELS,
+    WORK_MAX_SIDE,
+    fit_long_side,
+    load_image,
+)
 from phgs_cli.reduce.sampling import keep_count
 from phgs_cli.reduce.scores import ScoreContext, score_names, select
 from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX
@@ -564,7 +569,10 @@ def compact_file(
     needs_sidecar = fmt.name != "ply" and sidecar_document(gs) is not None
     if needs_sidecar:
         check_sidecar(out_path, force)
-    image = load_image(image_path, options.max_image_megapixels)
+    # Beyond the working size nothing uses the pixels (the fit works on a smaller copy):
+    # reduced while decoded, unless the fit is asked to work at full size.
+    work = None if options.refine_size == 0 else max(WORK_MAX_SIDE, options.refine_size or 0)
+    image = load_image(image_path, options.max_image_megapixels, max_side=work)
     camera, origin = resolve_camera(gs, camera_path, image, ply_path)
     gs, n_bad = check_valid(gs, ply_path, options.drop_invalid)
     t_read = time.perf_counter() - t

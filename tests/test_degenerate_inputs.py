@@ -208,3 +208,59 @@ def test_an_absurd_ascii_list_length_is_one_line(capsys, tmp_path):
         "",
         f"phgs: {ply}: element 'vertex', row 0, property 'y': the row ends early (3 values)\n",
     )
+
+
+# --- a photo far larger than the work needs --------------------------------------------------
+
+
+def _photo(path, w, h, quality=90):
+    import cv2
+
+    y, x = np.mgrid[0:h, 0:w].astype(np.float32)
+    img = np.stack([x / w, y / h, 0.5 + 0.5 * np.sin(x / 9) * np.cos(y / 13)], -1) * 255
+    cv2.imwrite(str(path), img.astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return path
+
+
+@pytest.mark.parametrize("ext", ["jpg", "png"])
+def test_a_large_image_is_reduced_while_decoded_to_what_fit_long_side_gives(tmp_path, ext):
+    from phgs_cli.io.image import fit_long_side, load_image
+
+    path = _photo(tmp_path / f"big.{ext}", 2400, 1350)
+    full = fit_long_side(load_image(path), 512)
+    got = load_image(path, max_side=512)
+    assert got.shape == full.shape == (288, 512, 3) and got.dtype == np.float32
+    # PNG: area averaging before the float conversion (8-bit rounding); JPEG: the
+    # decoder's 1/4 scaling first, a filter of its own (and a lossy format's).
+    if ext == "png":
+        assert np.abs(got - full).max() <= 1 / 255
+    else:
+        assert np.abs(got - full).mean() < 0.01
+    assert load_image(path, max_side=4096).shape == (1350, 2400, 3)  # fits: untouched
+
+
+def test_a_large_jpeg_decodes_in_memory_for_its_reduced_size(tmp_path):
+    import subprocess
+    import sys
+
+    path = _photo(tmp_path / "big.jpg", 6000, 4000, quality=60)  # 24 MP: 288 MB as float
+    # VmHWM, the peak RSS of this process image (ru_maxrss keeps the forking parent's).
+    code = (
+        "import sys\n"
+        "from phgs_cli.io.image import load_image\n"
+        "def peak():\n"
+        "    for line in open('/proc/self/status'):\n"
+        "        if line.startswith('VmHWM:'):\n"
+        "            return int(line.split()[1]) // 1024\n"
+        "base = peak()\n"
+        f"img = load_image({str(path)!r}, max_side=int(sys.argv[1]))\n"
+        "print(img.shape[1], peak() - base)\n"
+    )
+    grown = {}
+    for side in ("512", "0"):
+        out = subprocess.run([sys.executable, "-c", code, side], capture_output=True, text=True,
+                             check=True).stdout.split()  # fmt: skip
+        grown[side] = (int(out[0]), int(out[1]))
+    assert grown["512"][0] == 512 and grown["0"][0] == 6000
+    assert grown["0"][1] > 288  # the float image at full size, at the least
+    assert grown["512"][1] < 64  # the file's bytes and a 1/8-scale decode

@@ -14,12 +14,28 @@ from phgs_cli.errors import ImageError
 DEFAULT_MAX_MEGAPIXELS = 100.0
 
 
-def load_image(path: str | Path, max_megapixels: float = DEFAULT_MAX_MEGAPIXELS) -> np.ndarray:
+# The long side ``compact`` works at: far above any backbone's resolution (its Gaussians'
+# pixel grid), and the fit works on a smaller copy still; a larger photo is reduced as it is
+# decoded instead of being held as float RGB at full size.
+WORK_MAX_SIDE = 4096
+_JPEG_REDUCED = ((8, "IMREAD_REDUCED_COLOR_8"), (4, "IMREAD_REDUCED_COLOR_4"),
+                 (2, "IMREAD_REDUCED_COLOR_2"))  # fmt: skip
+
+
+def load_image(
+    path: str | Path,
+    max_megapixels: float = DEFAULT_MAX_MEGAPIXELS,
+    max_side: int | None = None,
+) -> np.ndarray:
     """Read an image file; its size is read from the header and checked before decoding.
 
     Args:
         path: a PNG, JPEG, TIFF, BMP (or other format OpenCV reads).
         max_megapixels: refuse images with more pixels than this (in 10^6).
+        max_side: reduce a larger image so that its longer side is this many pixels (as
+            :func:`fit_long_side` does) while it is decoded: a JPEG by the decoder's own
+            1/2, 1/4 or 1/8 scaling first, and every image before its float conversion,
+            so memory follows the reduced size (None: full size).
 
     Returns:
         [H, W, 3] float32 RGB in [0, 1] (grey images are repeated, alpha is dropped).
@@ -40,10 +56,26 @@ def load_image(path: str | Path, max_megapixels: float = DEFAULT_MAX_MEGAPIXELS)
     if size is not None:
         _check_pixels(*size, max_megapixels, path)
     data = np.fromfile(path, dtype=np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    flags = cv2.IMREAD_UNCHANGED
+    if max_side and size is not None and data[:2].tobytes() == b"\xff\xd8":
+        for f, name in _JPEG_REDUCED:
+            if max(size) // f >= max_side:
+                # Colour, as UNCHANGED decodes a JPEG, and the stored orientation as it does.
+                flags = getattr(cv2, name) | cv2.IMREAD_IGNORE_ORIENTATION
+                break
+    img = cv2.imdecode(data, flags) if data.size else None
+    del data
     if img is None:
         raise ImageError("cannot decode the image (not a PNG/JPEG/... file, or truncated)", path)
-    _check_pixels(img.shape[1], img.shape[0], max_megapixels, path)
+    if flags == cv2.IMREAD_UNCHANGED:
+        _check_pixels(img.shape[1], img.shape[0], max_megapixels, path)
+    h, w = img.shape[:2]
+    full = size if flags != cv2.IMREAD_UNCHANGED else (w, h)
+    if max_side and max(full) > max_side and img.dtype.kind in "uf":
+        # The size fit_long_side gives the full image, whatever scale the decoder chose.
+        target = _fit_size(*full, max_side)
+        if (w, h) != target:
+            img = cv2.resize(img, target, interpolation=cv2.INTER_AREA)
     if img.dtype.kind == "f" and not np.isfinite(img).all():
         raise ImageError("image holds NaN or Inf pixel values", path)
     if img.dtype == np.uint8:
@@ -174,6 +206,10 @@ def fit_long_side(rgb: np.ndarray, max_side: int | None) -> np.ndarray:
         return rgb
     import cv2  # noqa: PLC0415
 
+    return cv2.resize(rgb, _fit_size(w, h, max_side), interpolation=cv2.INTER_AREA)
+
+
+def _fit_size(w: int, h: int, max_side: int) -> tuple[int, int]:
+    """(width, height) of a ``w`` x ``h`` image scaled so its longer side is ``max_side``."""
     s = max_side / max(h, w)
-    size = (max(1, round(w * s)), max(1, round(h * s)))
-    return cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+    return max(1, round(w * s)), max(1, round(h * s))
