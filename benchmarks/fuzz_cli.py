@@ -18,10 +18,26 @@ Outcomes:
                    a structural header line, a binary size change) whose values differ
                    from the seed's
   input-changed    the input file's bytes changed during the run
+  non-finite       exit 0 but the output holds NaN / Inf or a scale that overflows float32
+  wrong-count      exit 0 but the output does not hold floor(r * N) Gaussians (N: the valid
+                   ones under --drop-invalid)
+
+``--kind header`` (the default) mutates the files' bytes (tests/ply_mutants.py ``mutate``);
+``--kind geometry`` writes valid files with degenerate values instead (``degenerate``: one
+centre for all, every value -0.0, identical Gaussians, a few shared centres, log-scales
+whose exp overflows or underflows, denormals, extreme rotations and opacities, everything
+behind the camera or on its plane, huge means and SH, centres only denormals apart), each
+through ``stats``, ``compact`` with a short fit and ``compact --drop-invalid``, and every
+exit-0 compact output is checked finite and of the exact count. A run past ``--timeout``
+counts as a hang.
+
+``--checkpoint FILE`` saves the counts every 25 mutants and resumes from them (a killed
+run goes on where it stopped; ``--hours`` stops a run cleanly after that much wall time).
 
 Usage (from the repository root, PYTHONPATH so that a checkout's code is what runs):
     PYTHONPATH=. nice -n 10 python benchmarks/fuzz_cli.py --mutants 5000 [--seed 0]
-        [--timeout 20] [--save DIR]
+        [--timeout 20] [--save DIR] [--kind header|geometry] [--checkpoint FILE]
+        [--hours H]
 """
 
 from __future__ import annotations
@@ -34,6 +50,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import hashlib  # noqa: E402
+import json  # noqa: E402
 import random  # noqa: E402
 import resource  # noqa: E402
 import signal  # noqa: E402
@@ -48,7 +65,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from bench_io import grid_scene  # noqa: E402 - benchmarks/ is on sys.path
-from ply_mutants import mutate  # noqa: E402
+from ply_mutants import degenerate, mutate  # noqa: E402
 
 import phgs_cli.cli.compact  # noqa: E402, F401 - imported once, before the forks
 import phgs_cli.cli.stats  # noqa: E402, F401
@@ -60,10 +77,12 @@ from phgs_cli.io.camera import Camera, save_camera  # noqa: E402
 from phgs_cli.io.image import save_image  # noqa: E402
 from phgs_cli.io.ply import read_gaussians, write_gaussians  # noqa: E402
 from phgs_cli.io.ply.sharp import sharp_header  # noqa: E402
+from phgs_cli.reduce.sampling import keep_count  # noqa: E402
 
-CORRUPT, TRACEBACK, OOM = 100, 101, 102
+CORRUPT, TRACEBACK, OOM, NONFINITE, WRONG_COUNT = 100, 101, 102, 103, 104
 OUTCOMES = ["valid", "refused", "traceback", "hang", "crash", "memory", "accepted-corrupt",
-            "input-changed"]  # fmt: skip
+            "input-changed", "non-finite", "wrong-count"]  # fmt: skip
+KEEP = 0.5
 
 
 def make_seeds(root: Path) -> dict[str, dict]:
@@ -96,8 +115,34 @@ def make_seeds(root: Path) -> dict[str, dict]:
         values = {k: np.array(v) for k, v in ref.param_arrays().items()}
         values.update({f"extra:{k}": np.array(v) for k, v in ref.extra.items()})
         seeds[name] = {"bytes": path.read_bytes(), "image": image, "camera": camera,
-                       "values": values}  # fmt: skip
+                       "values": values, "set": ref, "format": fmt}  # fmt: skip
     return seeds
+
+
+def geometry_mutant(seed: dict, path: Path, rng: random.Random) -> list[str]:
+    """Write a valid file of the seed's layout with degenerate values to ``path``."""
+    from dataclasses import replace
+
+    gs = seed["set"]
+    params = {k: np.array(v, dtype=np.float32) for k, v in gs.param_arrays().items()}
+    with np.errstate(all="ignore"):
+        done = degenerate(params, rng.randint)
+    write_gaussians(replace(gs, **params), path, format=seed["format"])
+    return done
+
+
+def output_check(mutant: Path, out: Path, drop_invalid: bool):
+    """In the child after exit 0: the output is finite and holds floor(r * N)."""
+
+    def check() -> int:
+        n = read_gaussians(mutant)
+        n = int((~n.invalid_mask()).sum()) if drop_invalid else len(n)
+        got = read_gaussians(out)
+        if got.invalid_mask().any():
+            return NONFINITE
+        return 0 if len(got) == keep_count(n, keep=KEEP) else WRONG_COUNT
+
+    return check
 
 
 def same_values(path: Path, values: dict) -> bool:
@@ -124,8 +169,10 @@ def run_child(argv, err_path: Path, limit: int, timeout: float, check=None):
             os.dup2(fd, 2)
             os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
             code = phgs_main(argv)
-            if code == 0 and check is not None and not check():
-                code = CORRUPT
+            if code == 0 and check is not None:
+                verdict = check()
+                # same_values says True / False; an output check gives an exit code.
+                code = CORRUPT if verdict is False else 0 if verdict is True else verdict
         except MemoryError:
             code = OOM
         except BaseException:
@@ -160,6 +207,10 @@ def classify(code, sig, err: str) -> str:
         return "accepted-corrupt"
     if code == OOM:
         return "memory"
+    if code == NONFINITE:
+        return "non-finite"
+    if code == WRONG_COUNT:
+        return "wrong-count"
     lines = err.splitlines()
     if code in (1, 2) and len(lines) == 1 and lines[0].startswith("phgs: "):
         return "refused"
@@ -181,6 +232,10 @@ def main() -> None:
     ap.add_argument("--memory-mb", type=int, default=1500, help="address space per run, MB "
                     "above this process's")  # fmt: skip
     ap.add_argument("--save", type=Path, help="folder for the mutants that did not pass")
+    ap.add_argument("--kind", choices=["header", "geometry"], default="header")
+    ap.add_argument("--checkpoint", type=Path, help="JSON state: saved every 25 mutants, "
+                    "resumed from when it exists")  # fmt: skip
+    ap.add_argument("--hours", type=float, help="stop after this much wall time")
     args = ap.parse_args()
     app.registered_commands  # noqa: B018 - the Typer app is built before the forks
     rng = random.Random(args.seed)
@@ -191,28 +246,52 @@ def main() -> None:
         names = list(seeds)
         counts = {n: Counter() for n in names}
         examples: list[str] = []
-        peak = 0.0
+        peak, wall_before, first = 0.0, 0.0, 0
+        state = _load_checkpoint(args)
+        if state is not None:
+            counts = {n: Counter(state["counts"][n]) for n in names}
+            examples, peak, wall_before = state["examples"], state["peak"], state["wall"]
+            first = state["next"]
+            rng.setstate(_tuples(state["rng"]))
+            print(f"  resumed at mutant {first} ({wall_before:.0f} s before)", file=sys.stderr)
+        _warm(seeds[names[1]], root)
         parent_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         t0 = time.perf_counter()
         mutant, err, out = root / "mutant.ply", root / "stderr.txt", root / "out.ply"
-        for i in range(-len(names), args.mutants):
+        done = first
+        for i in [*range(-len(names), 0), *range(first, args.mutants)]:
+            spent = wall_before + time.perf_counter() - t0
+            if args.hours is not None and spent > args.hours * 3600:
+                break
             name = names[i % len(names)]
             seed = seeds[name]
+            edits: list[str] = []
             if i < 0:  # the seeds themselves first: every run on them must succeed
-                data, must = seed["bytes"], False
+                mutant.write_bytes(seed["bytes"])
+                must = False
+            elif args.kind == "geometry":
+                edits, must = geometry_mutant(seed, mutant, rng), False
             else:
                 data, must = mutate(seed["bytes"], rng.randint)
-            mutant.write_bytes(data)
+                mutant.write_bytes(data)
+            data = mutant.read_bytes()
             counts[name]["must-refuse"] += must and i >= 0
             digest = hashlib.sha256(data).digest()
             check = (lambda v=seed["values"]: same_values(mutant, v)) if must else None
-            runs = [
-                (["stats", "--json", str(mutant)], check),
-                (["compact", str(mutant), "--image", str(seed["image"]), *seed["camera"],
-                  "-T", "0", "--fit-steps", "0", "--keep", "0.5", "-o", str(out), "--force",
-                  "--quiet"], None),
-            ]  # fmt: skip
+            compact = ["compact", str(mutant), "--image", str(seed["image"]), *seed["camera"],
+                       "-T", "0", "--keep", str(KEEP), "-o", str(out), "--force",
+                       "--quiet"]  # fmt: skip
+            if args.kind == "header":
+                runs = [(["stats", "--json", str(mutant)], check),
+                        ([*compact, "--fit-steps", "0"], None)]  # fmt: skip
+            else:  # a short fit too: its overflow guards are part of what is tried
+                runs = [(["stats", "--json", str(mutant)], None),
+                        ([*compact, "--fit-steps", "3", "--fit-views", "1"],
+                         output_check(mutant, out, False)),
+                        ([*compact, "--fit-steps", "0", "--drop-invalid"],
+                         output_check(mutant, out, True))]  # fmt: skip
             for argv, chk in runs:
+                out.unlink(missing_ok=True)
                 code, sig, text, rss = run_child(argv, err, limit, args.timeout, chk)
                 peak = max(peak, rss)
                 outcome = classify(code, sig, text)
@@ -225,32 +304,87 @@ def main() -> None:
                 counts[name][outcome] += 1
                 counts[name]["tried"] += 1
                 if outcome not in ("valid", "refused"):
+                    what = f" ({', '.join(edits)})" if edits else ""
                     if len(examples) < 8:
-                        examples.append(f"{name} #{i} {argv[0]}: {outcome}: {text[-400:]!r}")
+                        examples.append(f"{name} #{i}{what} {' '.join(argv[:1] + argv[-1:])}: "
+                                        f"{outcome}: {text[-400:]!r}")  # fmt: skip
                     if args.save:
                         args.save.mkdir(parents=True, exist_ok=True)
                         (args.save / f"{name}_{i}_{argv[0]}_{outcome}.ply").write_bytes(data)
             out.unlink(missing_ok=True)
-            if i >= 0 and (i + 1) % 500 == 0:
-                print(f"  {i + 1} mutants, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-        wall = time.perf_counter() - t0
+            if i >= 0:
+                done = i + 1
+                if args.checkpoint and done % 25 == 0:
+                    _save_checkpoint(args, counts, examples, peak,
+                                     wall_before + time.perf_counter() - t0, done, rng)  # fmt: skip
+                if done % 500 == 0:
+                    print(f"  {done} mutants, {wall_before + time.perf_counter() - t0:.0f} s",
+                          file=sys.stderr)  # fmt: skip
+        wall = wall_before + time.perf_counter() - t0
+        if args.checkpoint:
+            _save_checkpoint(args, counts, examples, peak, wall, done, rng)
     cols = ["tried", *OUTCOMES]
-    print(f"{args.mutants} mutants (seed {args.seed}), 2 runs each (stats, compact), "
-          f"{wall:.0f} s")  # fmt: skip
+    n_runs = 2 if args.kind == "header" else 3
+    what = "stats, compact" if args.kind == "header" else "stats, compact, compact --drop-invalid"
+    print(f"{done} of {args.mutants} {args.kind} mutants (seed {args.seed}), {n_runs} runs each "
+          f"({what}), {wall:.0f} s, {args.timeout:g} s limit per run")  # fmt: skip
     print(f"{'seed file':10}" + "".join(f"{c:>17}" for c in cols))
     total = Counter()
     for n in names:
         total.update(counts[n])
         print(f"{n:10}" + "".join(f"{counts[n][c]:17d}" for c in cols))
     print(f"{'all':10}" + "".join(f"{total[c]:17d}" for c in cols))
-    print(f"mutants with exactly one change a reader can always detect (checked for "
-          f"accepted-corrupt): {total['must-refuse']}")  # fmt: skip
+    if args.kind == "header":
+        print(f"mutants with exactly one change a reader can always detect (checked for "
+              f"accepted-corrupt): {total['must-refuse']}")  # fmt: skip
     passed = total["valid"] + total["refused"]
     print(f"passed {passed} of {total['tried']} runs; peak RSS of a child {peak:.0f} MB "
           f"(this process at fork: {parent_rss:.0f} MB, limit +{args.memory_mb} MB)")  # fmt: skip
     for e in examples:
         print("  " + e)
     sys.exit(0 if passed == total["tried"] else 1)
+
+
+def _warm(seed: dict, root: Path) -> None:
+    """One compact with a fit in this process, so that every child inherits the compiled
+    kernels loaded instead of loading them from the cache (most of a short run)."""
+    import contextlib
+    import io
+
+    path, out = root / "warm.ply", root / "warm_out.ply"
+    path.write_bytes(seed["bytes"])
+    argv = ["compact", str(path), "--image", str(seed["image"]), *seed["camera"], "-T", "0",
+            "--fit-steps", "1", "--fit-views", "1", "--keep", str(KEEP), "-o", str(out),
+            "--quiet"]  # fmt: skip
+    with contextlib.redirect_stdout(io.StringIO()):
+        if phgs_main(argv) != 0:
+            sys.exit("the warm-up compact failed")
+    out.unlink()
+
+
+def _load_checkpoint(args) -> dict | None:
+    if args.checkpoint is None or not args.checkpoint.exists():
+        return None
+    state = json.loads(args.checkpoint.read_text())
+    mine = {"kind": args.kind, "seed": args.seed, "timeout": args.timeout}
+    if {k: state.get(k) for k in mine} != mine:
+        sys.exit(f"{args.checkpoint} is of another run ({state.get('kind')}, seed "
+                 f"{state.get('seed')}, timeout {state.get('timeout')})")  # fmt: skip
+    return state
+
+
+def _save_checkpoint(args, counts, examples, peak, wall, done, rng) -> None:
+    state = {"kind": args.kind, "seed": args.seed, "timeout": args.timeout, "next": done,
+             "wall": wall, "peak": peak, "examples": examples, "rng": rng.getstate(),
+             "counts": {n: dict(c) for n, c in counts.items()}}  # fmt: skip
+    tmp = args.checkpoint.with_suffix(".tmp")
+    tmp.write_text(json.dumps(state))
+    os.replace(tmp, args.checkpoint)
+
+
+def _tuples(x):
+    """JSON's lists back into the tuples random.Random.setstate wants."""
+    return tuple(_tuples(v) for v in x) if isinstance(x, list) else x
 
 
 if __name__ == "__main__":

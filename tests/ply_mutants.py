@@ -112,3 +112,71 @@ def mutate(seed: bytes, pick: Callable[[int, int], int]) -> tuple[bytes, bool]:
             other |= not binary or i < split
             split += n if i < split else 0
     return bytes(data), structural == 1 and not other
+
+
+# Degenerate geometry: values a reader accepts (finite, or for log-scales finite or beyond
+# float32's exp) that once made compact hang, overflow or write NaN (issue 30).
+HUGE = [3e38, -3e38, 1e30, -1e30, 1e10, -1e10]
+DENORMAL = [1e-40, -1e-40, 1.4e-45, -1.4e-45, 1e-38, 0.0, -0.0]
+LOG_SCALES = [88.72283, 88.7229, 88.0, 60.0, 100.0, 1e30, 3e38, -88.0, -100.0, -1e30, -3e38,
+              1e-40, 0.0]  # fmt: skip
+OPACITIES = [1e30, -1e30, 3e38, -3e38, 100.0, -100.0, 20.0, -20.0, 1e-40]
+DEGENERATE = ["one-centre", "all-minus-zero", "identical", "groups", "log-scales",
+              "denormals", "rotations", "opacities", "behind", "on-camera-plane",
+              "huge-means", "tiny-extent", "huge-sh"]  # fmt: skip
+
+
+def degenerate(params: dict, pick: Callable[[int, int], int]) -> list[str]:
+    """Change the float32 arrays ``params`` (GaussianSet.param_arrays() copies: means,
+    quats, log_scales, opacity_logits, sh_dc, sh_rest) in place by one to three degenerate
+    edits, on all rows, a share of them or one. Returns the edits' names."""
+    n = len(params["means"])
+    done = []
+    for _ in range(pick(1, 3)):
+        kind = DEGENERATE[pick(0, len(DEGENERATE) - 1)]
+        done.append(kind)
+        span = pick(0, 2)  # all rows, every k-th row, one row
+        rows = slice(None) if span == 0 else slice(pick(0, n - 1), None, pick(2, 50))
+        if span == 2:
+            rows = slice(pick(0, n - 1), None, n)
+        m, q, ls = params["means"], params["quats"], params["log_scales"]
+        if kind == "one-centre":
+            m[rows] = m[pick(0, n - 1)]
+        elif kind == "all-minus-zero":
+            for v in params.values():
+                v[rows] = -0.0
+        elif kind == "identical":
+            src = pick(0, n - 1)
+            for v in params.values():
+                v[rows] = v[src]
+        elif kind == "groups":  # a few centres, each shared by many
+            k = pick(1, 8)
+            centres = m[[pick(0, n - 1) for _ in range(k)]]
+            off = pick(0, k)
+            m[:] = centres[[(i * 7 + off) % k for i in range(n)]]
+        elif kind == "log-scales":
+            ls[rows, pick(0, 2)] = LOG_SCALES[pick(0, len(LOG_SCALES) - 1)]
+        elif kind == "denormals":
+            name = list(params)[pick(0, len(params) - 1)]
+            if params[name].size:
+                params[name][rows] = DENORMAL[pick(0, len(DENORMAL) - 1)]
+        elif kind == "rotations":
+            vals = [0.0, 1e30, -3e38, 1e-40, 3e38]
+            if pick(0, 1):
+                q[rows] = vals[pick(0, len(vals) - 1)]
+            else:
+                q[rows, pick(0, 3)] = vals[pick(0, len(vals) - 1)]
+        elif kind == "opacities":
+            params["opacity_logits"][rows] = OPACITIES[pick(0, len(OPACITIES) - 1)]
+        elif kind == "behind":
+            m[rows, 2] = -abs(m[rows, 2]) - 0.5
+        elif kind == "on-camera-plane":
+            m[rows, 2] = 0.0
+        elif kind == "huge-means":
+            m[rows, pick(0, 2)] = HUGE[pick(0, len(HUGE) - 1)]
+        elif kind == "tiny-extent":  # distinct centres only denormals apart
+            m[:] = (m - m[0]) * 1e-38
+        elif kind == "huge-sh":
+            name = "sh_dc" if pick(0, 1) or not params["sh_rest"].size else "sh_rest"
+            params[name][rows] = HUGE[pick(0, len(HUGE) - 1)]
+    return done

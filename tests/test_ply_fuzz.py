@@ -153,3 +153,36 @@ def test_mutants_through_the_stats_command(seeds, tmp_path_factory, capsys, name
             assert cap.err.startswith(f"phgs: {path}: ") and cap.err.count("\n") == 1
 
     run()
+
+
+def test_degenerate_geometry_merges_to_a_finite_exact_count():
+    """ply_mutants.degenerate's edits (coincident centres, overflowing and denormal values,
+    extreme rotations and opacities, everything behind the camera) through the merge: the
+    valid Gaussians merge to exactly floor(r N) finite ones, in few passes."""
+    from dataclasses import replace
+
+    from conftest import random_gaussians
+    from ply_mutants import degenerate
+
+    from phgs_cli.reduce.merge import merge_reduce
+
+    base = random_gaussians(300, seed=8)
+
+    @settings(FUZZ, max_examples=max(20, FUZZ.max_examples // 10))
+    @given(st.data())
+    def run(data):
+        params = {k: v.copy() for k, v in base.param_arrays().items()}
+        with np.errstate(all="ignore"):
+            edits = degenerate(params, lambda a, b: data.draw(st.integers(a, b)))
+        gs = replace(base, **params)
+        gs = gs.subset(~gs.invalid_mask())
+        for e in edits:
+            event(e)
+        if len(gs) < 2:
+            return
+        res = merge_reduce(gs, len(gs) // 2)
+        assert len(res.gaussians) == len(gs) // 2
+        assert not res.gaussians.invalid_mask().any(), edits
+        assert res.passes <= 8, (edits, res.passes)
+
+    run()
