@@ -257,7 +257,9 @@ def file_stats(path: str | Path) -> dict:
         "floats_per_gaussian": gs.stored_floats,
         "float32_bytes": gs.float32_bytes(),
         "parameters": summaries,
-        "invalid_gaussians": 0 if raw_finite else int(gs.invalid_mask().sum()),
+        "invalid_gaussians": int(gs.overflow_mask().sum())
+        if raw_finite
+        else int(gs.invalid_mask().sum()),
         "opacity_histogram": {"edges": edges.tolist(), "counts": counts.tolist()},
         "low_opacity_share": float((finite_op < LOW_OPACITY).mean()) if finite_op.size else 0.0,
         # Per-axis ranges over finite values (a Gaussian with one bad axis still counts).

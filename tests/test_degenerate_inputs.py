@@ -3,6 +3,7 @@ clear line, or a finite output of exactly floor(r * N) Gaussians, never a hang o
 
 from __future__ import annotations
 
+import json
 import shutil
 import warnings
 from dataclasses import replace
@@ -125,6 +126,8 @@ def test_a_log_scale_whose_exp_overflows_is_refused_naming_row_and_property(caps
         f"float32 (first: row 3, scale_1 = {value:g}); pass --drop-invalid to drop them\n",
     )
     assert not out.exists() and digest(ply) == before
+    code, doc, _ = run(capsys, "stats", "--json", ply)  # stats reads it, and counts them
+    assert code == 0 and json.loads(doc)["files"][0]["invalid_gaussians"] == n_bad
 
 
 def test_drop_invalid_drops_the_overflowing_scales_and_writes_finite(capsys, scene):
