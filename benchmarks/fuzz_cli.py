@@ -26,7 +26,8 @@ Outcomes:
 ``--kind geometry`` writes valid files with degenerate values instead (``degenerate``: one
 centre for all, every value -0.0, identical Gaussians, a few shared centres, log-scales
 whose exp overflows or underflows, denormals, extreme rotations and opacities, everything
-behind the camera or on its plane, huge means and SH, centres only denormals apart), each
+behind the camera or on its plane, huge means and SH, centres only denormals apart; a
+quarter on the seed tiled to 12,000 Gaussians, where a cost per pass shows), each
 through ``stats``, ``compact`` with a short fit and ``compact --drop-invalid``, and every
 exit-0 compact output is checked finite and of the exact count. A run past ``--timeout``
 counts as a hang.
@@ -119,26 +120,43 @@ def make_seeds(root: Path) -> dict[str, dict]:
     return seeds
 
 
+# The largest float32 log-scale whose exp is finite (float32(log(max)) rounds up past it),
+# written out so that an older phgs can be fuzzed by the same rule.
+SCALE_LIMIT = float(np.nextafter(np.float32(np.log(np.finfo(np.float32).max)), np.float32(0)))
+BIG = 12_000  # rows of a tiled mutant: where a per-pass or quadratic cost shows as a hang
+
+
 def geometry_mutant(seed: dict, path: Path, rng: random.Random) -> list[str]:
-    """Write a valid file of the seed's layout with degenerate values to ``path``."""
+    """Write a valid file of the seed's layout with degenerate values to ``path``; a
+    quarter of them (but SHARP's, whose header holds its grid) tiled to ``BIG`` rows first,
+    copies exactly on each other or a little apart."""
     from dataclasses import replace
 
-    gs = seed["set"]
+    gs, tags = seed["set"], []
+    if gs.layout != "sharp" and rng.randint(0, 3) == 0:
+        gs = gs.subset(np.tile(np.arange(len(gs)), -(-BIG // len(gs))))
+        tags.append("tiled")
+        if rng.randint(0, 1):
+            jitter = np.random.default_rng(rng.randint(0, 2**31)).normal(size=gs.means.shape)
+            gs = replace(gs, means=(gs.means + 1e-3 * jitter).astype(np.float32))
+            tags[-1] = "tiled+jitter"
     params = {k: np.array(v, dtype=np.float32) for k, v in gs.param_arrays().items()}
     with np.errstate(all="ignore"):
         done = degenerate(params, rng.randint)
     write_gaussians(replace(gs, **params), path, format=seed["format"])
-    return done
+    return tags + done
 
 
 def output_check(mutant: Path, out: Path, drop_invalid: bool):
-    """In the child after exit 0: the output is finite and holds floor(r * N)."""
+    """In the child after exit 0: the output is finite (every value, and every scale as a
+    float32, checked here rather than by the phgs under test) and holds floor(r * N)."""
 
     def check() -> int:
         n = read_gaussians(mutant)
         n = int((~n.invalid_mask()).sum()) if drop_invalid else len(n)
         got = read_gaussians(out)
-        if got.invalid_mask().any():
+        finite = all(np.isfinite(v).all() for v in got.param_arrays().values())
+        if not finite or (got.log_scales > SCALE_LIMIT).any():
             return NONFINITE
         return 0 if len(got) == keep_count(n, keep=KEEP) else WRONG_COUNT
 
@@ -306,7 +324,8 @@ def main() -> None:
                 if outcome not in ("valid", "refused"):
                     what = f" ({', '.join(edits)})" if edits else ""
                     if len(examples) < 8:
-                        examples.append(f"{name} #{i}{what} {' '.join(argv[:1] + argv[-1:])}: "
+                        flags = [a for a in argv[2:] if a in ("--json", "--drop-invalid")]
+                        examples.append(f"{name} #{i}{what} {' '.join(argv[:1] + flags)}: "
                                         f"{outcome}: {text[-400:]!r}")  # fmt: skip
                     if args.save:
                         args.save.mkdir(parents=True, exist_ok=True)

@@ -2,6 +2,7 @@
 
 from phgs_cli.io.image import (
     DEFAULT_MAX_MEGAPIXELS,
+    WORK_MAX_SIDE,
     fit_long_side,
     grayscale,
     header_size,
@@ -12,6 +13,7 @@ from phgs_cli.io.image import (
 
 __all__ = [
     "DEFAULT_MAX_MEGAPIXELS",
+    "WORK_MAX_SIDE",
     "fit_long_side",
     "grayscale",
     "header_size",
