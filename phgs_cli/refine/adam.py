@@ -7,6 +7,10 @@ import math
 import numpy as np
 from numba import njit
 
+# Gradients are capped here: a huge Gaussian's footprint gradient squares past float32 in the
+# second moment, and Adam's step depends on g / sqrt(v), not on g's size.
+MAX_GRAD = 1e18
+
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def adam_range(lo, hi, p, g, m, v, step, b1, b2, eps, sqrt_c2):
@@ -19,8 +23,9 @@ def adam_range(lo, hi, p, g, m, v, step, b1, b2, eps, sqrt_c2):
     f1, f2 = np.float32(b1), np.float32(b2)
     k1, k2 = np.float32(1.0 - b1), np.float32(1.0 - b2)
     fs, fe, fc = np.float32(step), np.float32(eps), np.float32(sqrt_c2)
+    cap = np.float32(MAX_GRAD)
     for i in range(lo, hi):
-        gi = np.float32(g[i])
+        gi = min(max(np.float32(g[i]), -cap), cap)
         mi = f1 * m[i] + k1 * gi
         vi = f2 * v[i] + k2 * (gi * gi)
         m[i] = mi

@@ -470,7 +470,8 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
         grads = {"log_scales": g_scales, "opacity_logits": g_logits, "sh_dc": g_dc}
         with span("fit.adam"):
             if coef is not None:  # d (coef . exp(log_s)) / d log_s
-                grads["log_scales"] += coef * np.exp(params["log_scales"])
+                with np.errstate(over="ignore"):  # an infinite pull is capped in the step
+                    grads["log_scales"] += coef * np.exp(params["log_scales"])
             for k, opt in adam.items():
                 opt.step(params[k], grads[k])
         if on_step is not None:

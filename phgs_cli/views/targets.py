@@ -83,7 +83,7 @@ def prepare_targets(
     """
     import time
 
-    from phgs_cli.io.image import fit_long_side, load_image
+    from phgs_cli.io.image import WORK_MAX_SIDE, fit_long_side, load_image
     from phgs_cli.refine.fit import FitView, dense_target
 
     samples = supersample or (2 if eps2d == 0 else 1)
@@ -91,7 +91,10 @@ def prepare_targets(
     targets, kinds, seconds = [], [], 0.0
     for i, v in enumerate(views):
         if v.image is not None:
-            photo = load_image(v.image, max_megapixels)
+            # Beyond the working size nothing uses the pixels: reduced while decoded, unless
+            # the fit is asked to work at full size.
+            work = None if not size else max(WORK_MAX_SIDE, size)
+            photo = load_image(v.image, max_megapixels, max_side=work)
             h, w = photo.shape[:2]
             where = (camera_paths or {}).get(i) or str(v.image)
             try:
