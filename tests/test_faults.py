@@ -442,13 +442,13 @@ def test_a_file_size_limit_is_one_line_and_leaves_nothing(scene):
 
 
 def test_a_failing_report_leaves_no_ply_either(scene, capsys, monkeypatch):
-    import phgs_cli.pipeline as C
+    import phgs_cli.pipeline.file as C
     from phgs_cli.errors import OutputError
 
     def full_disk(tmp, doc, path):
         raise OutputError("cannot write: No space left on device", path)
 
-    monkeypatch.setattr(C, "_write_report", full_disk)
+    monkeypatch.setattr(C, "write_report", full_disk)
     rep = scene / "r.json"
     code, out, err = run(capsys, *compact_args(scene, "--report", rep))
     assert (code, out, err) == (1, "", f"phgs: {rep}: cannot write: No space left on device\n")
