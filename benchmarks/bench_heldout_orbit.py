@@ -29,11 +29,11 @@ from pathlib import Path
 import numpy as np
 
 from phgs_cli.evaluate.metrics import psnr, ssim
+from phgs_cli.fit import dense_target
 from phgs_cli.io.camera import Camera
 from phgs_cli.io.ply import read_gaussians
 from phgs_cli.raster import default_eps2d
 from phgs_cli.raster import render_image as render
-from phgs_cli.refine.fit import dense_target
 from phgs_cli.views import derive_views, look_at
 from phgs_cli.views.derived import ORBIT_FOV_DEG, _principal_frame
 

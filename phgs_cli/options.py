@@ -1,7 +1,7 @@
 """How ``phgs compact`` works: :class:`CompactOptions`, made of one option type per stage.
 
 Each default is defined once, here or in the stage's own module (``MergeOptions`` in
-:mod:`phgs_cli.reduce.merge`, ``FitOptions`` in :mod:`phgs_cli.refine.fit`); the command
+:mod:`phgs_cli.reduce.merge`, ``FitOptions`` in :mod:`phgs_cli.fit`); the command
 line reads its defaults from these types. Every type checks its values when built, so an
 options object that exists is one the pipeline can run.
 """
@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from phgs_cli.errors import UsageError
+from phgs_cli.fit import FitOptions
 from phgs_cli.io.image import DEFAULT_MAX_MEGAPIXELS
-from phgs_cli.refine.fit import FitOptions
 
 if TYPE_CHECKING:
     from phgs_cli.reduce.merge import MergeOptions
@@ -153,7 +153,7 @@ class CompactOptions:
         reduce: what to keep and by which method.
         merge: how the merge works (:class:`phgs_cli.reduce.merge.MergeOptions`); None:
             its defaults (that module loads numba, which building options should not).
-        fit: the fit after the reduction (:class:`phgs_cli.refine.fit.FitOptions`;
+        fit: the fit after the reduction (:class:`phgs_cli.fit.FitOptions`;
             ``iterations=0``: none).
         refiner: the learned refiner and the source view it works at.
         output: the output's format and what it keeps.

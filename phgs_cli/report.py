@@ -66,7 +66,7 @@ def refine_entries(
 
 
 def fit_entries(fit, antialias_dropped: str | None) -> Report:
-    """The fit's part, from its :class:`phgs_cli.refine.fit.FitResult` (``antialias_dropped``: the
+    """The fit's part, from its :class:`phgs_cli.fit.FitResult` (``antialias_dropped``: the
     note for a widening asked for and not kept)."""
     doc: Report = {
         "fit_step_kept": fit.iteration_kept,

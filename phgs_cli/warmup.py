@@ -152,10 +152,10 @@ def compile_backward() -> None:
     on arrays typed as the fit passes them; the forward compositing is the other child's."""
     import numpy as np
 
+    from phgs_cli.fit.adam import adam_range
     from phgs_cli.parallel import for_ranges
     from phgs_cli.raster import fixed
     from phgs_cli.raster.numpy_api import Settings, backward_fixed, fixed_view, gaussian_arrays
-    from phgs_cli.refine.adam import adam_range
 
     gs, cam = _tiny_scene()
     means, quats, log_scales, logits, sh = gaussian_arrays(gs)

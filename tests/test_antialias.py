@@ -9,12 +9,12 @@ import pytest
 
 from phgs_cli.errors import UsageError
 from phgs_cli.evaluate.metrics import psnr_of_mse
+from phgs_cli.fit import FitOptions, fit_source_view, kept_psnr
+from phgs_cli.fit.antialias import widen_footprints
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import render_image as render
 from phgs_cli.reduce.merge import covariances
-from phgs_cli.refine.antialias import widen_footprints
-from phgs_cli.refine.fit import FitOptions, fit_source_view, kept_psnr
 
 
 def one(means, scales, alpha=0.5, quat=(1.0, 0.0, 0.0, 0.0)):

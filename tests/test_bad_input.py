@@ -311,6 +311,7 @@ def test_train_bad_options(example_dir, tmp_path, capsys, extra, message):
 
 def _library_calls():
     """(call, message) pairs: public library calls with bad options."""
+    from phgs_cli.fit import FitOptions
     from phgs_cli.options import (
         CompactOptions,
         Limits,
@@ -320,7 +321,6 @@ def _library_calls():
     )
     from phgs_cli.pipeline import compact_gaussians
     from phgs_cli.reduce import MergeOptions, merge_reduce, prune
-    from phgs_cli.refine.fit import FitOptions
 
     def compact(keep=0.5, **parts):
         """A compaction whose options are built inside the call (so their checks run there)."""

@@ -15,10 +15,10 @@ from phgs_cli.batch import compact_many
 from phgs_cli.batch.cluster import local_client
 from phgs_cli.batch.resume import output_complete
 from phgs_cli.cli import main
+from phgs_cli.fit import FitOptions
 from phgs_cli.io.manifest import read_manifest
 from phgs_cli.io.ply import read_gaussians
 from phgs_cli.options import CompactOptions, ReduceOptions, RefinerOptions
-from phgs_cli.refine.fit import FitOptions
 
 distributed = pytest.importorskip("distributed")
 

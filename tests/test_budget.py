@@ -101,9 +101,9 @@ def test_a_file_over_the_budget_is_reduced_again(example_dir, tmp_path, capsys, 
 
 def test_skip_existing_knows_the_count_of_a_budget(example_dir, tmp_path):
     from phgs_cli.batch.resume import output_complete
+    from phgs_cli.fit import FitOptions
     from phgs_cli.options import CompactOptions, ReduceOptions, RefinerOptions
     from phgs_cli.pipeline import compact_file
-    from phgs_cli.refine.fit import FitOptions
 
     def opts(max_mb):
         return CompactOptions(

@@ -8,13 +8,7 @@ import numpy as np
 import pytest
 
 from phgs_cli.errors import UsageError
-from phgs_cli.gaussians import GaussianSet
-from phgs_cli.io.camera import Camera, load_camera
-from phgs_cli.io.image import load_image
-from phgs_cli.io.ply import read_gaussians
-from phgs_cli.raster import render_image as render
-from phgs_cli.refine.antialias import widen_footprints
-from phgs_cli.refine.fit import (
+from phgs_cli.fit import (
     FitOptions,
     dense_target,
     fit_source_view,
@@ -24,6 +18,12 @@ from phgs_cli.refine.fit import (
     nearby_cameras,
     view_schedule,
 )
+from phgs_cli.fit.antialias import widen_footprints
+from phgs_cli.gaussians import GaussianSet
+from phgs_cli.io.camera import Camera, load_camera
+from phgs_cli.io.image import load_image
+from phgs_cli.io.ply import read_gaussians
+from phgs_cli.raster import render_image as render
 
 
 def _scene(example_dir, n=4000):
@@ -258,7 +258,7 @@ def test_the_numpy_fit_matches_the_autograd_fit_with_the_footprint_term(example_
 
 def _views_around(gs, cam, n=3):
     """``cam`` and ``n - 1`` cameras beside it, each target the set's own render there."""
-    from phgs_cli.refine.fit import FitView
+    from phgs_cli.fit import FitView
 
     cams = [cam, *nearby_cameras(cam, median_depth(gs, cam), n - 1, 0.1)]
     return [FitView(render(gs, c, 0.3).astype(np.float32), c) for c in cams]
@@ -267,7 +267,7 @@ def _views_around(gs, cam, n=3):
 def test_several_source_views_are_visited_in_turn_and_all_move_towards_their_targets(
     example_dir,
 ):
-    from phgs_cli.refine.fit import fit_source_views
+    from phgs_cli.fit import fit_source_views
 
     gs, _, cam = _scene(example_dir)
     views = _views_around(gs, cam, 3)
@@ -286,7 +286,7 @@ def test_several_source_views_are_visited_in_turn_and_all_move_towards_their_tar
 
 
 def test_several_views_never_write_a_set_worse_than_the_unfitted_one(example_dir):
-    from phgs_cli.refine.fit import fit_source_views
+    from phgs_cli.fit import fit_source_views
 
     gs, _, cam = _scene(example_dir)
     views = _views_around(gs, cam, 2)
@@ -308,7 +308,7 @@ def test_several_views_never_write_a_set_worse_than_the_unfitted_one(example_dir
 
 
 def test_several_views_match_between_the_numpy_and_autograd_fits(example_dir):
-    from phgs_cli.refine.fit import fit_source_views
+    from phgs_cli.fit import fit_source_views
 
     gs, _, cam = _scene(example_dir)
     views = _views_around(gs, cam, 2)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from phgs_cli.errors import UsageError
+from phgs_cli.fit import FitOptions
 from phgs_cli.options import (
     CompactOptions,
     Limits,
@@ -16,7 +17,6 @@ from phgs_cli.options import (
     RefinerOptions,
     replace_field,
 )
-from phgs_cli.refine.fit import FitOptions
 
 # Each compact flag with a default, and the field of CompactOptions it sets.
 FLAG_FIELDS = {

@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from phgs_cli.fit import FitOptions, fit_views, median_depth, nearby_cameras
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera, load_camera
 from phgs_cli.io.image import load_image
@@ -14,7 +15,6 @@ from phgs_cli.raster import consts
 from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays
 from phgs_cli.raster.project import CA, CB, CC, MX, MY, OP
 from phgs_cli.raster.visibility import pixel_enders, unseen_in
-from phgs_cli.refine.fit import FitOptions, fit_views, median_depth, nearby_cameras
 
 CAM = Camera(width=32, height=32, fx=40.0, fy=40.0, cx=16.0, cy=16.0)
 

@@ -18,6 +18,7 @@ from phgs_cli.cli.options import (
     seed_option,
 )
 from phgs_cli.errors import UsageError
+from phgs_cli.fit import FitOptions
 from phgs_cli.memory import return_freed_memory
 from phgs_cli.options import (
     CompactOptions,
@@ -26,7 +27,6 @@ from phgs_cli.options import (
     ReduceOptions,
     RefinerOptions,
 )
-from phgs_cli.refine.fit import FitOptions
 from phgs_cli.views.sources import SourceArgs
 
 # The defaults of every option, read from the library's option types (defined there once).

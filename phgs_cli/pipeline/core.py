@@ -49,7 +49,7 @@ def compact_gaussians(
         camera: the source camera at the image's size.
         options: what to keep and how.
         stage: called with each stage's name as it starts (for progress display).
-        views: the source views' fit targets (:class:`phgs_cli.refine.fit.FitView`, each at
+        views: the source views' fit targets (:class:`phgs_cli.fit.FitView`, each at
             the working size ``options.refiner.size``), the first at ``camera``; the others'
             targets guide the merge too. None: ``image`` at ``camera`` alone.
 
@@ -221,7 +221,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings,
         out_render = np.clip(refined.render.astype(np.float64), 0.0, 1.0)
         pruned = refined.gaussians
     if options.fit.iterations > 0:
-        from phgs_cli.refine.fit import FitView, fit_source_views
+        from phgs_cli.fit import FitView, fit_source_views
 
         stage("fit")
         t = time.perf_counter()

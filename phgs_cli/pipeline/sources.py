@@ -38,7 +38,7 @@ def source_targets(views, gs, sources, options, stage):
 
     Returns:
         ``(image, camera, targets, options, report)``: the first view's guidance image and its
-        camera, every view's :class:`~phgs_cli.refine.fit.FitView` (None where no view could
+        camera, every view's :class:`~phgs_cli.fit.FitView` (None where no view could
         be derived: ``options`` then merges without a fit), and the report's entries.
     """
     ref = options.refiner

@@ -28,7 +28,7 @@ LR_SCALE = 0.03  # log units
 def source_weighted_schedule(n_views: int, steps: int) -> list[int]:
     """Which view each step fits: the source two steps in three, the extra views in between.
 
-    Not the compaction fit's round-robin (``phgs_cli.refine.fit.view_schedule``): the
+    Not the compaction fit's round-robin (``phgs_cli.fit.view_schedule``): the
     generator imitates a backbone trained on its source view, and the scenes it writes are
     benchmark data that must stay the same from one version to the next.
     """

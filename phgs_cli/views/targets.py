@@ -6,7 +6,7 @@ pipeline works with: for each view its target at the fit's working size (the lon
 guides the merge (the photo at its full size, or the render).
 
 A view without photo is rendered from the dense set with the anti-aliasing the fit's own
-dense targets use (:func:`phgs_cli.refine.fit.dense_target`: 2 x 2 samples per pixel for
+dense targets use (:func:`phgs_cli.fit.dense_target`: 2 x 2 samples per pixel for
 renders without dilation), so the same render is the view's target and, for the first view,
 the merge's edge guidance.
 """
@@ -33,7 +33,7 @@ class PreparedViews:
         image: [H, W, 3] the first view's merge guidance: its photo at full size, or the
             dense render at the working size.
         camera: the first view's camera at ``image``'s size.
-        targets: each view's :class:`~phgs_cli.refine.fit.FitView` at the working size.
+        targets: each view's :class:`~phgs_cli.fit.FitView` at the working size.
         origins: each view's origin phrase (for the report).
         kinds: each view's target, ``"image"`` or ``"dense render"``.
         seconds: time spent rendering dense targets.
@@ -83,8 +83,8 @@ def prepare_targets(
     """
     import time
 
+    from phgs_cli.fit import FitView, dense_target
     from phgs_cli.io.image import fit_long_side, load_image
-    from phgs_cli.refine.fit import FitView, dense_target
 
     samples = supersample or (2 if eps2d == 0 else 1)
     guide = guide_cam = None

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from phgs_cli.fit.adam import adam_range
 from phgs_cli.parallel import for_ranges
-from phgs_cli.refine.adam import adam_range
 
 
 def test_the_compiled_adam_step_follows_torch_for_many_steps():

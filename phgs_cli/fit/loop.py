@@ -1,242 +1,22 @@
-"""Test-time fitting: a few Adam steps on the reduced set at the source view and beside it.
-
-The training-free counterpart of the learned refiner. The rasterizer's backward gives the
-gradient of the image error with respect to every kept Gaussian's colour, opacity and scales;
-means and rotations stay fixed, since one view cannot tell a move along the ray from a change
-of size. The targets are the source image at the source camera and the dense set's own
-renders at a few cameras beside it: fitted to one view alone, a reduced set trades the novel
-views away for the source. The steps visit the views in turn, so a step costs one render.
-
-The image terms leave a Gaussian's size all but free where it barely changes the picture, and
-every pixel of extent is a tile to composite at every view: a small pull on each extent (the
-footprint term) makes those Gaussians as small as the image allows, and the ones no fit view
-shows at all are scaled by ``UNSEEN_SHRINK`` once the fit ends (their renders stay the same
-bit for bit, :mod:`phgs_cli.raster.visibility`). The iterate kept is the one closest to the
-source image, the set as given included, so the fit never writes a set that matches it worse
-than the reduction it started from.
-
-With several source views (:func:`fit_source_views`) the steps visit the source views in turn
-and no views beside them, and the set is not widened: the source views already see the set
-from several sides, and each view more is a step that comes round less often. The last
-iterate is kept when its mean squared error over every source view (one full round, each view
-rendered once at the end) is below the unfitted set's; otherwise the unfitted set is
-written. Comparing every iterate by that measure would cost a round of renders per step.
-
-The loop runs on the numpy kernels and a numpy Adam (torch's update rule), so the default
-``phgs compact`` never imports torch; ``backend="torch"`` runs the same fit through
-``torch.autograd`` and ``torch.optim.Adam``, the reference the tests compare against. The
-fit's figures are in docs/how-it-works.md.
-"""
+"""The fit itself: the drivers for one and several source views, the footprint term, and
+the numpy and torch loops (:mod:`phgs_cli.fit`)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
 from phgs_cli.errors import UsageError
 from phgs_cli.evaluate.metrics import psnr_of_mse
+from phgs_cli.fit.antialias import widen_footprints
+from phgs_cli.fit.options import UNSEEN_SHRINK, FitOptions, FitResult, FitView
+from phgs_cli.fit.views import fit_views, view_schedule
 from phgs_cli.gaussians import GaussianSet, quat_to_rotmat
 from phgs_cli.io.camera import Camera
 from phgs_cli.profiling import span
 from phgs_cli.raster import DEFAULT_EPS2D, FAR, NEAR
-from phgs_cli.refine.antialias import DEFAULT_ANTIALIAS_PX, widen_footprints
-
-# Adam rates per parameter for a few dozen steps (3DGS trains for 30,000 at 0.0025 / 0.05 /
-# 0.005; a short fit takes larger steps on the same scale).
-DEFAULT_RATES = {"sh_dc": 0.01, "opacity_logits": 0.05, "log_scales": 0.005}
-# Directions (camera frame) of the views beside the source: right, left, down, up, back,
-# forward. Four sideways views see round every edge the source view sees.
-_NEARBY_DIRECTIONS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
-MAX_NEARBY_VIEWS = len(_NEARBY_DIRECTIONS)
-MAX_ANTIALIAS_PX = 4.0
-# Weight of the footprint term: one source-view pixel more extent on one Gaussian costs as much
-# as this much more squared error on one image sample. The weakest weight tried that leaves
-# fewer Gaussian-tile pairs than splat-transform's output with the widening on; heavier ones
-# cost target-view PSNR (docs/how-it-works.md).
-DEFAULT_FOOTPRINT_WEIGHT = 2e-3
-# Scale factor for the Gaussians no fit view shows, under the footprint term (module doc):
-# their renders stay the same bit for bit, and smaller ones lie in fewer tiles; of the factors
-# tried none changed the target views, and smaller ones saved little more
-# (docs/how-it-works.md).
-UNSEEN_SHRINK = 0.25
-
-
-@dataclass(frozen=True)
-class FitOptions:
-    """How the fit runs.
-
-    Attributes:
-        iterations: Adam steps (0: no fit).
-        rates: Adam learning rate per fitted parameter (``sh_dc``, ``opacity_logits``,
-            ``log_scales``); a parameter left out stays fixed.
-        nearby_views: cameras beside the source whose target is the dense set's render
-            (0..6; 0 fits the source view alone).
-        baseline: how far those cameras move, as a share of the dense set's median depth
-            in the source camera.
-        supersample: the dense set's renders beside the source are made at this many
-            samples per pixel side and averaged; None: 2 for renders without dilation
-            (eps2d 0, SHARP-layout files), whose sub-pixel Gaussians alias, else 1 (the
-            dilation already blurs each Gaussian over a pixel).
-        antialias: standard deviation, in source-view pixels, by which every Gaussian is
-            widened before the fit (:mod:`phgs_cli.refine.antialias`; 0: none).
-        footprint: weight of the footprint term (module doc): the loss adds ``footprint``
-            times the set's summed extent in source-view pixels (:func:`footprint_rates`)
-            over the number of image samples; 0: none. Acts through the scales only.
-    """
-
-    iterations: int = 20
-    rates: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES.items())
-    nearby_views: int = 4
-    baseline: float = 0.1
-    supersample: int | None = None
-    antialias: float = DEFAULT_ANTIALIAS_PX
-    footprint: float = DEFAULT_FOOTPRINT_WEIGHT
-
-    def __post_init__(self):
-        if not 0 <= self.iterations <= 10_000:
-            raise UsageError(f"fit iterations must be 0..10000, got {self.iterations}")
-        for name, rate in self.rates:
-            if name not in DEFAULT_RATES:
-                raise UsageError(f"cannot fit {name!r}; choose from {', '.join(DEFAULT_RATES)}")
-            if not (np.isfinite(rate) and rate > 0):
-                raise UsageError(f"fit rate for {name} must be > 0, got {rate}")
-        if not 0 <= self.nearby_views <= MAX_NEARBY_VIEWS:
-            raise UsageError(
-                f"fit nearby views must be 0..{MAX_NEARBY_VIEWS}, got {self.nearby_views}"
-            )
-        if not (np.isfinite(self.baseline) and 0 < self.baseline <= 1):
-            raise UsageError(f"fit baseline must be in (0, 1], got {self.baseline}")
-        if self.supersample not in (None, 1, 2, 3, 4):
-            raise UsageError(f"fit supersample must be 1..4, got {self.supersample}")
-        if not (np.isfinite(self.antialias) and 0 <= self.antialias <= MAX_ANTIALIAS_PX):
-            raise UsageError(
-                f"fit antialias must be 0..{MAX_ANTIALIAS_PX:g} px, got {self.antialias}"
-            )
-        if not (np.isfinite(self.footprint) and self.footprint >= 0):
-            raise UsageError(f"fit footprint weight must be >= 0, got {self.footprint}")
-
-
-@dataclass
-class FitView:
-    """One target of the fit: an image and the camera it is seen from.
-
-    Attributes:
-        image: [H, W, 3] target in [0, 1].
-        camera: its camera, at the image's size.
-    """
-
-    image: np.ndarray
-    camera: Camera
-
-
-@dataclass
-class FitResult:
-    """The fitted set and how the fit went.
-
-    Attributes:
-        gaussians: the set at the iterate kept.
-        render: [H, W, 3] its source-view render.
-        initial_render: [H, W, 3] the source-view render of the set as given.
-        psnr_by_iteration: source-view PSNR of each iterate rendered at the source view,
-            the set as given first and the last iterate last.
-        iterations_evaluated: the iterate each entry of ``psnr_by_iteration`` belongs to.
-        iteration_kept: the iterate kept (0: the set as given).
-        views: how many views the fit used, the source view included.
-        source_psnr: with several source views, the PSNR at each source view of the set as
-            given and of the set returned, ``[(given, returned), ...]``; empty with one.
-        antialias_px: the widening of the set returned (0: none).
-        antialias_dropped: a widening was asked for but not kept: the widened set's fit
-            ended below the set as given at the source view, so the set as given was fitted.
-        unseen_shrunk: how many Gaussians no fit view shows were scaled by
-            ``UNSEEN_SHRINK`` after the fit (module doc).
-    """
-
-    gaussians: GaussianSet
-    render: np.ndarray
-    initial_render: np.ndarray
-    psnr_by_iteration: list[float]
-    iterations_evaluated: list[int]
-    iteration_kept: int
-    views: int
-    antialias_px: float = 0.0
-    antialias_dropped: bool = False
-    unseen_shrunk: int = 0
-    source_psnr: list[tuple[float, float]] = field(default_factory=list)
-
-
-def nearby_cameras(camera: Camera, depth: float, n: int, baseline: float) -> list[Camera]:
-    """``n`` cameras moved ``baseline * depth`` beside ``camera``, looking the same way.
-
-    Args:
-        camera: the source camera.
-        depth: the scene's typical depth in that camera (world units).
-        n: how many (0..6): right, left, down, up, back, forward in that order.
-        baseline: the move as a share of ``depth``.
-    """
-    out = []
-    for d in _NEARBY_DIRECTIONS[:n]:
-        w2c = np.array(camera.world_to_camera, dtype=np.float64)
-        # Moving the camera by +d (camera frame) moves every point by -d in its frame.
-        w2c[:3, 3] -= baseline * depth * np.asarray(d, np.float64)
-        out.append(replace(camera, world_to_camera=w2c))
-    return out
-
-
-def median_depth(gs: GaussianSet, camera: Camera) -> float:
-    """The median depth of ``gs``'s centres in front of ``camera`` (1.0 when none are)."""
-    z = camera.to_camera_frame(gs.means)[:, 2]
-    z = z[z > 1e-6]
-    return float(np.median(z)) if z.size else 1.0
-
-
-def fit_views(
-    dense: GaussianSet | None,
-    image: np.ndarray,
-    camera: Camera,
-    options: FitOptions,
-    eps2d: float = DEFAULT_EPS2D,
-) -> list[FitView]:
-    """The fit's targets: the source image, then the dense set's renders beside it.
-
-    Args:
-        dense: the set the reduction started from (None: the source view only).
-        image: [H, W, 3] source image in [0, 1].
-        camera: the source camera at the image's size.
-        options: how many nearby views and how far.
-        eps2d: rasterizer dilation.
-    """
-    views = [FitView(np.ascontiguousarray(image, dtype=np.float32), camera)]
-    if dense is None or options.nearby_views == 0 or options.iterations == 0:
-        return views
-    depth = median_depth(dense, camera)
-    supersample = options.supersample or (2 if eps2d == 0 else 1)
-    for cam in nearby_cameras(camera, depth, options.nearby_views, options.baseline):
-        with span("fit.dense_targets"):
-            views.append(FitView(dense_target(dense, cam, eps2d, supersample), cam))
-    return views
-
-
-def dense_target(
-    dense: GaussianSet, camera: Camera, eps2d: float, supersample: int = 1
-) -> np.ndarray:
-    """The dense set's render at ``camera``, each pixel the mean of ``supersample`` x
-    ``supersample`` samples, clipped to [0, 1]: [H, W, 3] float32.
-
-    A photograph integrates light over each pixel; one sample per pixel aliases the many
-    sub-pixel Gaussians of a dense set rendered without dilation (SHARP-layout files, eps2d 0),
-    and a reduced set fitted to that aliasing inherits it at novel views.
-    """
-    from phgs_cli.raster.numpy_api import render_image
-
-    s = supersample
-    h, w = camera.height, camera.width
-    fine = camera if s == 1 else camera.scaled_to(w * s, h * s)
-    img = render_image(dense, fine, eps2d)
-    if s > 1:
-        img = img.reshape(h, s, w, s, 3).mean(axis=(1, 3))
-    return np.clip(img, 0.0, 1.0).astype(np.float32)
 
 
 def footprint_rates(gs: GaussianSet, camera: Camera) -> np.ndarray:
@@ -276,12 +56,6 @@ def _footprint_coefficients(gs, views, options, n_sources: int = 1) -> np.ndarra
         for v in views[:n_sources]
     )
     return (c / n_sources).astype(np.float32)
-
-
-def view_schedule(iterations: int, n_views: int) -> list[int]:
-    """Which view each of the ``iterations + 1`` renders uses: in turn, the last one at the
-    source view (index 0) so the final iterate is always judged."""
-    return [it % n_views for it in range(iterations)] + [0]
 
 
 def fit_source_view(
@@ -351,7 +125,7 @@ def fit_source_views(
     ``dense``'s renders beside it). With several, the steps visit the source views in turn and
     no views beside them, the set is not widened (``options.antialias`` applies to one source
     view), and the last iterate is kept unless the unfitted set has the lower mean squared
-    error over the source views (module doc).
+    error over the source views (:mod:`phgs_cli.fit`).
 
     Args:
         gs: the reduced set.
@@ -406,7 +180,7 @@ def _source_errors(gs: GaussianSet, views: list[FitView], eps2d: float):
 
 def _shrink_unseen(result: FitResult, views, options: FitOptions, eps2d: float) -> FitResult:
     """``result`` with the Gaussians no fit view shows scaled by ``UNSEEN_SHRINK``: the
-    footprint term's pull where nothing opposes it (module doc; none without the term)."""
+    footprint term's pull where nothing opposes it (none without the term; :mod:`phgs_cli.fit`)."""
     if options.footprint == 0 or options.iterations == 0 or len(result.gaussians) == 0:
         return result
     from phgs_cli.raster.visibility import unseen_in
@@ -570,8 +344,8 @@ class _Adam:
 
     def step(self, p: np.ndarray, grad: np.ndarray) -> None:
         """Update ``p`` (C-contiguous) in place from ``grad`` (same shape, float64)."""
+        from phgs_cli.fit.adam import adam_range
         from phgs_cli.parallel import for_ranges
-        from phgs_cli.refine.adam import adam_range
 
         self.t += 1
         c1 = 1.0 - self.b1**self.t

@@ -4,7 +4,7 @@ A backbone's Gaussians are fitted to one view, and many are smaller than a pixel
 file rendered without 2D dilation (SHARP layout, eps2d 0) nearly all are. At the source view
 that is harmless; at a novel view each one samples the image at a single point, and the
 render aliases. The fit widens every reduced set, dilated or not, before it starts
-(``FitOptions.antialias``, :mod:`phgs_cli.refine.fit`); 0 turns the widening off.
+(``FitOptions.antialias``, :mod:`phgs_cli.fit`); 0 turns the widening off.
 
 Mip-Splatting (Yu et al., CVPR 2024) bounds every Gaussian's size from below by the sampling
 rate of the views it was trained from: it adds an isotropic variance of ``s * (z / f)^2`` to

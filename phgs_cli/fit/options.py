@@ -1,0 +1,134 @@
+"""The fit's options and constants, its targets and its result."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from phgs_cli.errors import UsageError
+from phgs_cli.fit.antialias import DEFAULT_ANTIALIAS_PX
+from phgs_cli.gaussians import GaussianSet
+from phgs_cli.io.camera import Camera
+
+# Adam rates per parameter for a few dozen steps (3DGS trains for 30,000 at 0.0025 / 0.05 /
+# 0.005; a short fit takes larger steps on the same scale).
+DEFAULT_RATES = {"sh_dc": 0.01, "opacity_logits": 0.05, "log_scales": 0.005}
+# Directions (camera frame) of the views beside the source: right, left, down, up, back,
+# forward. Four sideways views see round every edge the source view sees.
+NEARBY_DIRECTIONS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
+MAX_NEARBY_VIEWS = len(NEARBY_DIRECTIONS)
+MAX_ANTIALIAS_PX = 4.0
+# Weight of the footprint term: one source-view pixel more extent on one Gaussian costs as much
+# as this much more squared error on one image sample. The weakest weight tried that leaves
+# fewer Gaussian-tile pairs than splat-transform's output with the widening on; heavier ones
+# cost target-view PSNR (docs/how-it-works.md).
+DEFAULT_FOOTPRINT_WEIGHT = 2e-3
+# Scale factor for the Gaussians no fit view shows, under the footprint term (:mod:`phgs_cli.fit`):
+# their renders stay the same bit for bit, and smaller ones lie in fewer tiles; of the factors
+# tried none changed the target views, and smaller ones saved little more
+# (docs/how-it-works.md).
+UNSEEN_SHRINK = 0.25
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """How the fit runs.
+
+    Attributes:
+        iterations: Adam steps (0: no fit).
+        rates: Adam learning rate per fitted parameter (``sh_dc``, ``opacity_logits``,
+            ``log_scales``); a parameter left out stays fixed.
+        nearby_views: cameras beside the source whose target is the dense set's render
+            (0..6; 0 fits the source view alone).
+        baseline: how far those cameras move, as a share of the dense set's median depth
+            in the source camera.
+        supersample: the dense set's renders beside the source are made at this many
+            samples per pixel side and averaged; None: 2 for renders without dilation
+            (eps2d 0, SHARP-layout files), whose sub-pixel Gaussians alias, else 1 (the
+            dilation already blurs each Gaussian over a pixel).
+        antialias: standard deviation, in source-view pixels, by which every Gaussian is
+            widened before the fit (:mod:`phgs_cli.fit.antialias`; 0: none).
+        footprint: weight of the footprint term (:mod:`phgs_cli.fit`): the loss adds ``footprint``
+            times the set's summed extent in source-view pixels (:func:`footprint_rates`)
+            over the number of image samples; 0: none. Acts through the scales only.
+    """
+
+    iterations: int = 20
+    rates: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES.items())
+    nearby_views: int = 4
+    baseline: float = 0.1
+    supersample: int | None = None
+    antialias: float = DEFAULT_ANTIALIAS_PX
+    footprint: float = DEFAULT_FOOTPRINT_WEIGHT
+
+    def __post_init__(self):
+        if not 0 <= self.iterations <= 10_000:
+            raise UsageError(f"fit iterations must be 0..10000, got {self.iterations}")
+        for name, rate in self.rates:
+            if name not in DEFAULT_RATES:
+                raise UsageError(f"cannot fit {name!r}; choose from {', '.join(DEFAULT_RATES)}")
+            if not (np.isfinite(rate) and rate > 0):
+                raise UsageError(f"fit rate for {name} must be > 0, got {rate}")
+        if not 0 <= self.nearby_views <= MAX_NEARBY_VIEWS:
+            raise UsageError(
+                f"fit nearby views must be 0..{MAX_NEARBY_VIEWS}, got {self.nearby_views}"
+            )
+        if not (np.isfinite(self.baseline) and 0 < self.baseline <= 1):
+            raise UsageError(f"fit baseline must be in (0, 1], got {self.baseline}")
+        if self.supersample not in (None, 1, 2, 3, 4):
+            raise UsageError(f"fit supersample must be 1..4, got {self.supersample}")
+        if not (np.isfinite(self.antialias) and 0 <= self.antialias <= MAX_ANTIALIAS_PX):
+            raise UsageError(
+                f"fit antialias must be 0..{MAX_ANTIALIAS_PX:g} px, got {self.antialias}"
+            )
+        if not (np.isfinite(self.footprint) and self.footprint >= 0):
+            raise UsageError(f"fit footprint weight must be >= 0, got {self.footprint}")
+
+
+@dataclass
+class FitView:
+    """One target of the fit: an image and the camera it is seen from.
+
+    Attributes:
+        image: [H, W, 3] target in [0, 1].
+        camera: its camera, at the image's size.
+    """
+
+    image: np.ndarray
+    camera: Camera
+
+
+@dataclass
+class FitResult:
+    """The fitted set and how the fit went.
+
+    Attributes:
+        gaussians: the set at the iterate kept.
+        render: [H, W, 3] its source-view render.
+        initial_render: [H, W, 3] the source-view render of the set as given.
+        psnr_by_iteration: source-view PSNR of each iterate rendered at the source view,
+            the set as given first and the last iterate last.
+        iterations_evaluated: the iterate each entry of ``psnr_by_iteration`` belongs to.
+        iteration_kept: the iterate kept (0: the set as given).
+        views: how many views the fit used, the source view included.
+        source_psnr: with several source views, the PSNR at each source view of the set as
+            given and of the set returned, ``[(given, returned), ...]``; empty with one.
+        antialias_px: the widening of the set returned (0: none).
+        antialias_dropped: a widening was asked for but not kept: the widened set's fit
+            ended below the set as given at the source view, so the set as given was fitted.
+        unseen_shrunk: how many Gaussians no fit view shows were scaled by
+            ``UNSEEN_SHRINK`` after the fit (:mod:`phgs_cli.fit`).
+    """
+
+    gaussians: GaussianSet
+    render: np.ndarray
+    initial_render: np.ndarray
+    psnr_by_iteration: list[float]
+    iterations_evaluated: list[int]
+    iteration_kept: int
+    views: int
+    antialias_px: float = 0.0
+    antialias_dropped: bool = False
+    unseen_shrunk: int = 0
+    source_psnr: list[tuple[float, float]] = field(default_factory=list)

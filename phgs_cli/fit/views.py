@@ -1,0 +1,92 @@
+"""The fit's views: the cameras beside the source, their dense targets, the schedule."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from phgs_cli.fit.options import NEARBY_DIRECTIONS, FitOptions, FitView
+from phgs_cli.gaussians import GaussianSet
+from phgs_cli.io.camera import Camera
+from phgs_cli.profiling import span
+from phgs_cli.raster import DEFAULT_EPS2D
+
+
+def nearby_cameras(camera: Camera, depth: float, n: int, baseline: float) -> list[Camera]:
+    """``n`` cameras moved ``baseline * depth`` beside ``camera``, looking the same way.
+
+    Args:
+        camera: the source camera.
+        depth: the scene's typical depth in that camera (world units).
+        n: how many (0..6): right, left, down, up, back, forward in that order.
+        baseline: the move as a share of ``depth``.
+    """
+    out = []
+    for d in NEARBY_DIRECTIONS[:n]:
+        w2c = np.array(camera.world_to_camera, dtype=np.float64)
+        # Moving the camera by +d (camera frame) moves every point by -d in its frame.
+        w2c[:3, 3] -= baseline * depth * np.asarray(d, np.float64)
+        out.append(replace(camera, world_to_camera=w2c))
+    return out
+
+
+def median_depth(gs: GaussianSet, camera: Camera) -> float:
+    """The median depth of ``gs``'s centres in front of ``camera`` (1.0 when none are)."""
+    z = camera.to_camera_frame(gs.means)[:, 2]
+    z = z[z > 1e-6]
+    return float(np.median(z)) if z.size else 1.0
+
+
+def fit_views(
+    dense: GaussianSet | None,
+    image: np.ndarray,
+    camera: Camera,
+    options: FitOptions,
+    eps2d: float = DEFAULT_EPS2D,
+) -> list[FitView]:
+    """The fit's targets: the source image, then the dense set's renders beside it.
+
+    Args:
+        dense: the set the reduction started from (None: the source view only).
+        image: [H, W, 3] source image in [0, 1].
+        camera: the source camera at the image's size.
+        options: how many nearby views and how far.
+        eps2d: rasterizer dilation.
+    """
+    views = [FitView(np.ascontiguousarray(image, dtype=np.float32), camera)]
+    if dense is None or options.nearby_views == 0 or options.iterations == 0:
+        return views
+    depth = median_depth(dense, camera)
+    supersample = options.supersample or (2 if eps2d == 0 else 1)
+    for cam in nearby_cameras(camera, depth, options.nearby_views, options.baseline):
+        with span("fit.dense_targets"):
+            views.append(FitView(dense_target(dense, cam, eps2d, supersample), cam))
+    return views
+
+
+def dense_target(
+    dense: GaussianSet, camera: Camera, eps2d: float, supersample: int = 1
+) -> np.ndarray:
+    """The dense set's render at ``camera``, each pixel the mean of ``supersample`` x
+    ``supersample`` samples, clipped to [0, 1]: [H, W, 3] float32.
+
+    A photograph integrates light over each pixel; one sample per pixel aliases the many
+    sub-pixel Gaussians of a dense set rendered without dilation (SHARP-layout files, eps2d 0),
+    and a reduced set fitted to that aliasing inherits it at novel views.
+    """
+    from phgs_cli.raster.numpy_api import render_image
+
+    s = supersample
+    h, w = camera.height, camera.width
+    fine = camera if s == 1 else camera.scaled_to(w * s, h * s)
+    img = render_image(dense, fine, eps2d)
+    if s > 1:
+        img = img.reshape(h, s, w, s, 3).mean(axis=(1, 3))
+    return np.clip(img, 0.0, 1.0).astype(np.float32)
+
+
+def view_schedule(iterations: int, n_views: int) -> list[int]:
+    """Which view each of the ``iterations + 1`` renders uses: in turn, the last one at the
+    source view (index 0) so the final iterate is always judged."""
+    return [it % n_views for it in range(iterations)] + [0]
