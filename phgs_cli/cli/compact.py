@@ -9,6 +9,7 @@ from typing import Annotated
 
 import typer
 
+from phgs_cli.cli.cold_cache import warming
 from phgs_cli.cli.compact_report import print_report
 from phgs_cli.cli.console import print_json, stages
 from phgs_cli.cli.options import (
@@ -398,7 +399,7 @@ def compact(
         with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(
                 ply, None, opts, sources=sources, output=output, force=force,
-                report_path=report, stage=_warming(stage, opts, quiet),
+                report_path=report, stage=warming(stage, opts, quiet),
             )  # fmt: skip
         if json_out:
             print_json(rep)
@@ -430,39 +431,6 @@ def compact(
     if report is not None:
         _write_json(report, doc, force)
     return code
-
-
-# Rough first-compile seconds of each kernel group on a 2-core machine (docs/first-run.md).
-_COMPILE_S = {"merge": 10, "raster": 15}
-
-
-def _warming(stage, opts, quiet: bool):
-    """``stage``, which also starts a cold cache's background compile (and says so) once the
-    inputs are read and valid: a refused input gets its one error line and nothing else."""
-    started = [False]
-
-    def wrapped(name: str) -> None:
-        if name != "read" and not started[0]:
-            started[0] = True
-            _announce_cold_cache(opts, quiet)
-        stage(name)
-
-    return wrapped
-
-
-def _announce_cold_cache(opts, quiet: bool) -> None:
-    """Start the background compile of a cold cache and say so in one stderr line."""
-    from phgs_cli import warmup
-
-    cold = warmup.start(
-        fit=opts.fit.iterations > 0 or opts.refiner.check, merge=opts.reduce.method == "merge"
-    )
-    if cold is None or quiet:
-        return
-    secs = [_COMPILE_S[g] for g in cold.groups]
-    about = max(secs) if cold.background else sum(secs)
-    where = f"; cached in {cold.folder}" if cold.folder else ""
-    sys.stderr.write(f"phgs: compiling phgs's CPU kernels once, about {about} s{where}\n")
 
 
 def _write_json(path: Path, doc: dict, force: bool) -> None:
