@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         code = rv if isinstance(rv, int) else 0
     if argv is None:
-        # A real process: skip the interpreter's teardown, which takes 0.3-0.7 s once torch
+        # A real process: skip the interpreter's teardown, which is slow once torch
         # and numba are loaded. Every output file is closed and renamed by now.
         try:
             sys.stdout.flush()
