@@ -1,7 +1,7 @@
 """How ``phgs compact`` works: :class:`CompactOptions`, made of one option type per stage.
 
 Each default is defined once, here or in the stage's own module (``MergeOptions`` in
-:mod:`phgs_cli.reduce.merge`, ``FitOptions`` in :mod:`phgs_cli.fit`); the command
+:mod:`phgs_cli.reduce.merge_options`, ``FitOptions`` in :mod:`phgs_cli.fit`); the command
 line reads its defaults from these types. Every type checks its values when built, so an
 options object that exists is one the pipeline can run.
 """
@@ -9,14 +9,11 @@ options object that exists is one the pipeline can run.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 from phgs_cli.errors import UsageError
 from phgs_cli.fit import FitOptions
 from phgs_cli.io.image import DEFAULT_MAX_MEGAPIXELS
-
-if TYPE_CHECKING:
-    from phgs_cli.reduce.merge import MergeOptions
+from phgs_cli.reduce.merge_options import MergeOptions
 
 __all__ = [
     "METHODS",
@@ -151,8 +148,8 @@ class CompactOptions:
 
     Attributes:
         reduce: what to keep and by which method.
-        merge: how the merge works (:class:`phgs_cli.reduce.merge.MergeOptions`); None:
-            its defaults (that module loads numba, which building options should not).
+        merge: how the merge works (:class:`phgs_cli.reduce.merge_options.MergeOptions`;
+            None is taken as its defaults).
         fit: the fit after the reduction (:class:`phgs_cli.fit.FitOptions`;
             ``iterations=0``: none).
         refiner: the learned refiner and the source view it works at.
@@ -161,7 +158,7 @@ class CompactOptions:
     """
 
     reduce: ReduceOptions = field(default_factory=ReduceOptions)
-    merge: MergeOptions | None = None
+    merge: MergeOptions = field(default_factory=MergeOptions)
     fit: FitOptions = field(default_factory=FitOptions)
     refiner: RefinerOptions = field(default_factory=RefinerOptions)
     output: OutputOptions = field(default_factory=OutputOptions)
@@ -170,25 +167,22 @@ class CompactOptions:
     def __post_init__(self):
         expected = {
             "reduce": ReduceOptions,
+            "merge": MergeOptions,
             "fit": FitOptions,
             "refiner": RefinerOptions,
             "output": OutputOptions,
             "limits": Limits,
         }
-        if self.merge is not None:  # a MergeOptions given: its module is loaded already
-            from phgs_cli.reduce.merge import MergeOptions
-
-            expected["merge"] = MergeOptions
+        if self.merge is None:  # None has meant the merge's defaults: still accepted
+            object.__setattr__(self, "merge", MergeOptions())
         for name, kind in expected.items():
             if not isinstance(getattr(self, name), kind):
                 got = type(getattr(self, name)).__name__
                 raise UsageError(f"CompactOptions.{name} must be a {kind.__name__}, got {got}")
 
     def merge_options(self) -> MergeOptions:
-        """``merge``, or the merge's defaults when None."""
-        from phgs_cli.reduce.merge import MergeOptions
-
-        return MergeOptions() if self.merge is None else self.merge
+        """``merge`` (kept for callers from when it could be None)."""
+        return self.merge
 
 
 def replace_field(options, path: str, value):
@@ -208,8 +202,6 @@ def replace_field(options, path: str, value):
     if not rest:
         return replace(options, **{head: _tuples(value)})
     part = getattr(options, head)
-    if part is None and isinstance(options, CompactOptions) and head == "merge":
-        part = options.merge_options()
     if not is_dataclass(part):
         raise UsageError(f"{type(options).__name__}.{head} has no fields (in {path!r})")
     return replace(options, **{head: replace_field(part, rest, value)})

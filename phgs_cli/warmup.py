@@ -38,9 +38,9 @@ class ColdCache:
 def _probes(group: str) -> list:
     """A few kernels of ``group`` whose cache entries stand for the group's."""
     if group == "merge":
-        from phgs_cli.reduce import merge
+        from phgs_cli.reduce import merge, merge_costs, neighbours
 
-        return [merge._kl_rows, merge.merge_pairs, merge._contract_rows]
+        return [merge_costs.KERNELS[0], merge.KERNELS[0], neighbours.KERNELS[0]]
     from phgs_cli.raster import backward, fixed, forward
 
     return [forward._forward_chunk, backward._backward_chunk, fixed._backward_range]

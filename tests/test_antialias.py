@@ -14,7 +14,7 @@ from phgs_cli.fit.antialias import widen_footprints
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import render_image as render
-from phgs_cli.reduce.merge import covariances
+from phgs_cli.reduce.covariance import covariances
 
 
 def one(means, scales, alpha=0.5, quat=(1.0, 0.0, 0.0, 0.0)):

@@ -14,7 +14,9 @@ from helpers import random_gaussians
 from test_bad_input import digest, run
 
 from phgs_cli.io.ply import read_gaussians, write_gaussians
-from phgs_cli.reduce.merge import greedy_pairs, merge_reduce, neighbour_lists
+from phgs_cli.reduce.matching import greedy_pairs
+from phgs_cli.reduce.merge import merge_reduce
+from phgs_cli.reduce.neighbours import neighbour_lists
 
 
 @pytest.fixture

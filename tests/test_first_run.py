@@ -21,9 +21,9 @@ _PROBE = textwrap.dedent(
     """
     import numpy as np
     from phgs_cli import warmup
-    from phgs_cli.reduce import merge
-    merge.spatial_order(np.random.default_rng(0).normal(size=(10, 3)))
-    stats = merge._morton_codes.stats
+    from phgs_cli.reduce import neighbours
+    neighbours.spatial_order(np.random.default_rng(0).normal(size=(10, 3)))
+    stats = neighbours.morton_codes.stats
     print(sum(stats.cache_hits.values()), sum(stats.cache_misses.values()))
     print(stats.cache_path)
     print(warmup.cache_folder())
@@ -70,7 +70,7 @@ def test_a_read_only_install_caches_its_kernels_in_the_user_folder(tmp_path):
     assert counts == "0 1"  # cache hits, misses: compiled on the first run
     assert Path(path).is_relative_to(home / ".cache")
     assert Path(folder).is_relative_to(home / ".cache")  # what the notice names
-    assert list(Path(path).glob("merge._morton_codes-*.nbi"))
+    assert list(Path(path).glob("neighbours.morton_codes-*.nbi"))
     assert not list(root.rglob("*.nbi"))  # nothing written into the install
     counts, *_ = _run_read_only(root, home)
     assert counts == "1 0"  # the second run loads it

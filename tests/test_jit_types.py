@@ -14,7 +14,7 @@ from helpers import make_set
 
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import backward, forward, gaussian_tensors, rasterize
-from phgs_cli.reduce import merge
+from phgs_cli.reduce import covariance, matching, merge, merge_costs, neighbours
 from phgs_cli.synth import kernels
 from phgs_cli.synth.raycast import camera_rays, cast
 from phgs_cli.synth.scene import random_scene
@@ -50,9 +50,10 @@ def test_the_merge_kernels_compile_once_for_any_memory_order():
     merge.merge_reduce(gs, n // 2)
     gs = dataclasses.replace(gs, means=np.asfortranarray(gs.means))
     merge.merge_reduce(gs, n // 2)
-    assert len(merge._merge_into.signatures) == 1
-    assert len(merge._kl_rows.signatures) == 1
-    assert len(merge._contract_rows.signatures) == 1
+    for module in (covariance, matching, merge, merge_costs, neighbours):
+        for kernel in module.KERNELS:
+            assert len(kernel.signatures) <= 1, kernel  # 0: not needed by this merge
+        assert len(module.KERNELS[0].signatures) == 1, module
 
 
 def test_the_ray_kernels_compile_once_for_shared_and_per_ray_origins():

@@ -9,7 +9,8 @@ import pytest
 from helpers import logit, make_set
 
 from phgs_cli.errors import UsageError
-from phgs_cli.reduce.merge import MergeOptions, covariances, merge_reduce, rotmat_to_quat
+from phgs_cli.reduce.covariance import covariances, rotmat_to_quat
+from phgs_cli.reduce.merge import MergeOptions, merge_reduce
 
 P = 1.6075  # Thomsen's exponent, written out here independently of the module
 
@@ -168,14 +169,14 @@ def _density(x, mean, cov):
 
 
 def test_l2_cost_matches_a_numerical_integral():
-    from phgs_cli.reduce.merge import pair_costs
+    from phgs_cli.reduce.merge_costs import l2_costs
 
     rng = np.random.default_rng(7)
     gs, mu, cov, alpha, mass, color, nbr = _pair(
         [[0, 0, 0], [0.4, 0.1, -0.2]], [[-1.2, -1.0, -1.4], [-1.0, -1.3, -1.1]], [0.7, 0.4],
         [[0.3, -0.2, 0.1], [-0.1, 0.4, 0.2]], quats=rng.normal(size=(2, 4)),
     )  # fmt: skip
-    got = pair_costs(mu, cov, alpha, mass, 0.5 + 0.28209479177387814 * color, np.zeros(2),
+    got = l2_costs(mu, cov, alpha, mass, 0.5 + 0.28209479177387814 * color, np.zeros(2),
                      np.ones(2), nbr, 0.0, 0.0)[0, 0]  # fmt: skip
     merged = merge_reduce(gs, 1).gaussians
     m_mu, m_cov = merged.means[0].astype(np.float64), full_cov(merged, 0)
@@ -194,8 +195,26 @@ def test_l2_cost_matches_a_numerical_integral():
     assert got == pytest.approx(integral + colour, rel=2e-3)
 
 
+def test_the_l2_cost_is_the_merge_cost_when_chosen(monkeypatch):
+    from phgs_cli.reduce import merge, merge_costs
+
+    calls = []
+
+    def l2_costs(*args):
+        calls.append(len(args[0]))
+        return merge_costs.l2_costs(*args)
+
+    monkeypatch.setattr(merge, "l2_costs", l2_costs)
+    rng = np.random.default_rng(3)
+    gs = make_set(rng.normal(size=(60, 3)), np.full((60, 3), -2.0), rng.uniform(0.2, 0.9, 60),
+                  rng.normal(0, 0.5, (60, 3)))  # fmt: skip
+    assert len(merge_reduce(gs, 30).gaussians) == 30 and not calls
+    out = merge_reduce(gs, 30, options=MergeOptions(cost="l2"))
+    assert len(out.gaussians) == 30 and calls[0] == 60
+
+
 def test_kl_cost_is_zero_for_a_duplicate_and_near_monte_carlo_otherwise():
-    from phgs_cli.reduce.merge import kl_costs
+    from phgs_cli.reduce.merge_costs import kl_costs
 
     gs, mu, cov, alpha, mass, color, nbr = _pair(
         [[0, 0, 0], [0, 0, 0]], [[-1, -1, -1]] * 2, [0.5, 0.5], [[0.1, 0.1, 0.1]] * 2

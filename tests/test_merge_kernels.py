@@ -6,14 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from phgs_cli.reduce.merge import (
-    contract_neighbours,
-    greedy_pairs,
-    kl_costs,
-    merge_pairs,
-    spatial_order,
-    sym_eigh,
-)
+from phgs_cli.reduce.covariance import sym_eigh
+from phgs_cli.reduce.matching import greedy_pairs
+from phgs_cli.reduce.merge import merge_pairs
+from phgs_cli.reduce.merge_costs import kl_costs
+from phgs_cli.reduce.neighbours import contract_neighbours, spatial_order
 
 
 def _pass(n=400, k=6, seed=0):

@@ -17,6 +17,7 @@ from phgs_cli.options import (
     RefinerOptions,
     replace_field,
 )
+from phgs_cli.reduce.merge_options import MergeOptions
 
 # Each compact flag with a default, and the field of CompactOptions it sets.
 FLAG_FIELDS = {
@@ -68,7 +69,12 @@ def test_the_defaults_are_what_the_docs_promise():
     assert (opts.fit.iterations, opts.fit.nearby_views) == (20, 4)
     assert opts.refiner.steps is None and opts.refiner.size == 512
     assert opts.limits.max_image_megapixels == 100.0
-    assert opts.output.spz_version == 4 and opts.merge is None
+    assert opts.output.spz_version == 4 and opts.merge == MergeOptions()
+
+
+def test_merge_none_means_the_merge_defaults():
+    assert CompactOptions(merge=None).merge == MergeOptions()
+    assert CompactOptions(merge=MergeOptions(cost="l2")).merge_options().cost == "l2"
 
 
 def test_replace_field_follows_dotted_paths():
@@ -109,7 +115,7 @@ def test_merge_options_reach_the_merge(example_dir):
     from phgs_cli.io.image import load_image
     from phgs_cli.io.ply import read_gaussians
     from phgs_cli.pipeline import compact_gaussians
-    from phgs_cli.reduce.merge import MergeOptions, merge_reduce
+    from phgs_cli.reduce.merge import merge_reduce
 
     dense = read_gaussians(example_dir / "dense.ply")
     gs = dense.subset(np.arange(0, len(dense), 8))

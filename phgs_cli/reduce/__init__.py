@@ -1,19 +1,20 @@
 """Reducing a set to ``m`` Gaussians: by merging neighbours (the default) or by pruning.
 
 The merge's names load :mod:`.merge` when first used: it imports numba and pykdtree, which
-``phgs stats`` (through :mod:`phgs_cli.reduce.pixels`) does not need. :func:`prune` and
-:func:`merge_for_view` (which loads the merge only when called) are imported here; ``prune``
-shares its name with its module.
+``phgs stats`` (through :mod:`phgs_cli.reduce.pixels`) does not need. :class:`MergeOptions`
+(numba-free), :func:`prune` and :func:`merge_for_view` (which loads the merge only when
+called) are imported here; ``prune`` shares its name with its module.
 """
 
 from importlib import import_module
 
 from phgs_cli.reduce.guided import merge_for_view
+from phgs_cli.reduce.merge_options import MergeOptions
 from phgs_cli.reduce.prune import prune
 
-_MERGE = ("MergeOptions", "MergeResult", "merge_reduce")
+_MERGE = ("MergeResult", "merge_reduce")
 
-__all__ = [*_MERGE, "merge_for_view", "prune"]
+__all__ = [*_MERGE, "MergeOptions", "merge_for_view", "prune"]
 
 
 def __getattr__(name: str):

@@ -26,7 +26,7 @@ def merge_for_view(
         camera: the source camera at the image's size.
         m: how many to keep.
         ctx: a :class:`ScoreContext` of ``gs`` at this view to reuse (built when None).
-        options: the merge's :class:`phgs_cli.reduce.merge.MergeOptions` (None: defaults).
+        options: the merge's :class:`phgs_cli.reduce.merge_options.MergeOptions` (None: defaults).
         other_views: more ``(image, camera)`` source views: a Gaussian's edge response is the
             strongest any view that shows it gives (:func:`view_edges`).
 

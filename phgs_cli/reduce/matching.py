@@ -1,0 +1,105 @@
+"""The merge's pairing: disjoint pairs, cheapest first, from the pair costs."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from phgs_cli.reduce.neighbours import cost_of
+
+
+def greedy_pairs(cost, nbr, budget):
+    """Disjoint pairs, cheapest first: [N] partner index, -1 for unpaired.
+
+    A pair is taken when its edge is the cheapest free edge at both ends (a locally dominant
+    edge; an edge from i's neighbour list counts at j too). Repeating this until nothing
+    changes gives the greedy matching without a global sort of all N * k edges (Preis 1999).
+    Equal costs are ordered by a pseudo-random key of the edge (:func:`_before`). When more
+    pairs form than ``budget``, the cheapest ``budget`` are kept.
+
+    Args:
+        cost: [N, k] pair costs (inf: not a candidate). nbr: [N, k] neighbour indices.
+        budget: the most pairs to take.
+    """
+    partner, pair_cost = _dominant_pairs(cost, nbr)
+    lead = np.flatnonzero(partner > np.arange(len(partner)))
+    if len(lead) > budget:
+        drop = lead[np.argsort(pair_cost[lead], kind="stable")[budget:]]
+        partner[partner[drop]] = -1
+        partner[drop] = -1
+    return partner
+
+
+@njit(cache=True)
+def _dominant_pairs(cost, nbr):
+    """The locally dominant matching of :func:`greedy_pairs`, before the budget: [N]
+    partners (-1: unpaired) and [N] each pair's cost at its lower index."""
+    n, k = nbr.shape
+    partner = np.full(n, -1, dtype=np.int64)
+    best = np.full(n, -1, dtype=np.int64)
+    lo = np.full(n, np.inf)
+    pair_cost = np.full(n, np.inf)
+    for _ in range(256):
+        for i in range(n):
+            best[i] = -1
+            lo[i] = np.inf
+            if partner[i] >= 0:
+                continue
+            for c in range(k):
+                j = nbr[i, c]
+                if j < 0 or j == i or partner[j] >= 0:
+                    continue
+                v = cost[i, c]
+                if v < lo[i] or (v == lo[i] and best[i] >= 0 and _before(i, j, best[i])):
+                    lo[i] = v
+                    best[i] = j
+        # Edges listed only at i compete at j as well.
+        own = best.copy()
+        for i in range(n):
+            j = own[i]
+            if j < 0:
+                continue
+            v = cost_of(cost, nbr, i, j)
+            if v < lo[j] or (v == lo[j] and (best[j] < 0 or _before(j, i, best[j]))):
+                lo[j] = v
+                best[j] = i
+        changed = False
+        for i in range(n):
+            j = best[i]
+            if j > i and best[j] == i:
+                partner[i] = j
+                partner[j] = i
+                pair_cost[i] = lo[i]
+                changed = True
+        if not changed:
+            break
+    return partner, pair_cost
+
+
+@njit(cache=True, inline="always")
+def _tie_key(i, j):
+    """A symmetric pseudo-random 64-bit key of the edge (i, j) (splitmix64 of the pair)."""
+    x = np.uint64(min(i, j)) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(max(i, j))
+    x ^= x >> np.uint64(30)
+    x *= np.uint64(0xBF58476D1CE4E5B9)
+    x ^= x >> np.uint64(27)
+    x *= np.uint64(0x94D049BB133111EB)
+    x ^= x >> np.uint64(31)
+    return x
+
+
+@njit(cache=True, inline="always")
+def _before(i, j, b):
+    """Whether at i the edge (i, j) goes before the equally cheap (i, b).
+
+    By the edges' pseudo-random keys, not their indices: with equal costs everywhere (a
+    file of identical Gaussians), "lower index first" orders the edges along the index,
+    and only the first edge of that chain is locally dominant, so a round would form a
+    single pair where random priorities form a share of all of them.
+    """
+    kj, kb = _tie_key(i, j), _tie_key(i, b)
+    return kj < kb or (kj == kb and j < b)
+
+
+# The compiled kernels, for compile counts (tests).
+KERNELS = (_dominant_pairs,)
