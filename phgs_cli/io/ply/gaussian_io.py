@@ -14,7 +14,8 @@ from phgs_cli.errors import PlyError
 from phgs_cli.gaussians import SH_REST_COUNTS, GaussianSet
 from phgs_cli.io.atomic import atomic_output
 from phgs_cli.io.ply import properties as P
-from phgs_cli.io.ply.body import read_ascii, read_binary, write_body, write_element
+from phgs_cli.io.ply.ascii import read_ascii
+from phgs_cli.io.ply.binary import read_binary
 from phgs_cli.io.ply.header import (
     FORMATS,
     MAX_HEADER_BYTES,
@@ -24,6 +25,7 @@ from phgs_cli.io.ply.header import (
     PlyProperty,
     parse_header,
 )
+from phgs_cli.io.ply.write import write_body, write_element
 
 VERTEX = "vertex"
 

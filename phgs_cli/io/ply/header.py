@@ -246,3 +246,18 @@ def _check_has_properties(elements: list[PlyElement], path: str) -> None:
     if elements and elements[-1].count and not elements[-1].properties:
         el = elements[-1]
         raise PlyError(f"declares {el.count} rows but no properties", path, element=el.name)
+
+
+def list_dtype(el: PlyElement, order: str, lengths: dict[str, int]) -> np.dtype:
+    """Row dtype of ``el`` when each list property ``p`` holds ``lengths[p]`` values.
+
+    A list's count is the field ``"<name>\\nlen"`` (plyfile's naming) before its values.
+    """
+    fields = []
+    for p in el.properties:
+        if p.is_list:
+            fields.append((f"{p.name}\nlen", order + PLY_TYPES[p.list_count_type]))
+            fields.append((p.name, order + PLY_TYPES[p.type], (lengths[p.name],)))
+        else:
+            fields.append((p.name, order + PLY_TYPES[p.type]))
+    return np.dtype(fields)
