@@ -35,7 +35,7 @@ from phgs_cli.io.ply import read_gaussians
 from phgs_cli.raster import default_eps2d
 from phgs_cli.raster import render_image as render
 from phgs_cli.views import derive_views, look_at
-from phgs_cli.views.derived import ORBIT_FOV_DEG, _principal_frame
+from phgs_cli.views.derived import ORBIT_FOV_DEG, principal_frame
 
 ST_VERSION = "3.10.2"
 # The held-out spiral is turned by this angle from the fitted one, so no camera coincides.
@@ -49,7 +49,7 @@ def heldout_cameras(means: np.ndarray, n: int, size: int) -> list[Camera]:
     centre = np.median(pts, axis=0)
     dist = np.linalg.norm(pts - centre, axis=1)
     radius = float(np.percentile(dist, 95))
-    axes = _principal_frame(pts[dist <= radius], centre)
+    axes = principal_frame(pts[dist <= radius], centre)
     half = math.radians(ORBIT_FOV_DEG / 2)
     f = size / 2 / math.tan(half)
     distance = radius / math.sin(half) * 1.05

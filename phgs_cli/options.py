@@ -148,8 +148,7 @@ class CompactOptions:
 
     Attributes:
         reduce: what to keep and by which method.
-        merge: how the merge works (:class:`phgs_cli.reduce.merge_options.MergeOptions`;
-            None is taken as its defaults).
+        merge: how the merge works (:class:`phgs_cli.reduce.merge_options.MergeOptions`).
         fit: the fit after the reduction (:class:`phgs_cli.fit.FitOptions`;
             ``iterations=0``: none).
         refiner: the learned refiner and the source view it works at.
@@ -173,16 +172,10 @@ class CompactOptions:
             "output": OutputOptions,
             "limits": Limits,
         }
-        if self.merge is None:  # None has meant the merge's defaults: still accepted
-            object.__setattr__(self, "merge", MergeOptions())
         for name, kind in expected.items():
             if not isinstance(getattr(self, name), kind):
                 got = type(getattr(self, name)).__name__
                 raise UsageError(f"CompactOptions.{name} must be a {kind.__name__}, got {got}")
-
-    def merge_options(self) -> MergeOptions:
-        """``merge`` (kept for callers from when it could be None)."""
-        return self.merge
 
 
 def replace_field(options, path: str, value):

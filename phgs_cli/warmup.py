@@ -43,7 +43,7 @@ def _probes(group: str) -> list:
         return [merge_costs.KERNELS[0], merge.KERNELS[0], neighbours.KERNELS[0]]
     from phgs_cli.raster import backward, fixed, forward
 
-    return [forward._forward_chunk, backward._backward_chunk, fixed._backward_range]
+    return [forward.KERNELS[0], backward.KERNELS[0], fixed.KERNELS[0]]
 
 
 def _index_path(dispatcher) -> Path | None:

@@ -34,9 +34,9 @@ def test_the_tile_kernels_compile_once():
     # Compiled with their chunk drivers on a cold cache; from a warm one the drivers bring
     # them linked in and they load nothing (0). Under numba's prange they compiled twice (the
     # chunk index typed uint64 and int64); called from Python threads, once.
-    for kernel in (forward._forward_tiles, backward._backward_tiles):
+    for kernel in (forward.KERNELS[1], backward.KERNELS[1]):  # the tile loops
         assert len(kernel.signatures) <= 1
-    for driver in (forward._forward_chunk, backward._backward_chunk):
+    for driver in (forward.KERNELS[0], backward.KERNELS[0]):  # their chunk drivers
         assert len(driver.signatures) == 1
 
 

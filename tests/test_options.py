@@ -72,9 +72,11 @@ def test_the_defaults_are_what_the_docs_promise():
     assert opts.output.spz_version == 4 and opts.merge == MergeOptions()
 
 
-def test_merge_none_means_the_merge_defaults():
-    assert CompactOptions(merge=None).merge == MergeOptions()
-    assert CompactOptions(merge=MergeOptions(cost="l2")).merge_options().cost == "l2"
+def test_merge_options_are_checked_like_the_other_parts():
+    assert CompactOptions(merge=MergeOptions(cost="l2")).merge.cost == "l2"
+    expected = "CompactOptions.merge must be a MergeOptions, got NoneType"
+    with pytest.raises(UsageError, match=expected):
+        CompactOptions(merge=None)
 
 
 def test_replace_field_follows_dotted_paths():

@@ -58,6 +58,13 @@ def _footprint_coefficients(gs, views, options, n_sources: int = 1) -> np.ndarra
     return (c / n_sources).astype(np.float32)
 
 
+def _loop_of(backend: str):
+    """The step loop of ``backend``: ``numpy`` (the kernels) or ``torch`` (the reference)."""
+    if backend not in ("numpy", "torch"):
+        raise UsageError(f"fit backend must be numpy or torch, got {backend!r}")
+    return _fit_numpy if backend == "numpy" else _fit_torch
+
+
 def fit_source_view(
     gs: GaussianSet,
     image: np.ndarray,
@@ -82,11 +89,9 @@ def fit_source_view(
         backend: ``numpy`` (the kernels and a numpy Adam) or ``torch`` (autograd and
             ``torch.optim.Adam``: the reference, slower).
     """
-    if backend not in ("numpy", "torch"):
-        raise UsageError(f"fit backend must be numpy or torch, got {backend!r}")
+    run = _loop_of(backend)
     options = options or FitOptions()
     views = fit_views(dense, image, camera, options, eps2d)
-    run = _fit_numpy if backend == "numpy" else _fit_torch
     width = options.antialias
     if width == 0:
         return _shrink_unseen(run(gs, views, options, eps2d, on_step), views, options, eps2d)
@@ -139,15 +144,13 @@ def fit_source_views(
     if len(sources) == 1:
         return fit_source_view(gs, sources[0].image, sources[0].camera, options, eps2d,
                                on_step, dense, backend)  # fmt: skip
-    if backend not in ("numpy", "torch"):
-        raise UsageError(f"fit backend must be numpy or torch, got {backend!r}")
+    loop = _loop_of(backend)
     options = options or FitOptions()
     views = [FitView(np.ascontiguousarray(v.image, dtype=np.float32), v.camera) for v in sources]
     k = len(views)
 
     def run(start):
-        fn = _fit_numpy if backend == "numpy" else _fit_torch
-        return fn(start, views, options, eps2d, on_step, n_sources=k)
+        return loop(start, views, options, eps2d, on_step, n_sources=k)
 
     given, plain = _source_errors(gs, views, eps2d)
     # No widening: it stands in for the novel views one source view cannot show, and

@@ -79,7 +79,7 @@ def compact_gaussians(
         from phgs_cli.reduce import merge_for_view
 
         others = [(v.image, v.camera) for v in (views or [])[1:]]
-        merged = merge_for_view(gs, image, camera, m, ctx, options.merge_options(), others)
+        merged = merge_for_view(gs, image, camera, m, ctx, options.merge, others)
         kept, out = merged.representative, merged.gaussians
         timings["merge"] = time.perf_counter() - t
         merge_counts = (merged.passes, int((merged.parts > 1).sum()))

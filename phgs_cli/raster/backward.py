@@ -213,3 +213,8 @@ def _backward_chunk(
     # The stride as a literal: the tile loop compiles with it as a constant.
     _backward_tiles(c, 64, proj, offsets, ids, width, height, trans, last, v_color, v_alpha,
                     v_depth, pair_grad)  # fmt: skip
+
+
+# The compiled kernels, the chunk driver first (the cache probe in phgs_cli.warmup); also
+# for compile counts in the tests.
+KERNELS = (_backward_chunk, _backward_tiles, reduce_gradients)

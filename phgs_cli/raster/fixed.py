@@ -226,3 +226,7 @@ def _backward_range(lo, hi, geom, log_scales, logits, sh_dc, eps2d, radii, vg, v
 
 
 __all__ = ["FixedView", "prepare", "project", "project_backward", "PROJ_COLS"]
+
+# The compiled kernels, the projection's backward first (the cache probe in
+# phgs_cli.warmup); also for compile counts in the tests.
+KERNELS = (_backward_range, _prepare_range, _project_range)

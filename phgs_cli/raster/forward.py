@@ -244,3 +244,8 @@ def reduce_pairs(ids, pair_vals, n):
         for j in range(c):
             out[g, j] += pair_vals[k, j]
     return out
+
+
+# The compiled kernels, the chunk driver first (the cache probe in phgs_cli.warmup); also
+# for compile counts in the tests.
+KERNELS = (_forward_chunk, _forward_tiles, reduce_pairs)

@@ -216,7 +216,7 @@ def detect_grid(means: np.ndarray) -> GridFit | None:
     return GridFit(camera, rows, cols, blocks, s, fitted, float(shares[0]))
 
 
-def _principal_frame(pts: np.ndarray, centre: np.ndarray) -> np.ndarray:
+def principal_frame(pts: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """[3, 3] columns: the set's principal axes, largest spread first, signs made definite."""
     rel = pts - centre
     _, vecs = np.linalg.eigh(rel.T @ rel)
@@ -332,7 +332,7 @@ def derive_views(means: np.ndarray, size: int = DEFAULT_SIZE) -> Views:
             "backbone's output in its camera frame does (not in grid order)"
         )
         return Views([SourceView(cam, None, "origin camera")], "origin", (note,))
-    axes = _principal_frame(pts[dist <= radius], centre)
+    axes = principal_frame(pts[dist <= radius], centre)
     if surrounded(pts, centre, axes):
         f = size / 2  # 90 degrees: six views see every direction
         views = []
