@@ -10,13 +10,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from helpers import random_gaussians
-from test_bad_input import digest, run
+from helpers import digest, random_gaussians, run
 
 from phgs_cli.io.ply import read_gaussians, write_gaussians
 from phgs_cli.reduce.matching import greedy_pairs
 from phgs_cli.reduce.merge import merge_reduce
-from phgs_cli.reduce.neighbours import neighbour_lists
+from phgs_cli.reduce.neighbours import has_coincident_group, morton_codes, neighbour_lists
 
 
 @pytest.fixture
@@ -66,6 +65,25 @@ def test_coincident_means_get_a_band_of_distinct_neighbours():
     ref, _ = KDTree(mu).query(mu[2000:], k=9)
     got = np.linalg.norm(mu[nbr[2000:]] - mu[2000:, None], axis=2)
     np.testing.assert_allclose(got, ref[:, 1:], rtol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_coincident_group_check_matches_a_count_of_equal_points(seed):
+    rng = np.random.default_rng(seed)
+    # Groups of 8-11 equal points (some -0.0 against 0.0), distinct points a hair apart
+    # (one Morton code, no group), and a spread of ordinary points.
+    groups = [np.tile(rng.normal(size=3), (int(rng.integers(8, 12)), 1)) for _ in range(3)]
+    hair = rng.normal(size=3) + np.arange(20)[:, None] * 1e-9
+    signed = np.zeros((int(rng.integers(8, 12)), 3))
+    signed[::2] = -0.0
+    mu = np.concatenate([*groups, hair, signed, rng.normal(size=(300, 3))])
+    mu = mu[rng.permutation(len(mu))]
+    key = mu + 0.0
+    codes = morton_codes(key)
+    order = np.argsort(codes, kind="stable").astype(np.int64)
+    biggest = np.unique(key, axis=0, return_counts=True)[1].max()
+    got = [has_coincident_group(key, codes, order, size) for size in range(6, 14)]
+    assert got == [biggest > size for size in range(6, 14)]
 
 
 def test_a_small_coincident_group_fills_up_from_the_nearest_centres():

@@ -36,7 +36,7 @@ def neighbour_lists(mu: np.ndarray, k: int) -> np.ndarray:
     codes = morton_codes(key)
     # merge_reduce's first pass has the means in Z-order already: no sort there.
     order = np.argsort(codes, kind="stable") if (np.diff(codes) < 0).any() else np.arange(n)
-    if not _has_big_coincident_group(key, codes, order.astype(np.int64), k + 1):
+    if not has_coincident_group(key, codes, order.astype(np.int64), k + 1):
         _, nbr = KDTree(mu).query(mu, k=k + 1)
         return np.ascontiguousarray(nbr[:, 1:], dtype=np.int64).reshape(n, k)
     uniq, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
@@ -55,35 +55,37 @@ def neighbour_lists(mu: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
-def _has_big_coincident_group(key, codes, order, size):
+def has_coincident_group(key, codes, order, size) -> bool:
     """Whether more than ``size`` of the means ``key`` are one point: such a group shares a
     Morton code, so only the codes held by more than ``size`` means (``order`` lists the
     means by code) are looked at."""
-    n = key.shape[0]
+    for a, b in zip(*_long_code_runs(codes, order, size), strict=True):
+        _, counts = np.unique(key[order[a:b]], axis=0, return_counts=True)
+        if counts.max() > size:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _long_code_runs(codes, order, size):
+    """Starts and ends (in ``order``) of the runs of one Morton code longer than ``size``.
+
+    A loop and no sort: numba compiles its own sorts slowly, and every first run pays that.
+    """
+    n = order.shape[0]
+    bounds = np.empty((n // (size + 1) + 1, 2), np.int64)  # at most that many long runs
+    m = 0
     a = 0
     while a < n:
         b = a + 1
         while b < n and codes[order[b]] == codes[order[a]]:
             b += 1
         if b - a > size:
-            run = order[a:b]
-            pts = key[run]
-            # One lexicographic sort of the run's points: equal points end up adjacent.
-            idx = np.argsort(pts[:, 2], kind="mergesort")
-            idx = idx[np.argsort(pts[idx, 1], kind="mergesort")]
-            idx = idx[np.argsort(pts[idx, 0], kind="mergesort")]
-            same = 1
-            for t in range(1, b - a):
-                p, q = idx[t - 1], idx[t]
-                if pts[p, 0] == pts[q, 0] and pts[p, 1] == pts[q, 1] and pts[p, 2] == pts[q, 2]:
-                    same += 1
-                    if same > size:
-                        return True
-                else:
-                    same = 1
+            bounds[m, 0] = a
+            bounds[m, 1] = b
+            m += 1
         a = b
-    return False
+    return bounds[:m, 0].copy(), bounds[:m, 1].copy()
 
 
 @njit(cache=True)
@@ -248,6 +250,6 @@ KERNELS = (
     _contract_rows,
     _contraction_map,
     morton_codes,
-    _has_big_coincident_group,
+    _long_code_runs,
     _coincident_lists,
 )
