@@ -174,7 +174,9 @@ def _eigh_range(lo, hi, cov, vals, vecs):
         a[0, 0], a[0, 1], a[0, 2] = cov[t, 0], cov[t, 1], cov[t, 2]
         a[1, 0], a[1, 1], a[1, 2] = cov[t, 1], cov[t, 3], cov[t, 4]
         a[2, 0], a[2, 1], a[2, 2] = cov[t, 2], cov[t, 4], cov[t, 5]
-        v = np.eye(3)
+        v = np.empty((3, 3))
+        v[:] = 0.0
+        v[0, 0], v[1, 1], v[2, 2] = 1.0, 1.0, 1.0
         for _ in range(32):
             off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
             diag = a[0, 0] ** 2 + a[1, 1] ** 2 + a[2, 2] ** 2

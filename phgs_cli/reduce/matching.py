@@ -35,10 +35,16 @@ def _dominant_pairs(cost, nbr):
     """The locally dominant matching of :func:`greedy_pairs`, before the budget: [N]
     partners (-1: unpaired) and [N] each pair's cost at its lower index."""
     n, k = nbr.shape
-    partner = np.full(n, -1, dtype=np.int64)
-    best = np.full(n, -1, dtype=np.int64)
-    lo = np.full(n, np.inf)
-    pair_cost = np.full(n, np.inf)
+    # np.empty and a loop rather than np.full: one array constructor fewer to compile.
+    partner = np.empty(n, dtype=np.int64)
+    best = np.empty(n, dtype=np.int64)
+    lo = np.empty(n)
+    pair_cost = np.empty(n)
+    for i in range(n):
+        partner[i] = -1
+        best[i] = -1
+        lo[i] = np.inf
+        pair_cost[i] = np.inf
     for _ in range(256):
         for i in range(n):
             best[i] = -1

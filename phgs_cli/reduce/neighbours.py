@@ -180,7 +180,8 @@ def _contraction_map(partner, m):
     n = partner.shape[0]
     new = np.empty(n, dtype=np.int64)
     first = np.empty(m, dtype=np.int64)
-    second = np.full(m, -1, dtype=np.int64)
+    second = np.empty(m, dtype=np.int64)
+    second[:] = -1
     o = 0
     for i in range(n):
         j = partner[i]
