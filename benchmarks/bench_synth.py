@@ -31,7 +31,8 @@ from phgs_cli.io.ply import read_gaussians
 from phgs_cli.io.scene import load_source, load_targets
 from phgs_cli.reduce.sampling import keep_count
 from phgs_cli.reduce.scores import ScoreContext, select
-from phgs_cli.synth.generate import DEFAULT_FIT_STEPS, generate_split
+from phgs_cli.synth.defaults import DEFAULT_FIT_STEPS
+from phgs_cli.synth.generate import generate_split
 from phgs_cli.synth.splits import split_seeds
 
 TABLE3 = ["im", "random", "opacity", "edge", "entropy", "contribution", "lightgaussian", "pup"]

@@ -10,6 +10,7 @@ import typer
 from phgs_cli.cli.console import err, human_bytes, print_json
 from phgs_cli.cli.options import JsonOpt, QuietOpt
 from phgs_cli.errors import UsageError
+from phgs_cli.evaluate.metrics import DEFAULT_CROP
 
 
 def eval_cmd(
@@ -22,7 +23,7 @@ def eval_cmd(
     ],
     crop: Annotated[
         float, typer.Option("--crop", help="Border fraction cropped on each side.")
-    ] = 0.05,
+    ] = DEFAULT_CROP,
     eps2d: Annotated[
         float | None,
         typer.Option("--eps2d", help="Rasterizer 2D dilation (default 0 for SHARP, else 0.3)."),

@@ -10,6 +10,13 @@ import typer
 from phgs_cli.cli.console import err, print_json
 from phgs_cli.cli.options import ForceOpt, JsonOpt, QuietOpt
 from phgs_cli.errors import OutputError, UsageError
+from phgs_cli.synth.defaults import (
+    DEFAULT_FIT_STEPS,
+    DEFAULT_PRESET,
+    DEFAULT_SIZE,
+    DEFAULT_TARGETS,
+    PRESETS,
+)
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -37,7 +44,7 @@ def synth(
     ] = None,
     preset: Annotated[
         str, typer.Option("--preset", help="Simulated backbone: flash3d or sharp.")
-    ] = "flash3d",
+    ] = DEFAULT_PRESET,
     family: Annotated[
         str,
         typer.Option(
@@ -48,14 +55,18 @@ def synth(
             "wider ranges.",
         ),
     ] = "preset",
-    size: Annotated[str, typer.Option("--size", help="View size HEIGHTxWIDTH.")] = "256x384",
-    targets: Annotated[int, typer.Option("--targets", help="Target views per scene.")] = 4,
+    size: Annotated[str, typer.Option("--size", help="View size HEIGHTxWIDTH.")] = "{}x{}".format(
+        *DEFAULT_SIZE
+    ),
+    targets: Annotated[
+        int, typer.Option("--targets", help="Target views per scene.")
+    ] = DEFAULT_TARGETS,
     fit_steps: Annotated[
         int | None,
         typer.Option(
             "--fit-steps",
             help="Steps of the brief fit that makes the backbone behave like a trained one "
-            "(0: none, much faster, blurrier). Default 24.",
+            f"(0: none, much faster, blurrier). Default {DEFAULT_FIT_STEPS}.",
         ),
     ] = None,
     force: ForceOpt = False,
@@ -67,12 +78,7 @@ def synth(
     Example: phgs synth /data/phgs-test --split test --scenes 30
     """
     from phgs_cli.synth.families import DRAWN_FAMILIES, FAMILIES
-    from phgs_cli.synth.generate import (
-        DEFAULT_FIT_STEPS,
-        PRESETS,
-        generate_split,
-        scene_name,
-    )
+    from phgs_cli.synth.generate import generate_split, scene_name
     from phgs_cli.synth.splits import SPLITS, split_of
 
     if preset not in PRESETS:

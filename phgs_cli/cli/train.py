@@ -11,6 +11,9 @@ import typer
 
 from phgs_cli.cli.console import err, print_json, stderr_console
 from phgs_cli.cli.options import ForceOpt, JsonOpt, QuietOpt, SeedOpt
+from phgs_cli.refine.train_options import TrainOptions
+
+_DEFAULTS = TrainOptions()
 
 
 def train(
@@ -23,19 +26,22 @@ def train(
         typer.Option(
             "--train-steps", "--steps", help="Optimiser steps in all (--steps: the same)."
         ),
-    ] = 2000,
-    batch: Annotated[int, typer.Option("--batch", help="Scenes per step.")] = 2,
+    ] = _DEFAULTS.train_steps,
+    batch: Annotated[int, typer.Option("--batch", help="Scenes per step.")] = _DEFAULTS.batch,
     run_steps: Annotated[
         int | None,
         typer.Option("--run-steps", help="Stop this run after N steps (continue with --resume)."),
     ] = None,
     lr: Annotated[
         float, typer.Option("--lr", help="Adam learning rate (also for a resumed run).")
-    ] = 1e-4,
+    ] = _DEFAULTS.lr,
     keep: Annotated[
         list[float] | None,
         typer.Option(
-            "--keep", help="Keep ratios to draw from (repeat; default krMix 0.25 0.5 0.75)."
+            "--keep",
+            help="Keep ratios to draw from (repeat; default krMix "
+            + " ".join(map(str, _DEFAULTS.keep_ratios))
+            + ").",
         ),
     ] = None,
     reduction: Annotated[
@@ -45,7 +51,7 @@ def train(
             help="What the refiner learns to repair: prune (the paper's IM sample) or merge "
             "(phgs compact's default reduction).",
         ),
-    ] = "prune",
+    ] = _DEFAULTS.reduction,
     resume: Annotated[
         Path | None, typer.Option("--resume", help="Checkpoint to resume from.")
     ] = None,
@@ -54,10 +60,12 @@ def train(
     ] = None,
     checkpoint_every: Annotated[
         float, typer.Option("--checkpoint-every", help="Seconds between checkpoints.")
-    ] = 300.0,
+    ] = _DEFAULTS.checkpoint_every_s,
     log: Annotated[Path | None, typer.Option("--log", help="CSV log of the loss per step.")] = None,
     val: Annotated[Path | None, typer.Option("--val", help="Validation scenes.")] = None,
-    val_every: Annotated[int, typer.Option("--val-every", help="Steps between validations.")] = 0,
+    val_every: Annotated[
+        int, typer.Option("--val-every", help="Steps between validations.")
+    ] = _DEFAULTS.val_every,
     init: Annotated[
         Path | None,
         typer.Option("--init", help="Start from trained weights (fine-tune), fresh optimiser."),
@@ -72,7 +80,7 @@ def train(
     no_error: Annotated[
         bool, typer.Option("--no-error", help="Ablation: no source-view error feature.")
     ] = False,
-    seed: SeedOpt = 0,
+    seed: SeedOpt = _DEFAULTS.seed,
     json_out: JsonOpt = False,
     quiet: QuietOpt = False,
     force: ForceOpt = False,
@@ -83,8 +91,9 @@ def train(
     """
     from phgs_cli.errors import UsageError
     from phgs_cli.refine.model import RefinerConfig
-    from phgs_cli.refine.train import KEEP_RATIOS, TrainingInterrupted, TrainOptions
+    from phgs_cli.refine.train import TrainingInterrupted
     from phgs_cli.refine.train import train as run_train
+    from phgs_cli.refine.train_options import KEEP_RATIOS
 
     if init is not None and resume is not None:
         raise UsageError("--init and --resume exclude each other (a checkpoint holds the weights)")

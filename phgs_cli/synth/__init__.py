@@ -1,14 +1,26 @@
-"""The procedural single-view benchmark: ray-cast rooms and a simulated K-per-pixel backbone."""
+"""The procedural single-view benchmark: ray-cast rooms and a simulated K-per-pixel backbone.
 
-from phgs_cli.synth.generate import DEFAULT_SIZE, PRESETS, generate_scene, generate_split
-from phgs_cli.synth.splits import SPLITS, split_of, split_seeds
+The names below load their module when first used, so that the command line reads
+:mod:`phgs_cli.synth.defaults` without importing the generator.
+"""
 
-__all__ = [
-    "DEFAULT_SIZE",
-    "PRESETS",
-    "SPLITS",
-    "generate_scene",
-    "generate_split",
-    "split_of",
-    "split_seeds",
-]
+from importlib import import_module
+
+_EXPORTS = {
+    "DEFAULT_SIZE": "phgs_cli.synth.defaults",
+    "PRESETS": "phgs_cli.synth.defaults",
+    "SPLITS": "phgs_cli.synth.splits",
+    "generate_scene": "phgs_cli.synth.generate",
+    "generate_split": "phgs_cli.synth.generate",
+    "split_of": "phgs_cli.synth.splits",
+    "split_seeds": "phgs_cli.synth.splits",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    mod = _EXPORTS.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(import_module(mod), name)

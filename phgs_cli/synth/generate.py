@@ -29,16 +29,20 @@ from phgs_cli.io.ply import write_gaussians
 from phgs_cli.raster import DEFAULT_EPS2D, SHARP_EPS2D
 from phgs_cli.synth.backbone import BackboneStyle, simulate_flash3d, simulate_sharp
 from phgs_cli.synth.cameras import camera_at, source_camera, target_cameras
+from phgs_cli.synth.defaults import (
+    DEFAULT_FIT_STEPS,
+    DEFAULT_PRESET,
+    DEFAULT_SIZE,
+    DEFAULT_TARGETS,
+    PRESETS,
+)
 from phgs_cli.synth.families import DRAWN_FAMILIES, FAMILIES, apply_family, draw_family
 from phgs_cli.synth.raycast import prepare, render_view
 from phgs_cli.synth.scene import ROOM_PRESET, ROOM_WIDE, random_scene
 from phgs_cli.synth.splits import split_of
 
-PRESETS = ("flash3d", "sharp")
-DEFAULT_SIZE = (256, 384)  # (height, width), RealEstate10K as Flash3D evaluates it
 FLASH3D_PAD = 32
 GENERATOR_VERSION = 3
-DEFAULT_FIT_STEPS = 24
 
 
 def _workers() -> int:
@@ -85,10 +89,10 @@ def fit_view_frames(target_frames: list[int], n: int = 2) -> list[int]:
 def generate_scene(
     out_dir: str | Path,
     seed: int,
-    preset: str = "flash3d",
+    preset: str = DEFAULT_PRESET,
     size: tuple[int, int] = DEFAULT_SIZE,
     *,
-    n_targets: int = 4,
+    n_targets: int = DEFAULT_TARGETS,
     fit_steps: int = DEFAULT_FIT_STEPS,
     supersample: int = 2,
     style: BackboneStyle | None = None,
@@ -268,7 +272,7 @@ def generate_split(
     out_root: str | Path,
     seeds: list[int],
     *,
-    preset: str = "flash3d",
+    preset: str = DEFAULT_PRESET,
     size: tuple[int, int] = DEFAULT_SIZE,
     skip_existing: bool = False,
     info: dict | None = None,
