@@ -10,9 +10,8 @@ pruning), :mod:`phgs_cli.raster` (rendering), :mod:`phgs_cli.refine` (the refine
 :mod:`phgs_cli.batch` (many scenes), :mod:`phgs_cli.synth` (synthetic scenes).
 """
 
-from importlib import import_module
-
 from phgs_cli.errors import PhgsError
+from phgs_cli.lazy import lazy_exports
 
 __version__ = "0.1.0"
 
@@ -40,11 +39,7 @@ _EXPORTS = {
 __all__ = ["PhgsError", "__version__", *sorted(_EXPORTS)]
 
 
-def __getattr__(name: str):
-    mod = _EXPORTS.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(import_module(mod), name)
+__getattr__ = lazy_exports(__name__, _EXPORTS)
 
 
 def __dir__() -> list[str]:

@@ -4,7 +4,7 @@ The names below load their module when first used, so that ``phgs_cli.evaluate.m
 stays importable without the rasterizer.
 """
 
-from importlib import import_module
+from phgs_cli.lazy import lazy_exports
 
 _EXPORTS = {
     "evaluate": "phgs_cli.evaluate.quality",
@@ -16,8 +16,4 @@ _EXPORTS = {
 __all__ = ["evaluate", "evaluate_gaussians", "evaluate_many", "lpips_status"]
 
 
-def __getattr__(name: str):
-    mod = _EXPORTS.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(import_module(mod), name)
+__getattr__ = lazy_exports(__name__, _EXPORTS)

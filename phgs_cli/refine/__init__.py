@@ -5,7 +5,7 @@ reading a weights file's metadata (:func:`read_metadata`, :func:`default_steps_f
 not pay for torch.
 """
 
-from importlib import import_module
+from phgs_cli.lazy import lazy_exports
 
 _EXPORTS = {
     "RefinerConfig": "config",
@@ -23,8 +23,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str):
-    mod = _EXPORTS.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(import_module(f"{__name__}.{mod}"), name)
+__getattr__ = lazy_exports(__name__, _EXPORTS)

@@ -4,7 +4,7 @@ The names below load their module when first used, so that the command line read
 :mod:`phgs_cli.synth.defaults` without importing the generator.
 """
 
-from importlib import import_module
+from phgs_cli.lazy import lazy_exports
 
 _EXPORTS = {
     "DEFAULT_SIZE": "phgs_cli.synth.defaults",
@@ -19,8 +19,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str):
-    mod = _EXPORTS.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(import_module(mod), name)
+__getattr__ = lazy_exports(__name__, _EXPORTS)
