@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from phgs_cli.gaussians import SH_C0
 from phgs_cli.io.camera import Camera
+from phgs_cli.raster import render_image
 from phgs_cli.synth.backbone import BackboneStyle
 from phgs_cli.synth.rgbd import (
     depth_normals,
     fill_depth,
     load_7scenes_frame,
     load_slambook_clip,
+    move_gaussians,
     pose_from_quaternion,
     relative_world_to_camera,
     rgbd_gaussians,
@@ -214,3 +218,44 @@ def test_slambook_poses_are_camera_to_world(shared_data):
     w2c = relative_world_to_camera(c2w0, c2w1)
     assert _depth_residual(d0, d1, k, w2c) < 0.25
     assert _depth_residual(d0, d1, k, np.linalg.inv(w2c)) > 0.5
+
+
+def _rotation(axis, angle) -> np.ndarray:
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
+
+
+@pytest.mark.parametrize("angle", [0.4, 3.0])  # 3.0: the quaternion's w is near zero
+def test_a_moved_set_renders_at_the_moved_camera_what_it_rendered_before(angle):
+    rng = np.random.default_rng(3)
+    cam = Camera(24, 16, 20.0, 20.0, 12.0, 8.0)
+    image = rng.uniform(0.1, 0.9, (16, 24, 3))
+    depth = rng.uniform(1.5, 2.5, (16, 24))
+    gs = rgbd_gaussians(image, depth, cam, rng, pad=2)
+    # Strong view-dependent colour, so a band-1 rotation error shows in the render.
+    gs = dataclasses.replace(gs, sh_rest=rng.normal(0, 0.5, gs.sh_rest.shape).astype(np.float32))
+    motion = np.eye(4)
+    motion[:3, :3], motion[:3, 3] = _rotation([1, -2, 0.5], angle), [0.3, -1.0, 2.0]
+    view = np.eye(4)  # a camera off the set's origin, so directions differ from pixel to pixel
+    view[:3, :3], view[:3, 3] = _rotation([0, 1, 0], 0.15), [0.1, 0.05, 0.2]
+    before = render_image(gs, dataclasses.replace(cam, world_to_camera=view))
+    moved = move_gaussians(gs, motion)
+    after = render_image(
+        moved, dataclasses.replace(cam, world_to_camera=view @ np.linalg.inv(motion))
+    )
+    assert before.std() > 0.05  # the camera sees the set
+    assert np.abs(after - before).max() < 2e-3
+    assert np.allclose(
+        np.linalg.norm(moved.quats, axis=1), np.linalg.norm(gs.quats, axis=1), rtol=1e-5
+    )
+    assert np.array_equal(moved.sh_dc, gs.sh_dc) and np.array_equal(moved.log_scales, gs.log_scales)
+
+
+def test_move_gaussians_refuses_bands_it_cannot_turn():
+    gs = rgbd_gaussians(
+        np.full((8, 12, 3), 0.5), np.full((8, 12), 2.0), CAM, np.random.default_rng(0)
+    )
+    gs = dataclasses.replace(gs, sh_rest=np.zeros((len(gs), 8, 3), np.float32))
+    with pytest.raises(ValueError, match="SH degree 0 or 1, not 2"):
+        move_gaussians(gs, np.eye(4))

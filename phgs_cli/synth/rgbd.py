@@ -11,6 +11,7 @@ SH degree 1 with a small view-dependent noise.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -281,3 +282,64 @@ def _two_layers(z0, colour0, inside, normal, dirs, fx, rng, style, sh_degree) ->
     if not sh_degree:
         params["sh_rest"] = params["sh_rest"][:, :0]
     return GaussianSet(**params)
+
+
+def _matrix_quaternion(r: np.ndarray) -> np.ndarray:
+    """[4] w-first unit quaternion of the [3, 3] rotation ``r`` (Shepperd: the largest of w, x,
+    y, z is found first, so no square root of a near-zero number sets the others)."""
+    t = np.trace(r)
+    i = int(np.argmax([t, r[0, 0], r[1, 1], r[2, 2]]))
+    if i == 0:
+        s = 2.0 * np.sqrt(1.0 + t)
+        q = [s / 4, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+    elif i == 1:
+        s = 2.0 * np.sqrt(1.0 + 2 * r[0, 0] - t)
+        q = [(r[2, 1] - r[1, 2]) / s, s / 4, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
+    elif i == 2:
+        s = 2.0 * np.sqrt(1.0 + 2 * r[1, 1] - t)
+        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, s / 4, (r[1, 2] + r[2, 1]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + 2 * r[2, 2] - t)
+        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4]
+    return np.array(q) / np.linalg.norm(q)
+
+
+def move_gaussians(gs: GaussianSet, transform: np.ndarray) -> GaussianSet:
+    """The set carried by a rigid motion: what it renders at a camera, the moved set renders
+    at the moved camera (``world_to_camera @ inv(transform)``), view-dependent colour included.
+
+    Used to put several frames' grids, each made in its own camera's frame, in one frame.
+
+    Args:
+        gs: the set, SH degree 0 or 1.
+        transform: [4, 4] rotation and translation from the set's frame to the new one.
+
+    Returns:
+        The moved set (float32 parameters; scales, opacities and colours unchanged).
+
+    Raises:
+        ValueError: SH degree above 1 (its bands would need Wigner matrices, unused here).
+    """
+    if gs.sh_degree > 1:
+        raise ValueError(f"move_gaussians handles SH degree 0 or 1, not {gs.sh_degree}")
+    rot, shift = np.asarray(transform[:3, :3], float), np.asarray(transform[:3, 3], float)
+    means = gs.means.astype(np.float64) @ rot.T + shift
+    # Hamilton product q_rot * q: the Gaussian's axes turned by the motion.
+    w1, v1 = (a := _matrix_quaternion(rot))[0], a[1:]
+    q = gs.quats.astype(np.float64)
+    w2, v2 = q[:, :1], q[:, 1:]
+    quats = np.concatenate([w1 * w2 - v2 @ v1[:, None], w1 * v2 + w2 * v1 + np.cross(v1, v2)], 1)
+    sh_rest = gs.sh_rest
+    if gs.sh_degree == 1:
+        # Band 1 is C1 * (-y, z, -x) . coefficients: per channel the vector (-c2, -c0, c1)
+        # dotted with the view direction, which must turn with the directions.
+        c = gs.sh_rest.astype(np.float64)
+        v = np.stack([-c[:, 2], -c[:, 0], c[:, 1]], axis=1)  # [N, xyz, rgb]
+        v = np.einsum("ij,njc->nic", rot, v)
+        sh_rest = np.stack([-v[:, 1], v[:, 2], -v[:, 0]], axis=1)
+    return replace(
+        gs,
+        means=means.astype(np.float32),
+        quats=quats.astype(np.float32),
+        sh_rest=np.asarray(sh_rest, dtype=np.float32),
+    )
