@@ -5,7 +5,9 @@ through
 
 - ``phgs compact --keep R`` (the CLI with its defaults, plus any ``--config NAME=ARGS``; the
   token ``--no-image`` in ARGS leaves ``--image`` out, so the fit matches the dense file's
-  render at the source camera: the image-free mode),
+  render at the source camera: the image-free mode). A scene folder with ``views.json``
+  (``make_rgbd_scenes.py --views K``) runs with ``--views views.json``, or with
+  ``--no-image`` with one ``--camera`` per source view (the dense renders there),
 - ``splat-transform -g cpu dense.ply -d P%`` (3.10.2, installed with npm into a cache folder),
 
 and each output is scored at the scene's target views (PSNR / SSIM, 5% border crop) and at
@@ -101,11 +103,36 @@ def score(gs, views, src, eps2d: float) -> dict:
 NO_IMAGE = "--no-image"  # a config token, not a phgs option: run without --image
 
 
+def source_view_args(scene: Path, with_images: bool) -> list[str]:
+    """phgs's source-view flags for a scene folder.
+
+    A folder with ``views.json`` (several source views) gives ``--views``; without images,
+    one ``--camera`` per entry instead, so the fit matches the dense renders at every source
+    camera. Other folders give ``--image source.png --camera camera.json`` (no ``--image``
+    without images).
+
+    Raises:
+        ValueError: a views file entry whose camera is not a file (no ``--camera`` for it).
+    """
+    views = scene / "views.json"
+    if not views.is_file():
+        image = ["--image", str(scene / "source.png")] if with_images else []
+        return [*image, "--camera", str(scene / "camera.json")]
+    if with_images:
+        return ["--views", str(views)]
+    entries = json.loads(views.read_text())
+    entries = entries["views"] if isinstance(entries, dict) else entries
+    args = []
+    for n, e in enumerate(entries):
+        if not isinstance(e.get("camera"), str):
+            raise ValueError(f"{views}: entry {n}: the camera is not a file name")
+        args += ["--camera", str(scene / e["camera"])]
+    return args
+
+
 def phgs_cmd(scene: Path, ratio: float, out: Path, extra: list[str]) -> list[str]:
     cmd = [sys.executable, "-m", "phgs_cli", "compact", str(scene / "dense.ply")]
-    if NO_IMAGE not in extra:
-        cmd += ["--image", str(scene / "source.png")]
-    cmd += ["--camera", str(scene / "camera.json")]
+    cmd += source_view_args(scene, with_images=NO_IMAGE not in extra)
     extra = [a for a in extra if a != NO_IMAGE]
     return cmd + ["--keep", str(ratio), "-o", str(out), "--quiet", "--force", *extra]
 
