@@ -51,12 +51,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera, save_camera
 from phgs_cli.io.ply import write_gaussians
 from phgs_cli.raster import DEFAULT_EPS2D, SHARP_EPS2D
 from phgs_cli.synth.fit import fit_gaussians
-from phgs_cli.synth.generate import quantise, write_manifest, write_png
+from phgs_cli.synth.generate import concat_gaussians, quantise, write_manifest, write_png
 from phgs_cli.synth.rgbd import (
     load_7scenes_frame,
     load_slambook_clip,
@@ -131,14 +130,6 @@ def write_targets(d: Path, src: Camera, frames, images, origin: int, targets: li
         write_png(d / "targets" / f"{n:02d}.png", images[j])
         tgt = dataclasses.replace(src, world_to_camera=w2c)
         save_camera(tgt, d / "targets" / f"{n:02d}.json")
-
-
-def concat_gaussians(sets: list[GaussianSet]) -> GaussianSet:
-    """One set holding ``sets`` in order (each with the same SH degree, no extra properties)."""
-    arrays = [g.param_arrays() for g in sets]
-    return dataclasses.replace(
-        sets[0], **{k: np.concatenate([a[k] for a in arrays]) for k in arrays[0]}
-    )
 
 
 def multi_view_scenes(args, labels, frames, images, depths, src: Camera) -> list[str]:

@@ -326,3 +326,65 @@ def test_every_seed_lays_out_a_scene():
     for seed in seeds:
         scene = random_scene(rng_streams(seed)["scene"])
         assert len(scene.primitives) > 1, seed
+
+
+@pytest.fixture(scope="module")
+def two_view_scene(tmp_path_factory):
+    out = tmp_path_factory.mktemp("twoview")
+    meta = generate_scene(out, 20000, "flash3d", (48, 64), views=2)
+    return out, meta
+
+
+def test_two_view_scene_keeps_the_source_grid_and_lists_its_views(small_scene, two_view_scene):
+    out, meta = two_view_scene
+    one = read_gaussians(small_scene[0] / "dense.ply")
+    both = read_gaussians(out / "dense.ply")
+    assert len(both) == 2 * len(one) == 2 * meta["views"]["gaussians_per_view"]
+    # The source's grid comes first, exactly the single-view scene's.
+    assert np.array_equal(both.means[: len(one)], one.means)
+    assert np.array_equal(both.sh_dc[: len(one)], one.sh_dc)
+    doc = json.loads((out / "views.json").read_text())
+    assert doc["views"] == [
+        {"image": "source.png", "camera": "camera.json"},
+        {"image": "views/01.png", "camera": "views/01.json"},
+    ]
+    c2w = np.linalg.inv(load_camera(out / "views" / "01.json").world_to_camera)
+    assert np.allclose(c2w[:3, :3], np.eye(3))
+    step = meta["views"]["baseline_m"]
+    assert abs(step) > 0.05 and np.allclose(c2w[:3, 3], [step, 0, 0], atol=1e-4)
+    assert (out / "targets" / "00.png").read_bytes() == (
+        small_scene[0] / "targets" / "00.png"
+    ).read_bytes()
+
+
+def test_second_view_grid_is_in_the_shared_world_frame(two_view_scene):
+    import cv2
+
+    from phgs_cli.evaluate.metrics import psnr
+    from phgs_cli.raster import gaussian_tensors, rasterize
+
+    out, meta = two_view_scene
+    gs = read_gaussians(out / "dense.ply")
+    n = meta["views"]["gaussians_per_view"]
+    second = gs.subset(np.arange(n, 2 * n))
+    cam2 = load_camera(out / "views" / "01.json")
+    # Layer 0 of the second grid lies on the second camera's padded pixel rays, in world units.
+    gh, gw = 48 + 64, 64 + 64
+    u, v, _ = cam2.project(second.means[: gh * gw].astype(np.float64))
+    jj, ii = np.meshgrid(np.arange(gw) + 0.5 - 32, np.arange(gh) + 0.5 - 32)
+    np.testing.assert_allclose(u, jj.ravel(), atol=1e-3)
+    np.testing.assert_allclose(v, ii.ravel(), atol=1e-3)
+    img2 = cv2.cvtColor(cv2.imread(str(out / "views" / "01.png")), cv2.COLOR_BGR2RGB) / 255.0
+    p = gaussian_tensors(second)
+
+    def render(cam):
+        return (
+            rasterize(p["means"], p["quats"], p["log_scales"], p["opacity_logits"], p["sh"], cam)
+            .image.clamp(0, 1)
+            .numpy()
+        )
+
+    at_cam2 = psnr(render(cam2), img2)
+    # Grids left in their own camera's frame would render the view at the source camera.
+    at_source = psnr(render(load_camera(out / "camera.json")), img2)
+    assert at_cam2 > 22.0 and at_cam2 > at_source + 5.0

@@ -69,6 +69,15 @@ def synth(
             f"(0: none, much faster, blurrier). Default {DEFAULT_FIT_STEPS}.",
         ),
     ] = None,
+    views: Annotated[
+        int,
+        typer.Option(
+            "--views",
+            help="Context views the backbone ran from: above 1, each view's grid (the source "
+            "moved sideways by a tenth of its median depth per view) concatenated in one "
+            "world frame, plus views.json (flash3d preset, preset family).",
+        ),
+    ] = 1,
     force: ForceOpt = False,
     json_out: JsonOpt = False,
     quiet: QuietOpt = False,
@@ -91,6 +100,10 @@ def synth(
         )
     if scenes < 1:
         raise UsageError("--scenes must be at least 1")
+    if views < 1:
+        raise UsageError("--views must be at least 1")
+    if views > 1 and (preset != "flash3d" or family != "preset"):
+        raise UsageError("--views above 1 needs --preset flash3d and --family preset")
     if targets < 1:
         raise UsageError("--targets must be at least 1")
     hw = _parse_size(size)
@@ -131,10 +144,13 @@ def synth(
             markup=False,
         )
 
+    info = {"split": split, "fit_steps": steps, "family": family}
+    if views > 1:
+        info["views"] = views
     metas = generate_split(
         out_dir, seeds, preset=preset, size=hw,
-        info={"split": split, "fit_steps": steps, "family": family}, progress=progress,
-        n_targets=targets, fit_steps=steps, family=family, force=True,
+        info=info, progress=progress,
+        n_targets=targets, fit_steps=steps, family=family, views=views, force=True,
     )  # fmt: skip
     manifest = out_dir / "manifest.json"
     doc = {"out_dir": str(out_dir), "manifest": str(manifest), "scenes": metas}

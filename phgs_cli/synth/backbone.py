@@ -17,7 +17,8 @@ What a trained backbone's output looks like, and what this simulation reproduces
   (:mod:`phgs_cli.synth.fit`) then sharpens colours and opacities against that overlap.
 - SH degree 1 coefficients carry a small view-dependent noise.
 
-The output is in the source camera's frame, layer-major ``(k, h, w)`` order.
+The output is in the world frame (the source camera's, which sits at its origin), layer-major
+``(k, h, w)`` order.
 """
 
 from __future__ import annotations
@@ -169,10 +170,17 @@ def layer_noise(rng, m, style, sh_std):
     return rot, foot, rng.normal(0, sh_std, (m, 3, 3))
 
 
-def layer_params(noise, z, dirs, normal, colour, opacity, scale_factor, style, fx):
-    """Gaussian parameters for one layer of M cells, given its :func:`layer_noise`."""
+def layer_params(noise, z, dirs, normal, colour, opacity, scale_factor, style, fx, origin=None):
+    """Gaussian parameters for one layer of M cells, given its :func:`layer_noise`.
+
+    ``origin`` is the camera centre the rays leave from (none: the world origin, where a
+    scene's source camera sits).
+    """
     rot_noise, foot_noise, sh_rest = noise
     means = dirs * z[:, None]
+    if origin is not None:
+        # A context view away from the source: its Gaussians still go in the world frame.
+        means = means + origin
     frames, cos = surfel_frames(normal, dirs)
     frames = _axis_angle_matrices(rot_noise) @ frames
     foot = z / fx * scale_factor * np.exp(foot_noise)
@@ -205,8 +213,9 @@ def simulate_grid(
 
     Args:
         scene: the scene.
-        camera: source camera (world origin).
-        image: [H, W, 3] source image in ``[0, 1]`` (what the backbone saw).
+        camera: the view's camera (the source sits at the world origin; another context view
+            anywhere in the world).
+        image: [H, W, 3] the view's image in ``[0, 1]`` (what the backbone saw).
         rng: generator.
         us, vs: [gh * gw] image coordinates of the cell centres, row-major.
         grid: ``(gh, gw)``.
@@ -220,6 +229,8 @@ def simulate_grid(
     gh, gw = grid
     h, w = camera.height, camera.width
     o, dirs = camera_rays(camera, us, vs)
+    # The source camera sits at the world origin: adding nothing keeps its output bit for bit.
+    origin = None if not np.any(o) else o
     first = cast(scene, o, dirs)
     z_true = np.where(first.valid, first.t, 100.0)
     seed = int(rng.integers(0, 2**31 - 1))
@@ -298,9 +309,19 @@ def simulate_grid(
             style.scale_factor1,
             style,
             fx,
+            origin,
         )
         l0 = layer_params(
-            noise0, z0, dirs, first.normal, colour0, opacity0, style.scale_factor0, style, fx
+            noise0,
+            z0,
+            dirs,
+            first.normal,
+            colour0,
+            opacity0,
+            style.scale_factor0,
+            style,
+            fx,
+            origin,
         )
         l1 = job1.result()
     params = {}

@@ -9,11 +9,23 @@ A scene folder holds::
     targets/NN.json   their cameras (world-to-camera = source-to-target)
     meta.json         seed, preset, grid, frame offsets, timings
 
+Several context views (``views=K``, ``K > 1``, Flash3D preset): view ``m`` is the source
+camera moved ``m`` baselines sideways (``BASELINE_FRACTION`` of the source view's median depth,
+to the right, or to the left where the room has no space), each view gets its own simulated
+backbone grid and brief fit (as the source's, its nearby fit views placed along the target
+trajectory from that view), and ``dense.ply`` is the K grids concatenated in the world frame,
+source first. As ``benchmarks/make_rgbd_scenes.py --views K`` writes them:
+
+    views.json        the K photos and cameras (``phgs compact --views``'s format)
+    views/NN.png      context view NN (1 to K - 1; the source is view 0)
+    views/NN.json     its camera
+
 Everything is a deterministic function of the seed, preset, size and options.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -24,7 +36,8 @@ import cv2
 import numpy as np
 
 from phgs_cli.errors import OutputError
-from phgs_cli.io.camera import save_camera
+from phgs_cli.gaussians import GaussianSet
+from phgs_cli.io.camera import Camera, save_camera
 from phgs_cli.io.ply import write_gaussians
 from phgs_cli.raster import DEFAULT_EPS2D, SHARP_EPS2D
 from phgs_cli.synth.backbone import BackboneStyle, simulate_flash3d, simulate_sharp
@@ -37,12 +50,15 @@ from phgs_cli.synth.defaults import (
     PRESETS,
 )
 from phgs_cli.synth.families import DRAWN_FAMILIES, FAMILIES, apply_family, draw_family
-from phgs_cli.synth.raycast import prepare, render_view
+from phgs_cli.synth.raycast import camera_rays, cast, prepare, render_view
 from phgs_cli.synth.scene import ROOM_PRESET, ROOM_WIDE, random_scene
 from phgs_cli.synth.splits import split_of
 
 FLASH3D_PAD = 32
 GENERATOR_VERSION = 3
+# Sideways step between context views / median source depth: about a two-view backbone's
+# stereo baseline at walking-pace frame gaps, a few times the fit views' motion.
+BASELINE_FRACTION = 0.1
 
 
 def _workers() -> int:
@@ -72,7 +88,8 @@ def rng_streams(seed: int) -> dict[str, np.random.Generator]:
     # Independent streams: changing how many numbers one stage draws leaves the others alone.
     # "family" came last: spawned children depend on their index only, so the others kept
     # their streams.
-    names = ("scene", "cameras", "backbone", "fit", "family")
+    # "views" (the extra context views' backbones) came after "family" for the same reason.
+    names = ("scene", "cameras", "backbone", "fit", "family", "views")
     kids = np.random.SeedSequence([seed, 0x50484753]).spawn(len(names))
     return {n: np.random.default_rng(k) for n, k in zip(names, kids, strict=True)}
 
@@ -86,6 +103,44 @@ def fit_view_frames(target_frames: list[int], n: int = 2) -> list[int]:
     return out
 
 
+def concat_gaussians(sets: list[GaussianSet]) -> GaussianSet:
+    """One set holding ``sets`` in order (each with the same SH degree, no extra properties)."""
+    arrays = [g.param_arrays() for g in sets]
+    return dataclasses.replace(
+        sets[0], **{k: np.concatenate([a[k] for a in arrays]) for k in arrays[0]}
+    )
+
+
+def median_depth(scene, camera: Camera, n: int = 24) -> float:
+    """Median depth of the surfaces an ``n x n`` grid of rays through ``camera`` hits."""
+    us, vs = np.meshgrid(
+        (np.arange(n) + 0.5) * camera.width / n, (np.arange(n) + 0.5) * camera.height / n
+    )
+    o, dirs = camera_rays(camera, us.ravel(), vs.ravel())
+    hit = cast(scene, o, dirs)
+    return float(np.median(hit.t[hit.valid])) if hit.valid.any() else 1.0
+
+
+def context_poses(scene, src: Camera, k: int) -> tuple[list[np.ndarray], float]:
+    """Camera-to-world poses of context views 1 to ``k - 1`` and the baseline (m).
+
+    View ``m`` is ``m`` baselines along the source camera's x axis, to the right where the
+    path there is free space, else to the left, else at half the baseline (a cramped room).
+    """
+    base = BASELINE_FRACTION * median_depth(scene, src)
+    for step in (base, -base, base / 2, -base / 2):
+        path = np.zeros((8 * (k - 1), 3))
+        path[:, 0] = np.linspace(0, step * (k - 1), len(path))
+        if scene.free_space(path).all():
+            break
+    poses = []
+    for m in range(1, k):
+        c2w = np.eye(4)
+        c2w[0, 3] = step * m
+        poses.append(c2w)
+    return poses, float(step)
+
+
 def generate_scene(
     out_dir: str | Path,
     seed: int,
@@ -97,6 +152,7 @@ def generate_scene(
     supersample: int = 2,
     style: BackboneStyle | None = None,
     family: str = "preset",
+    views: int = 1,
     force: bool = False,
 ) -> dict:
     """Generate one scene folder.
@@ -114,6 +170,8 @@ def generate_scene(
         family: ``preset`` (the preset's backbone, ``style``), ``varied`` (style, SH degree,
             fit and row order drawn from the seed: :mod:`phgs_cli.synth.families`; Flash3D
             preset only) or ``wide`` (as ``varied``, the room drawn from wider ranges).
+        views: context views the backbone ran from (module docstring; above 1: Flash3D
+            preset and ``preset`` family only). One view writes what it always wrote.
         force: overwrite an existing scene.
 
     Returns:
@@ -135,6 +193,11 @@ def generate_scene(
         raise ValueError(f"unknown family {family!r}; expected one of {', '.join(FAMILIES)}")
     if family in DRAWN_FAMILIES and preset != "flash3d":
         raise ValueError(f"the {family} family simulates Flash3D-layout files only")
+    if views < 1:
+        raise ValueError(f"views must be at least 1, not {views}")
+    if views > 1 and (preset != "flash3d" or family != "preset"):
+        # A SHARP-layout file holds one grid; the drawn families reorder one grid's rows.
+        raise ValueError("several context views need the flash3d preset and preset family")
     style = style or BackboneStyle()
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
@@ -217,18 +280,26 @@ def generate_scene(
         from phgs_cli.synth.fit import fit_gaussians
 
         t = time.perf_counter()
-        views = [(src, src_img)]
-        views += [(cam, img) for cam, (img, _) in zip(extra_cams, extra_done, strict=True)]
+        fit_views = [(src, src_img)]
+        fit_views += [(cam, img) for cam, (img, _) in zip(extra_cams, extra_done, strict=True)]
         timings["raycast_fit_views"] = sum(dt for _, dt in extra_done)
         gs, fit_info = fit_gaussians(
             gs,
-            views,
+            fit_views,
             steps=fit_steps,
             rng=rng["fit"],
             eps2d=SHARP_EPS2D if preset == "sharp" else DEFAULT_EPS2D,
         )
         fit_info["extra_view_frames"] = extra_frames
         timings["fit"] = time.perf_counter() - t
+
+    views_info = None
+    if views > 1:
+        t = time.perf_counter()
+        gs, views_info = _context_views(
+            out, scene, src, gs, traj, frames, views, rng["views"], style, fit_steps, supersample
+        )
+        timings["context_views"] = time.perf_counter() - t
 
     if draw is not None:
         gs = apply_family(gs, draw, rng["family"])
@@ -257,11 +328,49 @@ def generate_scene(
         },
         "scene": scene.info,
         "fit": fit_info,
+        **({"views": views_info} if views_info else {}),
         "family": family if draw is None else {"name": family, **draw.info()},
         "timings_s": {k: round(v, 4) for k, v in timings.items()},
     }
     (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     return meta
+
+
+def _context_views(out, scene, src, gs, traj, frames, k, rng, style, fit_steps, supersample):
+    """Context views 1 to ``k - 1``: images, cameras, fitted grids; returns the concatenated
+    set (``gs``, the source's, first) and the meta's ``views`` entry. Writes ``views/`` and
+    ``views.json``."""
+    poses, step = context_poses(scene, src, k)
+    (out / "views").mkdir(exist_ok=True)
+    sets, fits = [gs], []
+    entries = [{"image": "source.png", "camera": "camera.json"}]
+    extra_frames = fit_view_frames(frames) if fit_steps > 0 else []
+    for m, c2w in enumerate(poses, start=1):
+        cam = camera_at(src, c2w)
+        img = quantise(render_view(scene, cam, supersample)[0])
+        write_png(out / "views" / f"{m:02d}.png", img)
+        save_camera(cam, out / "views" / f"{m:02d}.json")
+        entries.append({"image": f"views/{m:02d}.png", "camera": f"views/{m:02d}.json"})
+        g = simulate_flash3d(scene, cam, img, rng, FLASH3D_PAD, style)
+        if fit_steps > 0:
+            from phgs_cli.synth.fit import fit_gaussians
+
+            # The view's own nearby views: the trajectory's motion, started from this view.
+            near = [camera_at(src, c2w @ traj.pose(f)) for f in extra_frames]
+            fit_views = [(cam, img)]
+            fit_views += [(c, quantise(render_view(scene, c, supersample)[0])) for c in near]
+            g, fit = fit_gaussians(g, fit_views, steps=fit_steps, eps2d=DEFAULT_EPS2D)
+            fits.append(fit)
+        sets.append(g)
+    (out / "views.json").write_text(json.dumps({"views": entries}, indent=2) + "\n")
+    info = {
+        "count": k,
+        "baseline_m": round(step, 4),
+        "baseline_fraction": BASELINE_FRACTION,
+        "gaussians_per_view": len(gs),
+        "fit": fits,
+    }
+    return concat_gaussians(sets), info
 
 
 def scene_name(split: str | None, seed: int) -> str:
