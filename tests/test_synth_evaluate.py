@@ -12,7 +12,7 @@ from phgs_cli.evaluate import evaluate, evaluate_many, lpips_status
 from phgs_cli.gaussians import SH_C0, GaussianSet
 from phgs_cli.io.camera import Camera, save_camera
 from phgs_cli.io.image import save_image
-from phgs_cli.io.ply import write_gaussians
+from phgs_cli.io.ply import read_gaussians, write_gaussians
 from phgs_cli.raster import render_image as render
 
 CAM = Camera(48, 32, 40.0, 40.0, 24.0, 16.0)
@@ -126,6 +126,20 @@ def test_cli_synth_then_eval(tmp_path, capsys):
     assert code == 0 and "PSNR" in capsys.readouterr().err
 
 
+def test_cli_synth_views_writes_views_json_for_compact(tmp_path, capsys):
+    out = tmp_path / "two"
+    args = ["synth", str(out), "--split", "test", "--size", "32x48", "--fit-steps", "0"]
+    assert main([*args, "--views", "2", "--targets", "2", "--quiet"]) == 0
+    scene = out / "test_20000"
+    doc = json.loads((scene / "views.json").read_text())
+    assert [v["image"] for v in doc["views"]] == ["source.png", "views/01.png"]
+    assert json.loads((out / "manifest.json").read_text())["views"] == 2
+    code = main(["compact", str(scene / "dense.ply"), "--keep", "0.25", "--views",
+                 str(scene / "views.json"), "-o", str(tmp_path / "c.ply"), "--quiet"])  # fmt: skip
+    assert code == 0
+    assert len(read_gaussians(tmp_path / "c.ply")) == len(read_gaussians(scene / "dense.ply")) // 4
+
+
 def test_cli_rejects_bad_size(tmp_path, capsys):
     assert main(["synth", str(tmp_path), "--size", "big"]) == 2
 
@@ -141,6 +155,15 @@ def test_cli_rejects_bad_size(tmp_path, capsys):
         (
             ["--family", "varied", "--preset", "sharp"],
             "--family varied simulates Flash3D-layout files only (--preset flash3d)",
+        ),
+        (["--views", "0"], "--views must be at least 1"),
+        (
+            ["--views", "2", "--preset", "sharp"],
+            "--views above 1 needs --preset flash3d and --family preset",
+        ),
+        (
+            ["--views", "2", "--family", "varied"],
+            "--views above 1 needs --preset flash3d and --family preset",
         ),
     ],
 )
