@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import shlex
 import subprocess
 import sys
@@ -34,8 +33,8 @@ from phgs_cli.io.camera import Camera
 from phgs_cli.io.ply import read_gaussians
 from phgs_cli.raster import default_eps2d
 from phgs_cli.raster import render_image as render
-from phgs_cli.views import derive_views, look_at
-from phgs_cli.views.derived import ORBIT_FOV_DEG, principal_frame
+from phgs_cli.views import derive_views
+from phgs_cli.views.derived import orbit_cameras, principal_frame
 
 ST_VERSION = "3.10.2"
 # The held-out spiral is turned by this angle from the fitted one, so no camera coincides.
@@ -50,20 +49,8 @@ def heldout_cameras(means: np.ndarray, n: int, size: int) -> list[Camera]:
     dist = np.linalg.norm(pts - centre, axis=1)
     radius = float(np.percentile(dist, 95))
     axes = principal_frame(pts[dist <= radius], centre)
-    half = math.radians(ORBIT_FOV_DEG / 2)
-    f = size / 2 / math.tan(half)
-    distance = radius / math.sin(half) * 1.05
-    up, e1, e2 = axes[:, 2], axes[:, 0], axes[:, 1]
-    golden = math.pi * (3.0 - math.sqrt(5.0))
-    cams = []
-    for k in range(n):
-        h = 0.9 * (1.0 - (2 * k + 1) / n)  # away from the poles, where an orbit rarely looks
-        ring = math.sqrt(max(0.0, 1.0 - h * h))
-        a = k * golden + TURN
-        d = h * up + ring * (math.cos(a) * e1 + math.sin(a) * e2)
-        w2c = look_at(centre + distance * d, centre, up)
-        cams.append(Camera(size, size, f, f, size / 2, size / 2, w2c))
-    return cams
+    # Away from the poles (spread 0.9), where an orbit rarely looks.
+    return orbit_cameras(centre, radius, axes, n, size, turn=TURN, spread=0.9)[0]
 
 
 def timed(cmd: list[str]) -> float:

@@ -51,11 +51,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from phgs_cli.gaussians import concatenate
 from phgs_cli.io.camera import Camera, save_camera
 from phgs_cli.io.ply import write_gaussians
 from phgs_cli.raster import DEFAULT_EPS2D, SHARP_EPS2D
 from phgs_cli.synth.fit import fit_gaussians
-from phgs_cli.synth.generate import concat_gaussians, quantise, write_manifest, write_png
+from phgs_cli.synth.generate import quantise, write_manifest, write_png
 from phgs_cli.synth.rgbd import (
     load_7scenes_frame,
     load_slambook_clip,
@@ -168,7 +169,7 @@ def multi_view_scenes(args, labels, frames, images, depths, src: Camera) -> list
                 dataclasses.replace(src, world_to_camera=w2c), d / "views" / f"{m:02d}.json"
             )
             entries.append({"image": f"views/{m:02d}.png", "camera": f"views/{m:02d}.json"})
-        gs = concat_gaussians(sets)
+        gs = concatenate(sets)
         write_gaussians(gs, d / "dense.ply")
         (d / "views.json").write_text(json.dumps({"views": entries}, indent=2) + "\n")
         write_targets(d, src, frames, images, s, targets)

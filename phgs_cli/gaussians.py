@@ -191,6 +191,18 @@ class GaussianSet:
         )
 
 
+def concatenate(sets: list[GaussianSet]) -> GaussianSet:
+    """One set holding ``sets`` in order (the same SH degree each); the per-vertex extras
+    that every set has are concatenated too, the others dropped."""
+    arrays = [g.param_arrays() for g in sets]
+    shared = [k for k in sets[0].extra if all(k in g.extra for g in sets)]
+    return replace(
+        sets[0],
+        **{k: np.concatenate([a[k] for a in arrays]) for k in arrays[0]},
+        extra={k: np.concatenate([g.extra[k] for g in sets]) for k in shared},
+    )
+
+
 def check_valid(gs: GaussianSet, path: str, drop_invalid: bool) -> tuple[GaussianSet, int]:
     """Refuse (or drop, with ``drop_invalid``) Gaussians with NaN/Inf parameters or a scale
     that overflows float32 (:meth:`GaussianSet.invalid_mask`)."""

@@ -25,7 +25,6 @@ Everything is a deterministic function of the seed, preset, size and options.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import time
@@ -36,7 +35,7 @@ import cv2
 import numpy as np
 
 from phgs_cli.errors import OutputError
-from phgs_cli.gaussians import GaussianSet
+from phgs_cli.gaussians import concatenate
 from phgs_cli.io.camera import Camera, save_camera
 from phgs_cli.io.ply import write_gaussians
 from phgs_cli.raster import DEFAULT_EPS2D, SHARP_EPS2D
@@ -101,14 +100,6 @@ def fit_view_frames(target_frames: list[int], n: int = 2) -> list[int]:
         if f not in target_frames and len(out) < n:
             out.append(f)
     return out
-
-
-def concat_gaussians(sets: list[GaussianSet]) -> GaussianSet:
-    """One set holding ``sets`` in order (each with the same SH degree, no extra properties)."""
-    arrays = [g.param_arrays() for g in sets]
-    return dataclasses.replace(
-        sets[0], **{k: np.concatenate([a[k] for a in arrays]) for k in arrays[0]}
-    )
 
 
 def median_depth(scene, camera: Camera, n: int = 24) -> float:
@@ -370,7 +361,7 @@ def _context_views(out, scene, src, gs, traj, frames, k, rng, style, fit_steps, 
         "gaussians_per_view": len(gs),
         "fit": fits,
     }
-    return concat_gaussians(sets), info
+    return concatenate(sets), info
 
 
 def scene_name(split: str | None, seed: int) -> str:

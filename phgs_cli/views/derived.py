@@ -276,6 +276,47 @@ def _origin_camera(pts: np.ndarray, size: int) -> Camera | None:
     return Camera(w, h, f, f, w / 2, h / 2)
 
 
+def orbit_cameras(
+    centre: np.ndarray,
+    radius: float,
+    axes: np.ndarray,
+    n: int,
+    size: int,
+    *,
+    turn: float = 0.0,
+    spread: float = 1.0,
+) -> tuple[list[Camera], float]:
+    """``n`` square cameras on a golden-angle spiral around ``centre``, each looking at it.
+
+    They sit where a ``ORBIT_FOV_DEG`` field of view holds the sphere of ``radius`` (5% to
+    spare), ``axes[:, 2]`` up.
+
+    Args:
+        centre: [3] the point looked at. radius: the sphere to hold.
+        axes: [3, 3] the set's frame (:func:`principal_frame`), one axis per column.
+        n: how many. size: their side, in pixels.
+        turn: radians added to every camera's azimuth (another spiral, none in common).
+        spread: the share of the heights between the poles that the spiral covers.
+
+    Returns:
+        The cameras and their distance from ``centre``.
+    """
+    half = math.radians(ORBIT_FOV_DEG / 2)
+    f = size / 2 / math.tan(half)
+    distance = radius / math.sin(half) * 1.05
+    up, e1, e2 = axes[:, 2], axes[:, 0], axes[:, 1]
+    golden = math.pi * (3.0 - math.sqrt(5.0))
+    cams = []
+    for k in range(n):
+        h = spread * (1.0 - (2 * k + 1) / n)
+        ring = math.sqrt(max(0.0, 1.0 - h * h))
+        a = k * golden + turn
+        d = h * up + ring * (math.cos(a) * e1 + math.sin(a) * e2)
+        w2c = look_at(centre + distance * d, centre, up)
+        cams.append(Camera(size, size, f, f, size / 2, size / 2, w2c))
+    return cams, distance
+
+
 def derive_views(means: np.ndarray, size: int = DEFAULT_SIZE) -> Views:
     """Source views for a set without cameras, by the rules of this module's docstring.
 
@@ -346,19 +387,10 @@ def derive_views(means: np.ndarray, size: int = DEFAULT_SIZE) -> Views:
             "every direction (a room)"
         )
         return Views(views, "inside", (note,))
-    half = math.radians(ORBIT_FOV_DEG / 2)
-    f = size / 2 / math.tan(half)
-    distance = radius / math.sin(half) * 1.05
-    up, e1, e2 = axes[:, 2], axes[:, 0], axes[:, 1]
-    golden = math.pi * (3.0 - math.sqrt(5.0))
-    views = []
-    for k in range(ORBIT_VIEWS):
-        h = 1.0 - (2 * k + 1) / ORBIT_VIEWS
-        ring = math.sqrt(max(0.0, 1.0 - h * h))
-        d = h * up + ring * (math.cos(k * golden) * e1 + math.sin(k * golden) * e2)
-        w2c = look_at(centre + distance * d, centre, up)
-        cam = Camera(size, size, f, f, size / 2, size / 2, w2c)
-        views.append(SourceView(cam, None, f"orbit view {k + 1}/{ORBIT_VIEWS}"))
+    cams, distance = orbit_cameras(centre, radius, axes, ORBIT_VIEWS, size)
+    views = [
+        SourceView(cam, None, f"orbit view {k + 1}/{ORBIT_VIEWS}") for k, cam in enumerate(cams)
+    ]
     note = (
         f"{ORBIT_VIEWS} cameras derived around the Gaussians' centre looking in, at {distance:.3g} "
         f"from it: some directions from the centre meet no Gaussians (an object)"
