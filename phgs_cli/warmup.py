@@ -140,31 +140,45 @@ def _tiny_scene():
 
 
 def compile_forward() -> None:
-    """Compile the render path: projection, binning, compositing, the visibility scan."""
+    """Compile the render path: projection, binning, compositing, the visibility scan.
+
+    The depth sort comes first: the other child needs it too, late, and loads it from the
+    cache instead of compiling it a second time.
+    """
+    import numpy as np
+
+    from phgs_cli.raster.tiles import depth_order
     from phgs_cli.raster.visibility import unseen_in
 
+    depth_order(np.ones(4, np.float32))
     gs, cam = _tiny_scene()
     unseen_in(gs, [cam], 0.3)
 
 
 def compile_backward() -> None:
     """Compile the fit's path (its fixed-geometry projection and the compositing's backward)
-    on arrays typed as the fit passes them; the forward compositing is the other child's."""
+    on arrays typed as the fit passes them; the forward compositing is the other child's.
+
+    The compositing's backward comes first, while the other child compiles the depth sort
+    that the fixed projection then loads from the cache.
+    """
     import numpy as np
 
     from phgs_cli.fit.adam import adam_range
     from phgs_cli.parallel import for_ranges
     from phgs_cli.raster import fixed
-    from phgs_cli.raster.numpy_api import Settings, backward_fixed, fixed_view, gaussian_arrays
+    from phgs_cli.raster.numpy_api import (
+        Settings,
+        backward_fixed,
+        fixed_view,
+        gaussian_arrays,
+        pixel_gradients,
+    )
 
     gs, cam = _tiny_scene()
     means, quats, log_scales, logits, sh = gaussian_arrays(gs)
     dc = sh[:, 0, :].copy()
-    s = Settings.make(cam, gs.sh_degree, 0.3, 0.01, 1e10)
-    fv = fixed_view(means, quats, sh, s)
     h, w, m = cam.height, cam.width, len(gs)
-    radii = np.empty((m, 2), np.int32)
-    fixed.project(fv, log_scales, logits, dc, np.empty((m, 16), np.float32), radii)
     tiles = ((w + 15) // 16) * ((h + 15) // 16)
     fwd = {
         "proj": np.zeros((m, 16), np.float32),
@@ -175,6 +189,11 @@ def compile_backward() -> None:
         "order": np.arange(m, dtype=np.int32),
         "radii": np.zeros((m, 2), np.int32),
     }
+    pixel_gradients(fwd, np.zeros((h, w, 3), np.float32), None, None, w, h)
+    s = Settings.make(cam, gs.sh_degree, 0.3, 0.01, 1e10)
+    fv = fixed_view(means, quats, sh, s)
+    radii = np.empty((m, 2), np.int32)
+    fixed.project(fv, log_scales, logits, dc, np.empty((m, 16), np.float32), radii)
     grads = backward_fixed(fv, log_scales, logits, dc, fwd, np.zeros((h, w, 3), np.float32), w, h)
     m = np.zeros(dc.size, np.float32)
     for_ranges(adam_range, dc.size, dc.reshape(-1), grads[2].reshape(-1), m, m.copy(),

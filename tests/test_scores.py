@@ -7,7 +7,7 @@ import pytest
 from helpers import random_gaussians
 
 from phgs_cli.io.camera import Camera
-from phgs_cli.reduce.pixels import grid_layers, source_pixels
+from phgs_cli.reduce.pixels import grid_layers, pixel_values, source_pixels
 from phgs_cli.reduce.scores import (
     ScoreContext,
     edge_score,
@@ -134,3 +134,21 @@ def test_rank_weights_keep_order_and_zero_the_floor():
     assert w[0] == w[2] == 0.0
     # Order among the rest follows the score: -20 < -19 < -5.
     assert w[1] < w[4] < w[3] and w[3] == 1.0
+
+
+def test_pixel_values_equal_the_context_gather_by_hand():
+    gs, cam = _grid_scene(pad=0)
+    gs.means[0] = [0, 0, -1.0]  # behind the camera
+    gs.means[1] = [1e9, 0.0, 1.0]  # far outside the image
+    gs.means[2] = [0.0, -1e9, 1.0]
+    pixel_map = np.random.default_rng(1).random((cam.height, cam.width))
+    got = pixel_values(gs.means, cam, pixel_map)
+    u, v, z = cam.project(gs.means)
+    want = np.zeros(len(gs))
+    for i in range(len(gs)):
+        if z[i] > 0 and 0 <= u[i] < cam.width and 0 <= v[i] < cam.height:
+            want[i] = pixel_map[int(np.floor(v[i])), int(np.floor(u[i]))]
+    np.testing.assert_array_equal(got, want)
+    assert got[:3].tolist() == [0.0, 0.0, 0.0] and (got > 0).sum() == 6 * 8 * 2 - 3
+    np.testing.assert_array_equal(got, ScoreContext(gs, cam, np.zeros((cam.height, cam.width, 3)))
+                                  .gather(pixel_map))  # fmt: skip

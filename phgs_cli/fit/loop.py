@@ -152,11 +152,14 @@ def fit_source_views(
     def run(start):
         return loop(start, views, options, eps2d, on_step, n_sources=k)
 
-    given, plain = _source_errors(gs, views, eps2d)
     # No widening: it stands in for the novel views one source view cannot show, and
     # several source views show them; widened in one view's pixels, the set blurs the others.
     result = run(gs)
-    errors, _ = _source_errors(result.gaussians, views, eps2d)
+    # The loop rendered the first view at the set as given and at the iterate it kept.
+    plain = result.initial_render
+    given = [_mse(plain, views[0].image), *_source_errors(gs, views[1:], eps2d)]
+    errors = [_mse(result.render, views[0].image),
+              *_source_errors(result.gaussians, views[1:], eps2d)]  # fmt: skip
     if np.mean(errors) < np.mean(given):
         result = replace(result, initial_render=plain)
     else:  # NaN included: the fit never writes a set worse than the unfitted one
@@ -167,18 +170,12 @@ def fit_source_views(
     return _shrink_unseen(replace(result, source_psnr=pairs), views, options, eps2d)
 
 
-def _source_errors(gs: GaussianSet, views: list[FitView], eps2d: float):
-    """The mean squared error of ``gs`` at each view against its target, and its [H, W, 3]
-    float32 render at the first view."""
+def _source_errors(gs: GaussianSet, views: list[FitView], eps2d: float) -> list[float]:
+    """The mean squared error of ``gs`` at each view against its target."""
     from phgs_cli.raster.numpy_api import render_image
 
-    errors, first = [], None
     with span("fit.judge"):
-        for v in views:
-            img = render_image(gs, v.camera, eps2d).astype(np.float32)
-            errors.append(_mse(img, v.image))
-            first = img if first is None else first
-    return errors, first
+        return [_mse(render_image(gs, v.camera, eps2d), v.image) for v in views]
 
 
 def _shrink_unseen(result: FitResult, views, options: FitOptions, eps2d: float) -> FitResult:

@@ -123,7 +123,7 @@ def forward_fixed(fv: FixedView, log_scales, logits, sh_dc, width: int, height: 
 def backward_fixed(fv: FixedView, log_scales, logits, sh_dc, fwd, v_color, width, height):
     """Gradients (float64) of ``log_scales`` [N, 3], ``logits`` [N] and ``sh_dc`` [N, 3] from
     the colour image's gradient ``v_color`` [H, W, 3] (alpha and depth take none)."""
-    vg = _pixel_gradients(fwd, v_color, None, None, width, height)
+    vg = pixel_gradients(fwd, v_color, None, None, width, height)
     n = log_scales.shape[0]
     out = np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3))
     with span("raster.backward.project"):
@@ -131,7 +131,7 @@ def backward_fixed(fv: FixedView, log_scales, logits, sh_dc, fwd, v_color, width
     return out
 
 
-def _pixel_gradients(fwd, v_color, v_alpha, v_depth, width, height):
+def pixel_gradients(fwd, v_color, v_alpha, v_depth, width, height):
     """[N, N_GRAD] float64 gradients of the packed projection's quantities (None: zero)."""
     ids = fwd["ids"]
     zeros = None
@@ -152,7 +152,7 @@ def _pixel_gradients(fwd, v_color, v_alpha, v_depth, width, height):
 def backward_numpy(params, fwd, v_color, v_alpha, v_depth, s: Settings):
     """Parameter gradients (float64 numpy, shaped as ``params``) from image gradients."""
     means, quats, log_scales, logits, sh = params
-    vg = _pixel_gradients(fwd, v_color, v_alpha, v_depth, s.width, s.height)
+    vg = pixel_gradients(fwd, v_color, v_alpha, v_depth, s.width, s.height)
     out = [np.zeros(a.shape, np.float64) for a in params]
     with span("raster.backward.project"):
         project_backward(

@@ -6,6 +6,7 @@ import numpy as np
 
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
+from phgs_cli.reduce.pixels import pixel_values
 from phgs_cli.reduce.scores import ScoreContext, laplacian_edges
 
 
@@ -45,5 +46,5 @@ def view_edges(gs: GaussianSet, ctx: ScoreContext, image: np.ndarray, other_view
     ``other_views`` (``(image, camera)`` pairs) the largest over the views it lies inside."""
     edges = ctx.gather(laplacian_edges(image))
     for img, cam in other_views:
-        edges = np.maximum(edges, ScoreContext(gs, cam, img).gather(laplacian_edges(img)))
+        np.maximum(edges, pixel_values(gs.means, cam, laplacian_edges(img)), out=edges)
     return edges

@@ -48,6 +48,23 @@ class SourcePixels:
 
 def source_pixels(means: np.ndarray, camera: Camera) -> SourcePixels:
     """Project [N, 3] centres into ``camera`` and rank them by depth per pixel."""
+    col, row, z, front, inside = _project(means, camera)
+    layer = _depth_ranks(col, row, np.where(front, z, 0.0), front)
+    return SourcePixels(col, row, z, inside, layer, camera.width)
+
+
+def pixel_values(means: np.ndarray, camera: Camera, pixel_map: np.ndarray) -> np.ndarray:
+    """[N] float64 value of the [H, W] ``pixel_map`` at each centre's pixel in ``camera``, 0
+    where the centre is outside the image or behind the camera: what
+    ``ScoreContext.gather`` gives, without the depth ranking (for views beside the first)."""
+    col, row, _, _, inside = _project(means, camera)
+    out = np.zeros(len(col), dtype=np.float64)
+    out[inside] = pixel_map[row[inside], col[inside]]
+    return out
+
+
+def _project(means: np.ndarray, camera: Camera):
+    """[N] int32 column and row, depth, in front of the camera, and inside the image."""
     u, v, z = camera.project(means)
     front = z > 0
     col = _pixel_coord(u, front)
@@ -55,8 +72,7 @@ def source_pixels(means: np.ndarray, camera: Camera) -> SourcePixels:
     row = _pixel_coord(v, front)
     del v
     inside = front & (col >= 0) & (col < camera.width) & (row >= 0) & (row < camera.height)
-    layer = _depth_ranks(col, row, np.where(front, z, 0.0), front)
-    return SourcePixels(col, row, z, inside, layer, camera.width)
+    return col, row, z, front, inside
 
 
 # Pixel coordinates are clipped to +-2^30: far outside any image, and int32 holds them
