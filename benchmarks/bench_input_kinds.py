@@ -15,10 +15,13 @@ One scene (a folder with ``dense.ply``, ``source.png``, ``camera.json`` and ``ta
 Every kind works on the same number of Gaussians, so a kind's time over the ``image`` time of
 the same round is its cost per Gaussian relative to the default. Whole processes, taking turns
 (one warm-up round first); prints the median wall seconds and the paired median ratio.
+``--in-process`` runs ``compact_file`` in this process instead (no start-up, warm caches) and
+adds the median seconds of each stage and kernel span per kind.
 
 Usage::
 
     python benchmarks/bench_input_kinds.py SCENE --keep 0.25 --runs 3 [--kinds image orbit]
+    python benchmarks/bench_input_kinds.py SCENE --keep 0.25 --runs 3 --in-process
 """
 
 from __future__ import annotations
@@ -87,6 +90,47 @@ def prepare(scene: Path, tmp: Path) -> dict[str, list[str]]:
     }
 
 
+def _sources(args: list[str]):
+    """``compact``'s source-view flags as the library's SourceArgs."""
+    from phgs_cli.views.sources import SourceArgs
+
+    lists: dict[str, list[str]] = {"--image": [], "--camera": []}
+    named = {"--views": "views", "--cameras": "camera_set", "--images": "images_dir"}
+    kw = {}
+    for flag, value in zip(args[::2], args[1::2], strict=True):
+        if flag in lists:
+            lists[flag].append(value)
+        else:
+            kw[named[flag]] = Path(value)
+    return SourceArgs.of(lists["--image"] or None, lists["--camera"] or None, **kw)
+
+
+def in_process(given: dict[str, list[str]], kinds: list[str], keep: float, runs: int, tmp: str):
+    """Per kind, the median of each run's stage and span seconds (one warm-up round first)."""
+    from phgs_cli.options import CompactOptions, ReduceOptions
+    from phgs_cli.pipeline import compact_file
+    from phgs_cli.profiling import collect
+
+    options = CompactOptions(reduce=ReduceOptions(keep=keep))
+    rows: dict[str, list[dict[str, float]]] = {k: [] for k in kinds}
+    for round_ in range(runs + 1):
+        for k in kinds:
+            with collect() as spans:
+                rep = compact_file(given[k][0], None, options, sources=_sources(given[k][1:]),
+                                   output=Path(tmp) / f"{k}.ply", force=True)  # fmt: skip
+            if round_ == 0:
+                continue
+            row = {f"stage.{n}": v for n, v in rep["timings_s"].items()}
+            for name, secs in spans.items():
+                key = name.split(".view")[0]  # the views of one kind summed
+                row[key] = row.get(key, 0.0) + sum(secs)
+            rows[k].append(row)
+    return {
+        k: {n: statistics.median(r.get(n, 0.0) for r in rs) for n in rs[0]}
+        for k, rs in rows.items()
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", type=Path)
@@ -94,10 +138,14 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--kinds", nargs="+", choices=KINDS, default=list(KINDS))
     ap.add_argument("--json", type=Path, help="also write the figures here")
+    ap.add_argument("--in-process", action="store_true", help="stages and spans, in-process")
     args = ap.parse_args()
     kinds = ["image", *[k for k in args.kinds if k != "image"]]
     with tempfile.TemporaryDirectory() as tmp:
         given = prepare(args.scene, Path(tmp))
+        if args.in_process:
+            report_in_process(args, in_process(given, kinds, args.keep, args.runs, tmp))
+            return
         cmds = {
             k: [sys.executable, "-m", "phgs_cli", "compact", *given[k], "--keep", str(args.keep),
                 "-o", f"{tmp}/{k}.ply", "--quiet", "--force"]
@@ -124,6 +172,24 @@ def main() -> None:
             )
             + "\n"
         )
+
+
+def report_in_process(args, table: dict[str, dict[str, float]]) -> None:
+    """Print (and with ``--json`` write) the in-process table: totals, then every span."""
+    base = table["image"]["stage.total"]
+    print(f"{args.scene}, keep {args.keep}, median of {args.runs} in-process runs after a "
+          f"warm-up, {os.cpu_count()} CPUs")  # fmt: skip
+    names = sorted({n for r in table.values() for n in r}, key=lambda n: -table["image"].get(n, 0))
+    print("| span | " + " | ".join(table) + " |")
+    print("|---|" + "---|" * len(table))
+    print("| total / image | " + " | ".join(
+        f"{r['stage.total'] / base:.2f}x" for r in table.values()) + " |")  # fmt: skip
+    for n in names:
+        if max(r.get(n, 0.0) for r in table.values()) >= 0.01:
+            print(f"| {n} | " + " | ".join(f"{r.get(n, 0.0):.2f}" for r in table.values()) + " |")
+    if args.json:
+        doc = {"scene": str(args.scene), "keep": args.keep, "runs": args.runs, "in_process": table}
+        args.json.write_text(json.dumps(doc, indent=1) + "\n")
 
 
 if __name__ == "__main__":
