@@ -10,8 +10,8 @@ import pytest
 from phgs_cli.errors import UsageError
 from phgs_cli.evaluate.metrics import psnr_of_mse
 from phgs_cli.fit import FitOptions, fit_source_view, kept_psnr
-from phgs_cli.fit.antialias import widen_footprints
-from phgs_cli.gaussians import GaussianSet
+from phgs_cli.fit.antialias import antialias_width, default_antialias, widen_footprints
+from phgs_cli.gaussians import GaussianSet, concatenate
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import render_image as render
 from phgs_cli.reduce.covariance import covariances
@@ -93,3 +93,34 @@ def test_the_fit_starts_from_the_widened_set_and_never_ends_below_the_set_as_giv
     assert res.psnr_by_iteration[0] > 60  # iterate 0 is the widened set itself
     np.testing.assert_array_equal(res.gaussians.means, gs.means)
     np.testing.assert_allclose(res.gaussians.log_scales, wide.log_scales, atol=0.05)
+
+
+def test_default_widening_follows_the_keep_ratio():
+    # A quarter of the dense file or less: 1 px; more: 0.5 px; asked for: as asked.
+    assert default_antialias(0.1) == default_antialias(0.25) == 1.0
+    assert default_antialias(0.2501) == default_antialias(0.5) == 0.5
+    assert antialias_width(None, 25, 100) == 1.0
+    assert antialias_width(None, 26, 100) == 0.5
+    assert antialias_width(0.7, 25, 100) == 0.7
+    assert antialias_width(0.0, 25, 100) == 0.0
+    assert antialias_width(None, 25, None) == 0.5  # no dense set: the ratio is not known
+
+
+def test_the_fit_widens_a_coarse_set_by_the_keep_ratios_default():
+    # The fit's target is the dense set's own 1 px widening at the source view: the widened
+    # start matches it, so the 1 px widening the keep ratio asks for is kept (and a 0.5 px
+    # one, which a larger remainder gets, would not reach it).
+    cam = Camera(32, 24, 40.0, 40.0, 16.0, 12.0)
+    jj, ii = np.meshgrid(np.arange(4, 28, 3) + 0.5, np.arange(4, 20, 3) + 0.5)
+    pts = np.stack(
+        [(jj.ravel() - 16) / 40 * 2, (ii.ravel() - 12) / 40 * 2, np.full(jj.size, 2.0)], 1
+    )
+    gs = one(pts, np.full((len(pts), 3), 0.02), alpha=0.9)
+    target = render(widen_footprints(gs, cam, 1.0), cam, 0.0).astype(np.float32)
+    opts = FitOptions(iterations=2, nearby_views=0)
+    dense = concatenate([gs, gs, gs, gs])  # gs is a quarter of it
+    res = fit_source_view(gs, target, cam, opts, 0.0, dense=dense)
+    assert (res.antialias_px, res.antialias_dropped) == (1.0, False)
+    assert res.psnr_by_iteration[0] > 60
+    res = fit_source_view(gs, target, cam, opts, 0.0, dense=concatenate([gs, gs, gs]))
+    assert res.antialias_px == 0.5

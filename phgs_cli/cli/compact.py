@@ -161,13 +161,15 @@ def compact(
         ),
     ] = _FIT.nearby_views,
     antialias: Annotated[
-        float,
+        float | None,
         typer.Option(
             "--antialias",
             rich_help_panel=FIT,
             help="Widen every Gaussian by this many source-view pixels (standard deviation) "
             "before the fit, so novel views do not alias (0: none); dropped where the fit "
-            "cannot keep the source view at the reduced set's PSNR.",
+            "cannot keep the source view at the reduced set's PSNR. Default: 1 at keep "
+            "ratios up to 0.25, else 0.5.",
+            show_default=False,
         ),
     ] = _FIT.antialias,
     footprint: Annotated[

@@ -28,7 +28,7 @@ The loop runs on the numpy kernels and a numpy Adam (torch's update rule), so th
 fit's figures are in docs/how-it-works.md.
 """
 
-from phgs_cli.fit.antialias import DEFAULT_ANTIALIAS_PX, widen_footprints
+from phgs_cli.fit.antialias import DEFAULT_ANTIALIAS_PX, default_antialias, widen_footprints
 from phgs_cli.fit.loop import fit_source_view, fit_source_views, footprint_rates, kept_psnr
 from phgs_cli.fit.options import (
     DEFAULT_FOOTPRINT_WEIGHT,
@@ -44,6 +44,7 @@ from phgs_cli.fit.views import dense_target, fit_views, median_depth, nearby_cam
 
 __all__ = [
     "DEFAULT_ANTIALIAS_PX",
+    "default_antialias",
     "DEFAULT_FOOTPRINT_WEIGHT",
     "DEFAULT_RATES",
     "MAX_ANTIALIAS_PX",

@@ -29,10 +29,31 @@ from phgs_cli.errors import UsageError
 from phgs_cli.gaussians import GaussianSet, logit, sigmoid
 from phgs_cli.io.camera import Camera
 
-# Standard deviation, in source-view pixels, of the widening every reduced set gets by
-# default: near Mip-Splatting's sqrt(0.2) = 0.45 px, and the best of 0.3 / 0.5 / 0.8 px at the
-# target views of SHARP-layout train scenes (docs/how-it-works.md).
+# Standard deviation, in source-view pixels, of the widening a reduced set gets by default:
+# near Mip-Splatting's sqrt(0.2) = 0.45 px, and the best of 0.3 / 0.5 / 0.8 px at the target
+# views of SHARP-layout train scenes (docs/how-it-works.md).
 DEFAULT_ANTIALIAS_PX = 0.5
+# Sets kept to at most COARSE_KEEP_RATIO of the dense file are widened by COARSE_ANTIALIAS_PX
+# instead: wider scores higher at their target views on every layout measured, while at
+# r = 0.5 the fit of a 1 px widening ends below the reduced set at the source view and is
+# dropped (docs/how-it-works.md).
+COARSE_ANTIALIAS_PX = 1.0
+COARSE_KEEP_RATIO = 0.25
+
+
+def default_antialias(ratio: float) -> float:
+    """The widening (source-view pixels) of a set kept to ``ratio`` of its dense file."""
+    return COARSE_ANTIALIAS_PX if ratio <= COARSE_KEEP_RATIO else DEFAULT_ANTIALIAS_PX
+
+
+def antialias_width(asked: float | None, n_reduced: int, n_dense: int | None) -> float:
+    """The widening the fit applies: ``asked``, or where None the default for the keep ratio
+    ``n_reduced / n_dense`` (no dense set known: :data:`DEFAULT_ANTIALIAS_PX`)."""
+    if asked is not None:
+        return asked
+    if not n_dense:
+        return DEFAULT_ANTIALIAS_PX
+    return default_antialias(n_reduced / n_dense)
 
 
 def widen_footprints(gs: GaussianSet, camera: Camera, sigma_px: float) -> GaussianSet:

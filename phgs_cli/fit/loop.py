@@ -10,7 +10,7 @@ import numpy as np
 
 from phgs_cli.errors import UsageError
 from phgs_cli.evaluate.metrics import psnr_of_mse
-from phgs_cli.fit.antialias import widen_footprints
+from phgs_cli.fit.antialias import antialias_width, widen_footprints
 from phgs_cli.fit.options import UNSEEN_SHRINK, FitOptions, FitResult, FitView
 from phgs_cli.fit.views import fit_views, view_schedule
 from phgs_cli.gaussians import GaussianSet, quat_to_rotmat
@@ -92,7 +92,7 @@ def fit_source_view(
     run = _loop_of(backend)
     options = options or FitOptions()
     views = fit_views(dense, image, camera, options, eps2d)
-    width = options.antialias
+    width = antialias_width(options.antialias, len(gs), None if dense is None else len(dense))
     if width == 0:
         return _shrink_unseen(run(gs, views, options, eps2d, on_step), views, options, eps2d)
     # The widened set is where the fit starts and what it may fall back to (iterate 0): the

@@ -7,7 +7,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from phgs_cli.errors import UsageError
-from phgs_cli.fit.antialias import DEFAULT_ANTIALIAS_PX
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
 
@@ -48,7 +47,9 @@ class FitOptions:
             (eps2d 0, SHARP-layout files), whose sub-pixel Gaussians alias, else 1 (the
             dilation already blurs each Gaussian over a pixel).
         antialias: standard deviation, in source-view pixels, by which every Gaussian is
-            widened before the fit (:mod:`phgs_cli.fit.antialias`; 0: none).
+            widened before the fit (:mod:`phgs_cli.fit.antialias`; 0: none). None: by the
+            keep ratio (:func:`~phgs_cli.fit.antialias.default_antialias`: 1 px for sets
+            kept to at most a quarter of the dense file, else 0.5 px).
         footprint: weight of the footprint term (:mod:`phgs_cli.fit`): the loss adds ``footprint``
             times the set's summed extent in source-view pixels (:func:`footprint_rates`)
             over the number of image samples; 0: none. Acts through the scales only.
@@ -59,7 +60,7 @@ class FitOptions:
     nearby_views: int = 4
     baseline: float = 0.1
     supersample: int | None = None
-    antialias: float = DEFAULT_ANTIALIAS_PX
+    antialias: float | None = None
     footprint: float = DEFAULT_FOOTPRINT_WEIGHT
 
     def __post_init__(self):
@@ -78,7 +79,8 @@ class FitOptions:
             raise UsageError(f"fit baseline must be in (0, 1], got {self.baseline}")
         if self.supersample not in (None, 1, 2, 3, 4):
             raise UsageError(f"fit supersample must be 1..4, got {self.supersample}")
-        if not (np.isfinite(self.antialias) and 0 <= self.antialias <= MAX_ANTIALIAS_PX):
+        aa = self.antialias
+        if aa is not None and not (np.isfinite(aa) and 0 <= aa <= MAX_ANTIALIAS_PX):
             raise UsageError(
                 f"fit antialias must be 0..{MAX_ANTIALIAS_PX:g} px, got {self.antialias}"
             )
