@@ -109,9 +109,10 @@ def fit_source_view(
         plain = render_image(gs, views[0].camera, eps2d).astype(np.float32)
     if kept_psnr(fitted) < psnr_of_mse(_mse(plain, views[0].image)):
         unwidened = run(gs, views, options, eps2d, on_step)
-        result = replace(unwidened, antialias_px=0.0, antialias_dropped=True)
+        result = replace(unwidened, antialias_px=0.0, antialias_dropped=True,
+                         antialias_tried=width)  # fmt: skip
     else:
-        result = replace(fitted, initial_render=plain, antialias_px=width)
+        result = replace(fitted, initial_render=plain, antialias_px=width, antialias_tried=width)
     return _shrink_unseen(result, views, options, eps2d)
 
 

@@ -119,6 +119,7 @@ class FitResult:
         antialias_px: the widening of the set returned (0: none).
         antialias_dropped: a widening was asked for but not kept: the widened set's fit
             ended below the set as given at the source view, so the set as given was fitted.
+        antialias_tried: the widening the fit started from (0: none), kept or dropped.
         unseen_shrunk: how many Gaussians no fit view shows were scaled by
             ``UNSEEN_SHRINK`` after the fit (:mod:`phgs_cli.fit`).
     """
@@ -132,5 +133,6 @@ class FitResult:
     views: int
     antialias_px: float = 0.0
     antialias_dropped: bool = False
+    antialias_tried: float = 0.0
     unseen_shrunk: int = 0
     source_psnr: list[tuple[float, float]] = field(default_factory=list)

@@ -234,11 +234,8 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings,
         out_render = np.clip(fit.render.astype(np.float64), 0.0, 1.0)
         dropped = None
         if fit.antialias_dropped:
-            from phgs_cli.fit.antialias import antialias_width
-
-            width = antialias_width(options.fit.antialias, len(pruned), len(gs))
             dropped = (
-                f"the {width:g} px widening ended below the reduced set at the "
+                f"the {fit.antialias_tried:g} px widening ended below the reduced set at the "
                 "source view, so the reduced set was fitted without it"
             )
         fit_report = rep.fit_entries(fit, dropped)

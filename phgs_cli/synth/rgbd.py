@@ -26,6 +26,7 @@ from phgs_cli.synth.backbone import (
     flash3d_grid,
     layer_noise,
     layer_params,
+    matrix_to_quat,
     sharp_grid,
 )
 from phgs_cli.synth.raycast import camera_rays
@@ -284,26 +285,6 @@ def _two_layers(z0, colour0, inside, normal, dirs, fx, rng, style, sh_degree) ->
     return GaussianSet(**params)
 
 
-def _matrix_quaternion(r: np.ndarray) -> np.ndarray:
-    """[4] w-first unit quaternion of the [3, 3] rotation ``r`` (Shepperd: the largest of w, x,
-    y, z is found first, so no square root of a near-zero number sets the others)."""
-    t = np.trace(r)
-    i = int(np.argmax([t, r[0, 0], r[1, 1], r[2, 2]]))
-    if i == 0:
-        s = 2.0 * np.sqrt(1.0 + t)
-        q = [s / 4, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
-    elif i == 1:
-        s = 2.0 * np.sqrt(1.0 + 2 * r[0, 0] - t)
-        q = [(r[2, 1] - r[1, 2]) / s, s / 4, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
-    elif i == 2:
-        s = 2.0 * np.sqrt(1.0 + 2 * r[1, 1] - t)
-        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, s / 4, (r[1, 2] + r[2, 1]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + 2 * r[2, 2] - t)
-        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4]
-    return np.array(q) / np.linalg.norm(q)
-
-
 def move_gaussians(gs: GaussianSet, transform: np.ndarray) -> GaussianSet:
     """The set carried by a rigid motion: what it renders at a camera, the moved set renders
     at the moved camera (``world_to_camera @ inv(transform)``), view-dependent colour included.
@@ -325,7 +306,7 @@ def move_gaussians(gs: GaussianSet, transform: np.ndarray) -> GaussianSet:
     rot, shift = np.asarray(transform[:3, :3], float), np.asarray(transform[:3, 3], float)
     means = gs.means.astype(np.float64) @ rot.T + shift
     # Hamilton product q_rot * q: the Gaussian's axes turned by the motion.
-    w1, v1 = (a := _matrix_quaternion(rot))[0], a[1:]
+    w1, v1 = (a := matrix_to_quat(rot[None])[0])[0], a[1:]
     q = gs.quats.astype(np.float64)
     w2, v2 = q[:, :1], q[:, 1:]
     quats = np.concatenate([w1 * w2 - v2 @ v1[:, None], w1 * v2 + w2 * v1 + np.cross(v1, v2)], 1)
