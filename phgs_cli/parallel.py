@@ -25,6 +25,12 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numba
 
+from phgs_cli.kernel_cache import install as _install_kernel_cache
+
+# numba's own hook installs it at the first dispatch, but two threads dispatching at once
+# race past that hook; installed here, it is in place before any pool thread starts.
+_install_kernel_cache()
+
 _lock = threading.Lock()
 _pool: ThreadPoolExecutor | None = None
 
