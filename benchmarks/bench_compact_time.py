@@ -16,7 +16,7 @@ scene and keep ratio; ``--out`` writes the table as Markdown and JSON.
 Usage::
 
     python benchmarks/bench_compact_time.py SCENE_DIR --keep 0.5 --runs 5 --cache /work/st \\
-        [--config "merge-only=--fit-steps 0"]
+        [--config "merge-only=--fit-steps 0"] [--tree before=../before-checkout]
     python benchmarks/bench_compact_time.py SCENE_DIR [SCENE_DIR ...] --profile \\
         --keep 0.1 0.25 0.5 --runs 3 --out benchmarks/results/profile_compact
 """
@@ -38,10 +38,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_peers import DEFAULT_CACHE, phgs_cmd, splat_transform  # noqa: E402
 
 
-def run(cmd: list[str]) -> tuple[float, float]:
-    """Wall seconds and peak RSS (MB) of one child process."""
+def run(cmd: list[str], cwd: Path | None = None) -> tuple[float, float]:
+    """Wall seconds and peak RSS (MB) of one child process started in ``cwd``."""
     t = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=cwd)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t
     proc.returncode = os.waitstatus_to_exitcode(status)
@@ -132,6 +132,10 @@ def main() -> None:
     ap.add_argument("--keep", type=float, nargs="+", default=[0.5])
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--config", action="append", default=[], metavar="NAME=ARGS")
+    ap.add_argument(
+        "--tree", action="append", default=[], metavar="NAME=DIR",
+        help="also the defaults run from another checkout (python -m phgs_cli imports DIR's)",
+    )  # fmt: skip
     ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="npm install folder")
     ap.add_argument("--profile", action="store_true", help="stage and kernel table, in-process")
     ap.add_argument(
@@ -145,23 +149,29 @@ def main() -> None:
         return
     if len(args.scene) != 1 or len(args.keep) != 1:
         raise SystemExit("bench_compact_time: one scene and one --keep without --profile")
-    args.scene, args.keep = args.scene[0], args.keep[0]
+    args.scene, args.keep = args.scene[0].resolve(), args.keep[0]
     st = splat_transform(args.cache)
     with tempfile.TemporaryDirectory() as tmp:
         pct = f"{round(args.keep * 100, 4):g}%"
         dense = str(args.scene / "dense.ply")
-        cmds = {"phgs": phgs_cmd(args.scene, args.keep, Path(tmp) / "p.ply", [])}
+        here = Path.cwd()
+        cmds = {"phgs": (phgs_cmd(args.scene, args.keep, Path(tmp) / "p.ply", []), here)}
         for c in args.config:
             name, _, extra = c.partition("=")
             out = Path(tmp) / f"{name}.ply"
-            cmds[name] = phgs_cmd(args.scene, args.keep, out, shlex.split(extra))
-        cmds["splat-transform"] = [*st, "-g", "cpu", "-q", "-w", dense, "-d", pct, f"{tmp}/s.ply"]
-        for cmd in cmds.values():
-            run(cmd)  # warm-up
+            cmds[name] = (phgs_cmd(args.scene, args.keep, out, shlex.split(extra)), here)
+        for t in args.tree:
+            name, _, folder = t.partition("=")
+            out = Path(tmp) / f"{name}.ply"
+            cmds[name] = (phgs_cmd(args.scene, args.keep, out, []), Path(folder).resolve())
+        st_cmd = [*st, "-g", "cpu", "-q", "-w", dense, "-d", pct, f"{tmp}/s.ply"]
+        cmds["splat-transform"] = (st_cmd, here)
+        for cmd, cwd in cmds.values():
+            run(cmd, cwd)  # warm-up
         got: dict[str, list[tuple[float, float]]] = {k: [] for k in cmds}
         for _ in range(args.runs):
-            for name, cmd in cmds.items():
-                got[name].append(run(cmd))
+            for name, (cmd, cwd) in cmds.items():
+                got[name].append(run(cmd, cwd))
     st_walls = [w for w, _ in got["splat-transform"]]
     print(f"{args.scene}, keep {args.keep}, {args.runs} alternated runs, {os.cpu_count()} CPUs")
     for name, rows in got.items():

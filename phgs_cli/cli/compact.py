@@ -160,6 +160,15 @@ def compact(
             "render (0..6; 0 = the source view alone).",
         ),
     ] = _FIT.nearby_views,
+    fit_view_scale: Annotated[
+        float,
+        typer.Option(
+            "--fit-view-scale",
+            rich_help_panel=FIT,
+            help="Image size of the cameras beside the source, as a share of the source "
+            "view's (each side; 1: the same size). Smaller fits faster.",
+        ),
+    ] = _FIT.nearby_scale,
     antialias: Annotated[
         float | None,
         typer.Option(
@@ -368,7 +377,11 @@ def compact(
             keep=keep, count=count, max_mb=max_mb, method=method, score=score, seed=seed
         ),
         fit=FitOptions(
-            iterations=fit_steps, nearby_views=fit_views, antialias=antialias, footprint=footprint
+            iterations=fit_steps,
+            nearby_views=fit_views,
+            nearby_scale=fit_view_scale,
+            antialias=antialias,
+            footprint=footprint,
         ),
         refiner=RefinerOptions(
             steps=refine_steps,

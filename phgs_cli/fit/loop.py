@@ -93,8 +93,11 @@ def fit_source_view(
     options = options or FitOptions()
     views = fit_views(dense, image, camera, options, eps2d)
     width = antialias_width(options.antialias, len(gs), None if dense is None else len(dense))
+    # Visibility is judged at the source view's size: at a smaller view a Gaussian smaller
+    # than its pixels can cover no pixel centre although a render at full size shows it.
+    seen_from = [v.camera.scaled_to(camera.width, camera.height) for v in views]
     if width == 0:
-        return _shrink_unseen(run(gs, views, options, eps2d, on_step), views, options, eps2d)
+        return _shrink_unseen(run(gs, views, options, eps2d, on_step), seen_from, options, eps2d)
     # The widened set is where the fit starts and what it may fall back to (iterate 0): the
     # widening trades some source-view PSNR for novel views by design. What is written is
     # never below the set as given at the source view, though: where the fit cannot win the
@@ -113,7 +116,7 @@ def fit_source_view(
                          antialias_tried=width)  # fmt: skip
     else:
         result = replace(fitted, initial_render=plain, antialias_px=width, antialias_tried=width)
-    return _shrink_unseen(result, views, options, eps2d)
+    return _shrink_unseen(result, seen_from, options, eps2d)
 
 
 def fit_source_views(
@@ -168,7 +171,8 @@ def fit_source_views(
                          iteration_kept=0, antialias_px=0.0)  # fmt: skip
         errors = given
     pairs = [(psnr_of_mse(a), psnr_of_mse(b)) for a, b in zip(given, errors, strict=True)]
-    return _shrink_unseen(replace(result, source_psnr=pairs), views, options, eps2d)
+    cameras = [v.camera for v in views]
+    return _shrink_unseen(replace(result, source_psnr=pairs), cameras, options, eps2d)
 
 
 def _source_errors(gs: GaussianSet, views: list[FitView], eps2d: float) -> list[float]:
@@ -179,8 +183,8 @@ def _source_errors(gs: GaussianSet, views: list[FitView], eps2d: float) -> list[
         return [_mse(render_image(gs, v.camera, eps2d), v.image) for v in views]
 
 
-def _shrink_unseen(result: FitResult, views, options: FitOptions, eps2d: float) -> FitResult:
-    """``result`` with the Gaussians no fit view shows scaled by ``UNSEEN_SHRINK``: the
+def _shrink_unseen(result: FitResult, cameras, options: FitOptions, eps2d: float) -> FitResult:
+    """``result`` with the Gaussians no camera shows scaled by ``UNSEEN_SHRINK``: the
     footprint term's pull where nothing opposes it (none without the term; :mod:`phgs_cli.fit`)."""
     if options.footprint == 0 or options.iterations == 0 or len(result.gaussians) == 0:
         return result
@@ -188,7 +192,7 @@ def _shrink_unseen(result: FitResult, views, options: FitOptions, eps2d: float) 
 
     gs = result.gaussians
     with span("fit.unseen"):
-        unseen = unseen_in(gs, [v.camera for v in views], eps2d)
+        unseen = unseen_in(gs, cameras, eps2d)
     if not unseen.any():
         return result
     log_scales = gs.log_scales.copy()

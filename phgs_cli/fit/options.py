@@ -42,6 +42,8 @@ class FitOptions:
             (0..6; 0 fits the source view alone).
         baseline: how far those cameras move, as a share of the dense set's median depth
             in the source camera.
+        nearby_scale: those cameras' image size as a share of the source view's (each side,
+            to the nearest pixel; 1: the same size).
         supersample: the dense set's renders beside the source are made at this many
             samples per pixel side and averaged; None: 2 for renders without dilation
             (eps2d 0, SHARP-layout files), whose sub-pixel Gaussians alias, else 1 (the
@@ -59,6 +61,7 @@ class FitOptions:
     rates: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES.items())
     nearby_views: int = 4
     baseline: float = 0.1
+    nearby_scale: float = 1.0
     supersample: int | None = None
     antialias: float | None = None
     footprint: float = DEFAULT_FOOTPRINT_WEIGHT
@@ -77,6 +80,8 @@ class FitOptions:
             )
         if not (np.isfinite(self.baseline) and 0 < self.baseline <= 1):
             raise UsageError(f"fit baseline must be in (0, 1], got {self.baseline}")
+        if not (np.isfinite(self.nearby_scale) and 0.125 <= self.nearby_scale <= 1):
+            raise UsageError(f"fit view scale must be in [0.125, 1], got {self.nearby_scale}")
         if self.supersample not in (None, 1, 2, 3, 4):
             raise UsageError(f"fit supersample must be 1..4, got {self.supersample}")
         aa = self.antialias

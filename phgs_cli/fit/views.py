@@ -59,7 +59,10 @@ def fit_views(
         return views
     depth = median_depth(dense, camera)
     supersample = options.supersample or (2 if eps2d == 0 else 1)
+    s = options.nearby_scale
+    size = (max(1, round(camera.width * s)), max(1, round(camera.height * s)))
     for cam in nearby_cameras(camera, depth, options.nearby_views, options.baseline):
+        cam = cam.scaled_to(*size)
         with span("fit.dense_targets"):
             views.append(FitView(dense_target(dense, cam, eps2d, supersample), cam))
     return views
