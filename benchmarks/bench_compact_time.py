@@ -16,7 +16,7 @@ scene and keep ratio; ``--out`` writes the table as Markdown and JSON.
 Usage::
 
     python benchmarks/bench_compact_time.py SCENE_DIR --keep 0.5 --runs 5 --cache /work/st \\
-        [--config "merge-only=--fit-steps 0"] [--tree before=../before-checkout]
+        [--config "merge-only=--fit-steps 0"] [--tree before=../before-checkout] [--no-peer]
     python benchmarks/bench_compact_time.py SCENE_DIR [SCENE_DIR ...] --profile \\
         --keep 0.1 0.25 0.5 --runs 3 --out benchmarks/results/profile_compact
 """
@@ -136,6 +136,10 @@ def main() -> None:
         "--tree", action="append", default=[], metavar="NAME=DIR",
         help="also the defaults run from another checkout (python -m phgs_cli imports DIR's)",
     )  # fmt: skip
+    ap.add_argument(
+        "--no-peer", action="store_true",
+        help="phgs's configurations and trees only (more runs in the same time)",
+    )  # fmt: skip
     ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="npm install folder")
     ap.add_argument("--profile", action="store_true", help="stage and kernel table, in-process")
     ap.add_argument(
@@ -150,7 +154,7 @@ def main() -> None:
     if len(args.scene) != 1 or len(args.keep) != 1:
         raise SystemExit("bench_compact_time: one scene and one --keep without --profile")
     args.scene, args.keep = args.scene[0].resolve(), args.keep[0]
-    st = splat_transform(args.cache)
+    st = None if args.no_peer else splat_transform(args.cache)
     with tempfile.TemporaryDirectory() as tmp:
         pct = f"{round(args.keep * 100, 4):g}%"
         dense = str(args.scene / "dense.ply")
@@ -164,15 +168,17 @@ def main() -> None:
             name, _, folder = t.partition("=")
             out = Path(tmp) / f"{name}.ply"
             cmds[name] = (phgs_cmd(args.scene, args.keep, out, []), Path(folder).resolve())
-        st_cmd = [*st, "-g", "cpu", "-q", "-w", dense, "-d", pct, f"{tmp}/s.ply"]
-        cmds["splat-transform"] = (st_cmd, here)
+        if st is not None:
+            st_cmd = [*st, "-g", "cpu", "-q", "-w", dense, "-d", pct, f"{tmp}/s.ply"]
+            cmds["splat-transform"] = (st_cmd, here)
         for cmd, cwd in cmds.values():
             run(cmd, cwd)  # warm-up
         got: dict[str, list[tuple[float, float]]] = {k: [] for k in cmds}
         for _ in range(args.runs):
             for name, (cmd, cwd) in cmds.items():
                 got[name].append(run(cmd, cwd))
-    st_walls = [w for w, _ in got["splat-transform"]]
+    base = "splat-transform" if st is not None else "phgs"
+    base_walls = [w for w, _ in got[base]]
     print(f"{args.scene}, keep {args.keep}, {args.runs} alternated runs, {os.cpu_count()} CPUs")
     for name, rows in got.items():
         walls, rss = [w for w, _ in rows], [m for _, m in rows]
@@ -180,9 +186,9 @@ def main() -> None:
             f"{name:>16}: {statistics.median(walls):6.2f} s ({min(walls):.2f}-{max(walls):.2f}),"
             f" peak {statistics.median(rss):6.0f} MB"
         )
-        if name != "splat-transform":
-            ratios = [w / s for w, s in zip(walls, st_walls, strict=True)]
-            line += f", {statistics.median(ratios):.2f}x splat-transform's time (paired median)"
+        if name != base:
+            ratios = [w / s for w, s in zip(walls, base_walls, strict=True)]
+            line += f", {statistics.median(ratios):.2f}x {base}'s time (paired median)"
         print(line)
 
 

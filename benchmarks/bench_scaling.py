@@ -3,19 +3,25 @@
 Every ``s``-th Gaussian of the scene's dense file (a coarser grid of the same scene) is
 compacted at ``--keep`` with the defaults through :func:`phgs_cli.pipeline.compact_gaussians`
 after a warm-up, ``--runs`` times; prints the median seconds of the merge, the fit and the
-whole call, and microseconds per input Gaussian, for each size. The fit works on the source
-image at its fixed size, so its per-pixel work does not grow with the file.
+whole call, and microseconds per input Gaussian, for each size, and the largest over the
+smallest time per Gaussian of each. The fit works on the source image at its fixed size, so
+its per-pixel work does not grow with the file. ``--out`` writes the table (.md), the
+figures (.json) and a plot of the time per Gaussian against N (.png, with matplotlib).
 
 Usage::
 
-    python benchmarks/bench_scaling.py SCENE_DIR --strides 16 8 4 2 1 --keep 0.5 --runs 2
+    python benchmarks/bench_scaling.py SCENE_DIR --strides 32 16 8 4 2 1 --keep 0.5 --runs 2 \\
+        --out benchmarks/results/scaling_flash3d_big
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import shlex
 import statistics
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +31,70 @@ from phgs_cli.io.scene import load_source
 from phgs_cli.options import CompactOptions, ReduceOptions
 from phgs_cli.pipeline import compact_gaussians
 
+STAGES = ("merge", "fit", "total")
+
+
+def measure(scene: Path, strides, keep: float, runs: int) -> list[dict]:
+    """Median stage seconds of each strided subset: ``{"n", "merge", "fit", "total"}``."""
+    dense = read_gaussians(scene / "dense.ply")
+    src = load_source(scene)
+    options = CompactOptions(reduce=ReduceOptions(keep=keep))
+    compact_gaussians(dense.subset(np.arange(0, len(dense), 64)), src.image, src.camera, options)
+    rows = []
+    for s in strides:
+        gs = dense.subset(np.arange(0, len(dense), s))
+        got = [
+            compact_gaussians(gs, src.image, src.camera, options)[1]["timings_s"]
+            for _ in range(runs)
+        ]
+        row = {"n": len(gs), **{k: statistics.median(r[k] for r in got) for k in STAGES[:2]}}
+        row["total"] = statistics.median(sum(r.values()) for r in got)
+        rows.append(row)
+        print(f"N = {len(gs):,}: {row['total']:.2f} s", file=sys.stderr, flush=True)
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    lines = [
+        "| N | merge s | fit s | total s | us per Gaussian (merge / fit / total) |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        per = " / ".join(f"{1e6 * r[k] / r['n']:.2f}" for k in STAGES)
+        lines.append(
+            f"| {r['n']:,} | {r['merge']:.2f} | {r['fit']:.2f} | {r['total']:.2f} | {per} |"
+        )
+    spread = []
+    for k in STAGES:
+        per = [r[k] / r["n"] for r in rows]
+        spread.append(f"{k} {max(per) / min(per):.2f}x")
+    lines += ["", "Largest over smallest time per Gaussian: " + ", ".join(spread) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows: list[dict], title: str, path: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib is not installed: no plot", file=sys.stderr)
+        return
+    n = [r["n"] for r in rows]
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for k in STAGES:
+        ax.plot(n, [1e6 * r[k] / r["n"] for r in rows], marker="o", label=k)
+    ax.set_xscale("log")
+    ax.set_xlabel("Gaussians in the file")
+    ax.set_ylabel("microseconds per Gaussian")
+    ax.set_ylim(bottom=0)
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -32,27 +102,20 @@ def main() -> None:
     ap.add_argument("--strides", type=int, nargs="+", default=[16, 8, 4, 2, 1])
     ap.add_argument("--keep", type=float, default=0.5)
     ap.add_argument("--runs", type=int, default=2)
+    ap.add_argument("--out", type=Path, help="output prefix (.md, .json, .png)")
     args = ap.parse_args()
-    dense = read_gaussians(args.scene / "dense.ply")
-    src = load_source(args.scene)
-    options = CompactOptions(reduce=ReduceOptions(keep=args.keep))
-    compact_gaussians(dense.subset(np.arange(0, len(dense), 64)), src.image, src.camera, options)
-    print(f"{args.scene}, keep {args.keep}, median of {args.runs}, {os.cpu_count()} CPUs")
-    print("| N | merge s | fit s | total s | us per Gaussian (merge / fit / total) |")
-    print("|---|---|---|---|---|")
-    for s in args.strides:
-        gs = dense.subset(np.arange(0, len(dense), s))
-        rows = [
-            compact_gaussians(gs, src.image, src.camera, options)[1]["timings_s"]
-            for _ in range(args.runs)
-        ]
-        med = {k: statistics.median(r[k] for r in rows) for k in ("merge", "fit")}
-        med["total"] = statistics.median(sum(r.values()) for r in rows)
-        per = " / ".join(f"{1e6 * med[k] / len(gs):.2f}" for k in ("merge", "fit", "total"))
-        print(
-            f"| {len(gs):,} | {med['merge']:.2f} | {med['fit']:.2f} | {med['total']:.2f} | {per} |",
-            flush=True,
-        )
+    rows = measure(args.scene, args.strides, args.keep, args.runs)
+    header = (
+        f"{args.scene.name}, keep {args.keep}, median of {args.runs} in-process runs, "
+        f"{os.cpu_count()} CPUs"
+    )
+    text = table(rows)
+    print(header + "\n\n" + text)
+    if args.out:
+        command = f"python benchmarks/{Path(__file__).name} {shlex.join(sys.argv[1:])}"
+        args.out.with_suffix(".md").write_text(f"# {header}\n\n{text}\nCommand: `{command}`\n")
+        args.out.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
+        plot(rows, header, args.out.with_suffix(".png"))
 
 
 if __name__ == "__main__":
