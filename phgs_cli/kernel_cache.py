@@ -14,6 +14,8 @@ command that runs no kernel imports numba for it.
 
 from __future__ import annotations
 
+import inspect
+
 _installed = False
 
 
@@ -37,6 +39,9 @@ def install() -> bool:
     cache = getattr(caching, "Cache", None)
     needed = ("load_overload", "_load_overload", "_guard_against_spurious_io_errors")
     if cache is None or not all(callable(getattr(cache, a, None)) for a in needed):
+        return False
+    params = list(inspect.signature(cache._load_overload).parameters)
+    if params != ["self", "sig", "target_context"]:
         return False
     try:
         from numba.core.runtime import rtsys

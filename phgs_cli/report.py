@@ -74,6 +74,8 @@ def fit_entries(fit, antialias_dropped: str | None) -> Report:
         "antialias_px": fit.antialias_px,
         "fit_unseen_shrunk": fit.unseen_shrunk,
     }
+    if fit.nearby_size is not None:  # the views beside the source: [width, height]
+        doc["fit_view_size"] = list(fit.nearby_size)
     if fit.source_psnr:  # several source views: each one's PSNR, unfitted and written
         doc["fit_source_views_psnr"] = [list(p) for p in fit.source_psnr]
     if antialias_dropped is not None:

@@ -357,6 +357,11 @@ def _library_calls():
         (lambda gs, img, cam: FitOptions(footprint=-1.0), "fit footprint weight must be >= 0"),
         (lambda gs, img, cam: FitOptions(footprint=float("inf")), "fit footprint weight must"),
         (lambda gs, img, cam: FitOptions(baseline=0.0), "fit baseline must be in (0, 1]"),
+        (
+            lambda gs, img, cam: FitOptions(nearby_scale=0.1),
+            "fit view scale must be in [0.125, 1], got 0.1",
+        ),
+        (lambda gs, img, cam: FitOptions(nearby_scale=float("nan")), "fit view scale must be"),
         (lambda gs, img, cam: prune(gs, img, cam, 0.5, score="z"), "unknown score 'z'"),
         (lambda gs, img, cam: gs.with_sh_degree(4), "SH degree must be 0, 1, 2 or 3, got 4"),
     ]

@@ -113,6 +113,9 @@ def test_compact_merge_keeps_or_merges_every_row(example_dir, tmp_path, capsys):
     assert rep["method"] == "merge" and rep["refine_steps"] == 0
     assert 0 <= rep["fit_step_kept"] <= 20
     assert rep["fit_views"] == 5  # the source view and four beside it
+    cam = json.loads((example_dir / "camera.json").read_text())
+    # A dilated file's views beside the source are the source view's size.
+    assert rep["fit_view_size"] == [cam["width"], cam["height"]]
     assert rep["antialias_px"] == 0.5  # every file is widened by default, dilated or not
     sv = rep["source_view"]
     assert sv["psnr_output_vs_source"] >= sv["psnr_pruned_vs_source"]

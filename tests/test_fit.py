@@ -16,6 +16,7 @@ from phgs_cli.fit import (
     footprint_rates,
     median_depth,
     nearby_cameras,
+    nearby_scale_for,
     view_schedule,
 )
 from phgs_cli.fit.antialias import widen_footprints
@@ -145,6 +146,38 @@ def test_the_numpy_fit_matches_the_autograd_fit_with_nearby_views(example_dir):
         np.testing.assert_allclose(
             getattr(fast.gaussians, k), getattr(slow.gaussians, k), atol=1e-4
         )
+
+
+def test_the_views_beside_a_supersampled_source_are_smaller_by_default():
+    # Hand-worked: 2 x 2 samples a pixel (eps2d 0) at 0.75 of the size is 1.5 samples a
+    # source-view pixel each side; dilated files keep the source view's size.
+    assert nearby_scale_for(FitOptions(), 0.0) == 0.75
+    assert nearby_scale_for(FitOptions(), 0.3) == 1.0
+    assert nearby_scale_for(FitOptions(supersample=1), 0.0) == 1.0
+    assert nearby_scale_for(FitOptions(supersample=2), 0.3) == 0.75
+    assert nearby_scale_for(FitOptions(nearby_scale=0.5), 0.0) == 0.5
+    assert nearby_scale_for(FitOptions(nearby_scale=1.0), 0.0) == 1.0
+
+
+def test_the_views_beside_the_source_take_the_asked_size(example_dir):
+    gs, img, cam = _scene(example_dir)
+    for eps2d, scale, size in [
+        (0.0, None, (round(cam.width * 0.75), round(cam.height * 0.75))),
+        (0.3, None, (cam.width, cam.height)),
+        (0.3, 0.5, (round(cam.width * 0.5), round(cam.height * 0.5))),
+    ]:
+        opts = FitOptions(iterations=2, nearby_views=2, nearby_scale=scale)
+        views = fit_views(gs, img, cam, opts, eps2d)
+        assert (views[0].camera.width, views[0].camera.height) == (cam.width, cam.height)
+        full = nearby_cameras(cam, median_depth(gs, cam), 2, opts.baseline)
+        for v, c in zip(views[1:], full, strict=True):
+            assert (v.camera.width, v.camera.height) == size
+            assert v.image.shape == (size[1], size[0], 3)
+            # The same camera at a smaller size: intrinsics scaled, pose kept.
+            assert v.camera.fx == pytest.approx(c.fx * size[0] / cam.width)
+            np.testing.assert_array_equal(v.camera.world_to_camera, c.world_to_camera)
+        res = fit_source_view(gs, img, cam, opts, eps2d, dense=gs)
+        assert res.nearby_size == size
 
 
 def test_a_supersampled_target_keeps_the_light_of_a_sub_pixel_gaussian():

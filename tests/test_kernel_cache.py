@@ -84,3 +84,26 @@ def test_other_packages_kernels_keep_numbas_own_load():
         kernel.__module__ = module
         assert _ours(types.SimpleNamespace(_py_func=kernel)) is ours, module
     assert _ours(types.SimpleNamespace()) is False
+
+
+def test_other_numba_internals_leave_numbas_own_load(monkeypatch):
+    from numba.core import caching
+
+    from phgs_cli import kernel_cache
+
+    class Renamed:  # a numba whose cache loads under another name
+        def load_overload(self, sig, target_context):
+            return "numba's own"
+
+    class Resigned(Renamed):  # ... or takes other arguments
+        def _load_overload(self, sig, target_context, extra):
+            return None
+
+        def _guard_against_spurious_io_errors(self):
+            return None
+
+    for fake in (Renamed, Resigned):
+        monkeypatch.setattr(kernel_cache, "_installed", False)
+        monkeypatch.setattr(caching, "Cache", fake)
+        assert kernel_cache.install() is False
+        assert fake().load_overload(None, None) == "numba's own"

@@ -161,12 +161,15 @@ def compact(
         ),
     ] = _FIT.nearby_views,
     fit_view_scale: Annotated[
-        float,
+        float | None,
         typer.Option(
             "--fit-view-scale",
             rich_help_panel=FIT,
             help="Image size of the cameras beside the source, as a share of the source "
-            "view's (each side; 1: the same size). Smaller fits faster.",
+            "view's (each side; 1: the same size). Smaller fits faster. Default: 0.75 for "
+            "files rendered without dilation (SHARP's), whose targets there are "
+            "supersampled, else 1.",
+            show_default=False,
         ),
     ] = _FIT.nearby_scale,
     antialias: Annotated[

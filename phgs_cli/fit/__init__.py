@@ -35,10 +35,13 @@ from phgs_cli.fit.options import (
     DEFAULT_RATES,
     MAX_ANTIALIAS_PX,
     MAX_NEARBY_VIEWS,
+    SUPERSAMPLED_NEARBY_SCALE,
     UNSEEN_SHRINK,
     FitOptions,
     FitResult,
     FitView,
+    nearby_scale_for,
+    target_samples,
 )
 from phgs_cli.fit.views import dense_target, fit_views, median_depth, nearby_cameras, view_schedule
 
@@ -49,6 +52,7 @@ __all__ = [
     "DEFAULT_RATES",
     "MAX_ANTIALIAS_PX",
     "MAX_NEARBY_VIEWS",
+    "SUPERSAMPLED_NEARBY_SCALE",
     "UNSEEN_SHRINK",
     "FitOptions",
     "FitResult",
@@ -61,6 +65,8 @@ __all__ = [
     "kept_psnr",
     "median_depth",
     "nearby_cameras",
+    "nearby_scale_for",
+    "target_samples",
     "view_schedule",
     "widen_footprints",
 ]

@@ -96,8 +96,10 @@ def fit_source_view(
     # Visibility is judged at the source view's size: at a smaller view a Gaussian smaller
     # than its pixels can cover no pixel centre although a render at full size shows it.
     seen_from = [v.camera.scaled_to(camera.width, camera.height) for v in views]
+    nearby = (views[1].camera.width, views[1].camera.height) if len(views) > 1 else None
     if width == 0:
-        return _shrink_unseen(run(gs, views, options, eps2d, on_step), seen_from, options, eps2d)
+        result = replace(run(gs, views, options, eps2d, on_step), nearby_size=nearby)
+        return _shrink_unseen(result, seen_from, options, eps2d)
     # The widened set is where the fit starts and what it may fall back to (iterate 0): the
     # widening trades some source-view PSNR for novel views by design. What is written is
     # never below the set as given at the source view, though: where the fit cannot win the
@@ -116,7 +118,7 @@ def fit_source_view(
                          antialias_tried=width)  # fmt: skip
     else:
         result = replace(fitted, initial_render=plain, antialias_px=width, antialias_tried=width)
-    return _shrink_unseen(result, seen_from, options, eps2d)
+    return _shrink_unseen(replace(result, nearby_size=nearby), seen_from, options, eps2d)
 
 
 def fit_source_views(

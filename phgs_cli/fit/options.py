@@ -28,6 +28,10 @@ DEFAULT_FOOTPRINT_WEIGHT = 2e-3
 # tried none changed the target views, and smaller ones saved little more
 # (docs/how-it-works.md).
 UNSEEN_SHRINK = 0.25
+# The views beside the source of a file rendered without dilation (2 x 2 samples a pixel)
+# are made at this share of the source view's size: 1.5 samples a source-view pixel each
+# side, still more than a dilated file's views get (docs/how-it-works.md).
+SUPERSAMPLED_NEARBY_SCALE = 0.75
 
 
 @dataclass(frozen=True)
@@ -43,7 +47,8 @@ class FitOptions:
         baseline: how far those cameras move, as a share of the dense set's median depth
             in the source camera.
         nearby_scale: those cameras' image size as a share of the source view's (each side,
-            to the nearest pixel; 1: the same size).
+            to the nearest pixel; 1: the same size). None: ``SUPERSAMPLED_NEARBY_SCALE``
+            where their targets are supersampled, else 1 (:func:`nearby_scale_for`).
         supersample: the dense set's renders beside the source are made at this many
             samples per pixel side and averaged; None: 2 for renders without dilation
             (eps2d 0, SHARP-layout files), whose sub-pixel Gaussians alias, else 1 (the
@@ -61,7 +66,7 @@ class FitOptions:
     rates: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES.items())
     nearby_views: int = 4
     baseline: float = 0.1
-    nearby_scale: float = 1.0
+    nearby_scale: float | None = None
     supersample: int | None = None
     antialias: float | None = None
     footprint: float = DEFAULT_FOOTPRINT_WEIGHT
@@ -80,7 +85,8 @@ class FitOptions:
             )
         if not (np.isfinite(self.baseline) and 0 < self.baseline <= 1):
             raise UsageError(f"fit baseline must be in (0, 1], got {self.baseline}")
-        if not (np.isfinite(self.nearby_scale) and 0.125 <= self.nearby_scale <= 1):
+        ns = self.nearby_scale
+        if ns is not None and not (np.isfinite(ns) and 0.125 <= ns <= 1):
             raise UsageError(f"fit view scale must be in [0.125, 1], got {self.nearby_scale}")
         if self.supersample not in (None, 1, 2, 3, 4):
             raise UsageError(f"fit supersample must be 1..4, got {self.supersample}")
@@ -91,6 +97,21 @@ class FitOptions:
             )
         if not (np.isfinite(self.footprint) and self.footprint >= 0):
             raise UsageError(f"fit footprint weight must be >= 0, got {self.footprint}")
+
+
+def target_samples(supersample: int | None, eps2d: float) -> int:
+    """Samples per pixel side of the dense set's renders: ``supersample``, or by default 2
+    for renders without dilation (eps2d 0, whose sub-pixel Gaussians alias), else 1."""
+    return supersample or (2 if eps2d == 0 else 1)
+
+
+def nearby_scale_for(options: FitOptions, eps2d: float) -> float:
+    """The size share of the views beside the source: ``options.nearby_scale``, or by
+    default ``SUPERSAMPLED_NEARBY_SCALE`` where their targets are supersampled, else 1."""
+    if options.nearby_scale is not None:
+        return options.nearby_scale
+    supersampled = target_samples(options.supersample, eps2d) > 1
+    return SUPERSAMPLED_NEARBY_SCALE if supersampled else 1.0
 
 
 @dataclass
@@ -127,6 +148,7 @@ class FitResult:
         antialias_tried: the widening the fit started from (0: none), kept or dropped.
         unseen_shrunk: how many Gaussians no fit view shows were scaled by
             ``UNSEEN_SHRINK`` after the fit (:mod:`phgs_cli.fit`).
+        nearby_size: ``(width, height)`` of the views beside the source (None: none).
     """
 
     gaussians: GaussianSet
@@ -140,4 +162,5 @@ class FitResult:
     antialias_dropped: bool = False
     antialias_tried: float = 0.0
     unseen_shrunk: int = 0
+    nearby_size: tuple[int, int] | None = None
     source_psnr: list[tuple[float, float]] = field(default_factory=list)

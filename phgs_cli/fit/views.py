@@ -6,7 +6,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from phgs_cli.fit.options import NEARBY_DIRECTIONS, FitOptions, FitView
+from phgs_cli.fit.options import (
+    NEARBY_DIRECTIONS,
+    FitOptions,
+    FitView,
+    nearby_scale_for,
+    target_samples,
+)
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
 from phgs_cli.profiling import span
@@ -58,8 +64,8 @@ def fit_views(
     if dense is None or options.nearby_views == 0 or options.iterations == 0:
         return views
     depth = median_depth(dense, camera)
-    supersample = options.supersample or (2 if eps2d == 0 else 1)
-    s = options.nearby_scale
+    supersample = target_samples(options.supersample, eps2d)
+    s = nearby_scale_for(options, eps2d)
     size = (max(1, round(camera.width * s)), max(1, round(camera.height * s)))
     for cam in nearby_cameras(camera, depth, options.nearby_views, options.baseline):
         cam = cam.scaled_to(*size)

@@ -84,9 +84,10 @@ def prepare_targets(
     import time
 
     from phgs_cli.fit import FitView, dense_target
+    from phgs_cli.fit.options import target_samples
     from phgs_cli.io.image import WORK_MAX_SIDE, fit_long_side, load_image
 
-    samples = supersample or (2 if eps2d == 0 else 1)
+    samples = target_samples(supersample, eps2d)
     guide = guide_cam = None
     targets, kinds, seconds = [], [], 0.0
     for i, v in enumerate(views):
