@@ -1,11 +1,12 @@
 """Loading phgs's compiled kernels from numba's cache without numba's full start-up.
 
 Before it loads a cached kernel, numba refreshes its compiler: it imports and registers every
-lowering module it has (linear algebra, random generators, typed containers, datetime, ...),
-about half a second and 20 MB in each new process, although machine code read from the cache
-needs none of them. It needs only numba's runtime (the allocator the kernels call), which the
-load below still starts. A kernel that is not cached compiles as before (numba's compiler
-refreshes itself when it starts), and other packages' kernels load as numba loads them.
+lowering module it has (linear algebra, random generators, typed containers, datetime, ...)
+in each new process, although machine code read from the cache needs none of them (what that
+costs: ``benchmarks/results/kernel_cache_load.txt``). It needs only numba's runtime (the
+allocator the kernels call), which the load below still starts. A kernel that is not cached
+compiles as before (numba's compiler refreshes itself when it starts), and other packages'
+kernels load as numba loads them.
 
 numba runs :func:`install` ahead of its first dispatch in a process, through the
 ``numba_extensions`` entry point in ``pyproject.toml``, so neither ``import phgs_cli`` nor a

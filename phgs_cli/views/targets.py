@@ -83,8 +83,7 @@ def prepare_targets(
     """
     import time
 
-    from phgs_cli.fit import FitView, dense_target
-    from phgs_cli.fit.options import target_samples
+    from phgs_cli.fit import FitView, dense_target, target_samples
     from phgs_cli.io.image import WORK_MAX_SIDE, fit_long_side, load_image
 
     samples = target_samples(supersample, eps2d)
