@@ -107,3 +107,116 @@ def test_spatial_order_is_a_permutation_along_the_z_curve():
     assert sorted(spatial_order(pts).tolist()) == list(range(1000))
     # Coincident points (zero extent) keep their order.
     np.testing.assert_array_equal(spatial_order(np.zeros((5, 3))), np.arange(5))
+
+
+def _tie_key(i, j):
+    """matching._tie_key in Python integers (splitmix64 of the ordered pair)."""
+    m = (1 << 64) - 1
+    i, j = int(i), int(j)
+    x = (min(i, j) * 0x9E3779B97F4A7C15 + max(i, j)) & m
+    x ^= x >> 30
+    x = (x * 0xBF58476D1CE4E5B9) & m
+    x ^= x >> 27
+    x = (x * 0x94D049BB133111EB) & m
+    return x ^ (x >> 31)
+
+
+def _before(i, j, b):
+    kj, kb = _tie_key(i, j), _tie_key(i, b)
+    return kj < kb or (kj == kb and j < b)
+
+
+def _reference_rounds(cost, nbr, budget):
+    """The locally dominant rule written out, every Gaussian scanned every round: each free
+    one picks its cheapest free neighbour (ties by the edge's key), a pick listed only at
+    its chooser competes at the chosen one too, mutual picks pair; then the cheapest
+    ``budget`` pairs."""
+    n, k = nbr.shape
+    partner, pair_cost = [-1] * n, [np.inf] * n
+    for _ in range(256):
+        best, lo = [-1] * n, [np.inf] * n
+        for i in range(n):
+            if partner[i] >= 0:
+                continue
+            for c in range(k):
+                j = int(nbr[i, c])
+                if j < 0 or j == i or partner[j] >= 0:
+                    continue
+                v = cost[i, c]
+                if v < lo[i] or (v == lo[i] and best[i] >= 0 and _before(i, j, best[i])):
+                    lo[i], best[i] = v, j
+        for i, j in enumerate(list(best)):
+            if j < 0:
+                continue
+            v = cost[i, list(nbr[i]).index(j)]
+            if v < lo[j] or (v == lo[j] and (best[j] < 0 or _before(j, i, best[j]))):
+                lo[j], best[j] = v, i
+        pairs = [(i, best[i]) for i in range(n) if best[i] > i and best[best[i]] == i]
+        for i, j in pairs:
+            partner[i], partner[j], pair_cost[i] = j, i, lo[i]
+        if not pairs:
+            break
+    lead = [i for i in range(n) if partner[i] > i]
+    for i in sorted(lead, key=lambda i: pair_cost[i])[budget:]:
+        partner[partner[i]] = partner[i] = -1
+    return np.array(partner)
+
+
+def _reference_greedy(cost, nbr, budget):
+    """The greedy matching written out: every listed edge once, cheapest first (ties by the
+    edge's pseudo-random key), taken when both ends are free; then the cheapest ``budget``
+    pairs (ties by their lower index)."""
+    edges = {}
+    for i in range(len(nbr)):
+        for c, j in enumerate(nbr[i]):
+            if j >= 0 and j != i:
+                edges[(min(i, j), max(i, j))] = cost[i, c]
+    partner = np.full(len(nbr), -1)
+    taken = []
+    for (i, j), v in sorted(edges.items(), key=lambda e: (e[1], _tie_key(*e[0]))):
+        if partner[i] < 0 and partner[j] < 0 and np.isfinite(v):
+            partner[i], partner[j] = j, i
+            taken.append((v, i, j))
+    for _, i, j in sorted(taken, key=lambda t: (t[0], t[1]))[budget:]:  # ties: lower index
+        partner[i] = partner[j] = -1
+    return partner
+
+
+def _random_lists(seed, n=300, k=5, symmetric=False):
+    """k-NN lists (some shortened, or made symmetric) and symmetric costs with many ties."""
+    rng = np.random.default_rng(seed)
+    mu = rng.normal(size=(n, 3))
+    d2 = ((mu[:, None] - mu[None]) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    nbr = np.argsort(d2, axis=1, kind="stable")[:, :k].astype(np.int64)
+    nbr[rng.random((n, k)) < 0.05] = -1  # short lists, as a contraction leaves them
+    if symmetric:  # every edge listed at both ends
+        sets = [set(r[r >= 0].tolist()) for r in nbr]
+        for i, s in enumerate(list(sets)):
+            for j in s:
+                sets[j].add(i)
+        width = max(len(s) for s in sets)
+        nbr = np.full((n, width), -1, dtype=np.int64)
+        for i, s in enumerate(sets):
+            nbr[i, : len(s)] = sorted(s)
+    w = rng.integers(0, 6, (n, n)).astype(np.float64)
+    w[rng.random((n, n)) < 0.02] = np.inf
+    w = np.minimum(w, w.T)
+    cost = np.where(nbr >= 0, w[np.arange(n)[:, None], nbr], np.inf)
+    return cost, nbr
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_matching_follows_its_rule_round_by_round(seed):
+    cost, nbr = _random_lists(seed)
+    for budget in (len(nbr), len(nbr) // 4):
+        got = greedy_pairs(cost, nbr, budget)
+        np.testing.assert_array_equal(got, _reference_rounds(cost, nbr, budget))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_with_lists_on_both_ends_the_matching_is_the_greedy_matching(seed):
+    cost, nbr = _random_lists(seed, symmetric=True)
+    for budget in (len(nbr), len(nbr) // 4):
+        got = greedy_pairs(cost, nbr, budget)
+        np.testing.assert_array_equal(got, _reference_greedy(cost, nbr, budget))

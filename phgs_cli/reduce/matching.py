@@ -12,8 +12,9 @@ def greedy_pairs(cost, nbr, budget):
     """Disjoint pairs, cheapest first: [N] partner index, -1 for unpaired.
 
     A pair is taken when its edge is the cheapest free edge at both ends (a locally dominant
-    edge; an edge from i's neighbour list counts at j too). Repeating this until nothing
-    changes gives the greedy matching without a global sort of all N * k edges (Preis 1999).
+    edge; an edge only i lists counts at j too when it is i's cheapest). Repeating this until
+    nothing changes gives the greedy matching where every edge is listed at both ends, without
+    a global sort of all N * k edges (Preis 1999).
     Equal costs are ordered by a pseudo-random key of the edge (:func:`_before`). When more
     pairs form than ``budget``, the cheapest ``budget`` are kept.
 
