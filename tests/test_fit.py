@@ -11,6 +11,7 @@ from phgs_cli.errors import UsageError
 from phgs_cli.fit import (
     FitOptions,
     dense_target,
+    dense_targets,
     fit_source_view,
     fit_views,
     footprint_rates,
@@ -210,6 +211,23 @@ def test_a_supersampled_target_keeps_the_light_of_a_sub_pixel_gaussian():
     for eps2d, s in ((0.0, 2), (0.3, 1)):
         beside = fit_views(one, photo, cam, FitOptions(nearby_views=1), eps2d)[1]
         np.testing.assert_array_equal(beside.image, dense_target(one, beside.camera, eps2d, s))
+
+
+@pytest.mark.parametrize("samples", [1, 2])
+def test_dense_targets_match_one_render_per_camera(example_dir, samples):
+    # The reference: each camera rendered on its own, every sample clipped as metrics clip it,
+    # the samples of a pixel averaged in float64.
+    gs, _, cam = _scene(example_dir)
+    cams = [c.scaled_to(cam.width // 2, cam.height // 2)
+            for c in nearby_cameras(cam, median_depth(gs, cam), 3, 0.1)]  # fmt: skip
+    got = dense_targets(gs, cams, 0.0, samples)
+    assert len(got) == 3
+    for c, img in zip(cams, got, strict=True):
+        fine = render(gs, c.scaled_to(c.width * samples, c.height * samples), 0.0)
+        want = fine.reshape(c.height, samples, c.width, samples, 3).mean(axis=(1, 3))
+        assert img.dtype == np.float32 and img.shape == (c.height, c.width, 3)
+        np.testing.assert_array_equal(img, np.clip(want, 0, 1).astype(np.float32))
+    assert dense_targets(gs, [], 0.0, samples) == []
 
 
 def test_footprint_rates_by_hand():

@@ -12,6 +12,7 @@ from phgs_cli.raster.numpy_api import (
     backward_fixed,
     backward_numpy,
     fixed_view,
+    forward_binned,
     forward_fixed,
     forward_numpy,
 )
@@ -102,3 +103,68 @@ def test_a_strided_colour_view_reads_the_same_as_a_copy():
     a = forward_fixed(fv, log_scales, logits, sh[:, 0, :], cam.width, cam.height)
     b = forward_fixed(fv, log_scales, logits, sh[:, 0, :].copy(), cam.width, cam.height)
     np.testing.assert_array_equal(a["color"], b["color"])
+
+
+def _grown(log_scales, logits, rng, scale_step, logit_step):
+    """Parameters moved as Adam moves them: every element by at most the given step."""
+    return (
+        (log_scales + rng.uniform(-scale_step, scale_step, log_scales.shape)).astype(np.float32),
+        (logits + rng.uniform(-logit_step, logit_step, logits.shape)).astype(np.float32),
+    )
+
+
+@pytest.mark.parametrize(("degree", "eps2d"), CASES)
+def test_kept_tile_lists_render_and_differentiate_as_fresh_ones(degree, eps2d):
+    # Lists made once, then the scales and opacities grow up to the room the lists were
+    # made with: the render through them and its gradients equal those through lists made
+    # afresh at every step, bit for bit.
+    from phgs_cli.raster.fixed import bin_view
+
+    (means, quats, log_scales, logits, sh), cam = _scene(3000, degree, seed=10 + degree)
+    s = Settings.make(cam, degree, eps2d, 0.01, 1e10)
+    fv = fixed_view(means, quats, sh, s)
+    dc = np.ascontiguousarray(sh[:, 0, :])
+    bins = bin_view(fv, log_scales, logits, dc, s.width, s.height)
+    rng = np.random.default_rng(degree)
+    v_color = rng.normal(size=(s.height, s.width, 3)).astype(np.float32)
+    for share in (0.0, 0.5, 1.0):
+        ls, lg = _grown(log_scales, logits, rng, share * bins.scale_room,
+                        share * bins.logit_room)  # fmt: skip
+        fresh = forward_fixed(fv, ls, lg, dc, s.width, s.height)
+        kept = forward_binned(fv, bins, ls, lg, dc, s.width, s.height)
+        assert kept is not None
+        assert len(kept["ids"]) >= len(fresh["ids"])
+        for key in ("color", "trans", "depth"):
+            np.testing.assert_array_equal(kept[key], fresh[key])
+        np.testing.assert_array_equal(kept["radii"], fresh["radii"])
+        for a, b in zip(backward_fixed(fv, ls, lg, dc, fresh, v_color, s.width, s.height),
+                        backward_fixed(fv, ls, lg, dc, kept, v_color, s.width, s.height),
+                        strict=True):  # fmt: skip
+            np.testing.assert_array_equal(a, b)
+    # Gaussians below the alpha threshold even at the grown opacity are not listed; raised
+    # far past the room, they are drawn, and the lists say they must be made again.
+    faint = logits.copy()
+    faint[:300] = -20.0
+    bins = bin_view(fv, log_scales, faint, dc, s.width, s.height)
+    assert not bins.listed[:300].any()
+    assert forward_binned(fv, bins, log_scales, faint, dc, s.width, s.height) is not None
+    assert forward_binned(fv, bins, log_scales, logits, dc, s.width, s.height) is None
+
+
+def test_kept_tile_lists_run_out_of_room_as_their_steps_add_up():
+    from phgs_cli.raster.fixed import BIN_COV_GROWTH, BIN_LOGIT_GROWTH, bin_view
+
+    (means, quats, log_scales, logits, sh), cam = _scene(200, 0, seed=3)
+    s = Settings.make(cam, 0, 0.3, 0.01, 1e10)
+    fv = fixed_view(means, quats, sh, s)
+    bins = bin_view(fv, log_scales, logits, np.ascontiguousarray(sh[:, 0, :]), s.width, s.height)
+    # The room: half the log of the covariance growth (log-scales), the logit growth, each
+    # less a thousandth for rounding.
+    assert bins.scale_room == pytest.approx(0.5 * np.log(BIN_COV_GROWTH), rel=1e-2)
+    assert bins.scale_room < 0.5 * np.log(BIN_COV_GROWTH)
+    assert bins.logit_room == pytest.approx(BIN_LOGIT_GROWTH, rel=1e-2)
+    steps = [bins.grew(0.02, 0.1) for _ in range(5)]  # 0.10 and 0.5 spent: room left
+    assert steps == [True] * 5
+    assert bins.grew(0.02, 0.0) is False  # 0.12 log-scale > 0.5 log 1.25
+    other = bin_view(fv, log_scales, logits, np.ascontiguousarray(sh[:, 0, :]), s.width, s.height)
+    assert other.grew(0.0, 0.6) is True and other.grew(0.0, 0.6) is False

@@ -43,7 +43,14 @@ from phgs_cli.fit.options import (
     nearby_scale_for,
     target_samples,
 )
-from phgs_cli.fit.views import dense_target, fit_views, median_depth, nearby_cameras, view_schedule
+from phgs_cli.fit.views import (
+    dense_target,
+    dense_targets,
+    fit_views,
+    median_depth,
+    nearby_cameras,
+    view_schedule,
+)
 
 __all__ = [
     "DEFAULT_ANTIALIAS_PX",
@@ -58,6 +65,7 @@ __all__ = [
     "FitResult",
     "FitView",
     "dense_target",
+    "dense_targets",
     "fit_source_view",
     "fit_source_views",
     "fit_views",

@@ -17,7 +17,9 @@ def adam_range(lo, hi, p, g, m, v, step, b1, b2, eps, sqrt_c2):
     """Elements ``lo .. hi - 1`` of one Adam step, in place.
 
     Args:
-        p: [M] float32 parameters; g: [M] float64 gradient; m, v: [M] float32 moments.
+        p: [M] float32 parameters; g: [M] float64 gradient, overwritten with the step taken
+            (``p`` went down by ``g``: the fit's tile lists budget each parameter's growth).
+        m, v: [M] float32 moments.
         step: ``lr / (1 - b1^t)``; sqrt_c2: ``sqrt(1 - b2^t)``.
     """
     f1, f2 = np.float32(b1), np.float32(b2)
@@ -30,4 +32,6 @@ def adam_range(lo, hi, p, g, m, v, step, b1, b2, eps, sqrt_c2):
         vi = f2 * v[i] + k2 * (gi * gi)
         m[i] = mi
         v[i] = vi
-        p[i] -= fs * (mi / (np.float32(math.sqrt(vi)) / fc + fe))
+        d = fs * (mi / (np.float32(math.sqrt(vi)) / fc + fe))
+        p[i] -= d
+        g[i] = d

@@ -210,10 +210,12 @@ def kept_psnr(result: FitResult) -> float:
 
 
 def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
+    from phgs_cli.raster.fixed import bin_view
     from phgs_cli.raster.numpy_api import (
         Settings,
         backward_fixed,
         fixed_view,
+        forward_binned,
         forward_fixed,
         gaussian_arrays,
     )
@@ -226,6 +228,8 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
     # Means, rotations and the SH beyond DC stay fixed: each view's share of the projection
     # that depends only on them is computed once, at the view's first visit.
     fixed = [None] * len(views)
+    # Each view's tile lists, kept while the fitted extents grow within their room.
+    bins = [None] * len(views)
     rates = dict(options.rates)
     adam = {k: _Adam(params[k], r) for k, r in rates.items()}
     track = _Best(keep_last=n_sources > 1)
@@ -236,7 +240,13 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
         if fixed[j] is None:
             fixed[j] = fixed_view(means, quats, sh, s)
         with span(f"fit.forward.view{j}"):
-            fwd = forward_fixed(fixed[j], *fitted, s.width, s.height)
+            fwd = None if bins[j] is None else forward_binned(fixed[j], bins[j], *fitted,
+                                                              s.width, s.height)  # fmt: skip
+            if fwd is None:
+                with span("raster.bin"):
+                    bins[j] = bin_view(fixed[j], *fitted, s.width, s.height)
+                fwd = forward_binned(fixed[j], bins[j], *fitted, s.width, s.height)
+                fwd = fwd or forward_fixed(fixed[j], *fitted, s.width, s.height)
         img = fwd["color"]
         if j == 0:
             finite = all(np.isfinite(params[k]).all() for k in rates)
@@ -253,8 +263,11 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
             if coef is not None:  # d (coef . exp(log_s)) / d log_s
                 with np.errstate(over="ignore"):  # an infinite pull is capped in the step
                     grads["log_scales"] += coef * np.exp(params["log_scales"])
-            for k, opt in adam.items():
-                opt.step(params[k], grads[k])
+            grew = {k: opt.step(params[k], grads[k]) for k, opt in adam.items()}
+        for v, b in enumerate(bins):
+            if b is not None and not b.grew(grew.get("log_scales", 0.0),
+                                            grew.get("opacity_logits", 0.0)):  # fmt: skip
+                bins[v] = None
         if on_step is not None:
             on_step(it + 1)
     return track.result(gs, len(views))
@@ -350,8 +363,13 @@ class _Adam:
         self.v = np.zeros(like.size, np.float32)
         self.lr, self.b1, self.b2, self.eps, self.t = lr, betas[0], betas[1], eps, 0
 
-    def step(self, p: np.ndarray, grad: np.ndarray) -> None:
-        """Update ``p`` (C-contiguous) in place from ``grad`` (same shape, float64)."""
+    def step(self, p: np.ndarray, grad: np.ndarray) -> float:
+        """Update ``p`` (C-contiguous) in place from ``grad`` (same shape, float64; a
+        float64 ``grad`` is overwritten with the steps taken).
+
+        Returns:
+            The largest increase of any element (0 when none grew).
+        """
         from phgs_cli.fit.adam import adam_range
         from phgs_cli.parallel import for_ranges
 
@@ -360,7 +378,9 @@ class _Adam:
         c2 = 1.0 - self.b2**self.t
         if not p.flags.c_contiguous:
             raise ValueError("Adam updates C-contiguous arrays in place")
+        steps = np.ascontiguousarray(grad, np.float64).reshape(-1)  # the kernel's steps
         for_ranges(
-            adam_range, p.size, p.reshape(-1), np.ascontiguousarray(grad, np.float64).reshape(-1),
-            self.m, self.v, self.lr / c1, self.b1, self.b2, self.eps, np.sqrt(c2),
+            adam_range, p.size, p.reshape(-1), steps, self.m, self.v, self.lr / c1, self.b1,
+            self.b2, self.eps, np.sqrt(c2),
         )  # fmt: skip
+        return max(0.0, -float(steps.min())) if steps.size else 0.0

@@ -67,32 +67,41 @@ def fit_views(
     supersample = target_samples(options.supersample, eps2d)
     s = nearby_scale_for(options, eps2d)
     size = (max(1, round(camera.width * s)), max(1, round(camera.height * s)))
-    for cam in nearby_cameras(camera, depth, options.nearby_views, options.baseline):
-        cam = cam.scaled_to(*size)
-        with span("fit.dense_targets"):
-            views.append(FitView(dense_target(dense, cam, eps2d, supersample), cam))
-    return views
+    cams = [c.scaled_to(*size) for c in nearby_cameras(camera, depth, options.nearby_views,
+                                                      options.baseline)]  # fmt: skip
+    with span("fit.dense_targets"):
+        targets = dense_targets(dense, cams, eps2d, supersample)
+    return views + [FitView(t, c) for t, c in zip(targets, cams, strict=True)]
 
 
-def dense_target(
-    dense: GaussianSet, camera: Camera, eps2d: float, supersample: int = 1
-) -> np.ndarray:
-    """The dense set's render at ``camera``, each pixel the mean of ``supersample`` x
-    ``supersample`` samples, clipped to [0, 1]: [H, W, 3] float32.
+def dense_targets(
+    dense: GaussianSet, cameras: list[Camera], eps2d: float, supersample: int = 1
+) -> list[np.ndarray]:
+    """The dense set's render at each camera, each pixel the mean of ``supersample`` x
+    ``supersample`` samples, clipped to [0, 1]: [H, W, 3] float32 each.
 
     A photograph integrates light over each pixel; one sample per pixel aliases the many
     sub-pixel Gaussians of a dense set rendered without dilation (SHARP-layout files, eps2d 0),
     and a reduced set fitted to that aliasing inherits it at novel views.
     """
-    from phgs_cli.raster.numpy_api import render_image
+    from phgs_cli.raster.numpy_api import render_colors
 
     s = supersample
-    h, w = camera.height, camera.width
-    fine = camera if s == 1 else camera.scaled_to(w * s, h * s)
-    img = render_image(dense, fine, eps2d)
-    if s > 1:
-        img = img.reshape(h, s, w, s, 3).mean(axis=(1, 3))
-    return np.clip(img, 0.0, 1.0).astype(np.float32)
+    fine = [c if s == 1 else c.scaled_to(c.width * s, c.height * s) for c in cameras]
+    out = []
+    for camera, img in zip(cameras, render_colors(dense, fine, eps2d), strict=True):
+        if s > 1:  # each sample clipped, then averaged in float64
+            img = np.clip(img, 0.0, 1.0, dtype=np.float64)
+            img = img.reshape(camera.height, s, camera.width, s, 3).mean(axis=(1, 3))
+        out.append(np.clip(img, 0.0, 1.0).astype(np.float32, copy=False))
+    return out
+
+
+def dense_target(
+    dense: GaussianSet, camera: Camera, eps2d: float, supersample: int = 1
+) -> np.ndarray:
+    """:func:`dense_targets` at one camera."""
+    return dense_targets(dense, [camera], eps2d, supersample)[0]
 
 
 def view_schedule(iterations: int, n_views: int) -> list[int]:

@@ -23,6 +23,7 @@ from numba import njit
 from phgs_cli.parallel import for_ranges
 from phgs_cli.raster import consts
 from phgs_cli.raster.project import (
+    EY,
     PROJ_COLS,
     camera_point,
     clip_limits,
@@ -183,6 +184,93 @@ def _project_range(lo, hi, geom, inside, log_scales, logits, sh_dc, intr, eps2d,
         radii[i, 1] = np.int32(ry)
 
 
+@dataclass
+class ViewBins:
+    """Tile lists made for a view's Gaussians grown past their extents, kept over steps.
+
+    Made at screen covariances ``BIN_COV_GROWTH`` times and opacity logits
+    ``BIN_LOGIT_GROWTH`` above the set's, the lists hold every tile a Gaussian reaches until
+    its log-scales have grown by ``0.5 log(BIN_COV_GROWTH)`` or its logit by
+    ``BIN_LOGIT_GROWTH`` (less a margin for rounding). A list entry whose Gaussian does not
+    reach a pixel draws nothing there, so a render through them is the render through lists
+    made afresh, pixel for pixel.
+
+    Attributes:
+        order: [M] int32 the Gaussians listed, front to back.
+        offsets, ids: the tile lists, into ``order``'s rows (``tiles.bin_gaussians``).
+        listed: [N] bool, True where a Gaussian is in ``order``.
+        scale_room, logit_room: growth left before the lists may miss a pixel.
+    """
+
+    order: np.ndarray
+    offsets: np.ndarray
+    ids: np.ndarray
+    listed: np.ndarray
+    scale_room: float
+    logit_room: float
+
+    def grew(self, log_scales: float, logits: float) -> bool:
+        """Spend the largest growth of a step; False once the lists may miss a pixel."""
+        self.scale_room -= log_scales
+        self.logit_room -= logits
+        return self.scale_room >= 0.0 and self.logit_room >= 0.0
+
+
+# Screen covariances grow at most 25% (scales 12%), opacity logits by 1, before the lists are
+# made again: a few dozen fit steps at the default rates stay inside both.
+BIN_COV_GROWTH = 1.25
+BIN_LOGIT_GROWTH = 1.0
+# The rows the lists are made from are rounded to float32; a thousandth of room absorbs it.
+_ROOM = 1e-3
+
+
+def bin_view(fv: FixedView, log_scales, logits, sh_dc, width: int, height: int) -> ViewBins:
+    """Tile lists of ``fv``'s view that hold on while the set grows (:class:`ViewBins`)."""
+    from phgs_cli.raster.tiles import bin_gaussians
+
+    n = log_scales.shape[0]
+    proj = np.empty((n, PROJ_COLS), np.float32)
+    radii = np.empty((n, 2), np.int32)
+    grown = FixedView(fv.geom, fv.inside, fv.order, fv.intr, fv.eps2d * BIN_COV_GROWTH)
+    half = np.float32(0.5 * math.log(BIN_COV_GROWTH))
+    project(grown, log_scales + half, logits + np.float32(BIN_LOGIT_GROWTH), sh_dc, proj, radii)
+    order, _, offsets, ids = bin_gaussians(proj, radii, width, height, fv.order)
+    listed = np.zeros(n, bool)
+    listed[order] = True
+    room = 0.5 * math.log(BIN_COV_GROWTH / (1.0 + _ROOM))
+    return ViewBins(order, offsets, ids, listed, room, BIN_LOGIT_GROWTH - _ROOM)
+
+
+def project_binned(fv: FixedView, bins: ViewBins, log_scales, logits, sh_dc, proj_s,
+                   radii) -> bool:  # fmt: skip
+    """Fill ``proj_s`` [M, 16] (``bins.order``'s rows) and ``radii`` [N, 2] as ``project``
+    and the binning's gather would; a listed Gaussian that is culled gets a row that draws
+    nothing.
+
+    Returns:
+        False where a Gaussian drawn is not listed (the lists must be made again).
+    """
+    proj = np.empty((log_scales.shape[0], PROJ_COLS), np.float32)
+    project(fv, log_scales, logits, sh_dc, proj, radii)
+    if ((radii[:, 0] > 0) & ~bins.listed).any():
+        return False
+    for_ranges(_gather_listed, len(bins.order), proj, radii, bins.order, proj_s)
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _gather_listed(lo, hi, proj, radii, order, proj_s):
+    for k in range(lo, hi):
+        g = order[k]
+        if radii[g, 0] > 0:
+            for c in range(proj.shape[1]):
+                proj_s[k, c] = proj[g, c]
+        else:  # opacity 0 and no rows: the pixel stage skips it, forward and backward
+            for c in range(proj.shape[1]):
+                proj_s[k, c] = 0.0
+            proj_s[k, EY] = -1.0
+
+
 def project_backward(fv: FixedView, log_scales, logits, sh_dc, radii, vg, v_log_scales,
                      v_logits, v_sh_dc) -> None:  # fmt: skip
     """Chain the pixel stage's per-Gaussian gradients to scales, opacity logits and SH DC.
@@ -225,8 +313,17 @@ def _backward_range(lo, hi, geom, log_scales, logits, sh_dc, eps2d, radii, vg, v
                                                   + w11 * tb * tb)  # fmt: skip
 
 
-__all__ = ["FixedView", "prepare", "project", "project_backward", "PROJ_COLS"]
+__all__ = [
+    "FixedView",
+    "ViewBins",
+    "bin_view",
+    "prepare",
+    "project",
+    "project_backward",
+    "project_binned",
+    "PROJ_COLS",
+]
 
 # The compiled kernels, the projection's backward first (the cache probe in
 # phgs_cli.warmup); also for compile counts in the tests.
-KERNELS = (_backward_range, _prepare_range, _project_range)
+KERNELS = (_backward_range, _prepare_range, _project_range, _gather_listed)

@@ -15,7 +15,7 @@ import numpy as np
 from phgs_cli.profiling import span
 from phgs_cli.raster import fixed
 from phgs_cli.raster.backward import N_GRAD, raster_backward, reduce_gradients
-from phgs_cli.raster.consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS
+from phgs_cli.raster.consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS, FAR, NEAR
 from phgs_cli.raster.fixed import FixedView
 from phgs_cli.raster.forward import raster_forward, reduce_pairs
 from phgs_cli.raster.project import PROJ_COLS, project_backward, project_forward
@@ -49,8 +49,9 @@ class Settings:
         )  # fmt: skip
 
 
-def forward_numpy(means, quats, log_scales, logits, sh, s: Settings):
-    """Render with the kernels from float32 numpy arrays.
+def forward_numpy(means, quats, log_scales, logits, sh, s: Settings, weights: bool = True):
+    """Render with the kernels from float32 numpy arrays (``weights`` False: no
+    ``weight_sum``, None in the dict, which saves a pass over the tile lists).
 
     Returns:
         dict of numpy arrays: ``color`` [H, W, 3] (premultiplied), ``trans`` [H, W],
@@ -66,15 +67,19 @@ def forward_numpy(means, quats, log_scales, logits, sh, s: Settings):
             means, quats, log_scales, logits, sh, s.degree, s.view, s.campos, s.intr,
             s.eps2d, s.near, s.far, proj, radii,
         )  # fmt: skip
-    return _bin_and_composite(proj, radii, s.width, s.height)
+    return _bin_and_composite(proj, radii, s.width, s.height, weights=weights)
 
 
 def _bin_and_composite(proj, radii, width, height, candidates=None, weights=True):
     """The pixel stage of a render from the packed projection (``forward_numpy``'s dict;
     ``weights`` False: ``weight_sum`` None)."""
-    n = proj.shape[0]
     with span("raster.bin"):
         order, proj_s, offsets, ids = bin_gaussians(proj, radii, width, height, candidates)
+    return _composite(proj_s, order, offsets, ids, radii, width, height, weights)
+
+
+def _composite(proj_s, order, offsets, ids, radii, width, height, weights):
+    """Composite binned rows (``proj_s`` = the rows of ``order``) into the render's dict."""
     h, w = height, width
     color = np.empty((h, w, 3), np.float32)
     trans = np.empty((h, w), np.float32)
@@ -85,7 +90,7 @@ def _bin_and_composite(proj, radii, width, height, candidates=None, weights=True
         raster_forward(proj_s, offsets, ids, w, h, color, trans, depth, last, pair_w)
     weight_sum = None
     if weights:
-        weight_sum = np.zeros(n, np.float64)
+        weight_sum = np.zeros(radii.shape[0], np.float64)
         weight_sum[order] = reduce_pairs(ids, pair_w, len(order))[:, 0]
     return {
         "color": color, "trans": trans, "depth": depth, "last": last, "radii": radii,
@@ -118,6 +123,23 @@ def forward_fixed(fv: FixedView, log_scales, logits, sh_dc, width: int, height: 
         fixed.project(fv, log_scales, logits, sh_dc, proj, radii)
     # The fit reads no blending weights.
     return _bin_and_composite(proj, radii, width, height, fv.order, weights=False)
+
+
+def forward_binned(fv: FixedView, bins, log_scales, logits, sh_dc, width: int, height: int):
+    """``forward_fixed`` through tile lists kept from an earlier step
+    (:class:`phgs_cli.raster.fixed.ViewBins`): the same images, without binning again.
+
+    Returns:
+        ``forward_fixed``'s dict, or None where a Gaussian drawn is not in the lists (they
+        must be made again: :func:`phgs_cli.raster.fixed.bin_view`).
+    """
+    n = log_scales.shape[0]
+    proj_s = np.empty((len(bins.order), PROJ_COLS), np.float32)
+    radii = np.empty((n, 2), np.int32)
+    with span("raster.project"):
+        if not fixed.project_binned(fv, bins, log_scales, logits, sh_dc, proj_s, radii):
+            return None
+    return _composite(proj_s, bins.order, bins.offsets, bins.ids, radii, width, height, False)
 
 
 def backward_fixed(fv: FixedView, log_scales, logits, sh_dc, fwd, v_color, width, height):
@@ -186,6 +208,20 @@ def render_layers(
     image = fwd["color"] + (1.0 - alpha)[..., None] * np.asarray(background, np.float32)
     depth = fwd["depth"] / np.maximum(alpha, np.float32(DEPTH_ALPHA_EPS))
     return {"image": image, "alpha": alpha, "depth": depth}
+
+
+def render_colors(gs, cameras, eps2d: float = DEFAULT_EPS2D) -> list[np.ndarray]:
+    """The set's renders over black at each camera, [H, W, 3] float32 each, not clipped:
+    ``render_numpy``'s images, with the set's arrays gathered once for all the cameras (a
+    file's columns are strided views, and gathering them costs a share of each render)."""
+    if not cameras:
+        return []
+    arrays = gaussian_arrays(gs)
+    out = []
+    for camera in cameras:
+        s = Settings.make(camera, gs.sh_degree, eps2d, NEAR, FAR)
+        out.append(forward_numpy(*arrays, s, weights=False)["color"])
+    return out
 
 
 def render_numpy(

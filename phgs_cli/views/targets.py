@@ -83,12 +83,18 @@ def prepare_targets(
     """
     import time
 
-    from phgs_cli.fit import FitView, dense_target, target_samples
+    from phgs_cli.fit import FitView, dense_targets, target_samples
     from phgs_cli.io.image import WORK_MAX_SIDE, fit_long_side, load_image
 
     samples = target_samples(supersample, eps2d)
     guide = guide_cam = None
-    targets, kinds, seconds = [], [], 0.0
+    targets, kinds = [], []
+    # The views without photo rendered together: the dense set's arrays gathered once.
+    unlit = {i: working_camera(v.camera, size) for i, v in enumerate(views) if v.image is None}
+    t = time.perf_counter()
+    renders = dict(zip(unlit, dense_targets(dense, list(unlit.values()), eps2d, samples),
+                       strict=True))  # fmt: skip
+    seconds = time.perf_counter() - t if unlit else 0.0
     for i, v in enumerate(views):
         if v.image is not None:
             # Beyond the working size nothing uses the pixels: reduced while decoded, unless
@@ -109,10 +115,7 @@ def prepare_targets(
             targets.append(FitView(target, cam.scaled_to(small.shape[1], small.shape[0])))
             kinds.append("image")
         else:
-            cam = working_camera(v.camera, size)
-            t = time.perf_counter()
-            target = dense_target(dense, cam, eps2d, samples)
-            seconds += time.perf_counter() - t
+            cam, target = unlit[i], renders.pop(i)
             if i == 0:
                 guide, guide_cam = target, cam
             targets.append(FitView(target, cam))
