@@ -38,8 +38,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_peers import DEFAULT_CACHE, phgs_cmd, splat_transform  # noqa: E402
 
 
-def run(cmd: list[str], cwd: Path | None = None) -> tuple[float, float]:
-    """Wall seconds and peak RSS (MB) of one child process started in ``cwd``."""
+def run(cmd: list[str], cwd: Path | None = None) -> tuple[float, float, float]:
+    """Wall seconds, peak RSS (MB) and CPU seconds (user + system, all its threads) of one
+    child process started in ``cwd``.
+
+    This VM's wall times drift by tens of percent between minutes; the CPU seconds of the
+    same work drift less, so two phgs trees are compared on both.
+    """
     t = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=cwd)
     _, status, usage = os.wait4(proc.pid, 0)
@@ -47,7 +52,7 @@ def run(cmd: list[str], cwd: Path | None = None) -> tuple[float, float]:
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
         raise RuntimeError(f"{shlex.join(cmd)} failed: {proc.stderr.read().decode()[-2000:]}")
-    return wall, usage.ru_maxrss / 1024.0
+    return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime
 
 
 def profile_once(scene: Path, keep: float, out: Path, fields: dict) -> dict[str, float]:
@@ -173,22 +178,26 @@ def main() -> None:
             cmds["splat-transform"] = (st_cmd, here)
         for cmd, cwd in cmds.values():
             run(cmd, cwd)  # warm-up
-        got: dict[str, list[tuple[float, float]]] = {k: [] for k in cmds}
+        got: dict[str, list[tuple[float, float, float]]] = {k: [] for k in cmds}
         for _ in range(args.runs):
             for name, (cmd, cwd) in cmds.items():
                 got[name].append(run(cmd, cwd))
     base = "splat-transform" if st is not None else "phgs"
-    base_walls = [w for w, _ in got[base]]
+    base_walls = [w for w, _, _ in got[base]]
+    phgs_cpu = [c for _, _, c in got["phgs"]]
     print(f"{args.scene}, keep {args.keep}, {args.runs} alternated runs, {os.cpu_count()} CPUs")
     for name, rows in got.items():
-        walls, rss = [w for w, _ in rows], [m for _, m in rows]
+        walls, rss, cpu = ([r[i] for r in rows] for i in range(3))
         line = (
             f"{name:>16}: {statistics.median(walls):6.2f} s ({min(walls):.2f}-{max(walls):.2f}),"
-            f" peak {statistics.median(rss):6.0f} MB"
+            f" peak {statistics.median(rss):6.0f} MB, cpu {statistics.median(cpu):6.2f} s"
         )
         if name != base:
             ratios = [w / s for w, s in zip(walls, base_walls, strict=True)]
             line += f", {statistics.median(ratios):.2f}x {base}'s time (paired median)"
+        if name not in ("phgs", "splat-transform"):
+            ratios = [c / p for c, p in zip(cpu, phgs_cpu, strict=True)]
+            line += f", {statistics.median(ratios):.2f}x phgs's cpu"
         print(line)
 
 

@@ -51,6 +51,34 @@ def test_no_image_fits_the_dense_render_at_the_given_camera(capsys, room):
     assert len(read_gaussians(room / "dense.compact.ply")) == n // 4
 
 
+def test_without_a_photo_the_check_reuses_the_source_views_dense_render(capsys, room,
+                                                                         monkeypatch):  # fmt: skip
+    # The source view's target is the dense set's render there; the check compares with it
+    # instead of rendering the dense set a second time, and reports the same figures.
+    import phgs_cli.raster.numpy_api as api
+
+    n = len(read_gaussians(room / "dense.ply"))
+    sizes = []
+    plain = api.render_image
+
+    def counted(gs, *a, **k):
+        sizes.append(len(gs))
+        return plain(gs, *a, **k)
+
+    monkeypatch.setattr(api, "render_image", counted)
+    code, rep, err = compact(capsys, room / "dense.ply", "--camera", room / "camera.json")
+    assert code == 0, err
+    assert n not in sizes and sizes  # the reduced set was rendered, the dense one not
+    sv = rep["source_view"]
+    assert sv["psnr_output_vs_source"] == sv["psnr_output_vs_dense"]
+    # With the photo the dense set is rendered for the check, as before.
+    sizes.clear()
+    code, _, err = compact(capsys, room / "dense.ply", "--camera", room / "camera.json",
+                           "--image", room / "source.png")  # fmt: skip
+    assert code == 0, err
+    assert n in sizes
+
+
 def test_no_image_no_camera_derives_the_grid_camera(capsys, room):
     code, rep, err = compact(capsys, room / "dense.ply")
     assert code == 0, err

@@ -121,10 +121,13 @@ class FitView:
     Attributes:
         image: [H, W, 3] target in [0, 1].
         camera: its camera, at the image's size.
+        dense_render: True where ``image`` is the dense set's render at ``camera`` with one
+            sample a pixel (a view without photo, dilated file): the check reuses it.
     """
 
     image: np.ndarray
     camera: Camera
+    dense_render: bool = False
 
 
 @dataclass

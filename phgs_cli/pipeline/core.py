@@ -243,7 +243,11 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings,
     # The check always runs here: with refinement, or because it was asked for.
     stage("check")
     t = time.perf_counter()
-    dense_render = render(gs, camera, eps2d)
+    if views and views[0].dense_render:
+        # The source view's target is that render already (no photo there).
+        dense_render = views[0].image.astype(np.float64)
+    else:
+        dense_render = render(gs, camera, eps2d)
     if out_render is None:
         out_render = render(pruned, camera, eps2d)
     check = rep.source_view_entries(

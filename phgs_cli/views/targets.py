@@ -118,6 +118,6 @@ def prepare_targets(
             cam, target = unlit[i], renders.pop(i)
             if i == 0:
                 guide, guide_cam = target, cam
-            targets.append(FitView(target, cam))
+            targets.append(FitView(target, cam, dense_render=samples == 1))
             kinds.append("dense render")
     return PreparedViews(guide, guide_cam, targets, [v.origin for v in views], kinds, seconds)
