@@ -31,13 +31,10 @@ def test_the_tile_kernels_compile_once():
     params = {k: v.requires_grad_(True) for k, v in gaussian_tensors(gs).items()}
     rasterize(**params, camera=cam).image.sum().backward()
     assert params["means"].grad.abs().sum() > 0
-    # Compiled with their chunk drivers on a cold cache; from a warm one the drivers bring
-    # them linked in and they load nothing (0). Under numba's prange they compiled twice (the
-    # chunk index typed uint64 and int64); called from Python threads, once.
-    for kernel in (forward.KERNELS[1], backward.KERNELS[1]):  # the tile loops
-        assert len(kernel.signatures) <= 1
-    for driver in (forward.KERNELS[0], backward.KERNELS[0]):  # their chunk drivers
-        assert len(driver.signatures) == 1
+    # Under numba's prange the tile loops compiled twice (the chunk index typed uint64 and
+    # int64); called from Python threads, once.
+    for kernel in (forward.KERNELS[0], backward.KERNELS[0]):  # the tile loops
+        assert len(kernel.signatures) == 1
 
 
 def test_the_merge_kernels_compile_once_for_any_memory_order():

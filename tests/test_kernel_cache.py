@@ -42,7 +42,7 @@ _PROBE = textwrap.dedent(
         "sorted": bool((order == np.argsort(d, kind="stable")).all()),
         "cov": cov.tolist(),
         "cov_error": float(np.abs(cov - ref).max() / np.abs(ref).max()),
-        "hits": sum(tiles._radix_argsort_f32.stats.cache_hits.values()),
+        "hits": sum(tiles._radix_pass.stats.cache_hits.values()),
         "linalg": "numba.np.linalg" in sys.modules,
     }))
     """

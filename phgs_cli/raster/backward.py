@@ -108,7 +108,7 @@ def _backward_span(p0, p1, pxc, pyc, mx, my, ca, cb, cc, op, r, gr, bl, z, kk,
     acc[9] = g_z
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
 def _backward_tiles(first, step, proj, offsets, ids, width, height, trans, last, v_color,
                     v_alpha, v_depth, pair_grad):  # fmt: skip
     """Back-propagate tiles ``first, first + step, ...`` (a plain function, as the forward's)."""
@@ -202,19 +202,10 @@ def raster_backward(
         pair_grad: [pairs, 10] float32 out (zero-filled): d/d(mx, my, conic a, b, c, opacity,
             r, g, b, depth) of each tile pair.
     """
-    for_chunks(_backward_chunk, 64, proj, offsets, ids, width, height, trans, last, v_color,
+    for_chunks(_backward_tiles, 64, proj, offsets, ids, width, height, trans, last, v_color,
                v_alpha, v_depth, pair_grad)  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _backward_chunk(
-    c, _n, proj, offsets, ids, width, height, trans, last, v_color, v_alpha, v_depth, pair_grad
-):
-    # The stride as a literal: the tile loop compiles with it as a constant.
-    _backward_tiles(c, 64, proj, offsets, ids, width, height, trans, last, v_color, v_alpha,
-                    v_depth, pair_grad)  # fmt: skip
-
-
-# The compiled kernels, the chunk driver first (the cache probe in phgs_cli.warmup); also
+# The compiled kernels, the tile loop first (the cache probe in phgs_cli.warmup); also
 # for compile counts in the tests.
-KERNELS = (_backward_chunk, _backward_tiles, reduce_gradients)
+KERNELS = (_backward_tiles, reduce_gradients)

@@ -150,13 +150,15 @@ def _composite_span(p0, p1, pxc, pyc, mx, my, ca, cb, cc, op, r, gr, bl, z, kk,
     return wsum
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
 def _forward_tiles(first, step, proj, offsets, ids, width, height, color, trans, depth, last,
                    pair_w):  # fmt: skip
     """Composite tiles ``first, first + step, ...``.
 
     The tile loop lives in a plain (non-parallel) function: numba's parfor lowering keeps LLVM
-    from vectorising the pixel loop, so the parallel driver only hands out tile strides.
+    from vectorising the pixel loop, so the thread pool only hands out tile strides (it calls
+    this with the chunk index and the chunk count). A compiled driver passing the stride as a
+    literal ran no faster and cost most of a second more to compile.
     """
     tiles_x, n_tiles, pxc, pyc, buf = tile_scratch(width, offsets)
     npx = TILE * TILE
@@ -219,14 +221,8 @@ def raster_forward(proj, offsets, ids, width, height, color, trans, depth, last,
         pair_w: [pairs] float32 out (zero-filled), blending-weight sum of each tile pair.
     """
     # Interleaved strides of tiles balance busy and empty image regions across threads.
-    for_chunks(_forward_chunk, 64, proj, offsets, ids, width, height, color, trans,
+    for_chunks(_forward_tiles, 64, proj, offsets, ids, width, height, color, trans,
                depth, last, pair_w)  # fmt: skip
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _forward_chunk(c, _n, proj, offsets, ids, width, height, color, trans, depth, last, pair_w):
-    # The stride as a literal: the tile loop compiles with it as a constant.
-    _forward_tiles(c, 64, proj, offsets, ids, width, height, color, trans, depth, last, pair_w)
 
 
 @njit(cache=True)
@@ -246,6 +242,6 @@ def reduce_pairs(ids, pair_vals, n):
     return out
 
 
-# The compiled kernels, the chunk driver first (the cache probe in phgs_cli.warmup); also
+# The compiled kernels, the tile loop first (the cache probe in phgs_cli.warmup); also
 # for compile counts in the tests.
-KERNELS = (_forward_chunk, _forward_tiles, reduce_pairs)
+KERNELS = (_forward_tiles, reduce_pairs)

@@ -23,26 +23,22 @@ from phgs_cli.raster.project import CA, CB, CC, DZ, EX, EY, MX, MY, SMAX
 
 
 @njit(cache=True)
-def _radix_argsort_f32(keys):
-    """Stable argsort of non-negative float32 ``keys`` [M] (three 11-bit LSD passes, whose
-    2048 buckets stay in L1; the top pass covers the remaining 10 bits)."""
-    m = keys.shape[0]
-    bits = keys.view(np.uint32)
-    idx = np.arange(m).astype(np.int32)
-    tmp = np.empty(m, np.int32)
-    for shift in range(0, 33, 11):  # a range, not a tuple: one loop body to compile
-        count = np.zeros(2049, np.int64)
-        for i in range(m):
-            count[((bits[idx[i]] >> shift) & 0x7FF) + 1] += 1
-        for d in range(2048):
-            count[d + 1] += count[d]
-        for i in range(m):
-            j = idx[i]
-            d = (bits[j] >> shift) & 0x7FF
-            tmp[count[d]] = j
-            count[d] += 1
-        idx, tmp = tmp, idx
-    return idx
+def _radix_pass(bits, src, dst, count, shift):
+    """One stable counting pass: ``src`` [M] int32 ordered by the 11-bit digit of ``bits``
+    at ``shift`` into ``dst``; ``count`` [2049] int64 scratch. The arrays come in allocated,
+    so the kernel compiles no numpy allocation."""
+    m = src.shape[0]
+    for d in range(2049):
+        count[d] = 0
+    for i in range(m):
+        count[((bits[src[i]] >> shift) & 0x7FF) + 1] += 1
+    for d in range(2048):
+        count[d + 1] += count[d]
+    for i in range(m):
+        j = src[i]
+        d = (bits[j] >> shift) & 0x7FF
+        dst[count[d]] = j
+        count[d] += 1
 
 
 @njit(cache=True, inline="always")
@@ -200,8 +196,19 @@ def _gather_rows(lo, hi, proj, radii, order, proj_s, radii_s):
 
 
 def depth_order(depths: np.ndarray) -> np.ndarray:
-    """Stable argsort (int32) of positive float32 depths [M]: front to back, ties by index."""
-    return _radix_argsort_f32(np.ascontiguousarray(depths, dtype=np.float32))
+    """Stable argsort (int32) of positive float32 depths [M]: front to back, ties by index.
+
+    Three 11-bit LSD radix passes over the float32 bit patterns (which order like the values
+    for positive numbers); 2048 buckets stay in L1, the top pass covers the last 10 bits.
+    """
+    bits = np.ascontiguousarray(depths, dtype=np.float32).view(np.uint32)
+    idx = np.arange(bits.shape[0], dtype=np.int32)
+    tmp = np.empty_like(idx)
+    count = np.empty(2049, np.int64)
+    for shift in (0, 11, 22):
+        _radix_pass(bits, idx, tmp, count, shift)
+        idx, tmp = tmp, idx
+    return idx
 
 
 def bin_gaussians(proj, radii, width, height, candidates=None):
