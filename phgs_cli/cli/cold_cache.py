@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 
 # Rough first-compile seconds of each kernel group on a 2-core machine (docs/first-run.md).
-_COMPILE_S = {"merge": 10, "raster": 15}
+_COMPILE_S = {"merge": 10, "raster": 12}
 
 
 def warming(stage, opts, quiet: bool):
