@@ -6,7 +6,10 @@ clipped Jacobian times the view and rotation matrices (``T = J V R``, so the scr
 covariance is ``T diag(s^2) T^T + eps2d I``) and the view-dependent SH terms. :func:`prepare`
 computes them once per view; :func:`project` and :func:`project_backward` then cost a few
 products per Gaussian instead of the rotation, the 3x3 sandwich and the SH basis, and the
-binning walks the view's depth order instead of sorting again.
+binning walks the view's depth order instead of sorting again. The tile lists themselves
+are kept across steps (:class:`ViewBins`): made for Gaussians a little larger and more opaque
+than they are, they hold while the fit's steps stay within that room, and a step through them
+only projects and gathers rows (:func:`project_binned`).
 
 The packed rows and radii are those of :func:`phgs_cli.raster.project.project_forward` up to
 rounding (``T`` is stored in float32); the tests compare both, outputs and gradients.
