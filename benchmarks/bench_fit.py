@@ -25,6 +25,8 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_peers import phgs_cmd  # noqa: E402
 
 _CHILD = """
 import json, sys, time
@@ -56,12 +58,7 @@ print(json.dumps({"cpu": cpu, "wall": wall, "psnr": res.psnr_by_iteration[-1]}))
 
 def reduced_set(scene: Path, keep: float, out: Path) -> None:
     """The merge's output of ``scene`` at ``keep`` (no fit), by this checkout."""
-    cmd = [
-        sys.executable, "-m", "phgs_cli", "compact", str(scene / "dense.ply"),
-        "--image", str(scene / "source.png"), "--camera", str(scene / "camera.json"),
-        "--keep", str(keep), "--fit-steps", "0", "-o", str(out), "--force", "--quiet",
-    ]  # fmt: skip
-    subprocess.run(cmd, check=True, cwd=ROOT)
+    subprocess.run(phgs_cmd(scene, keep, out, ["--fit-steps", "0"]), check=True, cwd=ROOT)
 
 
 def child(folder: Path, scene: Path, reduced: Path, runs: int) -> dict:

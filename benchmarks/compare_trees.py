@@ -25,15 +25,13 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_peers import phgs_cmd  # noqa: E402
 
 
 def compact(tree: Path, scene: Path, keep: str, out: Path) -> None:
-    cmd = [
-        sys.executable, "-m", "phgs_cli", "compact", str(scene / "dense.ply"),
-        "--image", str(scene / "source.png"), "--camera", str(scene / "camera.json"),
-        "--keep", keep, "-o", str(out), "--force", "--quiet",
-    ]  # fmt: skip
-    subprocess.run(cmd, check=True, cwd=tree)
+    """``scene`` compacted at ``keep`` with ``tree``'s defaults into ``out``."""
+    subprocess.run(phgs_cmd(scene, float(keep), out, []), check=True, cwd=tree)
 
 
 def target_psnr(scene: Path, plys: list[Path]) -> list[float]:

@@ -194,8 +194,8 @@ def compile_backward() -> None:
     fv = fixed_view(means, quats, sh, s)
     radii = np.empty((m, 2), np.int32)
     fixed.project(fv, log_scales, logits, dc, np.empty((m, 16), np.float32), radii)
-    listed = fixed.ViewBins(fwd["order"], fwd["offsets"], fwd["ids"], np.ones(m, bool), 1.0, 1.0)
-    fixed.project_binned(fv, listed, log_scales, logits, dc, np.empty((m, 16), np.float32), radii)
+    bins = fixed.ViewBins(fwd["order"], fwd["offsets"], fwd["ids"], np.ones(m, bool), 1.0, 1.0)
+    fixed.project_binned(fv, bins, log_scales, logits, dc, np.empty((m, 16), np.float32), radii)
     grads = backward_fixed(fv, log_scales, logits, dc, fwd, np.zeros((h, w, 3), np.float32), w, h)
     m = np.zeros(dc.size, np.float32)
     for_ranges(adam_range, dc.size, dc.reshape(-1), grads[2].reshape(-1), m, m.copy(),

@@ -18,7 +18,7 @@ rounding (``T`` is stored in float32); the tests compare both, outputs and gradi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -234,7 +234,7 @@ def bin_view(fv: FixedView, log_scales, logits, sh_dc, width: int, height: int) 
     n = log_scales.shape[0]
     proj = np.empty((n, PROJ_COLS), np.float32)
     radii = np.empty((n, 2), np.int32)
-    grown = FixedView(fv.geom, fv.inside, fv.order, fv.intr, fv.eps2d * BIN_COV_GROWTH)
+    grown = replace(fv, eps2d=fv.eps2d * BIN_COV_GROWTH)
     half = np.float32(0.5 * math.log(BIN_COV_GROWTH))
     project(grown, log_scales + half, logits + np.float32(BIN_LOGIT_GROWTH), sh_dc, proj, radii)
     order, _, offsets, ids = bin_gaussians(proj, radii, width, height, fv.order)

@@ -203,7 +203,7 @@ def render_layers(
         expected ``depth`` [H, W].
     """
     s = Settings.make(camera, gs.sh_degree, eps2d, near, far)
-    fwd = forward_numpy(*gaussian_arrays(gs), s)
+    fwd = forward_numpy(*gaussian_arrays(gs), s, weights=False)  # no blending weights read
     alpha = 1.0 - fwd["trans"]
     image = fwd["color"] + (1.0 - alpha)[..., None] * np.asarray(background, np.float32)
     depth = fwd["depth"] / np.maximum(alpha, np.float32(DEPTH_ALPHA_EPS))
