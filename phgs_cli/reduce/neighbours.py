@@ -36,8 +36,10 @@ def neighbour_lists(mu: np.ndarray, k: int) -> np.ndarray:
     codes = morton_codes(key)
     # merge_reduce's first pass has the means in Z-order already: no sort there.
     order = np.argsort(codes, kind="stable") if (np.diff(codes) < 0).any() else np.arange(n)
+    # Squared distances: the same neighbours in the same order, without pykdtree's square
+    # root of every distance.
     if not has_coincident_group(key, codes, order.astype(np.int64), k + 1):
-        _, nbr = KDTree(mu).query(mu, k=k + 1)
+        _, nbr = KDTree(mu).query(mu, k=k + 1, sqr_dists=True)
         return np.ascontiguousarray(nbr[:, 1:], dtype=np.int64).reshape(n, k)
     uniq, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(n).astype(np.int64)
@@ -46,7 +48,7 @@ def neighbour_lists(mu: np.ndarray, k: int) -> np.ndarray:
     np.cumsum(counts, out=start[1:])
     if len(uniq) > 1:
         ku = min(k + 1, len(uniq))
-        _, near = KDTree(uniq).query(uniq, k=ku)
+        _, near = KDTree(uniq).query(uniq, k=ku, sqr_dists=True)
         near = np.ascontiguousarray(near, dtype=np.int64).reshape(len(uniq), ku)
     else:
         near = np.zeros((1, 1), dtype=np.int64)
