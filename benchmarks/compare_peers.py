@@ -43,7 +43,7 @@ def main() -> None:
         for r in ratios:
             pairs = [
                 (old[name][s][f"{old_tool}@{r}"]["psnr"], row[f"{args.tool}@{r}"]["psnr"],
-                 row[f"splat-transform@{r}"]["psnr"])
+                 row.get(f"splat-transform@{r}", {}).get("psnr"))
                 for s, row in rows.items()
                 if f"{args.tool}@{r}" in row and f"{old_tool}@{r}" in old.get(name, {}).get(s, {})
             ]  # fmt: skip
@@ -51,11 +51,13 @@ def main() -> None:
                 continue
             d = [b - a for a, b, _ in pairs]
             se = statistics.stdev(d) / len(d) ** 0.5 if len(d) > 1 else 0.0
-            lead = statistics.mean(b - c for _, b, c in pairs)
+            # A set scored without splat-transform (its files differ from the run's) has no lead.
+            leads = [b - c for _, b, c in pairs if c is not None]
+            lead = f"{statistics.mean(leads):+.3f}" if len(leads) == len(pairs) else "n/a"
             print(
                 f"| {name} | {r:g} | {len(pairs)} | {statistics.mean(a for a, _, _ in pairs):.3f} "
                 f"| {statistics.mean(b for _, b, _ in pairs):.3f} | {statistics.mean(d):+.4f} "
-                f"+- {se:.4f} | {sum(x > 0 for x in d)}/{len(d)} | {lead:+.3f} |"
+                f"+- {se:.4f} | {sum(x > 0 for x in d)}/{len(d)} | {lead} |"
             )
 
 
