@@ -31,56 +31,79 @@ def greedy_pairs(cost, nbr, budget):
     return partner
 
 
-@njit(cache=True)
 def _dominant_pairs(cost, nbr):
     """The locally dominant matching of :func:`greedy_pairs`, before the budget: [N]
-    partners (-1: unpaired) and [N] each pair's cost at its lower index."""
-    n, k = nbr.shape
-    # np.empty and a loop rather than np.full: one array constructor fewer to compile.
-    partner = np.empty(n, dtype=np.int64)
-    best = np.empty(n, dtype=np.int64)
-    lo = np.empty(n)
-    pair_cost = np.empty(n)
-    for i in range(n):
-        partner[i] = -1
+    partners (-1: unpaired) and [N] each pair's cost at its lower index.
+
+    Each round visits only the Gaussians still unpaired (ascending), their cheapest free edges
+    found in parallel: an edge's place in the round depends on nothing else, and the edges
+    that compete at the other end are taken cheapest first whatever their order, so the
+    pairs are those of a round over every Gaussian.
+    """
+    from phgs_cli.parallel import for_ranges
+
+    n = nbr.shape[0]
+    partner = np.full(n, -1, dtype=np.int64)
+    best = np.full(n, -1, dtype=np.int64)
+    lo = np.full(n, np.inf)
+    pair_cost = np.full(n, np.inf)
+    active = np.arange(n, dtype=np.int64)
+    for _ in range(256):
+        for_ranges(_cheapest_free, len(active), active, cost, nbr, partner, best, lo)
+        own = best[active]  # each one's own choice, before edges compete at their other end
+        _compete(active, own, cost, nbr, best, lo)
+        for_ranges(_pair_mutual, len(active), active, best, lo, partner, pair_cost)
+        still = partner[active] < 0
+        if still.all():
+            break
+        active = active[still]
+    return partner, pair_cost
+
+
+@njit(cache=True, nogil=True)
+def _cheapest_free(a0, a1, active, cost, nbr, partner, best, lo):
+    """Entries [a0, a1) of ``active``: each one's cheapest edge to an unpaired Gaussian."""
+    k = nbr.shape[1]
+    for a in range(a0, a1):
+        i = active[a]
         best[i] = -1
         lo[i] = np.inf
-        pair_cost[i] = np.inf
-    for _ in range(256):
-        for i in range(n):
-            best[i] = -1
-            lo[i] = np.inf
-            if partner[i] >= 0:
+        for c in range(k):
+            j = nbr[i, c]
+            if j < 0 or j == i or partner[j] >= 0:
                 continue
-            for c in range(k):
-                j = nbr[i, c]
-                if j < 0 or j == i or partner[j] >= 0:
-                    continue
-                v = cost[i, c]
-                if v < lo[i] or (v == lo[i] and best[i] >= 0 and _before(i, j, best[i])):
-                    lo[i] = v
-                    best[i] = j
-        # Edges listed only at i compete at j as well.
-        own = best.copy()
-        for i in range(n):
-            j = own[i]
-            if j < 0:
-                continue
-            v = cost_of(cost, nbr, i, j)
-            if v < lo[j] or (v == lo[j] and (best[j] < 0 or _before(j, i, best[j]))):
-                lo[j] = v
-                best[j] = i
-        changed = False
-        for i in range(n):
-            j = best[i]
-            if j > i and best[j] == i:
-                partner[i] = j
-                partner[j] = i
-                pair_cost[i] = lo[i]
-                changed = True
-        if not changed:
-            break
-    return partner, pair_cost
+            v = cost[i, c]
+            if v < lo[i] or (v == lo[i] and best[i] >= 0 and _before(i, j, best[i])):
+                lo[i] = v
+                best[i] = j
+
+
+@njit(cache=True)
+def _compete(active, own, cost, nbr, best, lo):
+    """Edges listed only at i compete at j as well (``own``: each active one's choice)."""
+    for a in range(active.shape[0]):
+        i = active[a]
+        j = own[a]
+        if j < 0:
+            continue
+        v = cost_of(cost, nbr, i, j)
+        if v < lo[j] or (v == lo[j] and (best[j] < 0 or _before(j, i, best[j]))):
+            lo[j] = v
+            best[j] = i
+
+
+@njit(cache=True, nogil=True)
+def _pair_mutual(a0, a1, active, best, lo, partner, pair_cost):
+    """Entries [a0, a1) of ``active``: pair each one with its choice where that choice is
+    mutual, from the lower index (each Gaussian is the choice of at most one, so the writes
+    are disjoint)."""
+    for a in range(a0, a1):
+        i = active[a]
+        j = best[i]
+        if j > i and best[j] == i:
+            partner[i] = j
+            partner[j] = i
+            pair_cost[i] = lo[i]
 
 
 @njit(cache=True, inline="always")
@@ -109,4 +132,4 @@ def _before(i, j, b):
 
 
 # The compiled kernels, for compile counts (tests).
-KERNELS = (_dominant_pairs,)
+KERNELS = (_cheapest_free, _compete, _pair_mutual)
