@@ -36,6 +36,7 @@ from numba import njit
 
 from phgs_cli.errors import UsageError
 from phgs_cli.gaussians import MAX_LOG_SCALE, SH_C0, GaussianSet, logit, sigmoid
+from phgs_cli.parallel import for_ranges
 from phgs_cli.profiling import span
 from phgs_cli.reduce.covariance import (
     covariances,
@@ -174,28 +175,30 @@ def merge_pairs(mu, cov, alpha, mass, color, edge, depth, rep, parts, partner):
         The new ``mu, cov, alpha, mass, color, edge, depth, rep, parts`` arrays (an output
         with ``parts > 1`` is a merge).
     """
-    m = int(np.count_nonzero((partner < 0) | (partner > np.arange(len(partner)))))
+    # Each output's row: an unpaired Gaussian or a pair's lower index, in input order.
+    slot = np.cumsum((partner < 0) | (partner > np.arange(len(partner)))) - 1
+    m = int(slot[-1]) + 1 if len(slot) else 0
     out = (
         np.empty((m, 3)), np.empty((m, 6)), np.empty(m), np.empty(m),
         np.empty((m, color.shape[1])), np.empty(m), np.empty(m),
         np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64),
     )  # fmt: skip
-    _merge_into(mu, cov, alpha, mass, color, edge, depth, rep, parts, partner, *out)
+    for_ranges(_merge_into, len(partner), mu, cov, alpha, mass, color, edge, depth, rep, parts,
+               partner, slot, *out)  # fmt: skip
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _merge_into(
-    mu, cov, alpha, mass, color, edge, depth, rep, parts, partner,
+    lo, hi, mu, cov, alpha, mass, color, edge, depth, rep, parts, partner, slot,
     mu2, cov2, alpha2, mass2, color2, edge2, depth2, rep2, parts2,
 ):  # fmt: skip
-    """:func:`merge_pairs`' loop, into outputs allocated by the caller (fewer array
-    implementations for numba to compile)."""
-    n = mu.shape[0]
+    """:func:`merge_pairs`' loop over inputs [lo, hi), into outputs allocated by the caller
+    (fewer array implementations for numba to compile) at the rows ``slot`` gives."""
     d = color.shape[1]
-    o = 0
-    for i in range(n):
+    for i in range(lo, hi):
         j = partner[i]
+        o = slot[i]
         if j < 0:
             for a in range(3):
                 mu2[o, a] = mu[i, a]
@@ -209,7 +212,6 @@ def _merge_into(
             depth2[o] = depth[i]
             rep2[o] = rep[i]
             parts2[o] = parts[i]
-            o += 1
         elif j > i:
             pi, w = pair_moments(mu, cov, mass, i, j, mu2[o], cov2[o])
             alpha2[o] = merged_alpha(cov2[o], w)
@@ -220,7 +222,6 @@ def _merge_into(
             depth2[o] = pi * depth[i] + (1.0 - pi) * depth[j]
             rep2[o] = rep[i] if mass[i] >= mass[j] else rep[j]
             parts2[o] = parts[i] + parts[j]
-            o += 1
 
 
 def _to_gaussians(gs, order, mu, cov, alpha, color, rep, merged) -> GaussianSet:
