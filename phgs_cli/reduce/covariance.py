@@ -122,7 +122,6 @@ def adjugate(xx, xy, xz, yy, yz, zz):
     return c00, c01, c02, c11, c12, c22, xx * c00 + xy * c01 + xz * c02
 
 
-@njit(cache=True)
 def chol_inv(cov):
     """Per Gaussian: lower Cholesky factor [N, 6] (l00 l10 l11 l20 l21 l22), inverse
     covariance [N, 6] (xx xy xz yy yz zz) and log-determinant [N]."""
@@ -130,7 +129,13 @@ def chol_inv(cov):
     chol = np.empty((n, 6))
     inv = np.empty((n, 6))
     logdet = np.empty(n)
-    for i in range(n):
+    for_ranges(_chol_inv_range, n, cov, chol, inv, logdet)
+    return chol, inv, logdet
+
+
+@njit(cache=True, nogil=True)
+def _chol_inv_range(lo, hi, cov, chol, inv, logdet):
+    for i in range(lo, hi):
         a00, a01, a02 = cov[i, 0] + EPS_COV, cov[i, 1], cov[i, 2]
         a11, a12, a22 = cov[i, 3] + EPS_COV, cov[i, 4], cov[i, 5] + EPS_COV
         l00 = np.sqrt(max(a00, 1e-30))
@@ -146,7 +151,6 @@ def chol_inv(cov):
         det = max(det, 1e-300)
         inv[i, 0], inv[i, 1], inv[i, 2] = c00 / det, c01 / det, c02 / det
         inv[i, 3], inv[i, 4], inv[i, 5] = c11 / det, c12 / det, c22 / det
-    return chol, inv, logdet
 
 
 def sym_eigh(cov):
@@ -221,26 +225,45 @@ def _eigh_range(lo, hi, cov, vals, vecs):
 
 def rotmat_to_quat(rot: np.ndarray) -> np.ndarray:
     """[N, 3, 3] rotation matrices -> [N, 4] unit quaternions, w first (Shepperd's method)."""
-    r = rot
-    tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
-    a, b, c = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
-    d, e, f = r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1]
-    w2 = 1 + tr
-    x2, y2, z2 = (1 + 2 * r[:, i, i] - tr for i in range(3))
-    cand = np.stack(
-        [
-            np.stack([w2, a, b, c], 1),
-            np.stack([a, x2, d, e], 1),
-            np.stack([b, d, y2, f], 1),
-            np.stack([c, e, f, z2], 1),
-        ],
-        axis=1,
-    )
-    # The candidate with the largest diagonal term (4 q_k^2) is the numerically stable one.
-    q = cand[np.arange(len(r)), np.argmax(np.stack([w2, x2, y2, z2], 1), axis=1)]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[q[:, 0] < 0] *= -1.0
+    rot = np.ascontiguousarray(rot, dtype=np.float64)
+    q = np.empty((rot.shape[0], 4))
+    for_ranges(_quat_range, rot.shape[0], rot, q)
     return q
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _quat_range(lo, hi, r, q):
+    for n in range(lo, hi):
+        tr = r[n, 0, 0] + r[n, 1, 1] + r[n, 2, 2]
+        a, b, c = r[n, 2, 1] - r[n, 1, 2], r[n, 0, 2] - r[n, 2, 0], r[n, 1, 0] - r[n, 0, 1]
+        d, e, f = r[n, 0, 1] + r[n, 1, 0], r[n, 0, 2] + r[n, 2, 0], r[n, 1, 2] + r[n, 2, 1]
+        w2 = 1 + tr
+        x2 = 1 + 2 * r[n, 0, 0] - tr
+        y2 = 1 + 2 * r[n, 1, 1] - tr
+        z2 = 1 + 2 * r[n, 2, 2] - tr
+        # The candidate with the largest diagonal term (4 q_k^2) is the numerically stable
+        # one (the first of equal ones).
+        k, top = 0, w2
+        if x2 > top:
+            k, top = 1, x2
+        if y2 > top:
+            k, top = 2, y2
+        if z2 > top:
+            k = 3
+        if k == 0:
+            q0, q1, q2, q3 = w2, a, b, c
+        elif k == 1:
+            q0, q1, q2, q3 = a, x2, d, e
+        elif k == 2:
+            q0, q1, q2, q3 = b, d, y2, f
+        else:
+            q0, q1, q2, q3 = c, e, f, z2
+        norm = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        sign = -1.0 if q0 / norm < 0 else 1.0
+        q[n, 0] = q0 / norm * sign
+        q[n, 1] = q1 / norm * sign
+        q[n, 2] = q2 / norm * sign
+        q[n, 3] = q3 / norm * sign
 
 
 @njit(cache=True, inline="always")
@@ -290,4 +313,4 @@ def merged_alpha(s, w):
 
 
 # The compiled kernels, for compile counts (tests) and cache probes (phgs_cli.warmup).
-KERNELS = (_covariances_range, _eigh_range, chol_inv)
+KERNELS = (_covariances_range, _eigh_range, _chol_inv_range, _quat_range)
