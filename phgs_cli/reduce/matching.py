@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from phgs_cli.parallel import for_ranges
 from phgs_cli.reduce.neighbours import cost_of
 
 
@@ -40,8 +41,6 @@ def _dominant_pairs(cost, nbr):
     that compete at the other end are taken cheapest first whatever their order, so the
     pairs are those of a round over every Gaussian.
     """
-    from phgs_cli.parallel import for_ranges
-
     n = nbr.shape[0]
     partner = np.full(n, -1, dtype=np.int64)
     best = np.full(n, -1, dtype=np.int64)
