@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from phgs_cli.evaluate.metrics import psnr, ssim
-from phgs_cli.fit import dense_target
+from phgs_cli.fit import dense_targets
 from phgs_cli.io.camera import Camera
 from phgs_cli.io.ply import read_gaussians
 from phgs_cli.raster import default_eps2d
@@ -83,7 +83,7 @@ def main() -> None:
     eps2d = default_eps2d(dense)
     fitted = derive_views(dense.means)
     cams = heldout_cameras(dense.means, args.views, args.size)
-    targets = [dense_target(dense, c, eps2d, 2) for c in cams]
+    targets = dense_targets(dense, cams, eps2d, 2)
     cli = args.cache / "node_modules" / "@playcanvas" / "splat-transform" / "bin" / "cli.mjs"
     st = ["node", str(cli)]
     nearest = min(

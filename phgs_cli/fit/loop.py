@@ -179,10 +179,11 @@ def fit_source_views(
 
 def _source_errors(gs: GaussianSet, views: list[FitView], eps2d: float) -> list[float]:
     """The mean squared error of ``gs`` at each view against its target."""
-    from phgs_cli.raster.numpy_api import render_image
+    from phgs_cli.raster.numpy_api import render_colors
 
-    with span("fit.judge"):
-        return [_mse(render_image(gs, v.camera, eps2d), v.image) for v in views]
+    with span("fit.judge"):  # render_image's float64 values, the set's arrays gathered once
+        renders = render_colors(gs, [v.camera for v in views], eps2d)
+        return [_mse(r.astype(np.float64), v.image) for r, v in zip(renders, views, strict=True)]
 
 
 def _shrink_unseen(result: FitResult, cameras, options: FitOptions, eps2d: float) -> FitResult:
