@@ -2,7 +2,9 @@
 
 Each run is a whole process (start-up, reading, reduction, writing), phgs and
 splat-transform 3.10.2 taking turns on the same file so that both see the same machine
-state; one warm-up run of each first (numba's compile cache, node's module cache). Prints
+state; one warm-up run of each first (numba's compile cache, node's module cache, and
+Python's bytecode of the checkout: the children run without ``PYTHONDONTWRITEBYTECODE``, as
+an installed package runs from the bytecode pip compiles when it installs it). Prints
 the median and range of wall seconds and peak RSS per command and the median of the paired
 ratios phgs / splat-transform.
 
@@ -45,8 +47,11 @@ def run(cmd: list[str], cwd: Path | None = None) -> tuple[float, float, float]:
     This VM's wall times drift by tens of percent between minutes; the CPU seconds of the
     same work drift less, so two phgs trees are compared on both.
     """
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     t = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=cwd)
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=cwd, env=env
+    )
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t
     proc.returncode = os.waitstatus_to_exitcode(status)

@@ -168,3 +168,43 @@ def test_kept_tile_lists_run_out_of_room_as_their_steps_add_up():
     assert bins.grew(0.02, 0.0) is False  # 0.12 log-scale > 0.5 log 1.25
     other = bin_view(fv, log_scales, logits, np.ascontiguousarray(sh[:, 0, :]), s.width, s.height)
     assert other.grew(0.0, 0.6) is True and other.grew(0.0, 0.6) is False
+
+
+def test_one_depth_sort_serves_every_pose_that_shares_the_depth_row():
+    # Cameras moved sideways and resized keep the source's depth of every mean: the order
+    # sorted once at the source binds each of their renders into the tile lists a fresh sort
+    # gives, and is the order the fixed projection sorts at each of them.
+    from phgs_cli.raster.numpy_api import shared_depth_order
+    from phgs_cli.raster.tiles import depth_candidates, depth_key
+
+    params, cam = _scene(4000, 1, seed=21)
+    means = params[0]
+    moved = []
+    for dx, dy, size in ((0.0, 0.0, 1), (0.3, 0.0, 1), (0.0, -0.2, 2), (-0.25, 0.1, 1)):
+        w2c = np.array(cam.world_to_camera, dtype=np.float64)
+        w2c[:3, 3] -= (dx, dy, 0.0)
+        c = Camera(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, w2c)
+        moved.append(c.scaled_to(cam.width * size, cam.height * size))
+    keys = {depth_key(Settings.make(c, 1, 0.3, 0.01, 1e10).view) for c in moved}
+    assert len(keys) == 1
+    order = shared_depth_order(means)
+    for c in moved:
+        s = Settings.make(c, 1, 0.3, 0.01, 1e10)
+        fresh = forward_numpy(*params, s)
+        shared = forward_numpy(*params, s, candidates=order(s))
+        assert 0 < len(fresh["order"]) < len(means)  # some culled: behind, off screen
+        for key in ("order", "offsets", "ids", "color", "trans", "last", "weight_sum"):
+            np.testing.assert_array_equal(shared[key], fresh[key])
+        sorted_here = fixed_view(*params[:2], params[4], s)
+        np.testing.assert_array_equal(fixed_view(*params[:2], params[4], s, order(s)).order,
+                                      sorted_here.order)  # fmt: skip
+    # A turned camera has other depths: its own order.
+    w2c = np.array(cam.world_to_camera, dtype=np.float64)
+    turn = np.array([[np.cos(0.3), 0.0, np.sin(0.3)], [0.0, 1.0, 0.0],
+                     [-np.sin(0.3), 0.0, np.cos(0.3)]])  # fmt: skip
+    w2c[:3] = turn @ w2c[:3]
+    back = Settings.make(Camera(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, w2c),
+                         1, 0.3, 0.01, 1e10)  # fmt: skip
+    assert depth_key(back.view) not in keys
+    np.testing.assert_array_equal(order(back), depth_candidates(means, back.view, 0.01, 1e10))
+    assert not np.array_equal(order(back), order(Settings.make(moved[0], 1, 0.3, 0.01, 1e10)))

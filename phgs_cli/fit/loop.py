@@ -219,6 +219,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
         forward_binned,
         forward_fixed,
         gaussian_arrays,
+        shared_depth_order,
     )
 
     means, quats, log_scales, logits, sh = gaussian_arrays(gs)
@@ -229,6 +230,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
     # Means, rotations and the SH beyond DC stay fixed: each view's share of the projection
     # that depends only on them is computed once, at the view's first visit.
     fixed = [None] * len(views)
+    depth = shared_depth_order(means)
     # Each view's tile lists, kept while the fitted extents grow within their room.
     bins = [None] * len(views)
     rates = dict(options.rates)
@@ -239,7 +241,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
     for it, j in enumerate(view_schedule(options.iterations, len(views))):
         s = settings[j]
         if fixed[j] is None:
-            fixed[j] = fixed_view(means, quats, sh, s)
+            fixed[j] = fixed_view(means, quats, sh, s, depth(s))
         with span(f"fit.forward.view{j}"):
             fwd = None if bins[j] is None else forward_binned(fixed[j], bins[j], *fitted,
                                                               s.width, s.height)  # fmt: skip

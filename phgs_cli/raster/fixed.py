@@ -65,7 +65,8 @@ class FixedView:
     eps2d: float
 
 
-def prepare(means, quats, sh, degree, view, campos, intr, eps2d, near, far) -> FixedView:
+def prepare(means, quats, sh, degree, view, campos, intr, eps2d, near, far,
+            order=None) -> FixedView:  # fmt: skip
     """The fixed part of the projection of N Gaussians at one camera.
 
     Args:
@@ -73,6 +74,8 @@ def prepare(means, quats, sh, degree, view, campos, intr, eps2d, near, far) -> F
         degree: SH degree evaluated (0..3).
         view: [4, 4] float64 world-to-camera; campos: [3] float64 camera centre.
         intr: [6] float64 ``fx, fy, cx, cy, width, height``.
+        order: ``tiles.depth_candidates(means, view, near, far)`` where another view shares
+            it; None: sorted here.
     """
     from phgs_cli.raster.tiles import depth_order
 
@@ -83,8 +86,9 @@ def prepare(means, quats, sh, degree, view, campos, intr, eps2d, near, far) -> F
         _prepare_range, n, means, quats, sh, int(degree), view, campos, intr,
         float(near), float(far), geom, inside,
     )  # fmt: skip
-    cand = np.flatnonzero(inside).astype(np.int32)
-    order = cand[depth_order(np.ascontiguousarray(geom[cand, GZ]))]
+    if order is None:
+        cand = np.flatnonzero(inside).astype(np.int32)
+        order = cand[depth_order(np.ascontiguousarray(geom[cand, GZ]))]
     return FixedView(geom, inside, order, np.asarray(intr, np.float64), float(eps2d))
 
 

@@ -19,7 +19,7 @@ from phgs_cli.raster.consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS, FAR, NEAR
 from phgs_cli.raster.fixed import FixedView
 from phgs_cli.raster.forward import raster_forward, reduce_pairs
 from phgs_cli.raster.project import PROJ_COLS, project_backward, project_forward
-from phgs_cli.raster.tiles import bin_gaussians
+from phgs_cli.raster.tiles import bin_gaussians, depth_candidates, depth_key
 
 
 @dataclass
@@ -49,9 +49,12 @@ class Settings:
         )  # fmt: skip
 
 
-def forward_numpy(means, quats, log_scales, logits, sh, s: Settings, weights: bool = True):
+def forward_numpy(
+    means, quats, log_scales, logits, sh, s: Settings, weights: bool = True, candidates=None
+):
     """Render with the kernels from float32 numpy arrays (``weights`` False: no
-    ``weight_sum``, None in the dict, which saves a pass over the tile lists).
+    ``weight_sum``, None in the dict, which saves a pass over the tile lists; ``candidates``:
+    ``tiles.depth_candidates`` at ``s``'s pose, None: sorted here).
 
     Returns:
         dict of numpy arrays: ``color`` [H, W, 3] (premultiplied), ``trans`` [H, W],
@@ -67,7 +70,7 @@ def forward_numpy(means, quats, log_scales, logits, sh, s: Settings, weights: bo
             means, quats, log_scales, logits, sh, s.degree, s.view, s.campos, s.intr,
             s.eps2d, s.near, s.far, proj, radii,
         )  # fmt: skip
-    return _bin_and_composite(proj, radii, s.width, s.height, weights=weights)
+    return _bin_and_composite(proj, radii, s.width, s.height, candidates, weights)
 
 
 def _bin_and_composite(proj, radii, width, height, candidates=None, weights=True):
@@ -99,13 +102,15 @@ def _composite(proj_s, order, offsets, ids, radii, width, height, weights):
     }  # fmt: skip
 
 
-def fixed_view(means, quats, sh, s: Settings) -> FixedView:
+def fixed_view(means, quats, sh, s: Settings, order=None) -> FixedView:
     """The part of the projection at ``s``'s camera that scales, opacity and colour DC leave
-    fixed (:mod:`phgs_cli.raster.fixed`)."""
+    fixed (:mod:`phgs_cli.raster.fixed`; ``order``: ``tiles.depth_candidates`` there, None:
+    sorted here)."""
     with span("raster.prepare"):
         return fixed.prepare(
-            means, quats, sh, s.degree, s.view, s.campos, s.intr, s.eps2d, s.near, s.far
-        )
+            means, quats, sh, s.degree, s.view, s.campos, s.intr, s.eps2d, s.near, s.far,
+            order,
+        )  # fmt: skip
 
 
 def forward_fixed(fv: FixedView, log_scales, logits, sh_dc, width: int, height: int):
@@ -217,11 +222,28 @@ def render_colors(gs, cameras, eps2d: float = DEFAULT_EPS2D) -> list[np.ndarray]
     if not cameras:
         return []
     arrays = gaussian_arrays(gs)
+    order = shared_depth_order(arrays[0])
     out = []
     for camera in cameras:
         s = Settings.make(camera, gs.sh_degree, eps2d, NEAR, FAR)
-        out.append(forward_numpy(*arrays, s, weights=False)["color"])
+        out.append(forward_numpy(*arrays, s, False, order(s))["color"])
     return out
+
+
+def shared_depth_order(means):
+    """``Settings -> tiles.depth_candidates`` of the [N, 3] float32 ``means`` there, sorted
+    once per depth row and clipping planes (:func:`phgs_cli.raster.tiles.depth_key`): the
+    renders of one set at several poses that share them (the views beside a source) share
+    one depth sort."""
+    memo = {}
+
+    def order(s: Settings):
+        key = (depth_key(s.view), s.near, s.far)
+        if key not in memo:
+            memo[key] = depth_candidates(means, s.view, s.near, s.far)
+        return memo[key]
+
+    return order
 
 
 def render_numpy(

@@ -19,7 +19,7 @@ from numba import njit
 
 from phgs_cli.parallel import for_chunks, for_ranges
 from phgs_cli.raster.consts import TILE
-from phgs_cli.raster.project import CA, CB, CC, DZ, EX, EY, MX, MY, SMAX
+from phgs_cli.raster.project import CA, CB, CC, DZ, EX, EY, MX, MY, SMAX, camera_point
 
 
 @njit(cache=True)
@@ -107,24 +107,37 @@ def _tile_rows(proj, g, radii, height, tiles_y):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _count_pairs(lo, hi, proj, radii, order, width, height, tiles_x, tiles_y, counts):
+def _count_pairs(lo, hi, proj, radii, order, width, height, tiles_x, tiles_y, counts, lone):
+    """Each Gaussian's tile count, and in ``lone`` its tile where it reaches one alone (-1
+    otherwise): most of a dense set's Gaussians lie in one tile, and the fill then writes
+    that tile without finding the ellipse's rows and columns again."""
     for k in range(lo, hi):
         g = order[k]
         r0, r1 = _tile_rows(proj, g, radii, height, tiles_y)
         n = 0
+        tile = -1
         for ty in range(r0, r1):
             c0, c1 = _tile_cols(proj, g, radii, ty, width, tiles_x)
+            if c1 > c0:
+                tile = ty * tiles_x + c0
             n += c1 - c0
         counts[k] = n
+        lone[k] = tile if n == 1 else -1
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _fill_pairs(
-    lo, hi, proj, radii, order, width, height, tiles_x, tiles_y, starts, tile_of, gid_of
+    lo, hi, proj, radii, order, width, height, tiles_x, tiles_y, starts, lone, tile_of, gid_of
 ):
     for k in range(lo, hi):
         g = order[k]
         j = starts[k]
+        if starts[k + 1] == j:
+            continue
+        if lone[k] >= 0:
+            tile_of[j] = lone[k]
+            gid_of[j] = g
+            continue
         r0, r1 = _tile_rows(proj, g, radii, height, tiles_y)
         for ty in range(r0, r1):
             c0, c1 = _tile_cols(proj, g, radii, ty, width, tiles_x)
@@ -211,6 +224,41 @@ def depth_order(depths: np.ndarray) -> np.ndarray:
     return idx
 
 
+def depth_candidates(means, view, near, far) -> np.ndarray:
+    """[M] int32 the Gaussians between the clipping planes of ``view``, front to back (ties
+    by index): a superset of the Gaussians any render at that pose draws, in the order its
+    binning puts them (``bin_gaussians``' ``candidates``).
+
+    A depth is the pose's third row applied to a mean, in float64, then rounded to float32,
+    as the projection computes it: poses that share that row (the same rotation and depth
+    offset, so the views beside a source that move the camera sideways, and any intrinsics)
+    share the order, and one sort serves all their renders.
+
+    Args:
+        means: [N, 3] float32. view: [4, 4] float64 world-to-camera. near, far: clipping.
+    """
+    n = means.shape[0]
+    z = np.empty(n, np.float32)
+    inside = np.empty(n, np.bool_)
+    for_ranges(_depth_range, n, means, np.ascontiguousarray(view, np.float64), float(near),
+               float(far), z, inside)  # fmt: skip
+    cand = np.flatnonzero(inside).astype(np.int32)
+    return cand[depth_order(z[cand])]
+
+
+def depth_key(view) -> bytes:
+    """What :func:`depth_candidates` depends on in a pose: its third row."""
+    return np.ascontiguousarray(np.asarray(view, np.float64)[2]).tobytes()
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _depth_range(lo, hi, means, view, near, far, z, inside):
+    for i in range(lo, hi):
+        zc = camera_point(means, i, view)[5]
+        inside[i] = zc > near and zc < far
+        z[i] = zc
+
+
 def bin_gaussians(proj, radii, width, height, candidates=None):
     """Per-tile, front-to-back Gaussian lists.
 
@@ -243,14 +291,15 @@ def bin_gaussians(proj, radii, width, height, candidates=None):
     seq = np.arange(len(order), dtype=np.int32)
     # Pairs in depth order (Gaussian-major), filled in parallel ...
     per_g = np.empty(len(order), np.int64)
+    lone = np.empty(len(order), np.int32)
     for_ranges(_count_pairs, len(order), proj_s, radii_s, seq, width, height, tiles_x, tiles_y,
-               per_g)  # fmt: skip
+               per_g, lone)  # fmt: skip
     starts = np.zeros(len(order) + 1, np.int64)
     np.cumsum(per_g, out=starts[1:])
     tile_of = np.empty(starts[-1], np.int32)
     gid_of = np.empty(starts[-1], np.int32)
     for_ranges(_fill_pairs, len(order), proj_s, radii_s, seq, width, height, tiles_x, tiles_y,
-               starts, tile_of, gid_of)  # fmt: skip
+               starts, lone, tile_of, gid_of)  # fmt: skip
     # ... then a stable sort by tile keeps each tile's list front to back.
     offsets, ids = _stable_tile_sort(tile_of, gid_of, tiles_x * tiles_y)
     return order, proj_s, offsets, ids

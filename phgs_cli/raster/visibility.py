@@ -20,7 +20,12 @@ from numba import njit
 from phgs_cli.parallel import for_ranges
 from phgs_cli.raster import consts
 from phgs_cli.raster.forward import pixel_alpha, tile_box
-from phgs_cli.raster.numpy_api import Settings, forward_numpy, gaussian_arrays
+from phgs_cli.raster.numpy_api import (
+    Settings,
+    forward_numpy,
+    gaussian_arrays,
+    shared_depth_order,
+)
 from phgs_cli.raster.project import CA, CB, CC, MX, MY, OP
 
 # The scan below evaluates alpha in scalar code, the compositing kernel in vector code: a
@@ -77,10 +82,11 @@ def unseen_in(gs, cameras, eps2d: float) -> np.ndarray:
         eps2d: rasterizer dilation.
     """
     arrays = gaussian_arrays(gs)
+    order = shared_depth_order(arrays[0])
     unseen = np.ones(len(gs), bool)
     for cam in cameras:
         settings = Settings.make(cam, gs.sh_degree, eps2d, consts.NEAR, consts.FAR)
-        fwd = forward_numpy(*arrays, settings)
+        fwd = forward_numpy(*arrays, settings, candidates=order(settings))
         ends = np.zeros(len(fwd["order"]), np.uint8)
         h, w = fwd["last"].shape
         pixel_enders(fwd["proj"], fwd["offsets"], fwd["ids"], w, h, fwd["last"], ends)
