@@ -67,6 +67,41 @@ def test_projected_layers_match_grid_order(pad):
     np.testing.assert_array_equal(source_pixels(gs.means[perm], cam).layer, px.layer[perm])
 
 
+def _lexsort_ranks(col, row, z, front):
+    """The slow reference: rank by depth in each (in front, row, column) group, ties by index."""
+    order = np.lexsort((z, col, row, ~front))
+    layer = np.zeros(len(col), dtype=np.int32)
+    rank, prev = 0, None
+    for i in order:
+        key = (front[i], row[i], col[i])
+        rank = rank + 1 if key == prev else 0
+        prev = key
+        layer[i] = rank if front[i] else 0
+    return layer
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_depth_ranks_match_a_lexsort_of_pixel_and_depth(seed):
+    # Few pixels, so groups hold several Gaussians; tied depths, Gaussians behind the camera
+    # (whose coordinates are 0, as pixel (0, 0)'s), far-off pixels at the coordinate limit,
+    # and one crowd larger than the insertion-sorted runs.
+    from phgs_cli.reduce.pixels import _LIMIT, _depth_ranks
+
+    rng = np.random.default_rng(seed)
+    n = 3000
+    col = rng.integers(-2, 4, n).astype(np.int32)
+    row = rng.integers(-1, 3, n).astype(np.int32)
+    col[:20], row[:20] = _LIMIT, -_LIMIT
+    col[20:120], row[20:120] = 1, 1  # the crowd
+    z = rng.choice([0.5, 1.0, 1.5, 2.0], n) + rng.choice([0.0, 1e-9], n)
+    front = rng.uniform(size=n) > 0.2
+    col[~front], row[~front], z[~front] = 0, 0, 0.0
+    got = _depth_ranks(col, row, z, front)
+    np.testing.assert_array_equal(got, _lexsort_ranks(col, row, z, front))
+    crowd = front & (col == 1) & (row == 1)
+    assert crowd.sum() > 32 and got[crowd].max() == crowd.sum() - 1
+
+
 def test_example_layers_agree_with_grid(example_dir):
     from phgs_cli.io.camera import load_camera
     from phgs_cli.io.ply import read_gaussians
