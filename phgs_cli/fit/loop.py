@@ -227,9 +227,9 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
     params = {"log_scales": log_scales.copy(), "opacity_logits": logits.copy(),
               "sh_dc": sh[:, 0, :].copy()}  # fmt: skip
     settings = [Settings.make(v.camera, gs.sh_degree, eps2d, NEAR, FAR) for v in views]
-    # Means, rotations and the SH beyond DC stay fixed: each view's share of the projection
-    # that depends only on them is computed once, at the view's first visit.
-    fixed = [None] * len(views)
+    # Means, rotations and the SH beyond DC stay fixed: each visit computes the view's share
+    # of the projection that depends only on them (no depth sort: the views share one
+    # order), which costs less than keeping a table the size of the set for every view.
     depth = shared_depth_order(means)
     # Each view's tile lists, kept while the fitted extents grow within their room.
     bins = [None] * len(views)
@@ -240,16 +240,15 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
     fitted = (params["log_scales"], params["opacity_logits"], params["sh_dc"])
     for it, j in enumerate(view_schedule(options.iterations, len(views))):
         s = settings[j]
-        if fixed[j] is None:
-            fixed[j] = fixed_view(means, quats, sh, s, depth(s))
+        fv = fixed_view(means, quats, sh, s, depth(s))
         with span(f"fit.forward.view{j}"):
-            fwd = None if bins[j] is None else forward_binned(fixed[j], bins[j], *fitted,
-                                                              s.width, s.height)  # fmt: skip
+            fwd = None if bins[j] is None else forward_binned(fv, bins[j], *fitted, s.width,
+                                                              s.height)  # fmt: skip
             if fwd is None:
                 with span("raster.bin"):
-                    bins[j] = bin_view(fixed[j], *fitted, s.width, s.height)
-                fwd = forward_binned(fixed[j], bins[j], *fitted, s.width, s.height)
-                fwd = fwd or forward_fixed(fixed[j], *fitted, s.width, s.height)
+                    bins[j] = bin_view(fv, *fitted, s.width, s.height)
+                fwd = forward_binned(fv, bins[j], *fitted, s.width, s.height)
+                fwd = fwd or forward_fixed(fv, *fitted, s.width, s.height)
         img = fwd["color"]
         if j == 0:
             finite = all(np.isfinite(params[k]).all() for k in rates)
@@ -259,8 +258,8 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
         diff = img - views[j].image
         v_color = (2.0 / diff.size) * diff  # d mean((img - target)^2) / d img
         with span(f"fit.backward.view{j}"):
-            g_scales, g_logits, g_dc = backward_fixed(fixed[j], *fitted, fwd, v_color,
-                                                      s.width, s.height)  # fmt: skip
+            g_scales, g_logits, g_dc = backward_fixed(fv, *fitted, fwd, v_color, s.width,
+                                                      s.height)  # fmt: skip
         grads = {"log_scales": g_scales, "opacity_logits": g_logits, "sh_dc": g_dc}
         with span("fit.adam"):
             if coef is not None:  # d (coef . exp(log_s)) / d log_s
