@@ -100,6 +100,11 @@ def test_depth_ranks_match_a_lexsort_of_pixel_and_depth(seed):
     np.testing.assert_array_equal(got, _lexsort_ranks(col, row, z, front))
     crowd = front & (col == 1) & (row == 1)
     assert crowd.sum() > 32 and got[crowd].max() == crowd.sum() - 1
+    # Depths that grow with the index put every run in depth order (a layer-major file's
+    # front layer first): the ranks come from the runs' order alone, the same as well.
+    z = np.where(front, np.sort(z), 0.0)
+    np.testing.assert_array_equal(_depth_ranks(col, row, z, front),
+                                  _lexsort_ranks(col, row, z, front))  # fmt: skip
 
 
 def test_example_layers_agree_with_grid(example_dir):

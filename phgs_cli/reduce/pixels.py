@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from phgs_cli.io.camera import Camera
 
@@ -93,58 +92,33 @@ def _depth_ranks(col, row, z, front) -> np.ndarray:
     """[N] int32 rank by ``z`` among the Gaussians in front that share a pixel (ties by
     index), 0 behind the camera: ``np.lexsort((z, col, row, ~front))``'s groups ranked.
 
-    A per-pixel file lists its Gaussians pixel by pixel in each layer, so the pixel keys
-    come nearly sorted and their stable sort is fast; each pixel's few Gaussians are then
-    ranked by depth in one compiled pass (a four-key lexsort sorts all N four times).
+    A per-pixel file lists its Gaussians pixel by pixel in each layer: the pixel keys come
+    nearly sorted, and their stable sort is fast (a four-key lexsort sorts all N four
+    times). Where every pixel's run is then in depth order already (front layer first), a
+    Gaussian's rank is its place in the run; otherwise a kernel sorts each run by depth.
     """
     layer = np.zeros(len(col), dtype=np.int32)
     ahead = np.flatnonzero(front)
+    if ahead.size == 0:
+        return layer
     # Coordinates lie within +-2^30 (_pixel_coord): shifted, each fits 32 bits.
     key = (row[ahead].astype(np.uint64) + np.uint64(_LIMIT)) << np.uint64(32)
     key |= col[ahead].astype(np.uint64) + np.uint64(_LIMIT)
     perm = np.argsort(key, kind="stable")
-    order, z = ahead[perm], np.ascontiguousarray(z, np.float64)
-    bounds = np.empty(2 * len(order) + 2, dtype=np.int64)
-    for c in range(_rank_runs(order, key[perm], z, layer, bounds)):
-        a, b = bounds[2 * c], bounds[2 * c + 1]
-        run = order[a:b][np.argsort(z[order[a:b]], kind="stable")]
-        layer[run] = np.arange(b - a, dtype=np.int32)
+    key = key[perm]
+    order = ahead[perm]
+    zs = z[order]
+    first = np.empty(len(perm), dtype=bool)
+    first[0] = True
+    np.not_equal(key[1:], key[:-1], out=first[1:])
+    if not (~first[1:] & (zs[1:] < zs[:-1])).any():
+        starts = np.flatnonzero(first)
+        layer[order] = np.arange(len(perm)) - starts[np.cumsum(first) - 1]
+        return layer
+    from phgs_cli.reduce.pixel_runs import rank_runs
+
+    rank_runs(order, key, np.ascontiguousarray(z, np.float64), layer)
     return layer
-
-
-# Runs up to this long are insertion-sorted in the kernel; longer ones (many Gaussians in one
-# pixel) by numpy: numba's own sorts compile slowly, and every first run would pay that.
-_SHORT_RUN = 32
-
-
-@njit(cache=True)
-def _rank_runs(order, keys, z, layer, bounds):
-    """``layer[order[a + r]] = r`` for each run ``[a, b)`` of equal ``keys`` (sorted) up to
-    ``_SHORT_RUN`` long, the run first ordered stably by ``z``; the longer runs' bounds go
-    to ``bounds`` (pairs), and their count is returned."""
-    n = order.shape[0]
-    crowds = 0
-    a = 0
-    while a < n:
-        b = a + 1
-        while b < n and keys[b] == keys[a]:
-            b += 1
-        if b - a > _SHORT_RUN:
-            bounds[2 * crowds] = a
-            bounds[2 * crowds + 1] = b
-            crowds += 1
-        else:
-            for i in range(a + 1, b):
-                g = order[i]
-                j = i
-                while j > a and z[order[j - 1]] > z[g]:
-                    order[j] = order[j - 1]
-                    j -= 1
-                order[j] = g
-            for r in range(b - a):
-                layer[order[a + r]] = r
-        a = b
-    return crowds
 
 
 KNOWN_GRIDS = {
