@@ -31,11 +31,11 @@ def covariances(quats: np.ndarray, log_scales: np.ndarray) -> np.ndarray:
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _covariances_range(lo, hi, quats, log_scales, out):
+    r = np.empty((3, 3))  # one for the range: an allocation per Gaussian costs more
     for i in range(lo, hi):
         w, x, y, z = quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3]
         inv = 1.0 / max(np.sqrt(w * w + x * x + y * y + z * z), 1e-12)
         w, x, y, z = w * inv, x * inv, y * inv, z * inv
-        r = np.empty((3, 3))
         r[0, 0], r[0, 1], r[0, 2] = (
             1 - 2 * (y * y + z * z),
             2 * (x * y - w * z),
@@ -173,12 +173,13 @@ def sym_eigh(cov):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _eigh_range(lo, hi, cov, vals, vecs):
+    # One pair of 3x3 work arrays for the range: an allocation per matrix costs more.
+    a = np.empty((3, 3))
+    v = np.empty((3, 3))
     for t in range(lo, hi):
-        a = np.empty((3, 3))
         a[0, 0], a[0, 1], a[0, 2] = cov[t, 0], cov[t, 1], cov[t, 2]
         a[1, 0], a[1, 1], a[1, 2] = cov[t, 1], cov[t, 3], cov[t, 4]
         a[2, 0], a[2, 1], a[2, 2] = cov[t, 2], cov[t, 4], cov[t, 5]
-        v = np.empty((3, 3))
         v[:] = 0.0
         v[0, 0], v[1, 1], v[2, 2] = 1.0, 1.0, 1.0
         for _ in range(32):

@@ -227,22 +227,24 @@ def _merge_into(
 def _to_gaussians(gs, order, mu, cov, alpha, color, rep, merged) -> GaussianSet:
     """Write the carried state back as a GaussianSet in the input's dtypes and layout."""
     rep, merged = rep[order], merged[order]
+    # subset's arrays are its own (fancy indexing copies): the merged rows go straight in.
     out = gs.subset(rep)
     idx = np.flatnonzero(merged)
     if len(idx) == 0:
         return out
-    vals, vecs = sym_eigh(np.ascontiguousarray(cov[order][idx]))
+    rows = order[idx]  # the merged outputs' rows in the carried state
+    vals, vecs = sym_eigh(np.ascontiguousarray(cov[rows]))
     dt = gs.means.dtype
-    means, quats, log_scales = out.means.copy(), out.quats.copy(), out.log_scales.copy()
-    logits, sh_dc, sh_rest = out.opacity_logits.copy(), out.sh_dc.copy(), out.sh_rest.copy()
-    means[idx] = mu[order][idx].astype(dt)
+    means, quats, log_scales = out.means, out.quats, out.log_scales
+    logits, sh_dc, sh_rest = out.opacity_logits, out.sh_dc, out.sh_rest
+    means[idx] = mu[rows].astype(dt)
     quats[idx] = rotmat_to_quat(vecs).astype(quats.dtype)
     # A merged spread can exceed its parts' (far-apart means): capped where its exp, the
     # scale, would overflow float32, which phgs's reader refuses as an infinite Gaussian.
     var = np.clip(vals, 1e-36, np.exp(2.0 * MAX_LOG_SCALE))
     log_scales[idx] = np.minimum(0.5 * np.log(var), MAX_LOG_SCALE).astype(log_scales.dtype)
-    logits[idx] = logit(alpha[order][idx]).astype(logits.dtype)
-    col = color[order][idx]
+    logits[idx] = logit(alpha[rows]).astype(logits.dtype)
+    col = color[rows]
     sh_dc[idx] = col[:, :3].astype(sh_dc.dtype)
     if sh_rest.shape[1]:
         sh_rest[idx] = col[:, 3:].reshape(len(idx), -1, 3).astype(sh_rest.dtype)

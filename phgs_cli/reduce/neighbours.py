@@ -201,9 +201,10 @@ def _contraction_map(partner, m):
 def _contract_rows(lo, hi, nbr, new, first, second, mu_new, out):
     kk = nbr.shape[1]
     k = out.shape[1]
+    # One scratch pair for the range (allocated per row, they cost a share of the pass).
+    cand = np.empty(2 * kk * (kk + 1), dtype=np.int64)
+    dist = np.empty(2 * kk * (kk + 1))
     for q in range(lo, hi):
-        cand = np.empty(2 * kk * (kk + 1), dtype=np.int64)
-        dist = np.empty(2 * kk * (kk + 1))
         c = 0
         for hop in range(2):
             if hop == 1 and c >= k:
