@@ -229,8 +229,10 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
     settings = [Settings.make(v.camera, gs.sh_degree, eps2d, NEAR, FAR) for v in views]
     # Means, rotations and the SH beyond DC stay fixed: each visit computes the view's share
     # of the projection that depends only on them (no depth sort: the views share one
-    # order), which costs less than keeping a table the size of the set for every view.
+    # order) into the one table the visits share, which costs less memory than keeping a
+    # table the size of the set for every view, and less time than a new table each visit.
     depth = shared_depth_order(means)
+    fv = None
     # Each view's tile lists, kept while the fitted extents grow within their room.
     bins = [None] * len(views)
     rates = dict(options.rates)
@@ -240,7 +242,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
     fitted = (params["log_scales"], params["opacity_logits"], params["sh_dc"])
     for it, j in enumerate(view_schedule(options.iterations, len(views))):
         s = settings[j]
-        fv = fixed_view(means, quats, sh, s, depth(s))
+        fv = fixed_view(means, quats, sh, s, depth(s), into=fv)
         with span(f"fit.forward.view{j}"):
             fwd = None if bins[j] is None else forward_binned(fv, bins[j], *fitted, s.width,
                                                               s.height)  # fmt: skip

@@ -66,7 +66,7 @@ class FixedView:
 
 
 def prepare(means, quats, sh, degree, view, campos, intr, eps2d, near, far,
-            order=None) -> FixedView:  # fmt: skip
+            order=None, into: FixedView | None = None) -> FixedView:  # fmt: skip
     """The fixed part of the projection of N Gaussians at one camera.
 
     Args:
@@ -76,12 +76,17 @@ def prepare(means, quats, sh, degree, view, campos, intr, eps2d, near, far,
         intr: [6] float64 ``fx, fy, cx, cy, width, height``.
         order: ``tiles.depth_candidates(means, view, near, far)`` where another view shares
             it; None: sorted here.
+        into: an earlier view's part of the same N Gaussians, whose tables this one takes
+            over (that view's part is then no longer valid); None: new tables.
     """
     from phgs_cli.raster.tiles import depth_order
 
     n = means.shape[0]
-    geom = np.empty((n, GEOM_COLS), np.float32)
-    inside = np.empty(n, np.uint8)
+    if into is not None and into.geom.shape[0] == n:
+        geom, inside = into.geom, into.inside
+    else:
+        geom = np.empty((n, GEOM_COLS), np.float32)
+        inside = np.empty(n, np.uint8)
     for_ranges(
         _prepare_range, n, means, quats, sh, int(degree), view, campos, intr,
         float(near), float(far), geom, inside,

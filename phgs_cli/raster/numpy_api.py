@@ -102,14 +102,14 @@ def _composite(proj_s, order, offsets, ids, radii, width, height, weights):
     }  # fmt: skip
 
 
-def fixed_view(means, quats, sh, s: Settings, order=None) -> FixedView:
+def fixed_view(means, quats, sh, s: Settings, order=None, into=None) -> FixedView:
     """The part of the projection at ``s``'s camera that scales, opacity and colour DC leave
     fixed (:mod:`phgs_cli.raster.fixed`; ``order``: ``tiles.depth_candidates`` there, None:
-    sorted here)."""
+    sorted here; ``into``: an earlier view's part whose tables it takes over)."""
     with span("raster.prepare"):
         return fixed.prepare(
             means, quats, sh, s.degree, s.view, s.campos, s.intr, s.eps2d, s.near, s.far,
-            order,
+            order, into,
         )  # fmt: skip
 
 
