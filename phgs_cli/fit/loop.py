@@ -229,8 +229,9 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
     settings = [Settings.make(v.camera, gs.sh_degree, eps2d, NEAR, FAR) for v in views]
     # Means, rotations and the SH beyond DC stay fixed: each visit computes the view's share
     # of the projection that depends only on them (no depth sort: the views share one
-    # order) into the one table the visits share, which costs less memory than keeping a
-    # table the size of the set for every view, and less time than a new table each visit.
+    # order) into one table the visits refill. A table the size of the set kept for every
+    # view costs more peak memory than the recomputing costs time
+    # (benchmarks/results/fit_fixed_tables.md).
     depth = shared_depth_order(means)
     fv = None
     # Each view's tile lists, kept while the fitted extents grow within their room.
