@@ -232,7 +232,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
     # order) into one table the visits refill. A table the size of the set kept for every
     # view costs more peak memory than the recomputing costs time
     # (benchmarks/results/fit_fixed_tables.md).
-    depth = shared_depth_order(means)
+    depth = shared_depth_order(means, settings)
     fv = None
     # Each view's tile lists, kept while the fitted extents grow within their room.
     bins = [None] * len(views)

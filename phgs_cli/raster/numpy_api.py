@@ -222,26 +222,36 @@ def render_colors(gs, cameras, eps2d: float = DEFAULT_EPS2D) -> list[np.ndarray]
     if not cameras:
         return []
     arrays = gaussian_arrays(gs)
-    order = shared_depth_order(arrays[0])
-    out = []
-    for camera in cameras:
-        s = Settings.make(camera, gs.sh_degree, eps2d, NEAR, FAR)
-        out.append(forward_numpy(*arrays, s, False, order(s))["color"])
-    return out
+    settings = [Settings.make(c, gs.sh_degree, eps2d, NEAR, FAR) for c in cameras]
+    order = shared_depth_order(arrays[0], settings)
+    return [forward_numpy(*arrays, s, False, order(s))["color"] for s in settings]
 
 
-def shared_depth_order(means):
+def shared_depth_order(means, settings: list[Settings] | None = None):
     """``Settings -> tiles.depth_candidates`` of the [N, 3] float32 ``means`` there, sorted
     once per depth row and clipping planes (:func:`phgs_cli.raster.tiles.depth_key`): the
     renders of one set at several poses that share them (the views beside a source) share
-    one depth sort."""
+    one depth sort.
+
+    Args:
+        settings: the poses to be rendered; one that no other shares then gets None (its
+            binning sorts the Gaussians it draws, fewer than the candidates). None: every
+            pose gets its order.
+    """
     memo = {}
 
+    def key(s: Settings):
+        return depth_key(s.view), s.near, s.far
+
+    keys = None if settings is None else [key(s) for s in settings]
+
     def order(s: Settings):
-        key = (depth_key(s.view), s.near, s.far)
-        if key not in memo:
-            memo[key] = depth_candidates(means, s.view, s.near, s.far)
-        return memo[key]
+        k = key(s)
+        if keys is not None and keys.count(k) < 2:
+            return None
+        if k not in memo:
+            memo[k] = depth_candidates(means, s.view, s.near, s.far)
+        return memo[k]
 
     return order
 

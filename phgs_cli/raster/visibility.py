@@ -82,10 +82,10 @@ def unseen_in(gs, cameras, eps2d: float) -> np.ndarray:
         eps2d: rasterizer dilation.
     """
     arrays = gaussian_arrays(gs)
-    order = shared_depth_order(arrays[0])
+    poses = [Settings.make(c, gs.sh_degree, eps2d, consts.NEAR, consts.FAR) for c in cameras]
+    order = shared_depth_order(arrays[0], poses)
     unseen = np.ones(len(gs), bool)
-    for cam in cameras:
-        settings = Settings.make(cam, gs.sh_degree, eps2d, consts.NEAR, consts.FAR)
+    for settings in poses:
         fwd = forward_numpy(*arrays, settings, candidates=order(settings))
         ends = np.zeros(len(fwd["order"]), np.uint8)
         h, w = fwd["last"].shape

@@ -21,7 +21,8 @@ def rank_runs(order, keys, z, layer) -> None:
         keys: [M] uint64 their pixel keys, sorted.
         z: [N] float64 depths. layer: [N] int32 out.
     """
-    bounds = np.empty(2 * len(order) + 2, dtype=np.int64)
+    # Each crowd holds more than SHORT_RUN entries: at most len(order) // (SHORT_RUN + 1).
+    bounds = np.empty(2 * (len(order) // (SHORT_RUN + 1)) + 2, dtype=np.int64)
     for c in range(_rank_runs(order, keys, z, layer, bounds)):
         a, b = bounds[2 * c], bounds[2 * c + 1]
         run = order[a:b][np.argsort(z[order[a:b]], kind="stable")]
