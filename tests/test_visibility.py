@@ -133,3 +133,22 @@ def test_shrinking_what_the_fit_views_never_show_leaves_each_of_them_bit_for_bit
     views = fit_views(gs, img, cam, FitOptions(), 0.3)
     for v, c in zip(views, cams, strict=True):
         np.testing.assert_array_equal(v.camera.world_to_camera, c.world_to_camera)
+
+
+def test_the_renders_beside_the_mask_are_render_colors_images(example_dir):
+    # The several-view fit judges its result from these renders instead of rendering again.
+    from phgs_cli.raster.numpy_api import render_colors
+    from phgs_cli.raster.visibility import renders_and_unseen
+    from phgs_cli.views.derived import orbit_cameras, principal_frame
+
+    gs = read_gaussians(example_dir / "dense.ply")
+    gs = gs.subset(np.arange(0, len(gs), 3))
+    cam = load_camera(example_dir / "camera.json").scaled_to(96, 64)
+    centre = np.median(gs.means, axis=0).astype(np.float64)
+    orbit, _ = orbit_cameras(centre, 1.0, principal_frame(gs.means.astype(np.float64), centre),
+                             3, 48)  # fmt: skip
+    cams = [cam, *nearby_cameras(cam, median_depth(gs, cam), 2, 0.1), *orbit]
+    renders, unseen = renders_and_unseen(gs, cams, 0.3)
+    for got, want in zip(renders, render_colors(gs, cams, 0.3), strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert 0 < unseen.sum() < len(gs)

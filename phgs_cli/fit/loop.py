@@ -164,17 +164,23 @@ def fit_source_views(
     # The loop rendered the first view at the set as given and at the iterate it kept.
     plain = result.initial_render
     given = [_mse(plain, views[0].image), *_source_errors(gs, views[1:], eps2d)]
-    errors = [_mse(result.render, views[0].image),
-              *_source_errors(result.gaussians, views[1:], eps2d)]  # fmt: skip
+    cameras = [v.camera for v in views]
+    # The fitted set's renders at the other views also say which Gaussians no view shows.
+    from phgs_cli.raster.visibility import renders_and_unseen
+
+    with span("fit.judge"):
+        renders, unseen = renders_and_unseen(result.gaussians, cameras, eps2d)
+        errors = [_mse(result.render, views[0].image),
+                  *(_mse(r.astype(np.float64), v.image) for r, v in zip(renders[1:], views[1:],
+                                                                        strict=True))]  # fmt: skip
     if np.mean(errors) < np.mean(given):
         result = replace(result, initial_render=plain)
     else:  # NaN included: the fit never writes a set worse than the unfitted one
         result = replace(result, gaussians=gs, render=plain, initial_render=plain,
                          iteration_kept=0, antialias_px=0.0)  # fmt: skip
-        errors = given
+        errors, unseen = given, None
     pairs = [(psnr_of_mse(a), psnr_of_mse(b)) for a, b in zip(given, errors, strict=True)]
-    cameras = [v.camera for v in views]
-    return _shrink_unseen(replace(result, source_psnr=pairs), cameras, options, eps2d)
+    return _shrink_unseen(replace(result, source_psnr=pairs), cameras, options, eps2d, unseen)
 
 
 def _source_errors(gs: GaussianSet, views: list[FitView], eps2d: float) -> list[float]:
@@ -186,16 +192,20 @@ def _source_errors(gs: GaussianSet, views: list[FitView], eps2d: float) -> list[
         return [_mse(r.astype(np.float64), v.image) for r, v in zip(renders, views, strict=True)]
 
 
-def _shrink_unseen(result: FitResult, cameras, options: FitOptions, eps2d: float) -> FitResult:
+def _shrink_unseen(
+    result: FitResult, cameras, options: FitOptions, eps2d: float, unseen=None
+) -> FitResult:
     """``result`` with the Gaussians no camera shows scaled by ``UNSEEN_SHRINK``: the
-    footprint term's pull where nothing opposes it (none without the term; :mod:`phgs_cli.fit`)."""
+    footprint term's pull where nothing opposes it (none without the term; :mod:`phgs_cli.fit`).
+    ``unseen``: the [N] mask of ``result``'s set at ``cameras`` where already known."""
     if options.footprint == 0 or options.iterations == 0 or len(result.gaussians) == 0:
         return result
     from phgs_cli.raster.visibility import unseen_in
 
     gs = result.gaussians
-    with span("fit.unseen"):
-        unseen = unseen_in(gs, cameras, eps2d)
+    if unseen is None:
+        with span("fit.unseen"):
+            unseen = unseen_in(gs, cameras, eps2d)
     if not unseen.any():
         return result
     log_scales = gs.log_scales.copy()

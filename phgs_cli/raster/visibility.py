@@ -81,10 +81,21 @@ def unseen_in(gs, cameras, eps2d: float) -> np.ndarray:
         cameras: the views, each at its image size.
         eps2d: rasterizer dilation.
     """
+    return renders_and_unseen(gs, cameras, eps2d)[1]
+
+
+def renders_and_unseen(gs, cameras, eps2d: float) -> tuple[list[np.ndarray], np.ndarray]:
+    """The set's render at each camera and :func:`unseen_in`'s mask, from one pass of renders.
+
+    Returns:
+        The renders ([H, W, 3] float32 each, over black, not clipped: ``render_colors``'s
+        images) and the [N] bool mask.
+    """
     arrays = gaussian_arrays(gs)
     poses = [Settings.make(c, gs.sh_degree, eps2d, consts.NEAR, consts.FAR) for c in cameras]
     order = shared_depth_order(arrays[0], poses)
     unseen = np.ones(len(gs), bool)
+    renders = []
     for settings in poses:
         fwd = forward_numpy(*arrays, settings, candidates=order(settings))
         ends = np.zeros(len(fwd["order"]), np.uint8)
@@ -93,4 +104,5 @@ def unseen_in(gs, cameras, eps2d: float) -> np.ndarray:
         shown = fwd["weight_sum"] > 0
         shown[fwd["order"][ends == 1]] = True
         unseen &= (fwd["radii"][:, 0] > 0) & ~shown
-    return unseen
+        renders.append(fwd["color"])
+    return renders, unseen
