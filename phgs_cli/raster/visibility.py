@@ -81,15 +81,17 @@ def unseen_in(gs, cameras, eps2d: float) -> np.ndarray:
         cameras: the views, each at its image size.
         eps2d: rasterizer dilation.
     """
-    return renders_and_unseen(gs, cameras, eps2d)[1]
+    return renders_and_unseen(gs, cameras, eps2d, keep=False)[1]
 
 
-def renders_and_unseen(gs, cameras, eps2d: float) -> tuple[list[np.ndarray], np.ndarray]:
+def renders_and_unseen(
+    gs, cameras, eps2d: float, keep: bool = True
+) -> tuple[list[np.ndarray], np.ndarray]:
     """The set's render at each camera and :func:`unseen_in`'s mask, from one pass of renders.
 
     Returns:
         The renders ([H, W, 3] float32 each, over black, not clipped: ``render_colors``'s
-        images) and the [N] bool mask.
+        images; none where ``keep`` is False) and the [N] bool mask.
     """
     arrays = gaussian_arrays(gs)
     poses = [Settings.make(c, gs.sh_degree, eps2d, consts.NEAR, consts.FAR) for c in cameras]
@@ -104,5 +106,6 @@ def renders_and_unseen(gs, cameras, eps2d: float) -> tuple[list[np.ndarray], np.
         shown = fwd["weight_sum"] > 0
         shown[fwd["order"][ends == 1]] = True
         unseen &= (fwd["radii"][:, 0] > 0) & ~shown
-        renders.append(fwd["color"])
+        if keep:
+            renders.append(fwd["color"])
     return renders, unseen
