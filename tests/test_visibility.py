@@ -86,7 +86,9 @@ def test_a_gaussian_that_ends_a_pixel_without_drawing_counts_as_shown():
 
 
 def _enders_by_hand(out, width, height) -> set[int]:
-    """The rule of ``pixel_enders``, one pixel at a time in numpy float32."""
+    """The rule of ``pixel_enders``, one pixel at a time in numpy float32: the first entry
+    after the last contributor whose alpha passes the test and would take the pixel's final
+    transmittance to T_MIN (each bar lowered a thousandth)."""
     proj, offsets, ids, last = out["proj"], out["offsets"], out["ids"], out["last"]
     tiles_x = (width + consts.TILE - 1) // consts.TILE
     found = set()
@@ -95,13 +97,15 @@ def _enders_by_hand(out, width, height) -> set[int]:
         x0, y0 = (t % tiles_x) * consts.TILE, (t // tiles_x) * consts.TILE
         for yy in range(y0, min(y0 + consts.TILE, height)):
             for xx in range(x0, min(x0 + consts.TILE, width)):
+                stop = f32(1) - f32(consts.T_MIN * (1 + 1e-3)) / out["trans"][yy, xx]
+                need = max(f32(consts.ALPHA_MIN * (1 - 1e-3)), stop)
                 for k in range(offsets[t] + last[yy, xx] + 1, offsets[t + 1]):
                     g = ids[k]
                     dx, dy = f32(xx) + f32(0.5) - proj[g, MX], f32(yy) + f32(0.5) - proj[g, MY]
                     sigma = f32(0.5) * (proj[g, CA] * dx * dx + proj[g, CC] * dy * dy)
                     sigma += proj[g, CB] * dx * dy
                     alpha = min(f32(consts.ALPHA_MAX), proj[g, OP] * np.exp(-sigma))
-                    if sigma >= f32(-1e-6) and alpha >= f32(consts.ALPHA_MIN * (1 - 1e-3)):
+                    if sigma >= f32(-1e-6) and alpha >= need:
                         found.add(int(g))
                         break
     return found
@@ -113,7 +117,7 @@ def test_the_ender_kernel_matches_a_python_replay(example_dir):
     cam = load_camera(example_dir / "camera.json").scaled_to(72, 48)
     out = _render(gs, cam, 0.3)
     ends = np.zeros(len(out["order"]), np.uint8)
-    pixel_enders(out["proj"], out["offsets"], out["ids"], 72, 48, out["last"], ends)
+    pixel_enders(out["proj"], out["offsets"], out["ids"], 72, 48, out["last"], out["trans"], ends)
     expected = _enders_by_hand(out, 72, 48)
     assert len(expected) > 10
     assert set(np.flatnonzero(ends).tolist()) == expected
