@@ -170,9 +170,9 @@ def compile_backward() -> None:
     from phgs_cli.raster.numpy_api import (
         Settings,
         backward_fixed,
+        colour_gradients,
         fixed_view,
         gaussian_arrays,
-        pixel_gradients,
     )
 
     gs, cam = _tiny_scene()
@@ -189,7 +189,7 @@ def compile_backward() -> None:
         "order": np.arange(m, dtype=np.int32),
         "radii": np.zeros((m, 2), np.int32),
     }
-    pixel_gradients(fwd, np.zeros((h, w, 3), np.float32), None, None, w, h)
+    colour_gradients(fwd, np.zeros((h, w, 3), np.float32), w, h)
     s = Settings.make(cam, gs.sh_degree, 0.3, 0.01, 1e10)
     fv = fixed_view(means, quats, sh, s)
     radii = np.empty((m, 2), np.int32)

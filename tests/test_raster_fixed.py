@@ -208,3 +208,20 @@ def test_one_depth_sort_serves_every_pose_that_shares_the_depth_row():
     assert depth_key(back.view) not in keys
     np.testing.assert_array_equal(order(back), depth_candidates(means, back.view, 0.01, 1e10))
     assert not np.array_equal(order(back), order(Settings.make(moved[0], 1, 0.3, 0.01, 1e10)))
+
+
+@pytest.mark.parametrize(("degree", "eps2d"), CASES)
+def test_the_colour_backward_gives_the_full_backwards_colour_columns(degree, eps2d):
+    # The fit's backward drops the mean, depth and alpha terms; what it keeps must be the
+    # general backward's conic, opacity and colour gradients.
+    from phgs_cli.raster.numpy_api import colour_gradients, pixel_gradients
+
+    params, cam = _scene(2000, degree, seed=20 + degree)
+    fwd = forward_numpy(*params, Settings.make(cam, degree, eps2d, 0.01, 1e10))
+    rng = np.random.default_rng(degree)
+    v_color = rng.normal(0, 1e-4, fwd["color"].shape).astype(np.float32)
+    full = pixel_gradients(fwd, v_color, None, None, cam.width, cam.height)[:, 2:9]
+    got = colour_gradients(fwd, v_color, cam.width, cam.height)
+    scale = np.abs(full).max(axis=0)
+    assert (scale > 0).all()
+    np.testing.assert_allclose(got, full, rtol=1e-4, atol=1e-5 * scale.max())

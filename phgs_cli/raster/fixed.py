@@ -288,9 +288,9 @@ def project_backward(fv: FixedView, log_scales, logits, sh_dc, radii, vg, v_log_
     """Chain the pixel stage's per-Gaussian gradients to scales, opacity logits and SH DC.
 
     Args:
-        vg: [N, 10] float64 gradients with respect to ``mx, my, conic a, b, c, opacity,
-            r, g, b, depth`` (``project.project_backward``'s; the first two and the last
-            move only the fixed means and are not read).
+        vg: [N, 7] float64 gradients with respect to ``conic a, b, c, opacity, r, g, b``
+            (``numpy_api.colour_gradients``: the means, and with them the screen position
+            and depth, stay fixed).
         v_log_scales [N, 3], v_logits [N], v_sh_dc [N, 3]: float64 outputs, zero-filled.
     """
     for_ranges(
@@ -307,16 +307,16 @@ def _backward_range(lo, hi, geom, log_scales, logits, sh_dc, eps2d, radii, vg, v
             continue
         g = geom[i]
         op = opacity_of(logits[i])
-        v_logits[i] = vg[i, 5] * op * (1.0 - op)
+        v_logits[i] = vg[i, 3] * op * (1.0 - op)
         # The clamp at 0 passes the gradient where its input is >= 0, as torch.clamp_min.
         for ch in range(3):
             col = np.float64(g[RR + ch]) + SH_C0 * np.float64(sh_dc[i, ch])
-            v_sh_dc[i, ch] = SH_C0 * vg[i, 6 + ch] if col >= 0.0 else 0.0
+            v_sh_dc[i, ch] = SH_C0 * vg[i, 4 + ch] if col >= 0.0 else 0.0
         s0 = math.exp(log_scales[i, 0])
         s1 = math.exp(log_scales[i, 1])
         s2 = math.exp(log_scales[i, 2])
         a, b, c = _screen_cov(g, s0, s1, s2, eps2d)
-        w00, w01, w11 = cov_gradient(a, b, c, vg[i, 2], vg[i, 3], vg[i, 4])
+        w00, w01, w11 = cov_gradient(a, b, c, vg[i, 0], vg[i, 1], vg[i, 2])
         # S = sum_k s_k^2 t_k t_k^T: dL/d(log s_k) = 2 s_k^2 t_k^T W t_k.
         for k in range(3):
             sk = s0 if k == 0 else (s1 if k == 1 else s2)

@@ -14,7 +14,14 @@ import numpy as np
 
 from phgs_cli.profiling import span
 from phgs_cli.raster import fixed
-from phgs_cli.raster.backward import N_GRAD, raster_backward, reduce_gradients
+from phgs_cli.raster.backward import (
+    N_COLOUR_GRAD,
+    N_GRAD,
+    colour_backward,
+    raster_backward,
+    reduce_colour_gradients,
+    reduce_gradients,
+)
 from phgs_cli.raster.consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS, FAR, NEAR
 from phgs_cli.raster.fixed import FixedView
 from phgs_cli.raster.forward import raster_forward, reduce_pairs
@@ -150,12 +157,25 @@ def forward_binned(fv: FixedView, bins, log_scales, logits, sh_dc, width: int, h
 def backward_fixed(fv: FixedView, log_scales, logits, sh_dc, fwd, v_color, width, height):
     """Gradients (float64) of ``log_scales`` [N, 3], ``logits`` [N] and ``sh_dc`` [N, 3] from
     the colour image's gradient ``v_color`` [H, W, 3] (alpha and depth take none)."""
-    vg = pixel_gradients(fwd, v_color, None, None, width, height)
+    vg = colour_gradients(fwd, v_color, width, height)
     n = log_scales.shape[0]
     out = np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3))
     with span("raster.backward.project"):
         fixed.project_backward(fv, log_scales, logits, sh_dc, fwd["radii"], vg, *out)
     return out
+
+
+def colour_gradients(fwd, v_color, width, height):
+    """[N, N_COLOUR_GRAD] float64 gradients of the conic, opacity and colour of the packed
+    projection from the colour image's alone (``pixel_gradients``' columns 2-8)."""
+    ids = fwd["ids"]
+    pair_grad = np.zeros((ids.shape[0], N_COLOUR_GRAD), np.float32)
+    with span("raster.backward.composite"):
+        colour_backward(fwd["proj"], fwd["offsets"], ids, width, height, fwd["trans"],
+                        fwd["last"], v_color, pair_grad)  # fmt: skip
+    vg = np.zeros((fwd["radii"].shape[0], N_COLOUR_GRAD), np.float64)
+    reduce_colour_gradients(ids, fwd["order"], pair_grad, vg)
+    return vg
 
 
 def pixel_gradients(fwd, v_color, v_alpha, v_depth, width, height):
