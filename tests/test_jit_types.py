@@ -14,6 +14,13 @@ from helpers import make_set
 
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import backward, forward, gaussian_tensors, rasterize
+from phgs_cli.raster.numpy_api import (
+    Settings,
+    backward_fixed,
+    fixed_view,
+    forward_fixed,
+    gaussian_arrays,
+)
 from phgs_cli.reduce import covariance, matching, merge, merge_costs, neighbours
 from phgs_cli.synth import kernels
 from phgs_cli.synth.raycast import camera_rays, cast
@@ -31,10 +38,19 @@ def test_the_tile_kernels_compile_once():
     params = {k: v.requires_grad_(True) for k, v in gaussian_tensors(gs).items()}
     rasterize(**params, camera=cam).image.sum().backward()
     assert params["means"].grad.abs().sum() > 0
+    # The fit's colour-only backward, through its fixed-geometry path.
+    means, quats, log_scales, logits, sh = gaussian_arrays(gs)
+    s = Settings.make(cam, gs.sh_degree, 0.3, 0.01, 1e10)
+    fv = fixed_view(means, quats, sh, s)
+    dc = np.ascontiguousarray(sh[:, 0, :])
+    fwd = forward_fixed(fv, log_scales, logits, dc, cam.width, cam.height)
+    v_color = np.ones((cam.height, cam.width, 3), np.float32)
+    assert np.abs(backward_fixed(fv, log_scales, logits, dc, fwd, v_color, 48, 32)[1]).sum() > 0
     # Under numba's prange the tile loops compiled twice (the chunk index typed uint64 and
     # int64); called from Python threads, once.
-    for kernel in (forward.KERNELS[0], backward.KERNELS[0]):  # the tile loops
-        assert len(kernel.signatures) == 1
+    loops = (forward._forward_tiles, backward._backward_tiles, backward._colour_tiles)
+    for kernel in loops:
+        assert len(kernel.signatures) == 1, kernel
 
 
 def test_the_merge_kernels_compile_once_for_any_memory_order():
