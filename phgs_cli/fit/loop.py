@@ -238,11 +238,11 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
               "sh_dc": sh[:, 0, :].copy()}  # fmt: skip
     settings = [Settings.make(v.camera, gs.sh_degree, eps2d, NEAR, FAR) for v in views]
     # Means, rotations and the SH beyond DC stay fixed: each visit computes the view's share
-    # of the projection that depends only on them (no depth sort: the views share one
-    # order) into one table the visits refill. A table the size of the set kept for every
-    # view costs more peak memory than the recomputing costs time
-    # (benchmarks/results/fit_fixed_tables.md).
-    depth = shared_depth_order(means, settings)
+    # of the projection that depends only on them into one table the visits refill, but
+    # not its depth order, sorted once per view (once for all the views beside a source,
+    # which share it). A table the size of the set kept for every view costs more peak
+    # memory than the recomputing costs time (benchmarks/results/fit_fixed_tables.md).
+    depth = shared_depth_order(means)
     fv = None
     # Each view's tile lists, kept while the fitted extents grow within their room.
     bins = [None] * len(views)
