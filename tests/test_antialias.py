@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -27,6 +28,17 @@ def one(means, scales, alpha=0.5, quat=(1.0, 0.0, 0.0, 0.0)):
         sh_dc=np.full((n, 3), 1.0, np.float32),
         sh_rest=np.zeros((n, 0, 3), np.float32),
     )
+
+
+def _sub_pixel_grid():
+    """An 8 x 6 grid of 0.02-wide Gaussians 2 units in front of a 32 x 24 camera (focal 40
+    px: each is 0.4 px wide), 3 px apart."""
+    cam = Camera(32, 24, 40.0, 40.0, 16.0, 12.0)
+    jj, ii = np.meshgrid(np.arange(4, 28, 3) + 0.5, np.arange(4, 20, 3) + 0.5)
+    pts = np.stack(
+        [(jj.ravel() - 16) / 40 * 2, (ii.ravel() - 12) / 40 * 2, np.full(jj.size, 2.0)], 1
+    )
+    return one(pts, np.full((len(pts), 3), 0.02), alpha=0.9), cam
 
 
 def test_a_flat_gaussian_widened_by_half_a_pixel_by_hand():
@@ -66,12 +78,7 @@ def test_the_fit_starts_from_the_widened_set_and_never_ends_below_the_set_as_giv
     # A grid of sub-pixel Gaussians matching its own render exactly: a 3 px widening blurs
     # it at the source view more than one iteration can repair, so the set as given is
     # fitted instead and comes back at its own PSNR.
-    cam = Camera(32, 24, 40.0, 40.0, 16.0, 12.0)
-    jj, ii = np.meshgrid(np.arange(4, 28, 3) + 0.5, np.arange(4, 20, 3) + 0.5)
-    pts = np.stack(
-        [(jj.ravel() - 16) / 40 * 2, (ii.ravel() - 12) / 40 * 2, np.full(jj.size, 2.0)], 1
-    )
-    gs = one(pts, np.full((len(pts), 3), 0.02), alpha=0.9)
+    gs, cam = _sub_pixel_grid()
     truth = render(gs, cam, 0.0).astype(np.float32)
     wide3 = widen_footprints(gs, cam, 3.0)
     widened_start = psnr_of_mse(float(np.mean((render(wide3, cam, 0.0) - truth) ** 2)))
@@ -106,16 +113,41 @@ def test_default_widening_follows_the_keep_ratio():
     assert antialias_width(None, 25, None) == 0.5  # no dense set: the ratio is not known
 
 
+def test_a_file_without_dilation_is_not_widened_above_half_its_size():
+    # eps2d 0 and more than half the dense file kept: none; at half or below, or on a
+    # dilated file, or with no dilation known, the keep ratio's default; asked for: as asked.
+    assert default_antialias(0.5001, 0.0) == default_antialias(0.75, 0.0) == 0.0
+    assert default_antialias(0.5, 0.0) == 0.5 and default_antialias(0.25, 0.0) == 1.0
+    assert default_antialias(0.75, 0.3) == default_antialias(0.75) == 0.5
+    assert antialias_width(None, 51, 100, 0.0) == 0.0
+    assert antialias_width(None, 50, 100, 0.0) == 0.5
+    assert antialias_width(0.5, 51, 100, 0.0) == 0.5
+    assert antialias_width(None, 51, None, 0.0) == 0.5  # no dense set: the ratio is not known
+
+
+def test_the_unwidened_default_is_the_fit_a_dropped_widening_falls_back_to():
+    # Sub-pixel Gaussians matching their own render at eps2d 0, three quarters of the dense
+    # file: the default fits the set as given, what a widening asked for and dropped (3 px
+    # blurs the source view beyond repair) falls back to, Gaussian for Gaussian.
+    gs, cam = _sub_pixel_grid()
+    truth = render(gs, cam, 0.0).astype(np.float32)
+    dense = concatenate([gs, gs, gs, gs]).subset(np.arange(len(gs) * 4 // 3))
+    opts = FitOptions(iterations=3, nearby_views=2)
+    plain = fit_source_view(gs, truth, cam, opts, 0.0, dense=dense)
+    assert (plain.antialias_px, plain.antialias_tried, plain.antialias_dropped) == (0, 0, False)
+    dropped = fit_source_view(gs, truth, cam, replace(opts, antialias=3.0), 0.0, dense=dense)
+    assert (dropped.antialias_px, dropped.antialias_dropped) == (0.0, True)
+    for name in ("log_scales", "opacity_logits", "sh_dc"):
+        np.testing.assert_array_equal(
+            getattr(plain.gaussians, name), getattr(dropped.gaussians, name)
+        )
+
+
 def test_the_fit_widens_a_coarse_set_by_the_keep_ratios_default():
     # The fit's target is the dense set's own 1 px widening at the source view: the widened
     # start matches it, so the 1 px widening the keep ratio asks for is kept (and a 0.5 px
     # one, which a larger remainder gets, would not reach it).
-    cam = Camera(32, 24, 40.0, 40.0, 16.0, 12.0)
-    jj, ii = np.meshgrid(np.arange(4, 28, 3) + 0.5, np.arange(4, 20, 3) + 0.5)
-    pts = np.stack(
-        [(jj.ravel() - 16) / 40 * 2, (ii.ravel() - 12) / 40 * 2, np.full(jj.size, 2.0)], 1
-    )
-    gs = one(pts, np.full((len(pts), 3), 0.02), alpha=0.9)
+    gs, cam = _sub_pixel_grid()
     target = render(widen_footprints(gs, cam, 1.0), cam, 0.0).astype(np.float32)
     opts = FitOptions(iterations=2, nearby_views=0)
     dense = concatenate([gs, gs, gs, gs])  # gs is a quarter of it

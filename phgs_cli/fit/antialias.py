@@ -39,21 +39,32 @@ DEFAULT_ANTIALIAS_PX = 0.5
 # dropped (docs/how-it-works.md).
 COARSE_ANTIALIAS_PX = 1.0
 COARSE_KEEP_RATIO = 0.25
+# Sets kept to more than UNDILATED_MAX_KEEP_RATIO of a file rendered without dilation (eps2d
+# 0) are not widened by default: there the widened set's fit ended below the set as given at
+# the source view, and was dropped for a fit of the set as given, on every scene measured
+# (benchmarks/results/antialias_undilated_high_keep.md); the widened fit was spent time.
+UNDILATED_MAX_KEEP_RATIO = 0.5
 
 
-def default_antialias(ratio: float) -> float:
-    """The widening (source-view pixels) of a set kept to ``ratio`` of its dense file."""
+def default_antialias(ratio: float, eps2d: float | None = None) -> float:
+    """The widening (source-view pixels) of a set kept to ``ratio`` of its dense file
+    (``eps2d``: the file's dilation, None where not known)."""
+    if eps2d == 0 and ratio > UNDILATED_MAX_KEEP_RATIO:
+        return 0.0
     return COARSE_ANTIALIAS_PX if ratio <= COARSE_KEEP_RATIO else DEFAULT_ANTIALIAS_PX
 
 
-def antialias_width(asked: float | None, n_reduced: int, n_dense: int | None) -> float:
+def antialias_width(
+    asked: float | None, n_reduced: int, n_dense: int | None, eps2d: float | None = None
+) -> float:
     """The widening the fit applies: ``asked``, or where None the default for the keep ratio
-    ``n_reduced / n_dense`` (no dense set known: :data:`DEFAULT_ANTIALIAS_PX`)."""
+    ``n_reduced / n_dense`` and dilation ``eps2d`` (no dense set known:
+    :data:`DEFAULT_ANTIALIAS_PX`)."""
     if asked is not None:
         return asked
     if not n_dense:
         return DEFAULT_ANTIALIAS_PX
-    return default_antialias(n_reduced / n_dense)
+    return default_antialias(n_reduced / n_dense, eps2d)
 
 
 def widen_footprints(gs: GaussianSet, camera: Camera, sigma_px: float) -> GaussianSet:

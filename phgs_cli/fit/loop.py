@@ -92,7 +92,9 @@ def fit_source_view(
     run = _loop_of(backend)
     options = options or FitOptions()
     views = fit_views(dense, image, camera, options, eps2d)
-    width = antialias_width(options.antialias, len(gs), None if dense is None else len(dense))
+    width = antialias_width(
+        options.antialias, len(gs), None if dense is None else len(dense), eps2d
+    )
     # Visibility is judged at the source view's size: at a smaller view a Gaussian smaller
     # than its pixels can cover no pixel centre although a render at full size shows it.
     seen_from = [v.camera.scaled_to(camera.width, camera.height) for v in views]
