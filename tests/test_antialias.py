@@ -156,3 +156,55 @@ def test_the_fit_widens_a_coarse_set_by_the_keep_ratios_default():
     assert res.psnr_by_iteration[0] > 60
     res = fit_source_view(gs, target, cam, opts, 0.0, dense=concatenate([gs, gs, gs]))
     assert res.antialias_px == 0.5
+
+
+def _track(history, evaluated):
+    from phgs_cli.fit.loop import _Best
+
+    track = _Best()
+    track.history, track.evaluated = list(history), list(evaluated)
+    return track
+
+
+def test_a_fit_that_cannot_reach_the_floor_by_the_shrinking_gains_bound():
+    # Evaluated at 0, 5, 10 of 20: two evaluations left (15, 20). Best 27.5, last gain 0.6:
+    # at most 27.5 + 2 * 0.6 = 28.7 dB by the end.
+    track = _track([26.0, 26.9, 27.5], [0, 5, 10])
+    assert track.cannot_reach(28.71, 20, 10)
+    assert not track.cannot_reach(28.69, 20, 10)
+    assert not track.cannot_reach(None, 20, 10)
+    # At 15, one evaluation left: 28.0 + 0.5 = 28.5.
+    track = _track([26.0, 26.9, 27.5, 28.0], [0, 5, 10, 15])
+    assert track.cannot_reach(28.51, 20, 15) and not track.cannot_reach(28.49, 20, 15)
+    # Fewer than three evaluations, a gain that is not positive, none left, a non-finite one.
+    assert not _track([26.0, 26.9], [0, 5]).cannot_reach(40.0, 20, 5)
+    assert not _track([26.0, 27.5, 27.5], [0, 5, 10]).cannot_reach(40.0, 20, 10)
+    assert not _track([26.0, 27.5, 27.0], [0, 5, 10]).cannot_reach(40.0, 20, 10)
+    assert not _track([26.0, 26.9, 27.5], [0, 5, 20]).cannot_reach(40.0, 20, 20)
+    assert not _track([26.0, float("nan"), 27.5], [0, 5, 10]).cannot_reach(40.0, 20, 10)
+    # Evaluated every step (the source view alone): 10 evaluations left at step 10.
+    track = _track([20.0, 20.5, 20.6], [8, 9, 10])
+    assert track.cannot_reach(21.61, 20, 10) and not track.cannot_reach(21.59, 20, 10)
+
+
+def test_a_widened_fit_below_reach_stops_and_the_set_as_given_is_fitted():
+    # The 3 px widening of sub-pixel Gaussians, fitted to their own render: the widened run
+    # stops at its third source-view evaluation, and the result is the fit of the set as
+    # given, as with no bound at all.
+    from phgs_cli.fit.loop import _fit_numpy
+    from phgs_cli.fit.options import FitView
+
+    gs, cam = _sub_pixel_grid()
+    truth = render(gs, cam, 0.0).astype(np.float32)
+    wide = widen_footprints(gs, cam, 3.0)
+    opts = FitOptions(iterations=8, nearby_views=0, antialias=3.0)
+    views = [FitView(truth, cam)]
+    bounded = _fit_numpy(wide, views, opts, 0.0, None, floor=100.0)
+    full = _fit_numpy(wide, views, opts, 0.0, None)
+    assert bounded.iterations_evaluated == [0, 1, 2]
+    assert full.iterations_evaluated == list(range(9))
+    assert max(full.psnr_by_iteration) < 100.0
+    res = fit_source_view(gs, truth, cam, opts, 0.0)
+    assert (res.antialias_px, res.antialias_dropped) == (0.0, True)
+    plain = _fit_numpy(gs, views, replace(opts, antialias=0.0), 0.0, None)
+    np.testing.assert_array_equal(res.gaussians.log_scales, plain.gaussians.log_scales)

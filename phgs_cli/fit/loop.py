@@ -109,12 +109,14 @@ def fit_source_view(
     # the set as given is fitted instead.
     with span("fit.widen"):
         widened = widen_footprints(gs, camera, width)
-    fitted = run(widened, views, options, eps2d, on_step)
     from phgs_cli.raster.numpy_api import render_image
 
     with span("fit.unwidened_render"):
         plain = render_image(gs, views[0].camera, eps2d).astype(np.float32)
-    if kept_psnr(fitted) < psnr_of_mse(_mse(plain, views[0].image)):
+    floor = psnr_of_mse(_mse(plain, views[0].image))
+    # The widened fit stops once it cannot reach the set as given (_Best.cannot_reach).
+    fitted = run(widened, views, options, eps2d, on_step, floor=floor)
+    if kept_psnr(fitted) < floor:
         unwidened = run(gs, views, options, eps2d, on_step)
         result = replace(unwidened, antialias_px=0.0, antialias_dropped=True,
                          antialias_tried=width)  # fmt: skip
@@ -222,7 +224,7 @@ def kept_psnr(result: FitResult) -> float:
     return result.psnr_by_iteration[result.iterations_evaluated.index(result.iteration_kept)]
 
 
-def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
+def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> FitResult:
     from phgs_cli.raster.fixed import bin_view
     from phgs_cli.raster.numpy_api import (
         Settings,
@@ -268,6 +270,8 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
         if j == 0:
             finite = all(np.isfinite(params[k]).all() for k in rates)
             track.see(it, img, views[0].image, finite, lambda: {k: params[k] for k in rates})
+            if track.cannot_reach(floor, options.iterations, it):
+                break
         if it == options.iterations:
             break
         diff = img - views[j].image
@@ -290,7 +294,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
     return track.result(gs, len(views))
 
 
-def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
+def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> FitResult:
     import torch
 
     from phgs_cli.refine.refine import make_renderer, refinable_tensors
@@ -312,6 +316,8 @@ def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1) -> FitResult:
                 it, img.detach().numpy(), views[0].image, finite,
                 lambda: {k: v.detach().numpy() for k, v in fitted.items()},
             )  # fmt: skip
+            if track.cannot_reach(floor, options.iterations, it):
+                break
         if it == options.iterations:
             break
         opt.zero_grad(set_to_none=True)
@@ -356,6 +362,23 @@ class _Best:
         if finite and (e < self.err or (self.keep_last and it > 0)):
             self.err, self.render, self.kept = e, np.array(img), it
             self.params = {k: np.array(v) for k, v in params().items()}
+
+    def cannot_reach(self, floor: float | None, iterations: int, it: int) -> bool:
+        """Whether the iterates left cannot bring the source view up to ``floor`` dB.
+
+        The source-view PSNR of a fit rises by less at each evaluation than at the one
+        before (its gains shrink as Adam converges: benchmarks/results/fit_early_stop.md).
+        Then no iterate after ``it`` scores above the best so far plus the last gain for
+        every evaluation left; below ``floor`` that bound says the fit will end below it.
+        At least three evaluations, the last gain positive and every iterate finite.
+        """
+        h = self.history
+        if floor is None or len(h) < 3 or it >= iterations or not np.isfinite(h).all():
+            return False
+        gain = h[-1] - h[-2]
+        step = self.evaluated[-1] - self.evaluated[-2]
+        left = (iterations - it + step - 1) // step  # evaluations still to come
+        return gain > 0 and max(h) + gain * left < floor
 
     def result(self, gs: GaussianSet, n_views: int) -> FitResult:
         """The FitResult: ``gs`` itself unless an iterate after the first was best."""
