@@ -10,8 +10,9 @@ import pytest
 
 from phgs_cli.errors import UsageError
 from phgs_cli.evaluate.metrics import psnr_of_mse
-from phgs_cli.fit import FitOptions, fit_source_view, kept_psnr
+from phgs_cli.fit import FitOptions, FitView, fit_source_view, kept_psnr
 from phgs_cli.fit.antialias import antialias_width, default_antialias, widen_footprints
+from phgs_cli.fit.loop import _Best, _fit_numpy
 from phgs_cli.gaussians import GaussianSet, concatenate
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import render_image as render
@@ -159,8 +160,6 @@ def test_the_fit_widens_a_coarse_set_by_the_keep_ratios_default():
 
 
 def _track(history, evaluated):
-    from phgs_cli.fit.loop import _Best
-
     track = _Best()
     track.history, track.evaluated = list(history), list(evaluated)
     return track
@@ -191,9 +190,6 @@ def test_a_widened_fit_below_reach_stops_and_the_set_as_given_is_fitted():
     # The 3 px widening of sub-pixel Gaussians, fitted to their own render: the widened run
     # stops at its third source-view evaluation, and the result is the fit of the set as
     # given, as with no bound at all.
-    from phgs_cli.fit.loop import _fit_numpy
-    from phgs_cli.fit.options import FitView
-
     gs, cam = _sub_pixel_grid()
     truth = render(gs, cam, 0.0).astype(np.float32)
     wide = widen_footprints(gs, cam, 3.0)
