@@ -10,9 +10,13 @@ import pytest
 from phgs_cli.errors import UsageError
 from phgs_cli.fit import (
     FitOptions,
+    FitView,
+    default_iterations,
     dense_target,
     dense_targets,
+    fit_iterations,
     fit_source_view,
+    fit_source_views,
     fit_views,
     footprint_rates,
     median_depth,
@@ -113,6 +117,40 @@ def test_the_numpy_fit_matches_the_autograd_fit_and_leaves_its_input_alone(examp
             getattr(fast.gaussians, k), getattr(slow.gaussians, k), atol=1e-4
         )
     np.testing.assert_allclose(fast.render, slow.render, atol=1e-4)
+
+
+def test_default_steps_follow_the_keep_ratio():
+    assert default_iterations(0.1) == default_iterations(0.25) == 20
+    assert default_iterations(0.2501) == default_iterations(0.5) == 15
+    assert default_iterations(0.5001) == default_iterations(0.75) == default_iterations(1.0) == 10
+    assert default_iterations(None) == 20  # no dense set: the ratio is not known
+    assert fit_iterations(FitOptions(), 50, 100) == 15
+    assert fit_iterations(FitOptions(), 25, 100) == 20
+    assert fit_iterations(FitOptions(), 75, 100) == 10
+    assert fit_iterations(FitOptions(), 50, None) == 20
+    assert fit_iterations(FitOptions(iterations=7), 50, 100) == 7
+    assert fit_iterations(FitOptions(iterations=0), 50, 100) == 0
+    assert FitOptions().fits and not FitOptions(iterations=0).fits
+
+
+def test_a_set_kept_to_half_its_file_takes_the_fine_steps(example_dir):
+    # Half of the dense file: the default takes 15 steps, the very fit --fit-steps 15 runs;
+    # a quarter of it takes 20.
+    gs, _, cam = _scene(example_dir)
+    truth = render(gs, cam, 0.3)
+    start = _shifted(gs).subset(np.arange(len(gs) // 2))
+    opts = FitOptions(nearby_views=2, antialias=0.0)
+    got = fit_source_view(start, truth, cam, opts, dense=gs)
+    assert got.iterations_evaluated == [0, 3, 6, 9, 12, 15]
+    same = fit_source_view(start, truth, cam, replace(opts, iterations=15), dense=gs)
+    for name in ("log_scales", "opacity_logits", "sh_dc"):
+        np.testing.assert_array_equal(getattr(got.gaussians, name), getattr(same.gaussians, name))
+    quarter = start.subset(np.arange(len(gs) // 4))
+    assert fit_source_view(quarter, truth, cam, opts, dense=gs).iterations_evaluated[-1] == 20
+    # Several source views: the same rule, the last iterate after the steps.
+    views = [FitView(truth, cam), FitView(render(gs, cam, 0.3), cam)]
+    several = fit_source_views(start, views, FitOptions(antialias=0.0), 0.3, dense=gs)
+    assert several.iterations_evaluated[-1] == 15
 
 
 def test_nearby_views_pull_the_set_towards_the_dense_renders_beside_the_source(example_dir):
@@ -309,7 +347,6 @@ def test_the_numpy_fit_matches_the_autograd_fit_with_the_footprint_term(example_
 
 def _views_around(gs, cam, n=3):
     """``cam`` and ``n - 1`` cameras beside it, each target the set's own render there."""
-    from phgs_cli.fit import FitView
 
     cams = [cam, *nearby_cameras(cam, median_depth(gs, cam), n - 1, 0.1)]
     return [FitView(render(gs, c, 0.3).astype(np.float32), c) for c in cams]

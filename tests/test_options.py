@@ -66,7 +66,7 @@ def test_the_defaults_are_what_the_docs_promise():
     # docs/library.md and docs/commands.md state these; a change must change them too.
     opts = CompactOptions()
     assert opts.reduce.method == "merge" and opts.reduce.keep is None
-    assert (opts.fit.iterations, opts.fit.nearby_views) == (20, 4)
+    assert (opts.fit.iterations, opts.fit.nearby_views) == (None, 4)  # None: by keep ratio
     assert opts.refiner.steps is None and opts.refiner.size == 512
     assert opts.limits.max_image_megapixels == 100.0
     assert opts.output.spz_version == 4 and opts.merge == MergeOptions()
@@ -83,7 +83,7 @@ def test_replace_field_follows_dotted_paths():
     opts = CompactOptions(reduce=ReduceOptions(keep=0.5))
     got = replace_field(opts, "fit.iterations", 3)
     assert got.fit.iterations == 3 and got.fit.nearby_views == opts.fit.nearby_views
-    assert opts.fit.iterations == 20  # the original is untouched
+    assert opts.fit.iterations is None  # the original is untouched
     assert replace_field(opts, "merge.edge_weight", 0.0).merge.edge_weight == 0.0
     assert replace_field(opts, "fit.rates", [["sh_dc", 0.1]]).fit.rates == (("sh_dc", 0.1),)
     assert replace_field(opts, "reduce", ReduceOptions(count=7)).reduce.count == 7

@@ -28,7 +28,7 @@ def _announce_cold_cache(opts, quiet: bool) -> None:
     from phgs_cli import warmup
 
     cold = warmup.start(
-        fit=opts.fit.iterations > 0 or opts.refiner.check, merge=opts.reduce.method == "merge"
+        fit=opts.fit.fits or opts.refiner.check, merge=opts.reduce.method == "merge"
     )
     if cold is None or quiet:
         return

@@ -19,7 +19,7 @@ from phgs_cli.cli.options import (
     seed_option,
 )
 from phgs_cli.errors import UsageError
-from phgs_cli.fit import FitOptions
+from phgs_cli.fit import FIT_STEPS_BY_KEEP, FitOptions
 from phgs_cli.memory import return_freed_memory
 from phgs_cli.options import (
     CompactOptions,
@@ -142,13 +142,15 @@ def compact(
     ] = _REDUCE.score,
     seed: seed_option(REDUCTION) = _REDUCE.seed,
     fit_steps: Annotated[
-        int,
+        int | None,
         typer.Option(
             "--fit-steps",
             rich_help_panel=FIT,
             help="Adam steps on the kept Gaussians' colour, opacity and scales after the "
             "reduction, at the source view and beside it (the iterate closest to the source "
-            "image is kept; 0 = none).",
+            "image is kept; 0 = none). Default: by the keep ratio, "
+            + ", ".join(f"{n} up to r = {top:g}" for top, n in FIT_STEPS_BY_KEEP)
+            + ".",
         ),
     ] = _FIT.iterations,
     fit_views: Annotated[
@@ -413,7 +415,8 @@ def compact(
         )  # fmt: skip
         refines = planned is None or planned > 0
         # read, score, sample, write; + refine and check; + fit (and check)
-        n_stages = (6 if refines else 4 + (check or fit_steps > 0)) + (fit_steps > 0)
+        fits = fit_steps != 0
+        n_stages = (6 if refines else 4 + (check or fits)) + fits
         with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(
                 ply, None, opts, sources=sources, output=output, force=force,

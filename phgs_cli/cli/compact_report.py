@@ -70,7 +70,7 @@ def print_report(rep: dict) -> None:
     if rep["refine_steps_default"]:
         how += f" (the weights' default at r = {rep['keep_ratio']:.2f}; -T N sets it)"
     if "fit_step_kept" in rep:
-        how += f", fit step {rep['fit_step_kept']} kept"
+        how += f", fit step {rep['fit_step_kept']} of {rep['fit_steps']} kept"
     if rep.get("fit_unseen_shrunk"):
         how += f", {rep['fit_unseen_shrunk']:,} Gaussians no fit view shows shrunk"
     if rep.get("antialias_dropped"):

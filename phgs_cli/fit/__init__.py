@@ -31,8 +31,10 @@ fit's figures are in docs/how-it-works.md.
 from phgs_cli.fit.antialias import DEFAULT_ANTIALIAS_PX, default_antialias, widen_footprints
 from phgs_cli.fit.loop import fit_source_view, fit_source_views, footprint_rates, kept_psnr
 from phgs_cli.fit.options import (
+    DEFAULT_FIT_STEPS,
     DEFAULT_FOOTPRINT_WEIGHT,
     DEFAULT_RATES,
+    FIT_STEPS_BY_KEEP,
     MAX_ANTIALIAS_PX,
     MAX_NEARBY_VIEWS,
     SUPERSAMPLED_NEARBY_SCALE,
@@ -40,6 +42,8 @@ from phgs_cli.fit.options import (
     FitOptions,
     FitResult,
     FitView,
+    default_iterations,
+    fit_iterations,
     nearby_scale_for,
     target_samples,
 )
@@ -55,8 +59,10 @@ from phgs_cli.fit.views import (
 __all__ = [
     "DEFAULT_ANTIALIAS_PX",
     "default_antialias",
+    "DEFAULT_FIT_STEPS",
     "DEFAULT_FOOTPRINT_WEIGHT",
     "DEFAULT_RATES",
+    "FIT_STEPS_BY_KEEP",
     "MAX_ANTIALIAS_PX",
     "MAX_NEARBY_VIEWS",
     "SUPERSAMPLED_NEARBY_SCALE",
@@ -64,8 +70,10 @@ __all__ = [
     "FitOptions",
     "FitResult",
     "FitView",
+    "default_iterations",
     "dense_target",
     "dense_targets",
+    "fit_iterations",
     "fit_source_view",
     "fit_source_views",
     "fit_views",

@@ -11,7 +11,7 @@ import numpy as np
 from phgs_cli.errors import UsageError
 from phgs_cli.evaluate.metrics import psnr_of_mse
 from phgs_cli.fit.antialias import antialias_width, widen_footprints
-from phgs_cli.fit.options import UNSEEN_SHRINK, FitOptions, FitResult, FitView
+from phgs_cli.fit.options import UNSEEN_SHRINK, FitOptions, FitResult, FitView, with_iterations
 from phgs_cli.fit.views import fit_views, view_schedule
 from phgs_cli.gaussians import GaussianSet, quat_to_rotmat
 from phgs_cli.io.camera import Camera
@@ -90,7 +90,9 @@ def fit_source_view(
             ``torch.optim.Adam``: the reference, slower).
     """
     run = _loop_of(backend)
-    options = options or FitOptions()
+    options = with_iterations(
+        options or FitOptions(), len(gs), None if dense is None else len(dense)
+    )
     views = fit_views(dense, image, camera, options, eps2d)
     width = antialias_width(
         options.antialias, len(gs), None if dense is None else len(dense), eps2d
@@ -155,7 +157,9 @@ def fit_source_views(
         return fit_source_view(gs, sources[0].image, sources[0].camera, options, eps2d,
                                on_step, dense, backend)  # fmt: skip
     loop = _loop_of(backend)
-    options = options or FitOptions()
+    options = with_iterations(
+        options or FitOptions(), len(gs), None if dense is None else len(dense)
+    )
     views = [FitView(np.ascontiguousarray(v.image, dtype=np.float32), v.camera) for v in sources]
     k = len(views)
 

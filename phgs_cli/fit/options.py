@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -32,6 +32,13 @@ UNSEEN_SHRINK = 0.25
 # are made at this share of the source view's size: 1.5 samples a source-view pixel each
 # side, still more than a dilated file's views get (docs/how-it-works.md).
 SUPERSAMPLED_NEARBY_SCALE = 0.75
+# Adam steps of the fit by default, by keep ratio: (largest ratio, steps) in turn. A set kept
+# to more of its dense file starts nearer its targets (fewer merges) and ends its fit sooner:
+# at r = 0.5, 15 steps scored within 0.02 dB of 20 at the target views of every set measured,
+# at r = 0.75 10 steps no lower than 20, while at r <= 0.25 15 steps cost up to 0.07 dB
+# (benchmarks/results/peers_fit_steps_by_keep.md).
+FIT_STEPS_BY_KEEP = ((0.25, 20), (0.5, 15), (1.0, 10))
+DEFAULT_FIT_STEPS = FIT_STEPS_BY_KEEP[0][1]
 
 
 @dataclass(frozen=True)
@@ -39,7 +46,9 @@ class FitOptions:
     """How the fit runs.
 
     Attributes:
-        iterations: Adam steps (0: no fit).
+        iterations: Adam steps (0: no fit). None: by the keep ratio
+            (:func:`default_iterations`: 20 for sets kept to at most a quarter of the dense
+            file, 15 to at most half, else 10).
         rates: Adam learning rate per fitted parameter (``sh_dc``, ``opacity_logits``,
             ``log_scales``); a parameter left out stays fixed.
         nearby_views: cameras beside the source whose target is the dense set's render
@@ -62,7 +71,7 @@ class FitOptions:
             over the number of image samples; 0: none. Acts through the scales only.
     """
 
-    iterations: int = 20
+    iterations: int | None = None
     rates: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES.items())
     nearby_views: int = 4
     baseline: float = 0.1
@@ -72,7 +81,7 @@ class FitOptions:
     footprint: float = DEFAULT_FOOTPRINT_WEIGHT
 
     def __post_init__(self):
-        if not 0 <= self.iterations <= 10_000:
+        if self.iterations is not None and not 0 <= self.iterations <= 10_000:
             raise UsageError(f"fit iterations must be 0..10000, got {self.iterations}")
         for name, rate in self.rates:
             if name not in DEFAULT_RATES:
@@ -97,6 +106,32 @@ class FitOptions:
             )
         if not (np.isfinite(self.footprint) and self.footprint >= 0):
             raise UsageError(f"fit footprint weight must be >= 0, got {self.footprint}")
+
+    @property
+    def fits(self) -> bool:
+        """Whether the fit runs (any steps, or steps by the keep ratio)."""
+        return self.iterations != 0
+
+
+def default_iterations(ratio: float | None) -> int:
+    """The fit's Adam steps for a set kept to ``ratio`` of its dense file
+    (``FIT_STEPS_BY_KEEP``; None, not known: ``DEFAULT_FIT_STEPS``)."""
+    if ratio is None:
+        return DEFAULT_FIT_STEPS
+    return next((n for top, n in FIT_STEPS_BY_KEEP if ratio <= top), FIT_STEPS_BY_KEEP[-1][1])
+
+
+def fit_iterations(options: FitOptions, n_reduced: int, n_dense: int | None) -> int:
+    """The Adam steps the fit takes: ``options.iterations``, or where None the default for
+    the keep ratio ``n_reduced / n_dense`` (no dense set known: ``DEFAULT_FIT_STEPS``)."""
+    if options.iterations is not None:
+        return options.iterations
+    return default_iterations(n_reduced / n_dense if n_dense else None)
+
+
+def with_iterations(options: FitOptions, n_reduced: int, n_dense: int | None) -> FitOptions:
+    """``options`` with :func:`fit_iterations`'s step count filled in."""
+    return replace(options, iterations=fit_iterations(options, n_reduced, n_dense))
 
 
 def target_samples(supersample: int | None, eps2d: float) -> int:

@@ -96,7 +96,7 @@ def compact_gaussians(
     del ctx, layers  # the per-Gaussian lookups are done with
     steps = default_refine_steps(m / n, ref.weights, red.method) if ref.steps is None else ref.steps
     extra = None
-    if steps > 0 or ref.check or options.fit.iterations > 0:
+    if steps > 0 or ref.check or options.fit.fits:
         out, extra = _refine_and_check(
             gs, out, image, camera, options, steps, stage, timings, views
         )
@@ -221,8 +221,8 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings,
         pruned_render = np.clip(refined.initial_render.astype(np.float64), 0.0, 1.0)
         out_render = np.clip(refined.render.astype(np.float64), 0.0, 1.0)
         pruned = refined.gaussians
-    if options.fit.iterations > 0:
-        from phgs_cli.fit import FitView, fit_source_views
+    if options.fit.fits:
+        from phgs_cli.fit import FitView, fit_iterations, fit_source_views
 
         stage("fit")
         t = time.perf_counter()
@@ -238,7 +238,8 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings,
                 f"the {fit.antialias_tried:g} px widening ended below the reduced set at the "
                 "source view, so the reduced set was fitted without it"
             )
-        fit_report = rep.fit_entries(fit, dropped)
+        fit_steps = fit_iterations(options.fit, len(pruned), len(gs))
+        fit_report = rep.fit_entries(fit, dropped, fit_steps)
         pruned = fit.gaussians
     # The check always runs here: with refinement, or because it was asked for.
     stage("check")
