@@ -65,11 +65,11 @@ def refine_entries(
     return doc
 
 
-def fit_entries(fit, antialias_dropped: str | None, steps: int) -> Report:
+def fit_entries(fit, antialias_dropped: str | None) -> Report:
     """The fit's part, from its :class:`phgs_cli.fit.FitResult` (``antialias_dropped``: the
-    note for a widening asked for and not kept; ``steps``: the Adam steps it was given)."""
+    note for a widening asked for and not kept)."""
     doc: Report = {
-        "fit_steps": steps,
+        "fit_steps": fit.steps,
         "fit_step_kept": fit.iteration_kept,
         "fit_views": fit.views,
         "antialias_px": fit.antialias_px,

@@ -124,6 +124,11 @@ def test_default_steps_follow_the_keep_ratio():
     assert default_iterations(0.2501) == default_iterations(0.5) == 15
     assert default_iterations(0.5001) == default_iterations(0.75) == default_iterations(1.0) == 10
     assert default_iterations(None) == 20  # no dense set: the ratio is not known
+    # Without dilation, above half of the file (no widening there): 5.
+    assert default_iterations(0.5001, 0.0) == default_iterations(0.75, 0.0) == 5
+    assert default_iterations(0.5, 0.0) == 15 and default_iterations(0.25, 0.0) == 20
+    assert default_iterations(0.75, 0.3) == default_iterations(0.75) == 10
+    assert fit_iterations(FitOptions(), 75, 100, 0.0) == 5
     assert fit_iterations(FitOptions(), 50, 100) == 15
     assert fit_iterations(FitOptions(), 25, 100) == 20
     assert fit_iterations(FitOptions(), 75, 100) == 10
@@ -147,10 +152,15 @@ def test_a_set_kept_to_half_its_file_takes_the_fine_steps(example_dir):
         np.testing.assert_array_equal(getattr(got.gaussians, name), getattr(same.gaussians, name))
     quarter = start.subset(np.arange(len(gs) // 4))
     assert fit_source_view(quarter, truth, cam, opts, dense=gs).iterations_evaluated[-1] == 20
-    # Several source views: the same rule, the last iterate after the steps.
+    assert got.steps == 15
+    # Three quarters of a file without dilation: 5 steps.
+    three = _shifted(gs).subset(np.arange(len(gs) * 3 // 4))
+    undilated = fit_source_view(three, render(gs, cam, 0.0), cam, opts, 0.0, dense=gs)
+    assert (undilated.steps, undilated.iterations_evaluated) == (5, [0, 3, 5])
+    # Several source views (a rule measured on one): 20 whatever the ratio.
     views = [FitView(truth, cam), FitView(render(gs, cam, 0.3), cam)]
     several = fit_source_views(start, views, FitOptions(antialias=0.0), 0.3, dense=gs)
-    assert several.iterations_evaluated[-1] == 15
+    assert several.iterations_evaluated[-1] == several.steps == 20
 
 
 def test_nearby_views_pull_the_set_towards_the_dense_renders_beside_the_source(example_dir):

@@ -19,7 +19,13 @@ from phgs_cli.cli.options import (
     seed_option,
 )
 from phgs_cli.errors import UsageError
-from phgs_cli.fit import FIT_STEPS_BY_KEEP, FitOptions
+from phgs_cli.fit import (
+    DEFAULT_FIT_STEPS,
+    FIT_STEPS_BY_KEEP,
+    UNDILATED_FINE_FIT_STEPS,
+    UNDILATED_MAX_KEEP_RATIO,
+    FitOptions,
+)
 from phgs_cli.memory import return_freed_memory
 from phgs_cli.options import (
     CompactOptions,
@@ -150,7 +156,8 @@ def compact(
             "reduction, at the source view and beside it (the iterate closest to the source "
             "image is kept; 0 = none). Default: by the keep ratio, "
             + ", ".join(f"{n} up to r = {top:g}" for top, n in FIT_STEPS_BY_KEEP)
-            + ".",
+            + f" ({UNDILATED_FINE_FIT_STEPS} above r = {UNDILATED_MAX_KEEP_RATIO:g} on a file "
+            f"without dilation; {DEFAULT_FIT_STEPS} with several source views).",
         ),
     ] = _FIT.iterations,
     fit_views: Annotated[

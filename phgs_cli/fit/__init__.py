@@ -28,7 +28,12 @@ The loop runs on the numpy kernels and a numpy Adam (torch's update rule), so th
 fit's figures are in docs/how-it-works.md.
 """
 
-from phgs_cli.fit.antialias import DEFAULT_ANTIALIAS_PX, default_antialias, widen_footprints
+from phgs_cli.fit.antialias import (
+    DEFAULT_ANTIALIAS_PX,
+    UNDILATED_MAX_KEEP_RATIO,
+    default_antialias,
+    widen_footprints,
+)
 from phgs_cli.fit.loop import fit_source_view, fit_source_views, footprint_rates, kept_psnr
 from phgs_cli.fit.options import (
     DEFAULT_FIT_STEPS,
@@ -38,6 +43,7 @@ from phgs_cli.fit.options import (
     MAX_ANTIALIAS_PX,
     MAX_NEARBY_VIEWS,
     SUPERSAMPLED_NEARBY_SCALE,
+    UNDILATED_FINE_FIT_STEPS,
     UNSEEN_SHRINK,
     FitOptions,
     FitResult,
@@ -66,6 +72,8 @@ __all__ = [
     "MAX_ANTIALIAS_PX",
     "MAX_NEARBY_VIEWS",
     "SUPERSAMPLED_NEARBY_SCALE",
+    "UNDILATED_FINE_FIT_STEPS",
+    "UNDILATED_MAX_KEEP_RATIO",
     "UNSEEN_SHRINK",
     "FitOptions",
     "FitResult",

@@ -91,7 +91,7 @@ def fit_source_view(
     """
     run = _loop_of(backend)
     options = with_iterations(
-        options or FitOptions(), len(gs), None if dense is None else len(dense)
+        options or FitOptions(), len(gs), None if dense is None else len(dense), eps2d
     )
     views = fit_views(dense, image, camera, options, eps2d)
     width = antialias_width(
@@ -157,9 +157,9 @@ def fit_source_views(
         return fit_source_view(gs, sources[0].image, sources[0].camera, options, eps2d,
                                on_step, dense, backend)  # fmt: skip
     loop = _loop_of(backend)
-    options = with_iterations(
-        options or FitOptions(), len(gs), None if dense is None else len(dense)
-    )
+    # The steps by keep ratio were measured on one source view and the views beside it;
+    # several source views keep DEFAULT_FIT_STEPS.
+    options = with_iterations(options or FitOptions(), len(gs), None)
     views = [FitView(np.ascontiguousarray(v.image, dtype=np.float32), v.camera) for v in sources]
     k = len(views)
 
@@ -295,7 +295,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
                 bins[v] = None
         if on_step is not None:
             on_step(it + 1)
-    return track.result(gs, len(views))
+    return replace(track.result(gs, len(views)), steps=options.iterations)
 
 
 def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> FitResult:
@@ -332,7 +332,7 @@ def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
         opt.step()
         if on_step is not None:
             on_step(it + 1)
-    return track.result(gs, len(views))
+    return replace(track.result(gs, len(views)), steps=options.iterations)
 
 
 def _mse(img: np.ndarray, target: np.ndarray) -> float:

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from phgs_cli.errors import UsageError
+from phgs_cli.fit.antialias import UNDILATED_MAX_KEEP_RATIO
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera
 
@@ -39,6 +40,10 @@ SUPERSAMPLED_NEARBY_SCALE = 0.75
 # (benchmarks/results/peers_fit_steps_by_keep.md).
 FIT_STEPS_BY_KEEP = ((0.25, 20), (0.5, 15), (1.0, 10))
 DEFAULT_FIT_STEPS = FIT_STEPS_BY_KEEP[0][1]
+# Sets kept to more than UNDILATED_MAX_KEEP_RATIO of a file rendered without dilation (not
+# widened there) take UNDILATED_FINE_FIT_STEPS: the source view peaked at step 5 on every
+# such scene measured, so 5 steps wrote the same file as 10, 15 and 20.
+UNDILATED_FINE_FIT_STEPS = 5
 
 
 @dataclass(frozen=True)
@@ -48,7 +53,8 @@ class FitOptions:
     Attributes:
         iterations: Adam steps (0: no fit). None: by the keep ratio
             (:func:`default_iterations`: 20 for sets kept to at most a quarter of the dense
-            file, 15 to at most half, else 10).
+            file, 15 to at most half, else 10, 5 on a file without dilation; 20 with several
+            source views).
         rates: Adam learning rate per fitted parameter (``sh_dc``, ``opacity_logits``,
             ``log_scales``); a parameter left out stays fixed.
         nearby_views: cameras beside the source whose target is the dense set's render
@@ -113,25 +119,33 @@ class FitOptions:
         return self.iterations != 0
 
 
-def default_iterations(ratio: float | None) -> int:
-    """The fit's Adam steps for a set kept to ``ratio`` of its dense file
-    (``FIT_STEPS_BY_KEEP``; None, not known: ``DEFAULT_FIT_STEPS``)."""
+def default_iterations(ratio: float | None, eps2d: float | None = None) -> int:
+    """The fit's Adam steps for a set kept to ``ratio`` of its dense file (None: not known),
+    rendered with dilation ``eps2d`` (None: not known): ``FIT_STEPS_BY_KEEP``, and
+    ``UNDILATED_FINE_FIT_STEPS`` above ``UNDILATED_MAX_KEEP_RATIO`` where ``eps2d`` is 0."""
     if ratio is None:
         return DEFAULT_FIT_STEPS
+    if eps2d == 0 and ratio > UNDILATED_MAX_KEEP_RATIO:
+        return UNDILATED_FINE_FIT_STEPS
     return next((n for top, n in FIT_STEPS_BY_KEEP if ratio <= top), FIT_STEPS_BY_KEEP[-1][1])
 
 
-def fit_iterations(options: FitOptions, n_reduced: int, n_dense: int | None) -> int:
+def fit_iterations(
+    options: FitOptions, n_reduced: int, n_dense: int | None, eps2d: float | None = None
+) -> int:
     """The Adam steps the fit takes: ``options.iterations``, or where None the default for
-    the keep ratio ``n_reduced / n_dense`` (no dense set known: ``DEFAULT_FIT_STEPS``)."""
+    the keep ratio ``n_reduced / n_dense`` (no dense set known: ``DEFAULT_FIT_STEPS``) and
+    dilation ``eps2d``."""
     if options.iterations is not None:
         return options.iterations
-    return default_iterations(n_reduced / n_dense if n_dense else None)
+    return default_iterations(n_reduced / n_dense if n_dense else None, eps2d)
 
 
-def with_iterations(options: FitOptions, n_reduced: int, n_dense: int | None) -> FitOptions:
+def with_iterations(
+    options: FitOptions, n_reduced: int, n_dense: int | None, eps2d: float | None = None
+) -> FitOptions:
     """``options`` with :func:`fit_iterations`'s step count filled in."""
-    return replace(options, iterations=fit_iterations(options, n_reduced, n_dense))
+    return replace(options, iterations=fit_iterations(options, n_reduced, n_dense, eps2d))
 
 
 def target_samples(supersample: int | None, eps2d: float) -> int:
@@ -187,6 +201,7 @@ class FitResult:
         unseen_shrunk: how many Gaussians no fit view shows were scaled by
             ``UNSEEN_SHRINK`` after the fit (:mod:`phgs_cli.fit`).
         nearby_size: ``(width, height)`` of the views beside the source (None: none).
+        steps: the Adam steps the fit was given (it may stop sooner).
     """
 
     gaussians: GaussianSet
@@ -201,4 +216,5 @@ class FitResult:
     antialias_tried: float = 0.0
     unseen_shrunk: int = 0
     nearby_size: tuple[int, int] | None = None
+    steps: int = 0
     source_psnr: list[tuple[float, float]] = field(default_factory=list)

@@ -222,7 +222,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings,
         out_render = np.clip(refined.render.astype(np.float64), 0.0, 1.0)
         pruned = refined.gaussians
     if options.fit.fits:
-        from phgs_cli.fit import FitView, fit_iterations, fit_source_views
+        from phgs_cli.fit import FitView, fit_source_views
 
         stage("fit")
         t = time.perf_counter()
@@ -238,8 +238,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings,
                 f"the {fit.antialias_tried:g} px widening ended below the reduced set at the "
                 "source view, so the reduced set was fitted without it"
             )
-        fit_steps = fit_iterations(options.fit, len(pruned), len(gs))
-        fit_report = rep.fit_entries(fit, dropped, fit_steps)
+        fit_report = rep.fit_entries(fit, dropped)
         pruned = fit.gaussians
     # The check always runs here: with refinement, or because it was asked for.
     stage("check")
