@@ -53,8 +53,8 @@ class FitOptions:
     Attributes:
         iterations: Adam steps (0: no fit). None: by the keep ratio
             (:func:`default_iterations`: 20 for sets kept to at most a quarter of the dense
-            file, 15 to at most half, else 10, 5 on a file without dilation; 20 with several
-            source views).
+            file, 15 to at most half, else 10, or 5 where that file has no dilation; 20
+            with several source views).
         rates: Adam learning rate per fitted parameter (``sh_dc``, ``opacity_logits``,
             ``log_scales``); a parameter left out stays fixed.
         nearby_views: cameras beside the source whose target is the dense set's render
