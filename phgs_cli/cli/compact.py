@@ -422,7 +422,7 @@ def compact(
         )  # fmt: skip
         refines = planned is None or planned > 0
         # read, score, sample, write; + refine and check; + fit (and check)
-        fits = fit_steps != 0
+        fits = opts.fit.fits
         n_stages = (6 if refines else 4 + (check or fits)) + fits
         with stages(not (quiet or json_out), n_stages, "compact") as stage:
             rep = compact_file(

@@ -90,13 +90,10 @@ def fit_source_view(
             ``torch.optim.Adam``: the reference, slower).
     """
     run = _loop_of(backend)
-    options = with_iterations(
-        options or FitOptions(), len(gs), None if dense is None else len(dense), eps2d
-    )
+    n_dense = None if dense is None else len(dense)
+    options = with_iterations(options or FitOptions(), len(gs), n_dense, eps2d)
     views = fit_views(dense, image, camera, options, eps2d)
-    width = antialias_width(
-        options.antialias, len(gs), None if dense is None else len(dense), eps2d
-    )
+    width = antialias_width(options.antialias, len(gs), n_dense, eps2d)
     # Visibility is judged at the source view's size: at a smaller view a Gaussian smaller
     # than its pixels can cover no pixel centre although a render at full size shows it.
     seen_from = [v.camera.scaled_to(camera.width, camera.height) for v in views]

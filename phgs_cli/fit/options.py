@@ -34,15 +34,14 @@ UNSEEN_SHRINK = 0.25
 # side, still more than a dilated file's views get (docs/how-it-works.md).
 SUPERSAMPLED_NEARBY_SCALE = 0.75
 # Adam steps of the fit by default, by keep ratio: (largest ratio, steps) in turn. A set kept
-# to more of its dense file starts nearer its targets (fewer merges) and ends its fit sooner:
-# at r = 0.5, 15 steps scored within 0.02 dB of 20 at the target views of every set measured,
-# at r = 0.75 10 steps no lower than 20, while at r <= 0.25 15 steps cost up to 0.07 dB
+# to more of its dense file starts nearer its targets (fewer merges) and ends its fit sooner;
+# each count is the fewest that kept every set's target views within reach of 20 steps
 # (benchmarks/results/peers_fit_steps_by_keep.md).
 FIT_STEPS_BY_KEEP = ((0.25, 20), (0.5, 15), (1.0, 10))
 DEFAULT_FIT_STEPS = FIT_STEPS_BY_KEEP[0][1]
 # Sets kept to more than UNDILATED_MAX_KEEP_RATIO of a file rendered without dilation (not
-# widened there) take UNDILATED_FINE_FIT_STEPS: the source view peaked at step 5 on every
-# such scene measured, so 5 steps wrote the same file as 10, 15 and 20.
+# widened there) take UNDILATED_FINE_FIT_STEPS: their source view peaks that early, so more
+# steps end on the same iterate (benchmarks/results/peers_fit_steps_by_keep.md).
 UNDILATED_FINE_FIT_STEPS = 5
 
 
