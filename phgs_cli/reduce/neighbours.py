@@ -201,9 +201,18 @@ def _contraction_map(partner, m):
 def _contract_rows(lo, hi, nbr, new, first, second, mu_new, out):
     kk = nbr.shape[1]
     k = out.shape[1]
-    # One scratch pair for the range (allocated per row, they cost a share of the pass).
+    # One scratch set for the range (allocated per row, they cost a share of the pass).
     cand = np.empty(2 * kk * (kk + 1), dtype=np.int64)
     dist = np.empty(2 * kk * (kk + 1))
+    # The candidates seen for row q: an open-addressing set whose slots are live where
+    # ``stamp`` holds q, so no row clears it. A second hop lists up to 2 kk^2 outputs, most
+    # of them repeats; a scan of the distinct ones for each made the contraction quadratic.
+    size = 16
+    while size < 4 * cand.shape[0]:
+        size *= 2
+    keys = np.empty(size, dtype=np.int64)
+    stamp = np.full(size, -1, dtype=np.int64)
+    mask = size - 1
     for q in range(lo, hi):
         c = 0
         for hop in range(2):
@@ -224,13 +233,17 @@ def _contract_rows(lo, hi, nbr, new, first, second, mu_new, out):
                         t = new[y]
                         if t == q:
                             continue
+                        h = (t * 2654435761) & mask
                         seen = False
-                        for e in range(c):
-                            if cand[e] == t:
+                        while stamp[h] == q:
+                            if keys[h] == t:
                                 seen = True
                                 break
+                            h = (h + 1) & mask
                         if seen:
                             continue
+                        stamp[h] = q
+                        keys[h] = t
                         d0 = mu_new[t, 0] - mu_new[q, 0]
                         d1 = mu_new[t, 1] - mu_new[q, 1]
                         d2 = mu_new[t, 2] - mu_new[q, 2]
