@@ -206,11 +206,14 @@ def _random_lists(seed, n=300, k=5, symmetric=False):
     return cost, nbr
 
 
+@pytest.mark.parametrize("symmetric", [False, True])
 @pytest.mark.parametrize("seed", range(4))
-def test_the_matching_follows_its_rule_round_by_round(seed):
+def test_the_matching_follows_its_rule_round_by_round(seed, symmetric):
+    # The costs are symmetric: skipping the competition of edges listed at both ends
+    # (symmetric=True) must leave every round as it is.
     cost, nbr = _random_lists(seed)
     for budget in (len(nbr), len(nbr) // 4):
-        got = greedy_pairs(cost, nbr, budget)
+        got = greedy_pairs(cost, nbr, budget, symmetric=symmetric)
         np.testing.assert_array_equal(got, _reference_rounds(cost, nbr, budget))
 
 

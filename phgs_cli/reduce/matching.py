@@ -6,10 +6,10 @@ import numpy as np
 from numba import njit
 
 from phgs_cli.parallel import for_ranges
-from phgs_cli.reduce.neighbours import cost_of
+from phgs_cli.reduce.neighbours import cost_of, listed
 
 
-def greedy_pairs(cost, nbr, budget):
+def greedy_pairs(cost, nbr, budget, symmetric=False):
     """Disjoint pairs, cheapest first: [N] partner index, -1 for unpaired.
 
     A pair is taken when its edge is the cheapest free edge at both ends (a locally dominant
@@ -22,8 +22,11 @@ def greedy_pairs(cost, nbr, budget):
     Args:
         cost: [N, k] pair costs (inf: not a candidate). nbr: [N, k] neighbour indices.
         budget: the most pairs to take.
+        symmetric: whether an edge listed at both ends has the same cost at both (the
+            default merge cost's are): its end that is not a Gaussian's choice has seen it
+            already, so it need not compete there.
     """
-    partner, pair_cost = _dominant_pairs(cost, nbr)
+    partner, pair_cost = _dominant_pairs(cost, nbr, symmetric)
     lead = np.flatnonzero(partner > np.arange(len(partner)))
     if len(lead) > budget:
         drop = lead[np.argsort(pair_cost[lead], kind="stable")[budget:]]
@@ -32,7 +35,7 @@ def greedy_pairs(cost, nbr, budget):
     return partner
 
 
-def _dominant_pairs(cost, nbr):
+def _dominant_pairs(cost, nbr, symmetric=False):
     """The locally dominant matching of :func:`greedy_pairs`, before the budget: [N]
     partners (-1: unpaired) and [N] each pair's cost at its lower index.
 
@@ -46,10 +49,11 @@ def _dominant_pairs(cost, nbr):
     best = np.full(n, -1, dtype=np.int64)
     lo = np.full(n, np.inf)
     pair_cost = np.full(n, np.inf)
+    own = np.empty(n, dtype=np.int64)
     active = np.arange(n, dtype=np.int64)
     for _ in range(256):
-        for_ranges(_cheapest_free, len(active), active, cost, nbr, partner, best, lo)
-        own = best[active]  # each one's own choice, before edges compete at their other end
+        for_ranges(_cheapest_free, len(active), active, cost, nbr, partner, best, lo, own,
+                   symmetric)  # fmt: skip
         _compete(active, own, cost, nbr, best, lo)
         for_ranges(_pair_mutual, len(active), active, best, lo, partner, pair_cost)
         still = partner[active] < 0
@@ -60,8 +64,10 @@ def _dominant_pairs(cost, nbr):
 
 
 @njit(cache=True, nogil=True)
-def _cheapest_free(a0, a1, active, cost, nbr, partner, best, lo):
-    """Entries [a0, a1) of ``active``: each one's cheapest edge to an unpaired Gaussian."""
+def _cheapest_free(a0, a1, active, cost, nbr, partner, best, lo, own, symmetric):
+    """Entries [a0, a1) of ``active``: each one's cheapest edge to an unpaired Gaussian, and
+    into ``own[a]`` that choice where it competes at its other end (-1: none, or listed
+    there too with ``symmetric`` costs)."""
     k = nbr.shape[1]
     for a in range(a0, a1):
         i = active[a]
@@ -75,11 +81,14 @@ def _cheapest_free(a0, a1, active, cost, nbr, partner, best, lo):
             if v < lo[i] or (v == lo[i] and best[i] >= 0 and _before(i, j, best[i])):
                 lo[i] = v
                 best[i] = j
+        j = best[i]
+        own[a] = -1 if j < 0 or (symmetric and listed(nbr, j, i)) else j
 
 
 @njit(cache=True)
 def _compete(active, own, cost, nbr, best, lo):
-    """Edges listed only at i compete at j as well (``own``: each active one's choice)."""
+    """Edges listed only at i compete at j as well (``own``: each active one's choice, as
+    :func:`_cheapest_free` leaves it)."""
     for a in range(active.shape[0]):
         i = active[a]
         j = own[a]

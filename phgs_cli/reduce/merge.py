@@ -145,7 +145,7 @@ def merge_reduce(
                 )  # fmt: skip
         budget = min(cur - m, max(1, int(cur * options.pass_share)))
         with span("merge.matching"):
-            partner = greedy_pairs(cost, nbr, budget)
+            partner = greedy_pairs(cost, nbr, budget, symmetric=options.cost == "kl")
         if not (partner >= 0).any():
             # Only coincident duplicates the tree returns as their own neighbours remain.
             raise UsageError(f"cannot merge {cur} Gaussians down to {m}: no mergeable pairs")

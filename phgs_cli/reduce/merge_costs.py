@@ -21,7 +21,7 @@ from phgs_cli.reduce.covariance import (
     pair_moments,
     pair_share_det,
 )
-from phgs_cli.reduce.neighbours import cost_of
+from phgs_cli.reduce.neighbours import cost_of, listed
 
 # splat-transform's colour weight (4 pi 1e-6 in base-colour space): keeps light and dark
 # splats from merging colour-blind where the field term is tiny.
@@ -195,7 +195,7 @@ def _kl_rows(
             if j == i or j < 0:
                 out[i, c] = np.inf
                 continue
-            if j < i and _listed(nbr, j, i):
+            if j < i and listed(nbr, j, i):
                 continue  # the cost is symmetric: filled in from j's row (_mirror_rows)
             pi, detm = pair_share_det(mu, cov, mass, i, j)
             pi = min(max(pi, 1e-12), 1.0 - 1e-12)
@@ -216,17 +216,8 @@ def _mirror_rows(lo, hi, nbr, out):
     for i in range(lo, hi):
         for c in range(nbr.shape[1]):
             j = nbr[i, c]
-            if 0 <= j < i and _listed(nbr, j, i):
+            if 0 <= j < i and listed(nbr, j, i):
                 out[i, c] = cost_of(out, nbr, j, i)
-
-
-@njit(cache=True, inline="always")
-def _listed(nbr, i, j):
-    """Whether j is among i's neighbours."""
-    for c in range(nbr.shape[1]):
-        if nbr[i, c] == j:
-            return True
-    return False
 
 
 # The compiled kernels, the default cost's row kernel first (the merge's cache probe in

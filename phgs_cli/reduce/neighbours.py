@@ -18,6 +18,15 @@ def cost_of(cost, nbr, i, j):
     return np.inf
 
 
+@njit(cache=True, inline="always")
+def listed(nbr, i, j):
+    """Whether j is among i's neighbours."""
+    for c in range(nbr.shape[1]):
+        if nbr[i, c] == j:
+            return True
+    return False
+
+
 def neighbour_lists(mu: np.ndarray, k: int) -> np.ndarray:
     """[N, k] int64: each of the [N, 3] means' ``k`` nearest other means, nearest first.
 
