@@ -163,12 +163,16 @@ class GaussianSet:
     def subset(self, index: np.ndarray) -> GaussianSet:
         """The Gaussians at ``index`` (int indices or a bool mask), in that order."""
         index = np.asarray(index)
-        out = replace(
+
+        def pick(v):
+            # np.take copies whole rows; fancy indexing copies element by element.
+            return v[index] if index.dtype == bool else np.take(v, index, axis=0)
+
+        return replace(
             self,
-            **{k: v[index] for k, v in self.param_arrays().items()},
-            extra={k: v[index] for k, v in self.extra.items()},
+            **{k: pick(v) for k, v in self.param_arrays().items()},
+            extra={k: pick(v) for k, v in self.extra.items()},
         )
-        return out
 
     def with_sh_degree(self, degree: int) -> GaussianSet:
         """Drop SH bands above ``degree`` (never adds bands).

@@ -120,8 +120,10 @@ def merge_reduce(
         # Gaussian's partners' rows, which a file's own order (pixel rows, layer after
         # layer) scatters across the arrays.
         rep = spatial_order(mu)
-        mu, cov, alpha, mass = mu[rep], cov[rep], alpha[rep], mass[rep]
-        color, edge, depth = color[rep], edge[rep], depth[rep]
+        # np.take copies whole rows; fancy indexing copies element by element.
+        mu, cov, alpha, mass, color, edge, depth = (
+            np.take(a, rep, axis=0) for a in (mu, cov, alpha, mass, color, edge, depth)
+        )
     parts = np.ones(n, dtype=np.int64)
     passes = 0
     nbr = None
