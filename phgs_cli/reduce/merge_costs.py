@@ -21,7 +21,7 @@ from phgs_cli.reduce.covariance import (
     pair_moments,
     pair_share_det,
 )
-from phgs_cli.reduce.neighbours import cost_of, listed
+from phgs_cli.reduce.neighbours import listed
 
 # splat-transform's colour weight (4 pi 1e-6 in base-colour space): keeps light and dark
 # splats from merging colour-blind where the field term is tiny.
@@ -177,7 +177,6 @@ def kl_costs(mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power):
         _kl_rows, nbr.shape[0], mu, cov, mass, color, edge, depth, nbr, float(edge_weight),
         float(depth_power), chol, inv, logdet, out,
     )  # fmt: skip
-    for_ranges(_mirror_rows, nbr.shape[0], nbr, out)
     return out
 
 
@@ -186,7 +185,9 @@ def _kl_rows(
     lo, hi, mu, cov, mass, color, edge, depth, nbr, edge_weight, depth_power, chol, inv, logdet,
     out,
 ):  # fmt: skip
-    """Rows ``lo..hi-1`` of :func:`kl_costs`, but the entries another row holds (symmetric)."""
+    """Rows ``lo..hi-1`` of :func:`kl_costs`; a pair both rows list is computed by its lower
+    row, which writes the cost into the higher row's entries too (it is symmetric). Each
+    entry has one writer: the higher row skips the entries it is given."""
     k = nbr.shape[1]
     d = color.shape[1]
     for i in range(lo, hi):
@@ -196,7 +197,7 @@ def _kl_rows(
                 out[i, c] = np.inf
                 continue
             if j < i and listed(nbr, j, i):
-                continue  # the cost is symmetric: filled in from j's row (_mirror_rows)
+                continue  # the cost is symmetric: j's row writes it here
             pi, detm = pair_share_det(mu, cov, mass, i, j)
             pi = min(max(pi, 1e-12), 1.0 - 1e-12)
             pj = 1.0 - pi
@@ -208,18 +209,14 @@ def _kl_rows(
             cost = max(pi * ei + pj * ej + neg_log_q, 0.0)
             for a in range(d):
                 cost += (color[i, a] - color[j, a]) ** 2
-            out[i, c] = _guided(cost, edge, depth, i, j, pi, edge_weight, depth_power)
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _mirror_rows(lo, hi, nbr, out):
-    for i in range(lo, hi):
-        for c in range(nbr.shape[1]):
-            j = nbr[i, c]
-            if 0 <= j < i and listed(nbr, j, i):
-                out[i, c] = cost_of(out, nbr, j, i)
+            cost = _guided(cost, edge, depth, i, j, pi, edge_weight, depth_power)
+            out[i, c] = cost
+            if j > i:
+                for b in range(k):
+                    if nbr[j, b] == i:
+                        out[j, b] = cost
 
 
 # The compiled kernels, the default cost's row kernel first (the merge's cache probe in
 # phgs_cli.warmup); also for compile counts in the tests.
-KERNELS = (_kl_rows, _mirror_rows, _l2_rows)
+KERNELS = (_kl_rows, _l2_rows)
