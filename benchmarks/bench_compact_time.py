@@ -18,7 +18,8 @@ scene and keep ratio; ``--out`` writes the table as Markdown and JSON.
 Usage::
 
     python benchmarks/bench_compact_time.py SCENE_DIR --keep 0.5 --runs 5 --cache /work/st \\
-        [--config "merge-only=--fit-steps 0"] [--tree before=../before-checkout] [--no-peer]
+        [--config "merge-only=--fit-steps 0"] [--tree before=../before-checkout] [--no-peer] \\
+        [--args "--fit-steps 0"]
     python benchmarks/bench_compact_time.py SCENE_DIR [SCENE_DIR ...] --profile \\
         --keep 0.1 0.25 0.5 --runs 3 --out benchmarks/results/profile_compact
 """
@@ -150,6 +151,10 @@ def main() -> None:
         "--no-peer", action="store_true",
         help="phgs's configurations and trees only (more runs in the same time)",
     )  # fmt: skip
+    ap.add_argument(
+        "--args", default="", metavar="ARGS",
+        help="extra arguments for every phgs command, the trees' too (e.g. '--fit-steps 0')",
+    )  # fmt: skip
     ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="npm install folder")
     ap.add_argument("--profile", action="store_true", help="stage and kernel table, in-process")
     ap.add_argument(
@@ -169,15 +174,16 @@ def main() -> None:
         pct = f"{round(args.keep * 100, 4):g}%"
         dense = str(args.scene / "dense.ply")
         here = Path.cwd()
-        cmds = {"phgs": (phgs_cmd(args.scene, args.keep, Path(tmp) / "p.ply", []), here)}
+        common = shlex.split(args.args)
+        cmds = {"phgs": (phgs_cmd(args.scene, args.keep, Path(tmp) / "p.ply", common), here)}
         for c in args.config:
             name, _, extra = c.partition("=")
             out = Path(tmp) / f"{name}.ply"
-            cmds[name] = (phgs_cmd(args.scene, args.keep, out, shlex.split(extra)), here)
+            cmds[name] = (phgs_cmd(args.scene, args.keep, out, common + shlex.split(extra)), here)
         for t in args.tree:
             name, _, folder = t.partition("=")
             out = Path(tmp) / f"{name}.ply"
-            cmds[name] = (phgs_cmd(args.scene, args.keep, out, []), Path(folder).resolve())
+            cmds[name] = (phgs_cmd(args.scene, args.keep, out, common), Path(folder).resolve())
         if st is not None:
             st_cmd = [*st, "-g", "cpu", "-q", "-w", dense, "-d", pct, f"{tmp}/s.ply"]
             cmds["splat-transform"] = (st_cmd, here)
