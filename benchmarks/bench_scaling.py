@@ -1,17 +1,24 @@
-"""How ``phgs compact``'s time grows with the file: strided subsets of one scene, in-process.
+"""How ``phgs compact``'s time grows with the file, in-process: strided subsets of one scene,
+or scenes of several sizes.
 
-Every ``s``-th Gaussian of the scene's dense file (a coarser grid of the same scene) is
-compacted at ``--keep`` with the defaults through :func:`phgs_cli.pipeline.compact_gaussians`
-after a warm-up, ``--runs`` times; prints the median seconds of the merge, the fit and the
-whole call, and microseconds per input Gaussian, for each size, and the largest over the
-smallest time per Gaussian of each. The fit works on the source image at its fixed size, so
-its per-pixel work does not grow with the file. ``--out`` writes the table (.md), the
-figures (.json) and a plot of the time per Gaussian against N (.png, with matplotlib).
+With one scene, every ``s``-th Gaussian of its dense file (a coarser grid of the same scene,
+seen in the same photo) is compacted; with several (``phgs synth --size`` at several view
+sizes: a backbone's files as its input photos grow), each whole file with its own photo.
+Each set is compacted at ``--keep`` with the defaults through
+:func:`phgs_cli.pipeline.compact_gaussians` after a warm-up, ``--runs`` times; prints the
+median seconds of the merge, the fit and the whole call, and microseconds per input Gaussian,
+for each size, and the largest over the smallest time per Gaussian of each. The fit works on
+the source photo at most ``refiner.size`` pixels on its long side: subsets of one scene share
+that per-pixel work, so the smallest pay the most per Gaussian; scenes of growing photos
+share it only from that size on. ``--out`` writes the table (.md), the figures (.json) and a
+plot of the time per Gaussian against N (.png, with matplotlib).
 
 Usage::
 
     python benchmarks/bench_scaling.py SCENE_DIR --strides 32 16 8 4 2 1 --keep 0.5 --runs 2 \\
         --out benchmarks/results/scaling_flash3d_big
+    python benchmarks/bench_scaling.py SCENE_DIR [SCENE_DIR ...] --keep 0.5 --runs 3 \\
+        --out benchmarks/results/scaling_flash3d_sizes
 """
 
 from __future__ import annotations
@@ -38,20 +45,38 @@ def measure(scene: Path, strides, keep: float, runs: int) -> list[dict]:
     """Median stage seconds of each strided subset: ``{"n", "merge", "fit", "total"}``."""
     dense = read_gaussians(scene / "dense.ply")
     src = load_source(scene)
+    options = _warm_up(dense, src, keep)
+    sets = ((dense.subset(np.arange(0, len(dense), s)), src) for s in strides)
+    return [_time(gs, src, options, runs) for gs, src in sets]
+
+
+def measure_scenes(scenes: list[Path], keep: float, runs: int) -> list[dict]:
+    """Median stage seconds of each scene's whole file, smallest first."""
+    rows = []
+    options = None
+    for scene in scenes:
+        dense = read_gaussians(scene / "dense.ply")
+        src = load_source(scene)
+        options = options or _warm_up(dense, src, keep)
+        rows.append(_time(dense, src, options, runs))
+    return sorted(rows, key=lambda r: r["n"])
+
+
+def _warm_up(dense, src, keep: float) -> CompactOptions:
+    """The options, after one compaction of a small subset (numba's caches loaded)."""
     options = CompactOptions(reduce=ReduceOptions(keep=keep))
     compact_gaussians(dense.subset(np.arange(0, len(dense), 64)), src.image, src.camera, options)
-    rows = []
-    for s in strides:
-        gs = dense.subset(np.arange(0, len(dense), s))
-        got = [
-            compact_gaussians(gs, src.image, src.camera, options)[1]["timings_s"]
-            for _ in range(runs)
-        ]
-        row = {"n": len(gs), **{k: statistics.median(r[k] for r in got) for k in STAGES[:2]}}
-        row["total"] = statistics.median(sum(r.values()) for r in got)
-        rows.append(row)
-        print(f"N = {len(gs):,}: {row['total']:.2f} s", file=sys.stderr, flush=True)
-    return rows
+    return options
+
+
+def _time(gs, src, options, runs: int) -> dict:
+    got = [
+        compact_gaussians(gs, src.image, src.camera, options)[1]["timings_s"] for _ in range(runs)
+    ]
+    row = {"n": len(gs), **{k: statistics.median(r[k] for r in got) for k in STAGES[:2]}}
+    row["total"] = statistics.median(sum(r.values()) for r in got)
+    print(f"N = {len(gs):,}: {row['total']:.2f} s", file=sys.stderr, flush=True)
+    return row
 
 
 def table(rows: list[dict]) -> str:
@@ -98,16 +123,20 @@ def plot(rows: list[dict], title: str, path: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("scene", type=Path)
+    ap.add_argument("scene", type=Path, nargs="+", help="one scene (strided) or several")
     ap.add_argument("--strides", type=int, nargs="+", default=[16, 8, 4, 2, 1])
     ap.add_argument("--keep", type=float, default=0.5)
     ap.add_argument("--runs", type=int, default=2)
     ap.add_argument("--out", type=Path, help="output prefix (.md, .json, .png)")
     args = ap.parse_args()
-    rows = measure(args.scene, args.strides, args.keep, args.runs)
+    if len(args.scene) == 1:
+        rows = measure(args.scene[0], args.strides, args.keep, args.runs)
+        name = args.scene[0].name
+    else:
+        rows = measure_scenes(args.scene, args.keep, args.runs)
+        name = f"{len(args.scene)} scenes"
     header = (
-        f"{args.scene.name}, keep {args.keep}, median of {args.runs} in-process runs, "
-        f"{os.cpu_count()} CPUs"
+        f"{name}, keep {args.keep}, median of {args.runs} in-process runs, {os.cpu_count()} CPUs"
     )
     text = table(rows)
     print(header + "\n\n" + text)
