@@ -1,5 +1,5 @@
 """The merge's helper kernels against slow references: the neighbour-list contraction, the
-batched 3x3 eigen-decomposition and the Z-order permutation."""
+batched 3x3 eigen-decomposition, the Z-order permutation and the shared pairs' costs."""
 
 from __future__ import annotations
 
@@ -223,3 +223,40 @@ def test_with_lists_on_both_ends_the_matching_is_the_greedy_matching(seed):
     for budget in (len(nbr), len(nbr) // 4):
         got = greedy_pairs(cost, nbr, budget)
         np.testing.assert_array_equal(got, _reference_greedy(cost, nbr, budget))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_every_listed_pair_gets_its_own_cost_written_once_for_both_rows(seed):
+    # k-NN lists are one-sided in places; short lists, repeats and self entries on top. Each
+    # entry must hold its pair's cost as the pair alone gives it (the rows that share a pair
+    # get it from the lower row, the same value in both), and inf for itself or none.
+    rng = np.random.default_rng(seed)
+    n, k = 120, 5
+    mu = rng.normal(size=(n, 3))
+    d2 = ((mu[:, None] - mu[None]) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    nbr = np.argsort(d2, axis=1, kind="stable")[:, :k].astype(np.int64)
+    nbr[rng.random((n, k)) < 0.05] = -1
+    nbr[3, 4] = nbr[3, 0]  # a repeat
+    nbr[7, 2] = 7  # itself
+    s = rng.uniform(0.05, 0.3, (n, 3))
+    cov = np.zeros((n, 6))
+    cov[:, 0], cov[:, 3], cov[:, 5] = s[:, 0] ** 2, s[:, 1] ** 2, s[:, 2] ** 2
+    cov[:, 1] = 0.3 * s[:, 0] * s[:, 1]
+    mass = rng.uniform(0.1, 1.0, n)
+    color = rng.uniform(size=(n, 3))
+    edge, depth = rng.uniform(size=n), rng.uniform(1, 3, n)
+    got = kl_costs(mu, cov, mass, color, edge, depth, nbr, 4.0, 1.0)
+    for i in range(n):
+        for c in range(k):
+            j = nbr[i, c]
+            if j < 0 or j == i:
+                assert got[i, c] == np.inf
+                continue
+            lo, hi = min(i, j), max(i, j)
+            two = [lo, hi]
+            alone = kl_costs(mu[two], cov[two], mass[two], color[two], edge[two], depth[two],
+                             np.array([[1], [0]]), 4.0, 1.0)  # fmt: skip
+            assert got[i, c] == pytest.approx(alone[0, 0], rel=1e-9), (i, c)
+            if i in nbr[j]:
+                assert got[i, c] == got[j, list(nbr[j]).index(i)]
