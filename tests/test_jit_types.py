@@ -12,6 +12,7 @@ import dataclasses
 import numpy as np
 from helpers import make_set
 
+from phgs_cli import sorting
 from phgs_cli.io.camera import Camera
 from phgs_cli.raster import backward, forward, gaussian_tensors, rasterize
 from phgs_cli.raster.numpy_api import (
@@ -63,7 +64,7 @@ def test_the_merge_kernels_compile_once_for_any_memory_order():
     merge.merge_reduce(gs, n // 2)
     gs = dataclasses.replace(gs, means=np.asfortranarray(gs.means))
     merge.merge_reduce(gs, n // 2)
-    for module in (covariance, matching, merge, merge_costs, neighbours):
+    for module in (covariance, matching, merge, merge_costs, neighbours, sorting):
         for kernel in module.KERNELS:
             assert len(kernel.signatures) <= 1, kernel  # 0: not needed by this merge
         assert len(module.KERNELS[0].signatures) == 1, module

@@ -37,12 +37,12 @@ _PROBE = textwrap.dedent(
     ]).transpose(2, 0, 1)
     full = np.einsum("nij,nj,nkj->nik", r, np.exp(2.0 * s.astype(np.float64)), r)
     ref = full[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
-    from phgs_cli.raster import tiles
+    from phgs_cli import sorting
     print(json.dumps({
         "sorted": bool((order == np.argsort(d, kind="stable")).all()),
         "cov": cov.tolist(),
         "cov_error": float(np.abs(cov - ref).max() / np.abs(ref).max()),
-        "hits": sum(tiles._radix_pass.stats.cache_hits.values()),
+        "hits": sum(sorting._radix_pass.stats.cache_hits.values()),
         "linalg": "numba.np.linalg" in sys.modules,
     }))
     """

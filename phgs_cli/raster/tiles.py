@@ -20,25 +20,7 @@ from numba import njit
 from phgs_cli.parallel import for_chunks, for_ranges
 from phgs_cli.raster.consts import TILE
 from phgs_cli.raster.project import CA, CB, CC, DZ, EX, EY, MX, MY, SMAX, camera_point
-
-
-@njit(cache=True)
-def _radix_pass(bits, src, dst, count, shift):
-    """One stable counting pass: ``src`` [M] int32 ordered by the 11-bit digit of ``bits``
-    at ``shift`` into ``dst``; ``count`` [2049] int64 scratch. The arrays come in allocated,
-    so the kernel compiles no numpy allocation."""
-    m = src.shape[0]
-    for d in range(2049):
-        count[d] = 0
-    for i in range(m):
-        count[((bits[src[i]] >> shift) & 0x7FF) + 1] += 1
-    for d in range(2048):
-        count[d + 1] += count[d]
-    for i in range(m):
-        j = src[i]
-        d = (bits[j] >> shift) & 0x7FF
-        dst[count[d]] = j
-        count[d] += 1
+from phgs_cli.sorting import argsort_u32
 
 
 @njit(cache=True, inline="always")
@@ -211,17 +193,10 @@ def _gather_rows(lo, hi, proj, radii, order, proj_s, radii_s):
 def depth_order(depths: np.ndarray) -> np.ndarray:
     """Stable argsort (int32) of positive float32 depths [M]: front to back, ties by index.
 
-    Three 11-bit LSD radix passes over the float32 bit patterns (which order like the values
-    for positive numbers); 2048 buckets stay in L1, the top pass covers the last 10 bits.
+    A radix sort of the float32 bit patterns, which order like the values for positive
+    numbers (:func:`phgs_cli.sorting.argsort_u32`).
     """
-    bits = np.ascontiguousarray(depths, dtype=np.float32).view(np.uint32)
-    idx = np.arange(bits.shape[0], dtype=np.int32)
-    tmp = np.empty_like(idx)
-    count = np.empty(2049, np.int64)
-    for shift in (0, 11, 22):
-        _radix_pass(bits, idx, tmp, count, shift)
-        idx, tmp = tmp, idx
-    return idx
+    return argsort_u32(np.ascontiguousarray(depths, dtype=np.float32).view(np.uint32))
 
 
 def depth_candidates(means, view, near, far) -> np.ndarray:

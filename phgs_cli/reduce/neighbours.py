@@ -7,6 +7,7 @@ import numpy as np
 from numba import njit
 
 from phgs_cli.parallel import for_ranges
+from phgs_cli.sorting import argsort_u32
 
 
 @njit(cache=True, inline="always")
@@ -44,7 +45,7 @@ def neighbour_lists(mu: np.ndarray, k: int) -> np.ndarray:
     key = mu + 0.0  # -0.0 and 0.0 are the same point
     codes = morton_codes(key)
     # merge_reduce's first pass has the means in Z-order already: no sort there.
-    order = np.argsort(codes, kind="stable") if (np.diff(codes) < 0).any() else np.arange(n)
+    order = argsort_u32(codes.astype(np.uint32)) if (np.diff(codes) < 0).any() else np.arange(n)
     # Squared distances: the same neighbours in the same order, without pykdtree's square
     # root of every distance.
     if not has_coincident_group(key, codes, order.astype(np.int64), k + 1):
@@ -160,7 +161,7 @@ def morton_codes(mu):
 
 def spatial_order(mu: np.ndarray) -> np.ndarray:
     """[N] int64 permutation listing the [N, 3] means along a Z-order curve (stable)."""
-    return np.argsort(morton_codes(mu), kind="stable").astype(np.int64)
+    return argsort_u32(morton_codes(mu).astype(np.uint32)).astype(np.int64)
 
 
 def contract_neighbours(nbr, partner, mu_new, k):
