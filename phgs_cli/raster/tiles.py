@@ -1,9 +1,10 @@
 """Tile binning: which Gaussians touch which 16x16 tile, front to back within each tile.
 
 Instead of sorting (tile, depth) keys for every pair, the visible Gaussians are sorted once by
-depth (a stable two-pass radix sort of the float32 bit patterns, which order like the values
-for positive depths), then scattered into per-tile lists in that order: a counting sort by tile
-that keeps each tile's list front to back, with depth ties broken by index.
+depth (a stable radix sort of the float32 bit patterns, which order like the values for
+positive depths: :mod:`phgs_cli.sorting`), then scattered into per-tile lists in that order:
+a counting sort by tile that keeps each tile's list front to back, with depth ties broken by
+index.
 
 A Gaussian is listed in a tile only if its ellipse ``sigma <= log(255 o)`` (outside it alpha
 < 1/255, so nothing is drawn) reaches a pixel centre of the tile, which is never more than
