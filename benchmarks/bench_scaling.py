@@ -46,8 +46,7 @@ def measure(scene: Path, strides, keep: float, runs: int) -> list[dict]:
     dense = read_gaussians(scene / "dense.ply")
     src = load_source(scene)
     options = _warm_up(dense, src, keep)
-    sets = ((dense.subset(np.arange(0, len(dense), s)), src) for s in strides)
-    return [_time(gs, src, options, runs) for gs, src in sets]
+    return [_time(dense.subset(np.arange(0, len(dense), s)), src, options, runs) for s in strides]
 
 
 def measure_scenes(scenes: list[Path], keep: float, runs: int) -> list[dict]:
