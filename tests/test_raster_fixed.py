@@ -225,3 +225,54 @@ def test_the_colour_backward_gives_the_full_backwards_colour_columns(degree, eps
     scale = np.abs(full).max(axis=0)
     assert (scale > 0).all()
     np.testing.assert_allclose(got, full, rtol=1e-4, atol=1e-5 * scale.max())
+
+
+def test_buffers_reused_across_views_and_steps_give_what_fresh_arrays_give():
+    # One Scratch serves two views whose tile lists differ in length, visited in turn, as
+    # the fit's steps visit them: every render and gradient equals the one made with new
+    # arrays, bit for bit, although each buffer still holds the previous visit's values.
+    from phgs_cli.raster.fixed import bin_view
+    from phgs_cli.raster.scratch import Scratch
+
+    (means, quats, log_scales, logits, sh), cam = _scene(3000, 1, seed=21)
+    wide = Camera(cam.width * 2, cam.height, cam.fx, cam.fy, cam.cx * 2, cam.cy,
+                  cam.world_to_camera)  # fmt: skip
+    dc = np.ascontiguousarray(sh[:, 0, :])
+    views = []
+    for c in (cam, wide, cam):
+        s = Settings.make(c, 1, 0.3, 0.01, 1e10)
+        fv = fixed_view(means, quats, sh, s)
+        views.append((s, fv, bin_view(fv, log_scales, logits, dc, s.width, s.height)))
+    assert len(views[0][2].order) != len(views[1][2].order)
+    scratch = Scratch()
+    rng = np.random.default_rng(4)
+    for step, (s, fv, bins) in enumerate(views * 2):
+        lg = logits + np.float32(0.01 * step)
+        v_color = rng.normal(size=(s.height, s.width, 3)).astype(np.float32)
+        fresh = forward_binned(fv, bins, log_scales, lg, dc, s.width, s.height)
+        reused = forward_binned(fv, bins, log_scales, lg, dc, s.width, s.height, scratch)
+        for key in ("color", "trans", "depth", "last", "radii"):
+            np.testing.assert_array_equal(reused[key], fresh[key])
+        # The rows' columns past EY pad them to 16 and are never written.
+        np.testing.assert_array_equal(reused["proj"][:, : EY + 1], fresh["proj"][:, : EY + 1])
+        want = backward_fixed(fv, log_scales, lg, dc, fresh, v_color, s.width, s.height)
+        got = backward_fixed(fv, log_scales, lg, dc, reused, v_color, s.width, s.height,
+                             scratch)  # fmt: skip
+        for a, b in zip(want, got, strict=True):
+            np.testing.assert_array_equal(a, b)
+        assert np.any(want[1] != 0)
+
+
+def test_a_scratch_buffer_grows_and_hands_out_prefixes():
+    from phgs_cli.raster.scratch import Scratch
+
+    scratch = Scratch()
+    a = scratch.empty("x", (10, 4), np.float32)
+    a[:] = 7.0
+    b = scratch.zeros("x", (6, 4), np.float32)
+    assert b.shape == (6, 4) and b.flags.c_contiguous and np.shares_memory(a, b)
+    assert not b.any() and (a[6:] == 7.0).all()
+    c = scratch.empty("x", (12, 4), np.float32)  # more rows: a new buffer
+    assert c.shape == (12, 4) and not np.shares_memory(a, c)
+    d = scratch.empty("x", (12, 4), np.float64)  # another dtype: a new buffer
+    assert d.dtype == np.float64 and not np.shares_memory(c, d)

@@ -141,7 +141,7 @@ def test_shrinking_what_the_fit_views_never_show_leaves_each_of_them_bit_for_bit
 
 def test_the_renders_beside_the_mask_are_render_colors_images(example_dir):
     # The several-view fit judges its result from these renders instead of rendering again.
-    from phgs_cli.raster.numpy_api import render_colors
+    from phgs_cli.raster.numpy_api import render_colors, render_numpy
     from phgs_cli.raster.visibility import renders_and_unseen
     from phgs_cli.views.derived import orbit_cameras, principal_frame
 
@@ -156,3 +156,8 @@ def test_the_renders_beside_the_mask_are_render_colors_images(example_dir):
     for got, want in zip(renders, render_colors(gs, cams, 0.3), strict=True):
         np.testing.assert_array_equal(got, want)
     assert 0 < unseen.sum() < len(gs)
+    # Both reuse one set of buffers over views of two sizes; a render on its own, with new
+    # arrays, is the same image.
+    assert {c.width for c in cams} == {96, 48}
+    for got, c in zip(renders, cams, strict=True):
+        np.testing.assert_array_equal(got, render_numpy(gs, c, eps2d=0.3))

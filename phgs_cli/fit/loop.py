@@ -236,6 +236,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
         gaussian_arrays,
         shared_depth_order,
     )
+    from phgs_cli.raster.scratch import Scratch
 
     means, quats, log_scales, logits, sh = gaussian_arrays(gs)
     # The fitted arrays may share gs's memory; the fit updates them in place.
@@ -251,6 +252,8 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
     fv = None
     # Each view's tile lists, kept while the fitted extents grow within their room.
     bins = [None] * len(views)
+    # The steps' large arrays, written in place from one step to the next.
+    scratch = Scratch()
     rates = dict(options.rates)
     adam = {k: _Adam(params[k], r) for k, r in rates.items()}
     track = _Best(keep_last=n_sources > 1)
@@ -261,11 +264,11 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
         fv = fixed_view(means, quats, sh, s, depth(s), into=fv)
         with span(f"fit.forward.view{j}"):
             fwd = None if bins[j] is None else forward_binned(fv, bins[j], *fitted, s.width,
-                                                              s.height)  # fmt: skip
+                                                              s.height, scratch)  # fmt: skip
             if fwd is None:
                 with span("raster.bin"):
                     bins[j] = bin_view(fv, *fitted, s.width, s.height)
-                fwd = forward_binned(fv, bins[j], *fitted, s.width, s.height)
+                fwd = forward_binned(fv, bins[j], *fitted, s.width, s.height, scratch)
                 fwd = fwd or forward_fixed(fv, *fitted, s.width, s.height)
         img = fwd["color"]
         if j == 0:
@@ -279,7 +282,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
         v_color = (2.0 / diff.size) * diff  # d mean((img - target)^2) / d img
         with span(f"fit.backward.view{j}"):
             g_scales, g_logits, g_dc = backward_fixed(fv, *fitted, fwd, v_color, s.width,
-                                                      s.height)  # fmt: skip
+                                                      s.height, scratch)  # fmt: skip
         grads = {"log_scales": g_scales, "opacity_logits": g_logits, "sh_dc": g_dc}
         with span("fit.adam"):
             if coef is not None:  # d (coef . exp(log_s)) / d log_s

@@ -254,15 +254,18 @@ def bin_view(fv: FixedView, log_scales, logits, sh_dc, width: int, height: int) 
 
 
 def project_binned(fv: FixedView, bins: ViewBins, log_scales, logits, sh_dc, proj_s,
-                   radii) -> bool:  # fmt: skip
+                   radii, scratch=None) -> bool:  # fmt: skip
     """Fill ``proj_s`` [M, 16] (``bins.order``'s rows) and ``radii`` [N, 2] as ``project``
     and the binning's gather would; a listed Gaussian that is culled gets a row that draws
-    nothing.
+    nothing (``scratch``: where the full projection table lives,
+    :mod:`phgs_cli.raster.scratch`; None: a new one).
 
     Returns:
         False where a Gaussian drawn is not listed (the lists must be made again).
     """
-    proj = np.empty((log_scales.shape[0], PROJ_COLS), np.float32)
+    from phgs_cli.raster.scratch import empty
+
+    proj = empty(scratch, "proj", (log_scales.shape[0], PROJ_COLS), np.float32)
     project(fv, log_scales, logits, sh_dc, proj, radii)
     if ((radii[:, 0] > 0) & ~bins.listed).any():
         return False

@@ -26,6 +26,7 @@ from phgs_cli.raster.consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS, FAR, NEAR
 from phgs_cli.raster.fixed import FixedView
 from phgs_cli.raster.forward import raster_forward, reduce_pairs
 from phgs_cli.raster.project import PROJ_COLS, project_backward, project_forward
+from phgs_cli.raster.scratch import Scratch, empty, zeros
 from phgs_cli.raster.tiles import bin_gaussians, depth_candidates, depth_key
 
 
@@ -57,11 +58,14 @@ class Settings:
 
 
 def forward_numpy(
-    means, quats, log_scales, logits, sh, s: Settings, weights: bool = True, candidates=None
-):
+    means, quats, log_scales, logits, sh, s: Settings, weights: bool = True, candidates=None,
+    scratch=None,
+):  # fmt: skip
     """Render with the kernels from float32 numpy arrays (``weights`` False: no
     ``weight_sum``, None in the dict, which saves a pass over the tile lists; ``candidates``:
-    ``tiles.depth_candidates`` at ``s``'s pose, None: sorted here).
+    ``tiles.depth_candidates`` at ``s``'s pose, None: sorted here; ``scratch``: buffers
+    reused from the render before, :class:`phgs_cli.raster.scratch.Scratch`, whose dict's
+    arrays this render's overwrite; None: new arrays).
 
     Returns:
         dict of numpy arrays: ``color`` [H, W, 3] (premultiplied), ``trans`` [H, W],
@@ -70,32 +74,34 @@ def forward_numpy(
         packed rows in that order), ``offsets``, ``ids`` (tile lists into ``proj``).
     """
     n = means.shape[0]
-    proj = np.empty((n, PROJ_COLS), np.float32)
-    radii = np.empty((n, 2), np.int32)
+    proj = empty(scratch, "proj", (n, PROJ_COLS), np.float32)
+    radii = empty(scratch, "radii", (n, 2), np.int32)
     with span("raster.project"):
         project_forward(
             means, quats, log_scales, logits, sh, s.degree, s.view, s.campos, s.intr,
             s.eps2d, s.near, s.far, proj, radii,
         )  # fmt: skip
-    return _bin_and_composite(proj, radii, s.width, s.height, candidates, weights)
+    return _bin_and_composite(proj, radii, s.width, s.height, candidates, weights, scratch)
 
 
-def _bin_and_composite(proj, radii, width, height, candidates=None, weights=True):
+def _bin_and_composite(proj, radii, width, height, candidates=None, weights=True, scratch=None):
     """The pixel stage of a render from the packed projection (``forward_numpy``'s dict;
     ``weights`` False: ``weight_sum`` None)."""
     with span("raster.bin"):
-        order, proj_s, offsets, ids = bin_gaussians(proj, radii, width, height, candidates)
-    return _composite(proj_s, order, offsets, ids, radii, width, height, weights)
+        order, proj_s, offsets, ids = bin_gaussians(proj, radii, width, height, candidates,
+                                                    scratch)  # fmt: skip
+    return _composite(proj_s, order, offsets, ids, radii, width, height, weights, scratch)
 
 
-def _composite(proj_s, order, offsets, ids, radii, width, height, weights):
-    """Composite binned rows (``proj_s`` = the rows of ``order``) into the render's dict."""
+def _composite(proj_s, order, offsets, ids, radii, width, height, weights, scratch=None):
+    """Composite binned rows (``proj_s`` = the rows of ``order``) into the render's dict
+    (``scratch``: where the per-pair weights live, :mod:`phgs_cli.raster.scratch`)."""
     h, w = height, width
     color = np.empty((h, w, 3), np.float32)
     trans = np.empty((h, w), np.float32)
     depth = np.empty((h, w), np.float32)
     last = np.empty((h, w), np.int32)
-    pair_w = np.zeros(ids.shape[0], np.float32)
+    pair_w = zeros(scratch, "pair_w", (ids.shape[0],), np.float32)
     with span("raster.composite"):
         raster_forward(proj_s, offsets, ids, w, h, color, trans, depth, last, pair_w)
     weight_sum = None
@@ -137,43 +143,59 @@ def forward_fixed(fv: FixedView, log_scales, logits, sh_dc, width: int, height: 
     return _bin_and_composite(proj, radii, width, height, fv.order, weights=False)
 
 
-def forward_binned(fv: FixedView, bins, log_scales, logits, sh_dc, width: int, height: int):
+def forward_binned(
+    fv: FixedView, bins, log_scales, logits, sh_dc, width: int, height: int, scratch=None
+):
     """``forward_fixed`` through tile lists kept from an earlier step
     (:class:`phgs_cli.raster.fixed.ViewBins`): the same images, without binning again.
+
+    Args:
+        scratch: buffers reused from the step before (:class:`phgs_cli.raster.scratch.Scratch`;
+            the dict's arrays of the render before through the same scratch are overwritten);
+            None: new arrays.
 
     Returns:
         ``forward_fixed``'s dict, or None where a Gaussian drawn is not in the lists (they
         must be made again: :func:`phgs_cli.raster.fixed.bin_view`).
     """
     n = log_scales.shape[0]
-    proj_s = np.empty((len(bins.order), PROJ_COLS), np.float32)
-    radii = np.empty((n, 2), np.int32)
+    proj_s = empty(scratch, "proj_s", (len(bins.order), PROJ_COLS), np.float32)
+    radii = empty(scratch, "radii", (n, 2), np.int32)
     with span("raster.project"):
-        if not fixed.project_binned(fv, bins, log_scales, logits, sh_dc, proj_s, radii):
+        if not fixed.project_binned(fv, bins, log_scales, logits, sh_dc, proj_s, radii, scratch):
             return None
-    return _composite(proj_s, bins.order, bins.offsets, bins.ids, radii, width, height, False)
+    return _composite(proj_s, bins.order, bins.offsets, bins.ids, radii, width, height, False,
+                      scratch)  # fmt: skip
 
 
-def backward_fixed(fv: FixedView, log_scales, logits, sh_dc, fwd, v_color, width, height):
+def backward_fixed(
+    fv: FixedView, log_scales, logits, sh_dc, fwd, v_color, width, height, scratch=None
+):
     """Gradients (float64) of ``log_scales`` [N, 3], ``logits`` [N] and ``sh_dc`` [N, 3] from
-    the colour image's gradient ``v_color`` [H, W, 3] (alpha and depth take none)."""
-    vg = colour_gradients(fwd, v_color, width, height)
+    the colour image's gradient ``v_color`` [H, W, 3] (alpha and depth take none).
+
+    ``scratch``: as :func:`forward_binned`'s (the gradients of the step before through it are
+    overwritten)."""
+    vg = colour_gradients(fwd, v_color, width, height, scratch)
     n = log_scales.shape[0]
-    out = np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3))
+    out = (zeros(scratch, "v_log_scales", (n, 3), np.float64),
+           zeros(scratch, "v_logits", (n,), np.float64),
+           zeros(scratch, "v_sh_dc", (n, 3), np.float64))  # fmt: skip
     with span("raster.backward.project"):
         fixed.project_backward(fv, log_scales, logits, sh_dc, fwd["radii"], vg, *out)
     return out
 
 
-def colour_gradients(fwd, v_color, width, height):
+def colour_gradients(fwd, v_color, width, height, scratch=None):
     """[N, N_COLOUR_GRAD] float64 gradients of the conic, opacity and colour of the packed
-    projection from the colour image's alone (``pixel_gradients``' columns 2-8)."""
+    projection from the colour image's alone (``pixel_gradients``' columns 2-8;
+    ``scratch``: as :func:`backward_fixed`'s)."""
     ids = fwd["ids"]
-    pair_grad = np.zeros((ids.shape[0], N_COLOUR_GRAD), np.float32)
+    pair_grad = zeros(scratch, "pair_grad", (ids.shape[0], N_COLOUR_GRAD), np.float32)
     with span("raster.backward.composite"):
         colour_backward(fwd["proj"], fwd["offsets"], ids, width, height, fwd["trans"],
                         fwd["last"], v_color, pair_grad)  # fmt: skip
-    vg = np.zeros((fwd["radii"].shape[0], N_COLOUR_GRAD), np.float64)
+    vg = zeros(scratch, "vg", (fwd["radii"].shape[0], N_COLOUR_GRAD), np.float64)
     reduce_colour_gradients(ids, fwd["order"], pair_grad, vg)
     return vg
 
@@ -244,7 +266,8 @@ def render_colors(gs, cameras, eps2d: float = DEFAULT_EPS2D) -> list[np.ndarray]
     arrays = gaussian_arrays(gs)
     settings = [Settings.make(c, gs.sh_degree, eps2d, NEAR, FAR) for c in cameras]
     order = shared_depth_order(arrays[0], settings)
-    return [forward_numpy(*arrays, s, False, order(s))["color"] for s in settings]
+    scratch = Scratch()  # each render's colour is its own array
+    return [forward_numpy(*arrays, s, False, order(s), scratch)["color"] for s in settings]
 
 
 def shared_depth_order(means, settings: list[Settings] | None = None):

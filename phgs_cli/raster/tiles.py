@@ -21,6 +21,7 @@ from numba import njit
 from phgs_cli.parallel import for_chunks, for_ranges
 from phgs_cli.raster.consts import TILE
 from phgs_cli.raster.project import CA, CB, CC, DZ, EX, EY, MX, MY, SMAX, camera_point
+from phgs_cli.raster.scratch import empty
 from phgs_cli.sorting import argsort_u32
 
 
@@ -133,7 +134,7 @@ def _fill_pairs(
 _SCATTER_CHUNKS = 16
 
 
-def _stable_tile_sort(tile_of, gid_of, n_tiles):
+def _stable_tile_sort(tile_of, gid_of, n_tiles, scratch=None):
     """Stable counting sort of the pairs by tile, in parallel over contiguous chunks.
 
     Each chunk counts its pairs per tile; chunk c of tile t then writes after the tile's pairs
@@ -143,7 +144,7 @@ def _stable_tile_sort(tile_of, gid_of, n_tiles):
     counts = np.zeros((nc, n_tiles), np.int64)
     for_chunks(_count_tiles, nc, tile_of, counts)
     offsets, base = _tile_bases(counts)
-    ids = np.empty(tile_of.shape[0], np.int32)
+    ids = empty(scratch, "ids", (tile_of.shape[0],), np.int32)
     for_chunks(_scatter_tiles, nc, tile_of, gid_of, base, ids)
     return offsets, ids
 
@@ -235,7 +236,7 @@ def _depth_range(lo, hi, means, view, near, far, z, inside):
         z[i] = zc
 
 
-def bin_gaussians(proj, radii, width, height, candidates=None):
+def bin_gaussians(proj, radii, width, height, candidates=None, scratch=None):
     """Per-tile, front-to-back Gaussian lists.
 
     The visible Gaussians' rows are first gathered into depth order: the binning and the tile
@@ -247,6 +248,9 @@ def bin_gaussians(proj, radii, width, height, candidates=None):
         candidates: [M] int32 a superset of the visible Gaussians already front to back
             (:func:`depth_order` of their depths); None: sorted here. The fit passes its
             view's order, which moving no mean leaves the same.
+        scratch: buffers reused from the binning before
+            (:class:`phgs_cli.raster.scratch.Scratch`; its ``proj_s`` and ``ids`` are
+            overwritten); None: new arrays.
 
     Returns:
         ``(order [M] int32, proj_s [M, 16], offsets [n_tiles + 1] int64, ids [pairs] int32)``:
@@ -261,21 +265,23 @@ def bin_gaussians(proj, radii, width, height, candidates=None):
     else:
         # A stable sort of a subset keeps the subset's order in the sorted whole.
         order = candidates[radii[candidates, 0] > 0]
-    proj_s = np.empty((len(order), proj.shape[1]), proj.dtype)
-    radii_s = np.empty((len(order), 2), radii.dtype)
-    for_ranges(_gather_rows, len(order), proj, radii, order, proj_s, radii_s)
-    seq = np.arange(len(order), dtype=np.int32)
+    m = len(order)
+    proj_s = empty(scratch, "proj_s", (m, proj.shape[1]), proj.dtype)
+    radii_s = empty(scratch, "radii_s", (m, 2), radii.dtype)
+    for_ranges(_gather_rows, m, proj, radii, order, proj_s, radii_s)
+    seq = np.arange(m, dtype=np.int32)
     # Pairs in depth order (Gaussian-major), filled in parallel ...
-    per_g = np.empty(len(order), np.int64)
-    lone = np.empty(len(order), np.int32)
-    for_ranges(_count_pairs, len(order), proj_s, radii_s, seq, width, height, tiles_x, tiles_y,
+    per_g = empty(scratch, "per_g", (m,), np.int64)
+    lone = empty(scratch, "lone", (m,), np.int32)
+    for_ranges(_count_pairs, m, proj_s, radii_s, seq, width, height, tiles_x, tiles_y,
                per_g, lone)  # fmt: skip
-    starts = np.zeros(len(order) + 1, np.int64)
+    starts = empty(scratch, "starts", (m + 1,), np.int64)
+    starts[0] = 0
     np.cumsum(per_g, out=starts[1:])
-    tile_of = np.empty(starts[-1], np.int32)
-    gid_of = np.empty(starts[-1], np.int32)
-    for_ranges(_fill_pairs, len(order), proj_s, radii_s, seq, width, height, tiles_x, tiles_y,
+    tile_of = empty(scratch, "tile_of", (int(starts[-1]),), np.int32)
+    gid_of = empty(scratch, "gid_of", (int(starts[-1]),), np.int32)
+    for_ranges(_fill_pairs, m, proj_s, radii_s, seq, width, height, tiles_x, tiles_y,
                starts, lone, tile_of, gid_of)  # fmt: skip
     # ... then a stable sort by tile keeps each tile's list front to back.
-    offsets, ids = _stable_tile_sort(tile_of, gid_of, tiles_x * tiles_y)
+    offsets, ids = _stable_tile_sort(tile_of, gid_of, tiles_x * tiles_y, scratch)
     return order, proj_s, offsets, ids

@@ -27,6 +27,7 @@ from phgs_cli.raster.numpy_api import (
     shared_depth_order,
 )
 from phgs_cli.raster.project import CA, CB, CC, MX, MY, OP
+from phgs_cli.raster.scratch import Scratch
 
 # The scan below evaluates alpha in scalar code, the compositing kernel in vector code: a
 # float32 rounding apart. A slightly lower bar marks every Gaussian the kernel might have
@@ -115,8 +116,9 @@ def renders_and_unseen(
     order = shared_depth_order(arrays[0], poses)
     unseen = np.ones(len(gs), bool)
     renders = []
+    scratch = Scratch()  # each render's arrays are read before the next one's
     for settings in poses:
-        fwd = forward_numpy(*arrays, settings, candidates=order(settings))
+        fwd = forward_numpy(*arrays, settings, candidates=order(settings), scratch=scratch)
         ends = np.zeros(len(fwd["order"]), np.uint8)
         h, w = fwd["last"].shape
         pixel_enders(fwd["proj"], fwd["offsets"], fwd["ids"], w, h, fwd["last"], fwd["trans"],
