@@ -272,7 +272,10 @@ def test_a_scratch_buffer_grows_and_hands_out_prefixes():
     b = scratch.zeros("x", (6, 4), np.float32)
     assert b.shape == (6, 4) and b.flags.c_contiguous and np.shares_memory(a, b)
     assert not b.any() and (a[6:] == 7.0).all()
-    c = scratch.empty("x", (12, 4), np.float32)  # more rows: a new buffer
-    assert c.shape == (12, 4) and not np.shares_memory(a, c)
-    d = scratch.empty("x", (12, 4), np.float64)  # another dtype: a new buffer
-    assert d.dtype == np.float64 and not np.shares_memory(c, d)
+    # Another shape and dtype that fits in the bytes: the same memory, aligned for it.
+    c = scratch.empty("x", (5, 2), np.float64)
+    assert c.shape == (5, 2) and c.dtype == np.float64 and np.shares_memory(a, c)
+    assert c.flags.aligned and c.flags.c_contiguous
+    d = scratch.empty("x", (12, 4), np.float32)  # more bytes: a new buffer
+    assert d.shape == (12, 4) and not np.shares_memory(a, d)
+    assert not np.shares_memory(d, scratch.empty("y", (12, 4), np.float32))

@@ -267,7 +267,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
                                                               s.height, scratch)  # fmt: skip
             if fwd is None:
                 with span("raster.bin"):
-                    bins[j] = bin_view(fv, *fitted, s.width, s.height)
+                    bins[j] = bin_view(fv, *fitted, s.width, s.height, scratch)
                 fwd = forward_binned(fv, bins[j], *fitted, s.width, s.height, scratch)
                 fwd = fwd or forward_fixed(fv, *fitted, s.width, s.height)
         img = fwd["color"]

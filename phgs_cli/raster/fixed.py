@@ -236,12 +236,17 @@ BIN_LOGIT_GROWTH = 1.0
 _ROOM = 1e-3
 
 
-def bin_view(fv: FixedView, log_scales, logits, sh_dc, width: int, height: int) -> ViewBins:
-    """Tile lists of ``fv``'s view that hold on while the set grows (:class:`ViewBins`)."""
+def bin_view(
+    fv: FixedView, log_scales, logits, sh_dc, width: int, height: int, scratch=None
+) -> ViewBins:
+    """Tile lists of ``fv``'s view that hold on while the set grows (:class:`ViewBins`;
+    ``scratch``: where the projection table they are made from lives, as in
+    :func:`project_binned`)."""
+    from phgs_cli.raster.scratch import TRANSIENT, empty
     from phgs_cli.raster.tiles import bin_gaussians
 
     n = log_scales.shape[0]
-    proj = np.empty((n, PROJ_COLS), np.float32)
+    proj = empty(scratch, TRANSIENT, (n, PROJ_COLS), np.float32)
     radii = np.empty((n, 2), np.int32)
     grown = replace(fv, eps2d=fv.eps2d * BIN_COV_GROWTH)
     half = np.float32(0.5 * math.log(BIN_COV_GROWTH))
@@ -263,9 +268,9 @@ def project_binned(fv: FixedView, bins: ViewBins, log_scales, logits, sh_dc, pro
     Returns:
         False where a Gaussian drawn is not listed (the lists must be made again).
     """
-    from phgs_cli.raster.scratch import empty
+    from phgs_cli.raster.scratch import TRANSIENT, empty
 
-    proj = empty(scratch, "proj", (log_scales.shape[0], PROJ_COLS), np.float32)
+    proj = empty(scratch, TRANSIENT, (log_scales.shape[0], PROJ_COLS), np.float32)
     project(fv, log_scales, logits, sh_dc, proj, radii)
     if ((radii[:, 0] > 0) & ~bins.listed).any():
         return False

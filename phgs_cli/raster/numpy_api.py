@@ -26,7 +26,7 @@ from phgs_cli.raster.consts import DEFAULT_EPS2D, DEPTH_ALPHA_EPS, FAR, NEAR
 from phgs_cli.raster.fixed import FixedView
 from phgs_cli.raster.forward import raster_forward, reduce_pairs
 from phgs_cli.raster.project import PROJ_COLS, project_backward, project_forward
-from phgs_cli.raster.scratch import Scratch, empty, zeros
+from phgs_cli.raster.scratch import TRANSIENT, Scratch, empty, zeros, zeros_parts
 from phgs_cli.raster.tiles import bin_gaussians, depth_candidates, depth_key
 
 
@@ -74,7 +74,7 @@ def forward_numpy(
         packed rows in that order), ``offsets``, ``ids`` (tile lists into ``proj``).
     """
     n = means.shape[0]
-    proj = empty(scratch, "proj", (n, PROJ_COLS), np.float32)
+    proj = empty(scratch, TRANSIENT, (n, PROJ_COLS), np.float32)  # dead once binned
     radii = empty(scratch, "radii", (n, 2), np.int32)
     with span("raster.project"):
         project_forward(
@@ -101,7 +101,7 @@ def _composite(proj_s, order, offsets, ids, radii, width, height, weights, scrat
     trans = np.empty((h, w), np.float32)
     depth = np.empty((h, w), np.float32)
     last = np.empty((h, w), np.int32)
-    pair_w = zeros(scratch, "pair_w", (ids.shape[0],), np.float32)
+    pair_w = zeros(scratch, TRANSIENT, (ids.shape[0],), np.float32)
     with span("raster.composite"):
         raster_forward(proj_s, offsets, ids, w, h, color, trans, depth, last, pair_w)
     weight_sum = None
@@ -178,9 +178,9 @@ def backward_fixed(
     overwritten)."""
     vg = colour_gradients(fwd, v_color, width, height, scratch)
     n = log_scales.shape[0]
-    out = (zeros(scratch, "v_log_scales", (n, 3), np.float64),
-           zeros(scratch, "v_logits", (n,), np.float64),
-           zeros(scratch, "v_sh_dc", (n, 3), np.float64))  # fmt: skip
+    # The per-pair gradients are summed into vg by now: their buffer takes the outputs.
+    out = zeros_parts(scratch, TRANSIENT, [((n, 3), np.float64), ((n,), np.float64),
+                                           ((n, 3), np.float64)])  # fmt: skip
     with span("raster.backward.project"):
         fixed.project_backward(fv, log_scales, logits, sh_dc, fwd["radii"], vg, *out)
     return out
@@ -191,7 +191,7 @@ def colour_gradients(fwd, v_color, width, height, scratch=None):
     projection from the colour image's alone (``pixel_gradients``' columns 2-8;
     ``scratch``: as :func:`backward_fixed`'s)."""
     ids = fwd["ids"]
-    pair_grad = zeros(scratch, "pair_grad", (ids.shape[0], N_COLOUR_GRAD), np.float32)
+    pair_grad = zeros(scratch, TRANSIENT, (ids.shape[0], N_COLOUR_GRAD), np.float32)
     with span("raster.backward.composite"):
         colour_backward(fwd["proj"], fwd["offsets"], ids, width, height, fwd["trans"],
                         fwd["last"], v_color, pair_grad)  # fmt: skip

@@ -267,19 +267,20 @@ def bin_gaussians(proj, radii, width, height, candidates=None, scratch=None):
         order = candidates[radii[candidates, 0] > 0]
     m = len(order)
     proj_s = empty(scratch, "proj_s", (m, proj.shape[1]), proj.dtype)
-    radii_s = empty(scratch, "radii_s", (m, 2), radii.dtype)
+    # The arrays below die with this call: new ones, freed before the composite's are made,
+    # keep the peak where it is.
+    radii_s = np.empty((m, 2), radii.dtype)
     for_ranges(_gather_rows, m, proj, radii, order, proj_s, radii_s)
     seq = np.arange(m, dtype=np.int32)
     # Pairs in depth order (Gaussian-major), filled in parallel ...
-    per_g = empty(scratch, "per_g", (m,), np.int64)
-    lone = empty(scratch, "lone", (m,), np.int32)
+    per_g = np.empty(m, np.int64)
+    lone = np.empty(m, np.int32)
     for_ranges(_count_pairs, m, proj_s, radii_s, seq, width, height, tiles_x, tiles_y,
                per_g, lone)  # fmt: skip
-    starts = empty(scratch, "starts", (m + 1,), np.int64)
-    starts[0] = 0
+    starts = np.zeros(m + 1, np.int64)
     np.cumsum(per_g, out=starts[1:])
-    tile_of = empty(scratch, "tile_of", (int(starts[-1]),), np.int32)
-    gid_of = empty(scratch, "gid_of", (int(starts[-1]),), np.int32)
+    tile_of = np.empty(starts[-1], np.int32)
+    gid_of = np.empty(starts[-1], np.int32)
     for_ranges(_fill_pairs, m, proj_s, radii_s, seq, width, height, tiles_x, tiles_y,
                starts, lone, tile_of, gid_of)  # fmt: skip
     # ... then a stable sort by tile keeps each tile's list front to back.
