@@ -4,8 +4,8 @@ The fit renders and differentiates the same set dozens of times, and every step 
 same large arrays (the packed projection, the per-pair gradients, the per-Gaussian sums).
 Fresh arrays of that size come from fresh pages, which the kernel maps and zeroes on first
 touch at every step; a buffer kept across steps is written in place instead. The values
-are the same: a buffer handed out by :meth:`Scratch.zeros` is zero-filled, one handed out
-by :meth:`Scratch.empty` is only handed where the caller writes every element.
+are the same: a buffer handed out by :meth:`Scratch.zeros` is zero-filled, and one handed out
+by :meth:`Scratch.empty` goes only where the caller reads no element it has not written.
 """
 
 from __future__ import annotations
