@@ -148,6 +148,11 @@ def merge_reduce(
         budget = min(cur - m, max(1, int(cur * options.pass_share)))
         with span("merge.matching"):
             partner = greedy_pairs(cost, nbr, budget, symmetric=options.cost == "kl")
+        # The costs are spent, and after the last pass so are the lists: freed before the
+        # merged arrays are made, they are not part of the merge's peak.
+        del cost
+        if cur - int((partner >= 0).sum()) // 2 <= m:
+            nbr = None
         if not (partner >= 0).any():
             # Only coincident duplicates the tree returns as their own neighbours remain.
             raise UsageError(f"cannot merge {cur} Gaussians down to {m}: no mergeable pairs")
