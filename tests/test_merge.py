@@ -92,6 +92,50 @@ def test_exact_count(m):
     assert len(np.unique(out.representative)) == m
 
 
+@pytest.mark.parametrize(
+    ("n", "m", "options", "want"),
+    [
+        (1000, 500, MergeOptions(), 8),  # a budget of 500: half the set
+        (1000, 900, MergeOptions(), 4),  # 100 merges, a tenth: the final width
+        (1000, 875, MergeOptions(), 4),  # 125, exactly an eighth
+        (1000, 874, MergeOptions(), 8),  # 126
+        (1000, 990, MergeOptions(final_neighbours=16), 8),  # never above neighbours
+        (1000, 990, MergeOptions(final_neighbours=2), 2),
+        (1000, 10, MergeOptions(pass_share=0.1), 8),  # 100 merges, but not the last pass
+        (1000, 920, MergeOptions(pass_share=0.1), 4),  # the last
+        (3, 2, MergeOptions(), 2),  # never more than the others
+    ],
+)
+def test_a_pass_lists_its_width_by_its_budget(n, m, options, want):
+    from phgs_cli.reduce.merge_options import pass_neighbours
+
+    assert pass_neighbours(options, n, m) == want
+
+
+def test_the_last_pass_lists_the_final_width_and_the_count_is_exact(monkeypatch):
+    import phgs_cli.reduce.merge as merge
+
+    widths = []
+    real = merge.contract_neighbours
+
+    def spy(nbr, partner, mu, k):
+        widths.append(k)
+        return real(nbr, partner, mu, k)
+
+    monkeypatch.setattr(merge, "contract_neighbours", spy)
+    gs = random_scene(2000, seed=3)
+    # 2000 -> ~1060 -> 1000: the second pass merges about 60, under an eighth of the set.
+    for final in (1, 3):
+        widths.clear()
+        out = merge_reduce(gs, 1000, options=MergeOptions(final_neighbours=final))
+        assert len(out.gaussians) == 1000 and out.parts.sum() == 2000
+        assert widths and widths[-1] == final
+    # r = 0.25 of 2000: the passes before the last keep the full width.
+    widths.clear()
+    merge_reduce(gs, 500)
+    assert widths[0] == 8
+
+
 def test_deterministic_and_untouched_rows_are_bit_identical():
     gs = random_scene(2000, seed=1)
     a = merge_reduce(gs, 1400, options=MergeOptions(pass_share=0.25))
@@ -137,6 +181,8 @@ def test_edges_keep_detail_where_the_image_has_it():
         ({"neighbours": 0}, "merge neighbours must be 1..64, got 0"),
         ({"edge_weight": -1.0}, "merge edge weight must be >= 0, got -1.0"),
         ({"pass_share": 0.0}, "merge pass share must be in (0, 0.5], got 0.0"),
+        ({"final_neighbours": 0}, "merge final neighbours must be 1..64, got 0"),
+        ({"final_neighbours": 65}, "merge final neighbours must be 1..64, got 65"),
     ],
 )
 def test_bad_options(kwargs, message):

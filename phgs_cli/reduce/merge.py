@@ -48,7 +48,7 @@ from phgs_cli.reduce.covariance import (
 )
 from phgs_cli.reduce.matching import greedy_pairs
 from phgs_cli.reduce.merge_costs import kl_costs, l2_costs
-from phgs_cli.reduce.merge_options import MergeOptions
+from phgs_cli.reduce.merge_options import MergeOptions, pass_neighbours
 from phgs_cli.reduce.neighbours import contract_neighbours, neighbour_lists, spatial_order
 
 __all__ = ["MergeOptions", "MergeResult", "merge_pairs", "merge_reduce"]
@@ -127,9 +127,10 @@ def merge_reduce(
     parts = np.ones(n, dtype=np.int64)
     passes = 0
     nbr = None
+    k_next = None  # the width the contraction gave the lists for the pass to come
     while len(mu) > m:
         cur = len(mu)
-        k = min(options.neighbours, cur - 1)
+        k = min(options.neighbours, cur - 1) if k_next is None else k_next
         if nbr is None or nbr.shape[1] != k:
             with span("merge.knn"):
                 nbr = neighbour_lists(mu, k)
@@ -161,8 +162,9 @@ def merge_reduce(
                 mu, cov, alpha, mass, color, edge, depth, rep, parts, partner
             )
         if len(mu) > m:
+            k_next = pass_neighbours(options, len(mu), m)
             with span("merge.contract"):
-                nbr = contract_neighbours(nbr, partner, mu, min(options.neighbours, len(mu) - 1))
+                nbr = contract_neighbours(nbr, partner, mu, k_next)
         passes += 1
     order = np.argsort(rep, kind="stable")
     with span("merge.output"):
