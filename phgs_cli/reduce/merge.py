@@ -126,14 +126,12 @@ def merge_reduce(
         )
     parts = np.ones(n, dtype=np.int64)
     passes = 0
-    nbr = None
-    k_next = None  # the width the contraction gave the lists for the pass to come
+    nbr = None  # after the first pass, the contraction's lists at pass_neighbours' width
     while len(mu) > m:
         cur = len(mu)
-        k = min(options.neighbours, cur - 1) if k_next is None else k_next
-        if nbr is None or nbr.shape[1] != k:
+        if nbr is None:
             with span("merge.knn"):
-                nbr = neighbour_lists(mu, k)
+                nbr = neighbour_lists(mu, min(options.neighbours, cur - 1))
         with span("merge.costs"):
             if options.cost == "kl":
                 cost = kl_costs(
@@ -149,22 +147,22 @@ def merge_reduce(
         budget = min(cur - m, max(1, int(cur * options.pass_share)))
         with span("merge.matching"):
             partner = greedy_pairs(cost, nbr, budget, symmetric=options.cost == "kl")
+        merges = int((partner >= 0).sum()) // 2
+        if merges == 0:
+            # Only coincident duplicates the tree returns as their own neighbours remain.
+            raise UsageError(f"cannot merge {cur} Gaussians down to {m}: no mergeable pairs")
         # The costs are spent, and after the last pass so are the lists: freed before the
         # merged arrays are made, they are not part of the merge's peak.
         del cost
-        if cur - int((partner >= 0).sum()) // 2 <= m:
+        if cur - merges <= m:
             nbr = None
-        if not (partner >= 0).any():
-            # Only coincident duplicates the tree returns as their own neighbours remain.
-            raise UsageError(f"cannot merge {cur} Gaussians down to {m}: no mergeable pairs")
         with span("merge.apply"):
             mu, cov, alpha, mass, color, edge, depth, rep, parts = merge_pairs(
                 mu, cov, alpha, mass, color, edge, depth, rep, parts, partner
             )
         if len(mu) > m:
-            k_next = pass_neighbours(options, len(mu), m)
             with span("merge.contract"):
-                nbr = contract_neighbours(nbr, partner, mu, k_next)
+                nbr = contract_neighbours(nbr, partner, mu, pass_neighbours(options, len(mu), m))
         passes += 1
     order = np.argsort(rep, kind="stable")
     with span("merge.output"):
