@@ -1,7 +1,7 @@
 """phgs (no photo, derived orbit views) beside splat-transform on an object, at held-out cameras.
 
 A trained object file comes without photos or cameras: ``phgs compact FILE --keep R`` derives
-eight orbit cameras (:func:`phgs_cli.views.derive_views`) and fits the reduced set to the dense
+six orbit cameras (:func:`phgs_cli.views.derive_views`) and fits the reduced set to the dense
 file's renders there. This scores the outputs of both tools at other cameras: ``--views``
 cameras on a second golden-angle spiral, turned so that none coincides with a fitted one, at
 the same distance and field of view, with the dense file's own renders (2 x 2 samples per

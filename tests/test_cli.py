@@ -119,6 +119,17 @@ def test_compact_merge_keeps_or_merges_every_row(example_dir, tmp_path, capsys):
     assert rep["antialias_px"] == 0.5  # every file is widened by default, dilated or not
     sv = rep["source_view"]
     assert sv["psnr_output_vs_source"] >= sv["psnr_pruned_vs_source"]
+    # The dense set's source-view render (made beside the fit's targets) against a render
+    # made here: the photo is under the fit's working size, so both are at its size.
+    from phgs_cli.evaluate.metrics import psnr
+    from phgs_cli.io.camera import load_camera
+    from phgs_cli.io.image import load_image
+    from phgs_cli.raster import render_image
+
+    photo = load_image(example_dir / "source.png")
+    assert max(photo.shape[:2]) <= 512 and sv["view_size"] == [photo.shape[1], photo.shape[0]]
+    want = psnr(render_image(dense, load_camera(example_dir / "camera.json")), photo, crop=0.0)
+    assert sv["psnr_dense_vs_source"] == want
     # Rows not merged are input rows, bit for bit; each merged one absorbed at least one
     # other input, so there are between 1 and n - m of them.
     rows = {r.tobytes() for r in dense.means}

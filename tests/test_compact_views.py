@@ -184,9 +184,10 @@ def test_an_object_without_cameras_gets_orbit_views(capsys, tmp_path):
     write_gaussians(gs, tmp_path / "donut.ply")
     code, rep, err = compact(capsys, tmp_path / "donut.ply", "--refine-size", "64")
     assert code == 0, err
-    assert rep["views_source"] == "orbit" and len(rep["source_views"]) == 8
-    assert rep["source_views"][0]["origin"] == "orbit view 1/8"
-    assert rep["fit_views"] == 8 and len(rep["fit_source_views_psnr"]) == 8
+    k = 6  # docs/views.md: 6 orbit cameras
+    assert rep["views_source"] == "orbit" and len(rep["source_views"]) == k
+    assert rep["source_views"][0]["origin"] == f"orbit view 1/{k}"
+    assert rep["fit_views"] == k and len(rep["fit_source_views_psnr"]) == k
     assert rep["antialias_px"] == 0.0  # several source views: no widening
     assert rep["source_view"]["view_size"] == [64, 64]
 

@@ -140,17 +140,21 @@ def test_object_gets_cameras_around_it_that_see_all_of_it():
     centre = np.array([2.0, -1.0, -6.0])
     pts = torus(centre)
     views = derive_views(pts, size=128)
-    assert views.source == "orbit" and len(views) == 8
+    assert views.source == "orbit" and len(views) == 6
     middle = np.median(pts, axis=0)
     dists = [np.linalg.norm(v.centre - middle) for v in views]
     assert np.allclose(dists, dists[0], rtol=1e-9) and dists[0] > 1.3
     dirs = np.array([v.direction for v in views])
-    cos = dirs @ dirs.T - 2 * np.eye(8)
+    cos = dirs @ dirs.T - 2 * np.eye(6)
     assert cos.max() < np.cos(np.radians(30))  # spread out, no two alike
     for v in views:
         u, w, _ = v.camera.project(middle[None])
         assert np.allclose([u[0], w[0]], [64, 64])  # each looks at the centre
         assert project_inside(v.camera, pts).mean() > 0.95
+    # At the default size (512) orbit cameras are 448 px square; a smaller size is kept.
+    sides = {(v.camera.width, v.camera.height) for v in derive_views(pts)}
+    assert sides == {(448, 448)}
+    assert derive_views(pts, size=300)[0].camera.width == 300
 
 
 def test_a_large_object_is_judged_on_a_sample():

@@ -22,11 +22,11 @@ The rules, tried in this order (:func:`derive_views`):
    at the origin looking +z, with the field of view the centres fill.
 3. **Orbit (an object).** Otherwise the set is judged from its centre (the per-axis median of
    the centres): where some direction from there meets no Gaussians (26 directions, in the
-   frame of the set's principal axes), the set is an object seen from outside, and 8 cameras
-   on a sphere around it look at the centre, far enough that the bounding sphere (the 95th
-   percentile of the distances from the centre, so floaters do not count) fills a 50-degree
-   field of view; they are spread over the sphere by the golden-angle spiral about the axis
-   along which the set is thinnest.
+   frame of the set's principal axes), the set is an object seen from outside, and 6 cameras
+   of 448 x 448 pixels on a sphere around it look at the centre, far enough that the bounding
+   sphere (the 95th percentile of the distances from the centre, so floaters do not count)
+   fills a 50-degree field of view; they are spread over the sphere by the golden-angle
+   spiral about the axis along which the set is thinnest.
 4. **Inside (a room).** Where every direction from the centre meets Gaussians, the centre is
    surrounded, as a room's middle is: 6 cameras at the centre look out along the principal
    axes with 90-degree fields of view, which together see every direction.
@@ -51,7 +51,11 @@ from phgs_cli.views.base import SourceView, Views, look_at
 
 MIN_GAUSSIANS = 16
 DEFAULT_SIZE = 512
-ORBIT_VIEWS = 8
+# Orbit views: each is a dense render and a share of the fit's steps, so their pixels are
+# what the mode costs; fewer and smaller than 8 at 512 px scored as well at held-out views of
+# a trained object (benchmarks/results/heldout_orbit_donut.md).
+ORBIT_VIEWS = 6
+ORBIT_SIZE = 448
 ORBIT_FOV_DEG = 50.0
 ORIGIN_MIN_FOV_DEG = 30.0
 # The grid's analysis reads this many rows' worth of the file's head; enough rows to count
@@ -322,7 +326,8 @@ def derive_views(means: np.ndarray, size: int = DEFAULT_SIZE) -> Views:
 
     Args:
         means: [N, 3] Gaussian centres in file order (the order matters to rule 1).
-        size: the long side, in pixels, of the cameras of rules 2-4.
+        size: the long side, in pixels, of the cameras of rules 2-4 (orbit cameras at most
+            ``ORBIT_SIZE``).
 
     Returns:
         The views (no photos), ``source`` naming the rule, and one note saying why; rule 5
@@ -387,7 +392,7 @@ def derive_views(means: np.ndarray, size: int = DEFAULT_SIZE) -> Views:
             "every direction (a room)"
         )
         return Views(views, "inside", (note,))
-    cams, distance = orbit_cameras(centre, radius, axes, ORBIT_VIEWS, size)
+    cams, distance = orbit_cameras(centre, radius, axes, ORBIT_VIEWS, min(size, ORBIT_SIZE))
     views = [
         SourceView(cam, None, f"orbit view {k + 1}/{ORBIT_VIEWS}") for k, cam in enumerate(cams)
     ]
