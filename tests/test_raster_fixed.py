@@ -116,8 +116,11 @@ def _grown(log_scales, logits, rng, scale_step, logit_step):
 @pytest.mark.parametrize(("degree", "eps2d"), CASES)
 def test_kept_tile_lists_render_and_differentiate_as_fresh_ones(degree, eps2d):
     # Lists made once, then the scales and opacities grow up to the room the lists were
-    # made with: the render through them and its gradients equal those through lists made
-    # afresh at every step, bit for bit.
+    # made with: the render through them equals the one through lists made afresh at every
+    # step bit for bit, and its gradients to float32 rounding. The backward walks a tile's
+    # list in batches back from its last contributor; a kept list's other entries move the
+    # batches' edges, so a Gaussian's span of rows (and the lanes its pixels are summed in)
+    # can differ where the extra rows add nothing.
     from phgs_cli.raster.fixed import bin_view
 
     (means, quats, log_scales, logits, sh), cam = _scene(3000, degree, seed=10 + degree)
@@ -140,7 +143,7 @@ def test_kept_tile_lists_render_and_differentiate_as_fresh_ones(degree, eps2d):
         for a, b in zip(backward_fixed(fv, ls, lg, dc, fresh, v_color, s.width, s.height),
                         backward_fixed(fv, ls, lg, dc, kept, v_color, s.width, s.height),
                         strict=True):  # fmt: skip
-            np.testing.assert_array_equal(a, b)
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-5 * np.abs(b).max())
     # Gaussians below the alpha threshold even at the grown opacity are not listed; raised
     # far past the room, they are drawn, and the lists say they must be made again.
     faint = logits.copy()
