@@ -112,7 +112,7 @@ def test_compact_merge_keeps_or_merges_every_row(example_dir, tmp_path, capsys):
     assert len(merged) == int(0.3 * n) == rep["gaussians_after"]
     assert rep["method"] == "merge" and rep["refine_steps"] == 0
     assert rep["fit_steps"] == 15 and 0 <= rep["fit_step_kept"] <= 15  # r > 0.25: 15 steps
-    assert rep["fit_views"] == 5  # the source view and four beside it
+    assert rep["fit_views"] == 3  # the source view and two beside it (a dilated file)
     cam = json.loads((example_dir / "camera.json").read_text())
     # A dilated file's views beside the source are the source view's size.
     assert rep["fit_view_size"] == [cam["width"], cam["height"]]

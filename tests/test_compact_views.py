@@ -42,7 +42,7 @@ def test_no_image_fits_the_dense_render_at_the_given_camera(capsys, room):
     assert rep["image"] is None and rep["source_target"] == "dense render"
     assert rep["camera"] == str(room / "camera.json")
     assert rep["source_views"] == [{"origin": "--camera camera.json", "target": "dense render"}]
-    assert rep["fit_views"] == 5  # the source view and four beside it, as with a photo
+    assert rep["fit_views"] == 3  # the source view and two beside it, as with a photo
     sv = rep["source_view"]
     assert "psnr_dense_vs_source" not in sv  # the dense render is the target itself
     assert sv["psnr_output_vs_source"] == pytest.approx(sv["psnr_output_vs_dense"])

@@ -22,6 +22,7 @@ from phgs_cli.fit import (
     median_depth,
     nearby_cameras,
     nearby_scale_for,
+    nearby_views_for,
     view_schedule,
 )
 from phgs_cli.fit.antialias import widen_footprints
@@ -206,6 +207,21 @@ def test_the_views_beside_a_supersampled_source_are_smaller_by_default():
     assert nearby_scale_for(FitOptions(supersample=2), 0.3) == 0.75
     assert nearby_scale_for(FitOptions(nearby_scale=0.5), 0.0) == 0.5
     assert nearby_scale_for(FitOptions(nearby_scale=1.0), 0.0) == 1.0
+
+
+def test_the_views_beside_the_source_number_two_or_four_for_a_file_without_dilation(example_dir):
+    # docs/how-it-works.md: 2 beside a dilated file, 4 (also down and up) beside one without.
+    assert nearby_views_for(FitOptions(), 0.3) == 2
+    assert nearby_views_for(FitOptions(), 0.0) == 4
+    assert nearby_views_for(FitOptions(nearby_views=0), 0.0) == 0
+    assert nearby_views_for(FitOptions(nearby_views=6), 0.3) == 6
+    gs, img, cam = _scene(example_dir)
+    for eps2d, n in ((0.3, 2), (0.0, 4)):
+        views = fit_views(gs, img, cam, FitOptions(iterations=2), eps2d)
+        want = nearby_cameras(cam, median_depth(gs, cam), n, FitOptions().baseline)
+        assert len(views) == 1 + n
+        for v, c in zip(views[1:], want, strict=True):
+            np.testing.assert_array_equal(v.camera.world_to_camera, c.world_to_camera)
 
 
 def test_the_views_beside_the_source_take_the_asked_size(example_dir):

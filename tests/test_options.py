@@ -66,7 +66,8 @@ def test_the_defaults_are_what_the_docs_promise():
     # docs/library.md and docs/commands.md state these; a change must change them too.
     opts = CompactOptions()
     assert opts.reduce.method == "merge" and opts.reduce.keep is None
-    assert (opts.fit.iterations, opts.fit.nearby_views) == (None, 4)  # None: by keep ratio
+    # None: by the keep ratio, and by the file's dilation.
+    assert (opts.fit.iterations, opts.fit.nearby_views) == (None, None)
     assert opts.refiner.steps is None and opts.refiner.size == 512
     assert opts.limits.max_image_megapixels == 100.0
     assert opts.output.spz_version == 4 and opts.merge == MergeOptions()

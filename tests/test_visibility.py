@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from phgs_cli.fit import FitOptions, fit_views, median_depth, nearby_cameras
+from phgs_cli.fit import FitOptions, fit_views, median_depth, nearby_cameras, nearby_views_for
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera, load_camera
 from phgs_cli.io.image import load_image
@@ -127,7 +127,8 @@ def test_shrinking_what_the_fit_views_never_show_leaves_each_of_them_bit_for_bit
     gs = read_gaussians(example_dir / "dense.ply")
     img = load_image(example_dir / "source.png")
     cam = load_camera(example_dir / "camera.json").scaled_to(img.shape[1], img.shape[0])
-    cams = [cam, *nearby_cameras(cam, median_depth(gs, cam), 4, FitOptions().baseline)]
+    n = nearby_views_for(FitOptions(), 0.3)  # the fit's views beside a dilated file
+    cams = [cam, *nearby_cameras(cam, median_depth(gs, cam), n, FitOptions().baseline)]
     unseen = unseen_in(gs, cams, 0.3)
     assert unseen.sum() > 0.05 * len(gs)  # a two-layer backbone file hides many
     small = _shrunk(gs, unseen)

@@ -21,9 +21,11 @@ from phgs_cli.cli.options import (
 from phgs_cli.errors import UsageError
 from phgs_cli.fit import (
     DEFAULT_FIT_STEPS,
+    DILATED_NEARBY_VIEWS,
     FIT_STEPS_BY_KEEP,
     UNDILATED_FINE_FIT_STEPS,
     UNDILATED_MAX_KEEP_RATIO,
+    UNDILATED_NEARBY_VIEWS,
     FitOptions,
 )
 from phgs_cli.memory import return_freed_memory
@@ -161,12 +163,15 @@ def compact(
         ),
     ] = _FIT.iterations,
     fit_views: Annotated[
-        int,
+        int | None,
         typer.Option(
             "--fit-views",
             rich_help_panel=FIT,
+            show_default=False,
             help="Cameras beside the source where the fit matches the dense file's own "
-            "render (0..6; 0 = the source view alone).",
+            "render (0..6; 0 = the source view alone). Default: "
+            f"{DILATED_NEARBY_VIEWS}, {UNDILATED_NEARBY_VIEWS} for a file rendered without "
+            "dilation (SHARP's).",
         ),
     ] = _FIT.nearby_views,
     fit_view_scale: Annotated[

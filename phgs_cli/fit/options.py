@@ -15,9 +15,14 @@ from phgs_cli.io.camera import Camera
 # 0.005; a short fit takes larger steps on the same scale).
 DEFAULT_RATES = {"sh_dc": 0.01, "opacity_logits": 0.05, "log_scales": 0.005}
 # Directions (camera frame) of the views beside the source: right, left, down, up, back,
-# forward. Four sideways views see round every edge the source view sees.
+# forward. Four sideways views see round every edge the source view sees. Beside a dilated
+# file the first two scored level with four at the target views of every set, for half the
+# dense renders; a file rendered without dilation (sub-pixel Gaussians) keeps four
+# (benchmarks/results/peers_fit_views2.md).
 NEARBY_DIRECTIONS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 MAX_NEARBY_VIEWS = len(NEARBY_DIRECTIONS)
+DILATED_NEARBY_VIEWS = 2
+UNDILATED_NEARBY_VIEWS = 4
 MAX_ANTIALIAS_PX = 4.0
 # Weight of the footprint term: one source-view pixel more extent on one Gaussian costs as much
 # as this much more squared error on one image sample. The weakest weight tried that leaves
@@ -57,7 +62,9 @@ class FitOptions:
         rates: Adam learning rate per fitted parameter (``sh_dc``, ``opacity_logits``,
             ``log_scales``); a parameter left out stays fixed.
         nearby_views: cameras beside the source whose target is the dense set's render
-            (0..6; 0 fits the source view alone).
+            (0..6; 0 fits the source view alone). None: ``DILATED_NEARBY_VIEWS`` (2) beside
+            a file rendered with dilation, ``UNDILATED_NEARBY_VIEWS`` (4) beside one without
+            (:func:`nearby_views_for`).
         baseline: how far those cameras move, as a share of the dense set's median depth
             in the source camera.
         nearby_scale: those cameras' image size as a share of the source view's (each side,
@@ -78,7 +85,7 @@ class FitOptions:
 
     iterations: int | None = None
     rates: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES.items())
-    nearby_views: int = 4
+    nearby_views: int | None = None
     baseline: float = 0.1
     nearby_scale: float | None = None
     supersample: int | None = None
@@ -93,7 +100,7 @@ class FitOptions:
                 raise UsageError(f"cannot fit {name!r}; choose from {', '.join(DEFAULT_RATES)}")
             if not (np.isfinite(rate) and rate > 0):
                 raise UsageError(f"fit rate for {name} must be > 0, got {rate}")
-        if not 0 <= self.nearby_views <= MAX_NEARBY_VIEWS:
+        if self.nearby_views is not None and not 0 <= self.nearby_views <= MAX_NEARBY_VIEWS:
             raise UsageError(
                 f"fit nearby views must be 0..{MAX_NEARBY_VIEWS}, got {self.nearby_views}"
             )
@@ -151,6 +158,15 @@ def target_samples(supersample: int | None, eps2d: float) -> int:
     """Samples per pixel side of the dense set's renders: ``supersample``, or by default 2
     for renders without dilation (eps2d 0, whose sub-pixel Gaussians alias), else 1."""
     return supersample or (2 if eps2d == 0 else 1)
+
+
+def nearby_views_for(options: FitOptions, eps2d: float) -> int:
+    """How many views beside the source the fit uses: ``options.nearby_views``, or by
+    default ``UNDILATED_NEARBY_VIEWS`` for a file rendered without dilation (eps2d 0) and
+    ``DILATED_NEARBY_VIEWS`` otherwise."""
+    if options.nearby_views is not None:
+        return options.nearby_views
+    return UNDILATED_NEARBY_VIEWS if eps2d == 0 else DILATED_NEARBY_VIEWS
 
 
 def nearby_scale_for(options: FitOptions, eps2d: float) -> float:

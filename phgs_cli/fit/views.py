@@ -11,6 +11,7 @@ from phgs_cli.fit.options import (
     FitOptions,
     FitView,
     nearby_scale_for,
+    nearby_views_for,
     target_samples,
 )
 from phgs_cli.gaussians import GaussianSet
@@ -61,14 +62,14 @@ def fit_views(
         eps2d: rasterizer dilation.
     """
     views = [FitView(np.ascontiguousarray(image, dtype=np.float32), camera)]
-    if dense is None or options.nearby_views == 0 or options.iterations == 0:
+    n = nearby_views_for(options, eps2d)
+    if dense is None or n == 0 or options.iterations == 0:
         return views
     depth = median_depth(dense, camera)
     supersample = target_samples(options.supersample, eps2d)
     s = nearby_scale_for(options, eps2d)
     size = (max(1, round(camera.width * s)), max(1, round(camera.height * s)))
-    cams = [c.scaled_to(*size) for c in nearby_cameras(camera, depth, options.nearby_views,
-                                                      options.baseline)]  # fmt: skip
+    cams = [c.scaled_to(*size) for c in nearby_cameras(camera, depth, n, options.baseline)]
     with span("fit.dense_targets"):
         targets = dense_targets(dense, cams, eps2d, supersample)
     return views + [FitView(t, c) for t, c in zip(targets, cams, strict=True)]
