@@ -48,7 +48,7 @@ from phgs_cli.reduce.covariance import (
 )
 from phgs_cli.reduce.matching import greedy_pairs
 from phgs_cli.reduce.merge_costs import kl_costs, l2_costs
-from phgs_cli.reduce.merge_options import MergeOptions, pass_neighbours
+from phgs_cli.reduce.merge_options import MergeOptions, pass_budget, pass_neighbours
 from phgs_cli.reduce.neighbours import contract_neighbours, neighbour_lists, spatial_order
 
 __all__ = ["MergeOptions", "MergeResult", "merge_pairs", "merge_reduce"]
@@ -144,7 +144,7 @@ def merge_reduce(
                     mu, cov, alpha, mass, base, edge, depth, nbr, options.edge_weight,
                     options.depth_power,
                 )  # fmt: skip
-        budget = min(cur - m, max(1, int(cur * options.pass_share)))
+        budget = pass_budget(options, cur, m)
         with span("merge.matching"):
             partner = greedy_pairs(cost, nbr, budget, symmetric=options.cost == "kl")
         merges = int((partner >= 0).sum()) // 2

@@ -65,6 +65,12 @@ class MergeOptions:
             raise UsageError(f"merge depth power must be in [0, 4], got {self.depth_power}")
 
 
+def pass_budget(options: MergeOptions, n: int, m: int) -> int:
+    """The most merges a pass over ``n`` Gaussians merging towards ``m`` may make: the
+    ``pass_share`` of ``n`` (at least one), never past ``m``."""
+    return min(n - m, max(1, int(n * options.pass_share)))
+
+
 def pass_neighbours(options: MergeOptions, n: int, m: int) -> int:
     """Candidate partners per Gaussian for a pass after the first over ``n`` Gaussians
     merging towards ``m``: ``final_neighbours`` where it is the last pass (its budget
@@ -72,6 +78,6 @@ def pass_neighbours(options: MergeOptions, n: int, m: int) -> int:
     (never more than ``n - 1``)."""
     left = n - m
     k = options.neighbours
-    if left <= max(1, int(n * options.pass_share)) and left <= n * FINAL_PASS_SHARE:
+    if pass_budget(options, n, m) == left and left <= n * FINAL_PASS_SHARE:
         k = min(k, options.final_neighbours)
     return min(k, n - 1)
