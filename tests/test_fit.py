@@ -399,6 +399,44 @@ def test_several_source_views_are_visited_in_turn_and_all_move_towards_their_tar
     assert (one.views, one.source_psnr) == (3, [])
 
 
+def test_the_first_round_of_several_views_steps_with_gradients_of_the_set_as_given(
+    example_dir,
+):
+    """One round over k views: k Adam steps, each with its view's gradient at the start set
+    (a hand-rolled torch.autograd reference), and the judge's errors for the set as given
+    are that set's own renders at every view."""
+    import torch
+
+    from phgs_cli.fit import fit_source_views
+    from phgs_cli.refine.refine import make_renderer, refinable_tensors
+
+    gs, _, cam = _scene(example_dir)
+    views = _views_around(gs, cam, 3)
+    start = _shifted(gs, 0.2, -0.5)
+    rates = (("sh_dc", 0.01), ("opacity_logits", 0.05))
+    res = fit_source_views(start, views, FitOptions(iterations=3, rates=rates, footprint=0.0))
+    assert res.iteration_kept == 3
+    p, sh_rest = refinable_tensors(start)
+    fitted = {k: p[k].clone().requires_grad_(True) for k, _ in rates}
+    grads = []
+    for v in views:
+        img = make_renderer(v.camera, sh_rest, 0.3)({**p, **fitted})
+        loss = torch.mean((img - torch.from_numpy(v.image)) ** 2)
+        grads.append(torch.autograd.grad(loss, list(fitted.values())))
+    opt = torch.optim.Adam([{"params": [fitted[k]], "lr": r} for k, r in rates])
+    for g in grads:  # every step with a gradient taken before the first step
+        for t, gk in zip(fitted.values(), g, strict=True):
+            t.grad = gk
+        opt.step()
+    for k, _ in rates:
+        np.testing.assert_allclose(
+            getattr(res.gaussians, k), fitted[k].detach().numpy(), rtol=0, atol=2e-5
+        )
+    for (given, _), v in zip(res.source_psnr, views, strict=True):
+        mse = np.mean(np.square(np.clip(render(start, v.camera, 0.3), 0, 1) - v.image))
+        assert given == pytest.approx(-10 * np.log10(mse), abs=1e-3)
+
+
 def test_several_views_never_write_a_set_worse_than_the_unfitted_one(example_dir):
     from phgs_cli.fit import fit_source_views
 

@@ -20,7 +20,9 @@ and no views beside them, and the set is not widened: the source views already s
 from several sides, and each view more is a step that comes round less often. The last
 iterate is kept when its mean squared error over every source view (one full round, each view
 rendered once at the end) is below the unfitted set's; otherwise the unfitted set is
-written. Comparing every iterate by that measure would cost a round of renders per step.
+written. Comparing every iterate by that measure would cost a round of renders per step. The
+first round's steps take every view's gradient at the set as given, so that its renders are
+also the unfitted set's errors, instead of a round of renders more.
 
 The loop runs on the numpy kernels and a numpy Adam (torch's update rule), so the default
 ``phgs compact`` never imports torch; ``backend="torch"`` runs the same fit through

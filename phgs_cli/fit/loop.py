@@ -167,9 +167,11 @@ def fit_source_views(
     # No widening: it stands in for the novel views one source view cannot show, and
     # several source views show them; widened in one view's pixels, the set blurs the others.
     result = run(gs)
-    # The loop rendered the first view at the set as given and at the iterate it kept.
+    # The loop rendered every view at the set as given (its first round) and the first view
+    # at the iterate it kept.
     plain = result.initial_render
-    given = [_mse(plain, views[0].image), *_source_errors(gs, views[1:], eps2d)]
+    given = result.given_errors or [_mse(plain, views[0].image),
+                                    *_source_errors(gs, views[1:], eps2d)]  # fmt: skip
     cameras = [v.camera for v in views]
     # The fitted set's renders at the other views also say which Gaussians no view shows.
     from phgs_cli.raster.visibility import renders_and_unseen
@@ -260,7 +262,9 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
     track = _Best(keep_last=n_sources > 1)
     coef = _footprint_coefficients(gs, views, options, n_sources)
     fitted = (params["log_scales"], params["opacity_logits"], params["sh_dc"])
-    for it, j in enumerate(view_schedule(options.iterations, len(views))):
+
+    def render(j):
+        nonlocal fv
         s = settings[j]
         fv = fixed_view(means, quats, sh, s, depth(s), into=fv)
         with span(f"fit.forward.view{j}"):
@@ -271,20 +275,43 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
                     bins[j] = bin_view(fv, *fitted, s.width, s.height, scratch)
                 fwd = forward_binned(fv, bins[j], *fitted, s.width, s.height, scratch)
                 fwd = fwd or forward_fixed(fv, *fitted, s.width, s.height)
-        img = fwd["color"]
-        if j == 0:
-            finite = all(np.isfinite(params[k]).all() for k in rates)
-            track.see(it, img, views[0].image, finite, lambda: {k: params[k] for k in rates})
-            if track.cannot_reach(floor, options.iterations, it):
-                break
-        if it == options.iterations:
-            break
-        diff = img - views[j].image
+        return fwd
+
+    def gradients(j, fwd, copy=False):
+        s = settings[j]
+        diff = fwd["color"] - views[j].image
         v_color = (2.0 / diff.size) * diff  # d mean((img - target)^2) / d img
         with span(f"fit.backward.view{j}"):
-            g_scales, g_logits, g_dc = backward_fixed(fv, *fitted, fwd, v_color, s.width,
-                                                      s.height, scratch)  # fmt: skip
-        grads = {"log_scales": g_scales, "opacity_logits": g_logits, "sh_dc": g_dc}
+            g = backward_fixed(fv, *fitted, fwd, v_color, s.width, s.height, scratch)
+        # The scratch buffers hold the next view's gradients: a gradient kept for a later
+        # step is copied.
+        return dict(zip(("log_scales", "opacity_logits", "sh_dc"),
+                        (np.array(a) for a in g) if copy else g, strict=True))  # fmt: skip
+
+    # With several source views the first round's steps take every view's gradient at the
+    # set as given: that round's renders are then the unfitted set's errors the judge needs.
+    first_round = n_sources > 1 and options.iterations >= len(views)
+    early, given = {}, []
+    for it, j in enumerate(view_schedule(options.iterations, len(views))):
+        if j in early:
+            grads = early.pop(j)
+        else:
+            fwd = render(j)
+            img = fwd["color"]
+            if j == 0:
+                finite = all(np.isfinite(params[k]).all() for k in rates)
+                track.see(it, img, views[0].image, finite, lambda: {k: params[k] for k in rates})
+                if track.cannot_reach(floor, options.iterations, it):
+                    break
+            if it == options.iterations:
+                break
+            grads = gradients(j, fwd, copy=first_round and it == 0)
+            if first_round and it == 0:
+                given.append(_mse(img, views[0].image))
+                for v in range(1, len(views)):
+                    fwd = render(v)
+                    given.append(_mse(fwd["color"], views[v].image))
+                    early[v] = gradients(v, fwd, copy=True)
         with span("fit.adam"):
             if coef is not None:  # d (coef . exp(log_s)) / d log_s
                 with np.errstate(over="ignore"):  # an infinite pull is capped in the step
@@ -296,7 +323,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
                 bins[v] = None
         if on_step is not None:
             on_step(it + 1)
-    return replace(track.result(gs, len(views)), steps=options.iterations)
+    return replace(track.result(gs, len(views)), steps=options.iterations, given_errors=given)
 
 
 def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> FitResult:
@@ -313,7 +340,24 @@ def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
     coef = _footprint_coefficients(gs, views, options, n_sources)
     coef = None if coef is None else torch.from_numpy(coef)
     track = _Best(keep_last=n_sources > 1)
+    first_round = n_sources > 1 and options.iterations >= len(views)  # as _fit_numpy's
+    early, given = {}, []
+    keys = list(rates)
+
+    def image_loss(j, img):
+        return torch.mean((img - targets[j]) ** 2)
+
     for it, j in enumerate(view_schedule(options.iterations, len(views))):
+        opt.zero_grad(set_to_none=True)
+        if j in early:
+            if coef is not None:
+                (coef * torch.exp(fitted["log_scales"])).sum().backward()
+            for k, g in zip(keys, early.pop(j), strict=True):
+                fitted[k].grad = g if fitted[k].grad is None else fitted[k].grad + g
+            opt.step()
+            if on_step is not None:
+                on_step(it + 1)
+            continue
         img = renders[j]({**p, **fitted})
         if j == 0:
             finite = all(bool(torch.isfinite(v).all()) for v in fitted.values())
@@ -325,15 +369,21 @@ def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
                 break
         if it == options.iterations:
             break
-        opt.zero_grad(set_to_none=True)
-        loss = torch.mean((img - targets[j]) ** 2)
+        if first_round and it == 0:
+            given.append(_mse(img.detach().numpy(), views[0].image))
+            for v in range(1, len(views)):
+                other = renders[v]({**p, **fitted})
+                given.append(_mse(other.detach().numpy(), views[v].image))
+                loss_v = image_loss(v, other)
+                early[v] = torch.autograd.grad(loss_v, [fitted[k] for k in keys])
+        loss = image_loss(j, img)
         if coef is not None:
             loss = loss + (coef * torch.exp(fitted["log_scales"])).sum()
         loss.backward()
         opt.step()
         if on_step is not None:
             on_step(it + 1)
-    return replace(track.result(gs, len(views)), steps=options.iterations)
+    return replace(track.result(gs, len(views)), steps=options.iterations, given_errors=given)
 
 
 def _mse(img: np.ndarray, target: np.ndarray) -> float:

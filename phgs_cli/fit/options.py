@@ -217,6 +217,9 @@ class FitResult:
             ``UNSEEN_SHRINK`` after the fit (:mod:`phgs_cli.fit`).
         nearby_size: ``(width, height)`` of the views beside the source (None: none).
         steps: the Adam steps the fit was given (it may stop sooner).
+        given_errors: with several source views and at least one round of steps, the mean
+            squared error of the set as given at each source view, from the loop's first
+            round (empty otherwise).
     """
 
     gaussians: GaussianSet
@@ -233,3 +236,4 @@ class FitResult:
     nearby_size: tuple[int, int] | None = None
     steps: int = 0
     source_psnr: list[tuple[float, float]] = field(default_factory=list)
+    given_errors: list[float] = field(default_factory=list)
