@@ -114,6 +114,16 @@ def test_default_widening_follows_the_keep_ratio():
     assert antialias_width(None, 25, None) == 0.5  # no dense set: the ratio is not known
 
 
+def test_a_dilated_file_is_widened_by_1_px_up_to_half_its_size():
+    # eps2d > 0: 1 px up to r = 0.5, 0.5 px above; no dilation or none known: 1 px up to
+    # a quarter only.
+    assert default_antialias(0.5, 0.3) == default_antialias(0.26, 0.3) == 1.0
+    assert default_antialias(0.5001, 0.3) == 0.5
+    assert default_antialias(0.26, 0.0) == default_antialias(0.26) == 0.5
+    assert antialias_width(None, 50, 100, 0.3) == 1.0
+    assert antialias_width(None, 51, 100, 0.3) == 0.5
+
+
 def test_a_file_without_dilation_is_not_widened_above_half_its_size():
     # eps2d 0 and more than half the dense file kept: none; at half or below, or on a
     # dilated file, or with no dilation known, the keep ratio's default; asked for: as asked.

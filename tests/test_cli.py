@@ -116,7 +116,8 @@ def test_compact_merge_keeps_or_merges_every_row(example_dir, tmp_path, capsys):
     cam = json.loads((example_dir / "camera.json").read_text())
     # A dilated file's views beside the source are the source view's size.
     assert rep["fit_view_size"] == [cam["width"], cam["height"]]
-    assert rep["antialias_px"] == 0.5  # every file is widened by default, dilated or not
+    # Every file is widened by default; a dilated one kept to at most half by 1 px.
+    assert rep["antialias_px"] == 1.0
     sv = rep["source_view"]
     assert sv["psnr_output_vs_source"] >= sv["psnr_pruned_vs_source"]
     # The dense set's source-view render (made beside the fit's targets) against a render

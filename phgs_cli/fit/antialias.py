@@ -34,11 +34,14 @@ from phgs_cli.io.camera import Camera
 # views of SHARP-layout train scenes (docs/how-it-works.md).
 DEFAULT_ANTIALIAS_PX = 0.5
 # Sets kept to at most COARSE_KEEP_RATIO of the dense file are widened by COARSE_ANTIALIAS_PX
-# instead: wider scores higher at their target views on every layout measured, while at
-# r = 0.5 the fit of a 1 px widening ends below the reduced set at the source view and is
-# dropped (docs/how-it-works.md).
+# instead: wider scores higher at their target views on every layout measured. At r = 0.5
+# the fit of a 1 px widening of a file without dilation ends below the reduced set at the
+# source view and is dropped, while on dilated files 1 px still scores higher at r = 0.5
+# on the photograph scenes and level on the generated ones, so there it reaches
+# DILATED_COARSE_KEEP_RATIO (docs/how-it-works.md).
 COARSE_ANTIALIAS_PX = 1.0
 COARSE_KEEP_RATIO = 0.25
+DILATED_COARSE_KEEP_RATIO = 0.5
 # Sets kept to more than UNDILATED_MAX_KEEP_RATIO of a file rendered without dilation (eps2d
 # 0) are not widened by default: there the widened set's fit ended below the set as given at
 # the source view, and was dropped for a fit of the set as given, on every scene measured
@@ -48,10 +51,13 @@ UNDILATED_MAX_KEEP_RATIO = 0.5
 
 def default_antialias(ratio: float, eps2d: float | None = None) -> float:
     """The widening (source-view pixels) of a set kept to ``ratio`` of its dense file
-    (``eps2d``: the file's dilation, None where not known)."""
+    (``eps2d``: the file's dilation, None where not known): ``COARSE_ANTIALIAS_PX`` up to
+    ``COARSE_KEEP_RATIO`` (``DILATED_COARSE_KEEP_RATIO`` where ``eps2d`` > 0), else
+    ``DEFAULT_ANTIALIAS_PX``, and none above ``UNDILATED_MAX_KEEP_RATIO`` where it is 0."""
     if eps2d == 0 and ratio > UNDILATED_MAX_KEEP_RATIO:
         return 0.0
-    return COARSE_ANTIALIAS_PX if ratio <= COARSE_KEEP_RATIO else DEFAULT_ANTIALIAS_PX
+    coarse = DILATED_COARSE_KEEP_RATIO if eps2d else COARSE_KEEP_RATIO
+    return COARSE_ANTIALIAS_PX if ratio <= coarse else DEFAULT_ANTIALIAS_PX
 
 
 def antialias_width(

@@ -77,7 +77,8 @@ class FitOptions:
         antialias: standard deviation, in source-view pixels, by which every Gaussian is
             widened before the fit (:mod:`phgs_cli.fit.antialias`; 0: none). None: by the
             keep ratio (:func:`~phgs_cli.fit.antialias.default_antialias`: 1 px for sets
-            kept to at most a quarter of the dense file, else 0.5 px).
+            kept to at most a quarter of the dense file, or half of a dilated one, else
+            0.5 px).
         footprint: weight of the footprint term (:mod:`phgs_cli.fit`): the loss adds ``footprint``
             times the set's summed extent in source-view pixels (:func:`footprint_rates`)
             over the number of image samples; 0: none. Acts through the scales only.
