@@ -194,7 +194,7 @@ def compact(
             help="Widen every Gaussian by this many source-view pixels (standard deviation) "
             "before the fit, so novel views do not alias (0: none); dropped where the fit "
             "cannot keep the source view at the reduced set's PSNR. Default: 1 at keep "
-            "ratios up to 0.25 (0.5 on a dilated file), else 0.5.",
+            "ratios up to 0.25 (up to 0.5 on a dilated file), else 0.5.",
             show_default=False,
         ),
     ] = _FIT.antialias,
