@@ -288,9 +288,7 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
         return dict(zip(("log_scales", "opacity_logits", "sh_dc"),
                         (np.array(a) for a in g) if copy else g, strict=True))  # fmt: skip
 
-    # With several source views the first round's steps take every view's gradient at the
-    # set as given: that round's renders are then the unfitted set's errors the judge needs.
-    first_round = n_sources > 1 and options.iterations >= len(views)
+    first_round = _first_round(n_sources, options.iterations, len(views))
     early, given = {}, []
     for it, j in enumerate(view_schedule(options.iterations, len(views))):
         if j in early:
@@ -305,8 +303,9 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
                     break
             if it == options.iterations:
                 break
-            grads = gradients(j, fwd, copy=first_round and it == 0)
-            if first_round and it == 0:
+            start = first_round and it == 0
+            grads = gradients(j, fwd, copy=start)
+            if start:
                 given.append(_mse(img, views[0].image))
                 for v in range(1, len(views)):
                     fwd = render(v)
@@ -340,18 +339,21 @@ def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
     coef = _footprint_coefficients(gs, views, options, n_sources)
     coef = None if coef is None else torch.from_numpy(coef)
     track = _Best(keep_last=n_sources > 1)
-    first_round = n_sources > 1 and options.iterations >= len(views)  # as _fit_numpy's
+    first_round = _first_round(n_sources, options.iterations, len(views))
     early, given = {}, []
     keys = list(rates)
 
     def image_loss(j, img):
         return torch.mean((img - targets[j]) ** 2)
 
+    def footprint_loss():
+        return (coef * torch.exp(fitted["log_scales"])).sum()
+
     for it, j in enumerate(view_schedule(options.iterations, len(views))):
         opt.zero_grad(set_to_none=True)
         if j in early:
             if coef is not None:
-                (coef * torch.exp(fitted["log_scales"])).sum().backward()
+                footprint_loss().backward()
             for k, g in zip(keys, early.pop(j), strict=True):
                 fitted[k].grad = g if fitted[k].grad is None else fitted[k].grad + g
             opt.step()
@@ -378,12 +380,19 @@ def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
                 early[v] = torch.autograd.grad(loss_v, [fitted[k] for k in keys])
         loss = image_loss(j, img)
         if coef is not None:
-            loss = loss + (coef * torch.exp(fitted["log_scales"])).sum()
+            loss = loss + footprint_loss()
         loss.backward()
         opt.step()
         if on_step is not None:
             on_step(it + 1)
     return replace(track.result(gs, len(views)), steps=options.iterations, given_errors=given)
+
+
+def _first_round(n_sources: int, iterations: int, n_views: int) -> bool:
+    """Whether the loop's first round takes every view's gradient at the set as given: with
+    several source views and a round of steps to take, so that round's renders are also the
+    unfitted set's errors the judge needs (:func:`fit_source_views`)."""
+    return n_sources > 1 and iterations >= n_views
 
 
 def _mse(img: np.ndarray, target: np.ndarray) -> float:
