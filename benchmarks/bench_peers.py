@@ -58,6 +58,7 @@ def log(msg: str) -> None:
 
 def splat_transform(cache: Path) -> list[str]:
     """The pinned splat-transform command, installed with npm into ``cache`` if missing."""
+    cache = cache.resolve()  # the commands run in another folder (timed)
     cli = cache / "node_modules" / "@playcanvas" / "splat-transform" / "bin" / "cli.mjs"
     if not cli.exists():
         if shutil.which("npm") is None:
@@ -74,8 +75,11 @@ def splat_transform(cache: Path) -> list[str]:
 
 
 def timed(cmd: list[str]) -> float:
+    """Wall seconds of ``cmd``, run in the temporary folder: ``python -m phgs_cli`` imports
+    from its working folder first, so a run started from a checkout's root would take that
+    checkout's phgs instead of the one on ``PYTHONPATH`` (an experiment tree)."""
     t = time.perf_counter()
-    res = subprocess.run(cmd, capture_output=True, text=True)
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=tempfile.gettempdir())
     dt = time.perf_counter() - t
     if res.returncode != 0:
         raise RuntimeError(f"{shlex.join(cmd)} failed:\n{res.stderr[-2000:]}")
@@ -131,6 +135,8 @@ def source_view_args(scene: Path, with_images: bool) -> list[str]:
 
 
 def phgs_cmd(scene: Path, ratio: float, out: Path, extra: list[str]) -> list[str]:
+    """``phgs compact`` on a scene folder, with absolute paths (it may run in any folder)."""
+    scene, out = Path(scene).resolve(), Path(out).resolve()
     cmd = [sys.executable, "-m", "phgs_cli", "compact", str(scene / "dense.ply")]
     cmd += source_view_args(scene, with_images=NO_IMAGE not in extra)
     extra = [a for a in extra if a != NO_IMAGE]
@@ -284,7 +290,7 @@ def main() -> None:
     for spec in args.set:
         name, _, folder = spec.partition("=")
         done = results["sets"].setdefault(name, {})
-        scenes = scenes_of(folder)[: args.n]
+        scenes = scenes_of(Path(folder).resolve())[: args.n]
         for i, scene in enumerate(scenes):
             if scene.name in done and all(
                 f"{t}@{r}" in done[scene.name]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import sys
+from pathlib import Path
 
 import pytest
 from helpers import ROOT
@@ -44,3 +46,23 @@ def test_an_inline_camera_cannot_become_a_camera_flag(tmp_path):
     (tmp_path / "views.json").write_text(json.dumps([{"camera": cam}]))
     with pytest.raises(ValueError, match="entry 0: the camera is not a file name"):
         bench_peers.source_view_args(tmp_path, with_images=False)
+
+
+def test_phgs_runs_from_the_tree_on_pythonpath_when_started_from_a_checkout(tmp_path, monkeypatch):
+    # An experiment tree whose phgs_cli only records that it ran.
+    marker = tmp_path / "ran"
+    fake = tmp_path / "tree" / "phgs_cli"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("")
+    (fake / "__main__.py").write_text(f"open({str(marker)!r}, 'w').write('tree')\n")
+    monkeypatch.chdir(ROOT)  # the checkout's root holds the real phgs_cli
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path / "tree"))
+    bench_peers.timed([sys.executable, "-m", "phgs_cli"])
+    assert marker.read_text() == "tree"
+
+
+def test_phgs_cmd_names_absolute_paths(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cmd = bench_peers.phgs_cmd(Path("scene"), 0.5, Path("out.ply"), [])
+    assert cmd[4] == str(tmp_path / "scene" / "dense.ply")
+    assert cmd[cmd.index("-o") + 1] == str(tmp_path / "out.ply")
