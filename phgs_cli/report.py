@@ -70,6 +70,7 @@ def fit_entries(fit, antialias_dropped: str | None) -> Report:
     note for a widening asked for and not kept)."""
     doc: Report = {
         "fit_steps": fit.steps,
+        "fit_rates": dict(fit.rates),
         "fit_step_kept": fit.iteration_kept,
         "fit_views": fit.views,
         "antialias_px": fit.antialias_px,

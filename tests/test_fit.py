@@ -26,6 +26,7 @@ from phgs_cli.fit import (
     view_schedule,
 )
 from phgs_cli.fit.antialias import widen_footprints
+from phgs_cli.fit.options import with_iterations
 from phgs_cli.gaussians import GaussianSet
 from phgs_cli.io.camera import Camera, load_camera
 from phgs_cli.io.image import load_image
@@ -121,8 +122,10 @@ def test_the_numpy_fit_matches_the_autograd_fit_and_leaves_its_input_alone(examp
 
 
 def test_default_steps_follow_the_keep_ratio():
-    assert default_iterations(0.1) == default_iterations(0.25) == 20
+    assert default_iterations(0.1) == default_iterations(0.25) == 20  # dilation not known
+    assert default_iterations(0.1, 0.3) == default_iterations(0.25, 0.3) == 15  # dilated
     assert default_iterations(0.2501) == default_iterations(0.5) == 15
+    assert default_iterations(0.2501, 0.3) == default_iterations(0.5, 0.3) == 15
     assert default_iterations(0.5001) == default_iterations(0.75) == default_iterations(1.0) == 10
     assert default_iterations(None) == 20  # no dense set: the ratio is not known
     # Without dilation, above half of the file (no widening there): 5.
@@ -132,11 +135,31 @@ def test_default_steps_follow_the_keep_ratio():
     assert fit_iterations(FitOptions(), 75, 100, 0.0) == 5
     assert fit_iterations(FitOptions(), 50, 100) == 15
     assert fit_iterations(FitOptions(), 25, 100) == 20
+    assert fit_iterations(FitOptions(), 25, 100, 0.3) == 15
+    assert fit_iterations(FitOptions(), 25, 100, 0.0) == 20
     assert fit_iterations(FitOptions(), 75, 100) == 10
     assert fit_iterations(FitOptions(), 50, None) == 20
     assert fit_iterations(FitOptions(iterations=7), 50, 100) == 7
     assert fit_iterations(FitOptions(iterations=0), 50, 100) == 0
     assert FitOptions().fits and not FitOptions(iterations=0).fits
+
+
+def test_the_default_rates_scale_with_the_default_steps_of_a_dilated_quarter():
+    base = (("sh_dc", 0.01), ("opacity_logits", 0.05), ("log_scales", 0.005))
+    scaled = (("sh_dc", 0.015), ("opacity_logits", 0.075), ("log_scales", 0.0075))
+    assert FitOptions().rates == base
+
+    def rates(options, n, eps2d):
+        return dict(with_iterations(options, n, 100, eps2d).rates)
+
+    assert rates(FitOptions(), 25, 0.3) == pytest.approx(dict(scaled), rel=1e-12)
+    assert rates(FitOptions(), 10, 0.3) == pytest.approx(dict(scaled), rel=1e-12)
+    assert rates(FitOptions(), 26, 0.3) == dict(base)  # above a quarter: 15 steps as before
+    assert rates(FitOptions(), 25, 0.0) == dict(base)  # no dilation: 20 steps as before
+    assert rates(FitOptions(iterations=15), 25, 0.3) == dict(base)  # steps given
+    own = (("sh_dc", 0.02),)
+    assert rates(FitOptions(rates=own), 25, 0.3) == dict(own)  # rates given
+    assert dict(with_iterations(FitOptions(), 25, None, 0.3).rates) == dict(base)
 
 
 def test_a_set_kept_to_half_its_file_takes_the_fine_steps(example_dir):
@@ -151,8 +174,18 @@ def test_a_set_kept_to_half_its_file_takes_the_fine_steps(example_dir):
     same = fit_source_view(start, truth, cam, replace(opts, iterations=15), dense=gs)
     for name in ("log_scales", "opacity_logits", "sh_dc"):
         np.testing.assert_array_equal(getattr(got.gaussians, name), getattr(same.gaussians, name))
+    # A quarter of a dilated file: 15 steps at 1.5x the rates, the very fit asked for so.
     quarter = start.subset(np.arange(len(gs) // 4))
-    assert fit_source_view(quarter, truth, cam, opts, dense=gs).iterations_evaluated[-1] == 20
+    coarse = fit_source_view(quarter, truth, cam, opts, dense=gs)
+    assert coarse.iterations_evaluated[-1] == coarse.steps == 15
+    fast = tuple((k, 1.5 * r) for k, r in opts.rates)
+    assert coarse.rates == fast
+    asked = fit_source_view(quarter, truth, cam, replace(opts, iterations=15, rates=fast), dense=gs)
+    plain = fit_source_view(quarter, truth, cam, replace(opts, iterations=15), dense=gs)
+    for name in ("log_scales", "opacity_logits", "sh_dc"):
+        np.testing.assert_array_equal(getattr(coarse.gaussians, name),
+                                      getattr(asked.gaussians, name))  # fmt: skip
+    assert not np.array_equal(coarse.gaussians.sh_dc, plain.gaussians.sh_dc)
     assert got.steps == 15
     # Three quarters of a file without dilation: 5 steps.
     three = _shifted(gs).subset(np.arange(len(gs) * 3 // 4))

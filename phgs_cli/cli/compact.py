@@ -21,6 +21,8 @@ from phgs_cli.cli.options import (
 from phgs_cli.errors import UsageError
 from phgs_cli.fit import (
     DEFAULT_FIT_STEPS,
+    DILATED_COARSE_FIT_STEPS,
+    DILATED_COARSE_RATE_SCALE,
     DILATED_NEARBY_VIEWS,
     FIT_STEPS_BY_KEEP,
     UNDILATED_FINE_FIT_STEPS,
@@ -158,8 +160,11 @@ def compact(
             "reduction, at the source view and beside it (the iterate closest to the source "
             "image is kept; 0 = none). Default: by the keep ratio, "
             + ", ".join(f"{n} up to r = {top:g}" for top, n in FIT_STEPS_BY_KEEP)
-            + f" ({UNDILATED_FINE_FIT_STEPS} above r = {UNDILATED_MAX_KEEP_RATIO:g} on a file "
-            f"without dilation; {DEFAULT_FIT_STEPS} with several source views).",
+            + f" ({DILATED_COARSE_FIT_STEPS} at {DILATED_COARSE_RATE_SCALE:g}x the Adam rates "
+            f"up to r = {FIT_STEPS_BY_KEEP[0][0]:g} on a file with dilation; "
+            f"{UNDILATED_FINE_FIT_STEPS} above r = {UNDILATED_MAX_KEEP_RATIO:g} on a file "
+            f"without dilation; {DEFAULT_FIT_STEPS} with several source views). Steps given "
+            "run at the default rates.",
         ),
     ] = _FIT.iterations,
     fit_views: Annotated[

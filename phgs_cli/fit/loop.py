@@ -322,7 +322,8 @@ def _fit_numpy(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
                 bins[v] = None
         if on_step is not None:
             on_step(it + 1)
-    return replace(track.result(gs, len(views)), steps=options.iterations, given_errors=given)
+    return replace(track.result(gs, len(views)), steps=options.iterations, rates=options.rates,
+                   given_errors=given)  # fmt: skip
 
 
 def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> FitResult:
@@ -385,7 +386,8 @@ def _fit_torch(gs, views, options, eps2d, on_step, n_sources=1, floor=None) -> F
         opt.step()
         if on_step is not None:
             on_step(it + 1)
-    return replace(track.result(gs, len(views)), steps=options.iterations, given_errors=given)
+    return replace(track.result(gs, len(views)), steps=options.iterations, rates=options.rates,
+                   given_errors=given)  # fmt: skip
 
 
 def _first_round(n_sources: int, iterations: int, n_views: int) -> bool:

@@ -44,6 +44,12 @@ SUPERSAMPLED_NEARBY_SCALE = 0.75
 # (benchmarks/results/peers_fit_steps_by_keep.md).
 FIT_STEPS_BY_KEEP = ((0.25, 20), (0.5, 15), (1.0, 10))
 DEFAULT_FIT_STEPS = FIT_STEPS_BY_KEEP[0][1]
+# A file rendered with dilation takes DILATED_COARSE_FIT_STEPS steps at DILATED_COARSE_RATE_SCALE
+# times the default rates instead of FIT_STEPS_BY_KEEP's first row (sets kept to at most a
+# quarter): as close to 20 steps at the rates on every dilated set, where 15 steps at the rates
+# fell short; files without dilation keep 20 (benchmarks/results/peers_fit_rates15.md).
+DILATED_COARSE_FIT_STEPS = 15
+DILATED_COARSE_RATE_SCALE = 1.5
 # Sets kept to more than UNDILATED_MAX_KEEP_RATIO of a file rendered without dilation (not
 # widened there) take UNDILATED_FINE_FIT_STEPS: their source view peaks that early, so more
 # steps end on the same iterate (benchmarks/results/peers_fit_steps_by_keep.md).
@@ -57,10 +63,12 @@ class FitOptions:
     Attributes:
         iterations: Adam steps (0: no fit). None: by the keep ratio
             (:func:`default_iterations`: 20 for sets kept to at most a quarter of the dense
-            file, 15 to at most half, else 10, or 5 where that file has no dilation; 20
-            with several source views).
+            file, 15 where that file has dilation, 15 to at most half, else 10, or 5 where
+            that file has no dilation; 20 with several source views).
         rates: Adam learning rate per fitted parameter (``sh_dc``, ``opacity_logits``,
-            ``log_scales``); a parameter left out stays fixed.
+            ``log_scales``); a parameter left out stays fixed. The default rates go with the
+            default steps: where ``iterations`` is None they are scaled by
+            :func:`default_rate_scale` (rates or steps given are used as given).
         nearby_views: cameras beside the source whose target is the dense set's render
             (0..6; 0 fits the source view alone). None: ``DILATED_NEARBY_VIEWS`` (2) beside
             a file rendered with dilation, ``UNDILATED_NEARBY_VIEWS`` (4) beside one without
@@ -126,15 +134,29 @@ class FitOptions:
         return self.iterations != 0
 
 
+def _dilated_coarse(ratio: float | None, eps2d: float | None) -> bool:
+    """A set kept to at most FIT_STEPS_BY_KEEP's first ratio of a file known to be dilated."""
+    return ratio is not None and bool(eps2d) and ratio <= FIT_STEPS_BY_KEEP[0][0]
+
+
 def default_iterations(ratio: float | None, eps2d: float | None = None) -> int:
     """The fit's Adam steps for a set kept to ``ratio`` of its dense file (None: not known),
-    rendered with dilation ``eps2d`` (None: not known): ``FIT_STEPS_BY_KEEP``, and
+    rendered with dilation ``eps2d`` (None: not known): ``FIT_STEPS_BY_KEEP``,
+    ``DILATED_COARSE_FIT_STEPS`` in its first row where ``eps2d`` > 0, and
     ``UNDILATED_FINE_FIT_STEPS`` above ``UNDILATED_MAX_KEEP_RATIO`` where ``eps2d`` is 0."""
     if ratio is None:
         return DEFAULT_FIT_STEPS
     if eps2d == 0 and ratio > UNDILATED_MAX_KEEP_RATIO:
         return UNDILATED_FINE_FIT_STEPS
+    if _dilated_coarse(ratio, eps2d):
+        return DILATED_COARSE_FIT_STEPS
     return next((n for top, n in FIT_STEPS_BY_KEEP if ratio <= top), FIT_STEPS_BY_KEEP[-1][1])
+
+
+def default_rate_scale(ratio: float | None, eps2d: float | None = None) -> float:
+    """The factor on the default rates that goes with :func:`default_iterations`' steps:
+    ``DILATED_COARSE_RATE_SCALE`` where those are ``DILATED_COARSE_FIT_STEPS``, else 1."""
+    return DILATED_COARSE_RATE_SCALE if _dilated_coarse(ratio, eps2d) else 1.0
 
 
 def fit_iterations(
@@ -151,8 +173,14 @@ def fit_iterations(
 def with_iterations(
     options: FitOptions, n_reduced: int, n_dense: int | None, eps2d: float | None = None
 ) -> FitOptions:
-    """``options`` with :func:`fit_iterations`'s step count filled in."""
-    return replace(options, iterations=fit_iterations(options, n_reduced, n_dense, eps2d))
+    """``options`` with :func:`fit_iterations`'s step count filled in, and where both the
+    steps and the rates are the defaults, the rates scaled by :func:`default_rate_scale`."""
+    steps = fit_iterations(options, n_reduced, n_dense, eps2d)
+    rates = options.rates
+    if options.iterations is None and rates == tuple(DEFAULT_RATES.items()):
+        scale = default_rate_scale(n_reduced / n_dense if n_dense else None, eps2d)
+        rates = tuple((k, r * scale) for k, r in rates)
+    return replace(options, iterations=steps, rates=rates)
 
 
 def target_samples(supersample: int | None, eps2d: float) -> int:
@@ -218,6 +246,7 @@ class FitResult:
             ``UNSEEN_SHRINK`` after the fit (:mod:`phgs_cli.fit`).
         nearby_size: ``(width, height)`` of the views beside the source (None: none).
         steps: the Adam steps the fit was given (it may stop sooner).
+        rates: the Adam rates it took them at, ``((name, rate), ...)``.
         given_errors: with several source views and at least one round of steps, the mean
             squared error of the set as given at each source view, from the loop's first
             round (empty otherwise).
@@ -236,5 +265,6 @@ class FitResult:
     unseen_shrunk: int = 0
     nearby_size: tuple[int, int] | None = None
     steps: int = 0
+    rates: tuple[tuple[str, float], ...] = ()
     source_psnr: list[tuple[float, float]] = field(default_factory=list)
     given_errors: list[float] = field(default_factory=list)
