@@ -111,7 +111,10 @@ def test_compact_merge_keeps_or_merges_every_row(example_dir, tmp_path, capsys):
     n = len(dense)
     assert len(merged) == int(0.3 * n) == rep["gaussians_after"]
     assert rep["method"] == "merge" and rep["refine_steps"] == 0
-    assert rep["fit_steps"] == 15 and 0 <= rep["fit_step_kept"] <= 15  # r > 0.25: 15 steps
+    # r > 0.25 of a dilated file: 10 steps at 1.5x the rates
+    assert rep["fit_steps"] == 10 and 0 <= rep["fit_step_kept"] <= 10
+    assert rep["fit_rates"] == pytest.approx({"sh_dc": 0.015, "opacity_logits": 0.075,
+                                              "log_scales": 0.0075})  # fmt: skip
     assert rep["fit_views"] == 3  # the source view and two beside it (a dilated file)
     cam = json.loads((example_dir / "camera.json").read_text())
     # A dilated file's views beside the source are the source view's size.

@@ -12,6 +12,7 @@ from phgs_cli.fit import (
     FitOptions,
     FitView,
     default_iterations,
+    default_steps,
     dense_target,
     dense_targets,
     fit_iterations,
@@ -121,80 +122,85 @@ def test_the_numpy_fit_matches_the_autograd_fit_and_leaves_its_input_alone(examp
     np.testing.assert_allclose(fast.render, slow.render, atol=1e-4)
 
 
-def test_default_steps_follow_the_keep_ratio():
-    assert default_iterations(0.1) == default_iterations(0.25) == 20  # dilation not known
-    assert default_iterations(0.1, 0.3) == default_iterations(0.25, 0.3) == 15  # dilated
-    assert default_iterations(0.2501) == default_iterations(0.5) == 15
-    assert default_iterations(0.2501, 0.3) == default_iterations(0.5, 0.3) == 15
-    assert default_iterations(0.5001) == default_iterations(0.75) == default_iterations(1.0) == 10
-    assert default_iterations(None) == 20  # no dense set: the ratio is not known
-    # Without dilation, above half of the file (no widening there): 5.
-    assert default_iterations(0.5001, 0.0) == default_iterations(0.75, 0.0) == 5
-    assert default_iterations(0.5, 0.0) == 15 and default_iterations(0.25, 0.0) == 20
-    assert default_iterations(0.75, 0.3) == default_iterations(0.75) == 10
-    assert fit_iterations(FitOptions(), 75, 100, 0.0) == 5
-    assert fit_iterations(FitOptions(), 50, 100) == 15
-    assert fit_iterations(FitOptions(), 25, 100) == 20
+def test_default_steps_follow_the_keep_ratio_and_the_dilation():
+    # (steps, rate factor): a dilated file (or dilation not known, the rasterizer's default)
+    for eps2d in (0.3, None):
+        assert default_steps(0.1, eps2d) == default_steps(0.25, eps2d) == (15, 1.5)
+        assert default_steps(0.2501, eps2d) == default_steps(0.5, eps2d) == (10, 1.5)
+        assert default_steps(0.5001, eps2d) == default_steps(1.0, eps2d) == (10, 1.0)
+    # without dilation
+    assert default_steps(0.1, 0.0) == default_steps(0.25, 0.0) == (20, 1.0)
+    assert default_steps(0.2501, 0.0) == default_steps(0.5, 0.0) == (10, 1.5)
+    assert default_steps(0.5001, 0.0) == default_steps(0.75, 0.0) == (5, 1.0)
+    # several source views, whatever the ratio; a lone view without its dense set
+    assert default_steps(0.1, 0.3, several=True) == default_steps(0.9, None, True) == (15, 1.5)
+    assert default_steps(0.1, 0.0, several=True) == default_steps(None, 0.0, True) == (20, 1.0)
+    assert default_steps(None, 0.3) == default_steps(None, 0.0) == (20, 1.0)
+    assert default_iterations(0.25, 0.0) == 20 and default_iterations(0.75, 0.0) == 5
     assert fit_iterations(FitOptions(), 25, 100, 0.3) == 15
-    assert fit_iterations(FitOptions(), 25, 100, 0.0) == 20
-    assert fit_iterations(FitOptions(), 75, 100) == 10
-    assert fit_iterations(FitOptions(), 50, None) == 20
+    assert fit_iterations(FitOptions(), 50, 100, 0.0) == 10
+    assert fit_iterations(FitOptions(), 50, None, 0.3) == 20
     assert fit_iterations(FitOptions(iterations=7), 50, 100) == 7
     assert fit_iterations(FitOptions(iterations=0), 50, 100) == 0
     assert FitOptions().fits and not FitOptions(iterations=0).fits
 
 
-def test_the_default_rates_scale_with_the_default_steps_of_a_dilated_quarter():
+def test_the_default_rates_scale_with_the_default_steps():
     base = (("sh_dc", 0.01), ("opacity_logits", 0.05), ("log_scales", 0.005))
-    scaled = (("sh_dc", 0.015), ("opacity_logits", 0.075), ("log_scales", 0.0075))
+    scaled = {"sh_dc": 0.015, "opacity_logits": 0.075, "log_scales": 0.0075}
     assert FitOptions().rates == base
 
-    def rates(options, n, eps2d):
-        return dict(with_iterations(options, n, 100, eps2d).rates)
+    def fitted(options, n, eps2d, several=False):
+        out = with_iterations(options, n, 100, eps2d, several)
+        return out.iterations, dict(out.rates)
 
-    assert rates(FitOptions(), 25, 0.3) == pytest.approx(dict(scaled), rel=1e-12)
-    assert rates(FitOptions(), 10, 0.3) == pytest.approx(dict(scaled), rel=1e-12)
-    assert rates(FitOptions(), 26, 0.3) == dict(base)  # above a quarter: 15 steps as before
-    assert rates(FitOptions(), 25, 0.0) == dict(base)  # no dilation: 20 steps as before
-    assert rates(FitOptions(iterations=15), 25, 0.3) == dict(base)  # steps given
+    assert fitted(FitOptions(), 25, 0.3) == (15, pytest.approx(scaled, rel=1e-12))
+    assert fitted(FitOptions(), 50, 0.0) == (10, pytest.approx(scaled, rel=1e-12))
+    assert fitted(FitOptions(), 25, 0.0) == (20, dict(base))
+    assert fitted(FitOptions(), 75, 0.3) == (10, dict(base))
+    assert fitted(FitOptions(), 75, 0.3, several=True) == (15, pytest.approx(scaled, rel=1e-12))
+    assert fitted(FitOptions(iterations=15), 25, 0.3) == (15, dict(base))  # steps given
     own = (("sh_dc", 0.02),)
-    assert rates(FitOptions(rates=own), 25, 0.3) == dict(own)  # rates given
-    assert dict(with_iterations(FitOptions(), 25, None, 0.3).rates) == dict(base)
+    assert fitted(FitOptions(rates=own), 25, 0.3) == (15, dict(own))  # rates given
 
 
-def test_a_set_kept_to_half_its_file_takes_the_fine_steps(example_dir):
-    # Half of the dense file: the default takes 15 steps, the very fit --fit-steps 15 runs;
-    # a quarter of it takes 20.
+def test_the_default_fit_is_the_fit_asked_for_with_its_steps_and_rates(example_dir):
     gs, _, cam = _scene(example_dir)
     truth = render(gs, cam, 0.3)
-    start = _shifted(gs).subset(np.arange(len(gs) // 2))
     opts = FitOptions(nearby_views=2, antialias=0.0)
-    got = fit_source_view(start, truth, cam, opts, dense=gs)
-    assert got.iterations_evaluated == [0, 3, 6, 9, 12, 15]
-    same = fit_source_view(start, truth, cam, replace(opts, iterations=15), dense=gs)
-    for name in ("log_scales", "opacity_logits", "sh_dc"):
-        np.testing.assert_array_equal(getattr(got.gaussians, name), getattr(same.gaussians, name))
-    # A quarter of a dilated file: 15 steps at 1.5x the rates, the very fit asked for so.
-    quarter = start.subset(np.arange(len(gs) // 4))
-    coarse = fit_source_view(quarter, truth, cam, opts, dense=gs)
-    assert coarse.iterations_evaluated[-1] == coarse.steps == 15
     fast = tuple((k, 1.5 * r) for k, r in opts.rates)
-    assert coarse.rates == fast
-    asked = fit_source_view(quarter, truth, cam, replace(opts, iterations=15, rates=fast), dense=gs)
-    plain = fit_source_view(quarter, truth, cam, replace(opts, iterations=15), dense=gs)
-    for name in ("log_scales", "opacity_logits", "sh_dc"):
-        np.testing.assert_array_equal(getattr(coarse.gaussians, name),
-                                      getattr(asked.gaussians, name))  # fmt: skip
-    assert not np.array_equal(coarse.gaussians.sh_dc, plain.gaussians.sh_dc)
-    assert got.steps == 15
-    # Three quarters of a file without dilation: 5 steps.
+
+    def same(a, b):
+        return all(np.array_equal(getattr(a.gaussians, k), getattr(b.gaussians, k))
+                   for k in ("log_scales", "opacity_logits", "sh_dc"))  # fmt: skip
+
+    # Half of a dilated file: 10 steps at 1.5x the rates, the very fit asked for so, and not
+    # the fit of 10 steps at the rates.
+    half = _shifted(gs).subset(np.arange(len(gs) // 2))
+    got = fit_source_view(half, truth, cam, opts, dense=gs)
+    assert (got.steps, got.iterations_evaluated, got.rates) == (10, [0, 3, 6, 9, 10], fast)
+    asked = fit_source_view(half, truth, cam, replace(opts, iterations=10, rates=fast), dense=gs)
+    plain = fit_source_view(half, truth, cam, replace(opts, iterations=10), dense=gs)
+    assert same(got, asked) and not same(got, plain)
+    # A quarter of it: 15 steps at 1.5x.
+    quarter = half.subset(np.arange(len(gs) // 4))
+    coarse = fit_source_view(quarter, truth, cam, opts, dense=gs)
+    assert (coarse.steps, coarse.iterations_evaluated[-1], coarse.rates) == (15, 15, fast)
+    asked = fit_source_view(quarter, truth, cam, replace(opts, iterations=15, rates=fast),
+                            dense=gs)  # fmt: skip
+    assert same(coarse, asked)
+    # Three quarters of a file without dilation: 5 steps at the rates.
     three = _shifted(gs).subset(np.arange(len(gs) * 3 // 4))
     undilated = fit_source_view(three, render(gs, cam, 0.0), cam, opts, 0.0, dense=gs)
     assert (undilated.steps, undilated.iterations_evaluated) == (5, [0, 3, 5])
-    # Several source views (a rule measured on one): 20 whatever the ratio.
+    assert undilated.rates == opts.rates
+    # Several source views of a dilated file: 15 steps at 1.5x whatever the ratio.
     views = [FitView(truth, cam), FitView(render(gs, cam, 0.3), cam)]
-    several = fit_source_views(start, views, FitOptions(antialias=0.0), 0.3, dense=gs)
-    assert several.iterations_evaluated[-1] == several.steps == 20
+    several = fit_source_views(half, views, FitOptions(antialias=0.0), 0.3, dense=gs)
+    assert (several.steps, several.iterations_evaluated[-1], several.rates) == (15, 15, fast)
+    asked = fit_source_views(half, views, FitOptions(antialias=0.0, iterations=15, rates=fast),
+                             0.3, dense=gs)  # fmt: skip
+    assert same(several, asked)
 
 
 def test_nearby_views_pull_the_set_towards_the_dense_renders_beside_the_source(example_dir):

@@ -20,14 +20,12 @@ from phgs_cli.cli.options import (
 )
 from phgs_cli.errors import UsageError
 from phgs_cli.fit import (
-    DEFAULT_FIT_STEPS,
-    DILATED_COARSE_FIT_STEPS,
-    DILATED_COARSE_RATE_SCALE,
+    DILATED_FIT_STEPS,
     DILATED_NEARBY_VIEWS,
-    FIT_STEPS_BY_KEEP,
-    UNDILATED_FINE_FIT_STEPS,
-    UNDILATED_MAX_KEEP_RATIO,
+    DILATED_SEVERAL_VIEW_STEPS,
+    UNDILATED_FIT_STEPS,
     UNDILATED_NEARBY_VIEWS,
+    UNDILATED_SEVERAL_VIEW_STEPS,
     FitOptions,
 )
 from phgs_cli.memory import return_freed_memory
@@ -43,6 +41,17 @@ from phgs_cli.views.sources import SourceArgs
 # The defaults of every option, read from the library's option types (defined there once).
 _REDUCE, _FIT, _REFINER = ReduceOptions(), FitOptions(), RefinerOptions()
 _OUTPUT, _LIMITS = OutputOptions(), Limits()
+
+
+def _steps_text(table) -> str:
+    """A steps table's rows ``(largest ratio, steps, rate factor)`` in words (the last row's
+    ratio, 1, left out)."""
+    words = []
+    for top, steps, scale in table:
+        rate = "" if scale == 1 else f" at {scale:g}x the Adam rates"
+        words.append(f"{steps}{rate}" + (f" up to r = {top:g}" if top < 1 else ""))
+    return ", ".join(words[:-1] + [("then " if len(words) > 1 else "") + words[-1]])
+
 
 # Help panels, in the order ``phgs compact --help`` shows them.
 INPUT, REDUCTION, FIT, REFINER = "Input", "Reduction", "Fit", "Refiner"
@@ -158,13 +167,11 @@ def compact(
             rich_help_panel=FIT,
             help="Adam steps on the kept Gaussians' colour, opacity and scales after the "
             "reduction, at the source view and beside it (the iterate closest to the source "
-            "image is kept; 0 = none). Default: by the keep ratio, "
-            + ", ".join(f"{n} up to r = {top:g}" for top, n in FIT_STEPS_BY_KEEP)
-            + f" ({DILATED_COARSE_FIT_STEPS} at {DILATED_COARSE_RATE_SCALE:g}x the Adam rates "
-            f"up to r = {FIT_STEPS_BY_KEEP[0][0]:g} on a file with dilation; "
-            f"{UNDILATED_FINE_FIT_STEPS} above r = {UNDILATED_MAX_KEEP_RATIO:g} on a file "
-            f"without dilation; {DEFAULT_FIT_STEPS} with several source views). Steps given "
-            "run at the default rates.",
+            "image is kept; 0 = none). Default: by the keep ratio, on a file with dilation "
+            f"{_steps_text(DILATED_FIT_STEPS)}, without {_steps_text(UNDILATED_FIT_STEPS)}; "
+            f"with several source views {_steps_text([(1.0, *DILATED_SEVERAL_VIEW_STEPS)])} "
+            f"({_steps_text([(1.0, *UNDILATED_SEVERAL_VIEW_STEPS)])} without dilation). Steps "
+            "given run at the default rates.",
         ),
     ] = _FIT.iterations,
     fit_views: Annotated[

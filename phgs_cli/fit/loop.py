@@ -155,9 +155,8 @@ def fit_source_views(
                                on_step, dense, backend)  # fmt: skip
     loop = _loop_of(backend)
     # The steps by keep ratio were measured on one source view and the views beside it;
-    # several source views keep DEFAULT_FIT_STEPS, which fewer cost on the real two-view
-    # scenes (benchmarks/results/peers_multiview_steps15.md).
-    options = with_iterations(options or FitOptions(), len(gs), None)
+    # several source views take their own (benchmarks/results/peers_fit_rates15.md).
+    options = with_iterations(options or FitOptions(), len(gs), None, eps2d, several=True)
     views = [FitView(np.ascontiguousarray(v.image, dtype=np.float32), v.camera) for v in sources]
     k = len(views)
 

@@ -38,22 +38,22 @@ UNSEEN_SHRINK = 0.25
 # are made at this share of the source view's size: 1.5 samples a source-view pixel each
 # side, still more than a dilated file's views get (docs/how-it-works.md).
 SUPERSAMPLED_NEARBY_SCALE = 0.75
-# Adam steps of the fit by default, by keep ratio: (largest ratio, steps) in turn. A set kept
-# to more of its dense file starts nearer its targets (fewer merges) and ends its fit sooner;
-# each count is the fewest that kept every set's target views within reach of 20 steps
-# (benchmarks/results/peers_fit_steps_by_keep.md).
-FIT_STEPS_BY_KEEP = ((0.25, 20), (0.5, 15), (1.0, 10))
-DEFAULT_FIT_STEPS = FIT_STEPS_BY_KEEP[0][1]
-# A file rendered with dilation takes DILATED_COARSE_FIT_STEPS steps at DILATED_COARSE_RATE_SCALE
-# times the default rates instead of FIT_STEPS_BY_KEEP's first row (sets kept to at most a
-# quarter): as close to 20 steps at the rates on every dilated set, where 15 steps at the rates
-# fell short; files without dilation keep 20 (benchmarks/results/peers_fit_rates15.md).
-DILATED_COARSE_FIT_STEPS = 15
-DILATED_COARSE_RATE_SCALE = 1.5
-# Sets kept to more than UNDILATED_MAX_KEEP_RATIO of a file rendered without dilation (not
-# widened there) take UNDILATED_FINE_FIT_STEPS: their source view peaks that early, so more
-# steps end on the same iterate (benchmarks/results/peers_fit_steps_by_keep.md).
-UNDILATED_FINE_FIT_STEPS = 5
+# The fit's default Adam steps and the factor on DEFAULT_RATES they run at, by keep ratio:
+# (largest ratio, steps, rate factor) in turn, for a file rendered with dilation and one
+# without (eps2d 0). A set kept to more of its dense file starts nearer its targets (fewer
+# merges) and ends its fit sooner; each row is the fewest steps measured that kept every
+# set's target views within reach of 20 steps at the rates
+# (benchmarks/results/peers_fit_steps_by_keep.md, peers_fit_rates15.md). Files without
+# dilation keep 20 steps at the rates up to a quarter, where larger rates cost them more, and
+# above half take 5: their source view peaks that early, so more steps end on the same
+# iterate.
+DILATED_FIT_STEPS = ((0.25, 15, 1.5), (0.5, 10, 1.5), (1.0, 10, 1.0))
+UNDILATED_FIT_STEPS = ((0.25, 20, 1.0), (UNDILATED_MAX_KEEP_RATIO, 10, 1.5), (1.0, 5, 1.0))
+# Several source views of a dilated file (steps, rate factor), and of one without dilation,
+# whatever the keep ratio; also a lone source view whose dense set is not known.
+DILATED_SEVERAL_VIEW_STEPS = (15, 1.5)
+UNDILATED_SEVERAL_VIEW_STEPS = DEFAULT_SEVERAL_VIEW_STEPS = (20, 1.0)
+DEFAULT_FIT_STEPS = DEFAULT_SEVERAL_VIEW_STEPS[0]
 
 
 @dataclass(frozen=True)
@@ -61,14 +61,14 @@ class FitOptions:
     """How the fit runs.
 
     Attributes:
-        iterations: Adam steps (0: no fit). None: by the keep ratio
-            (:func:`default_iterations`: 20 for sets kept to at most a quarter of the dense
-            file, 15 where that file has dilation, 15 to at most half, else 10, or 5 where
-            that file has no dilation; 20 with several source views).
+        iterations: Adam steps (0: no fit). None: by the keep ratio and the file's
+            dilation (:func:`default_steps`: ``DILATED_FIT_STEPS``,
+            ``UNDILATED_FIT_STEPS``; with several source views ``DILATED_SEVERAL_VIEW_STEPS``,
+            ``UNDILATED_SEVERAL_VIEW_STEPS``).
         rates: Adam learning rate per fitted parameter (``sh_dc``, ``opacity_logits``,
             ``log_scales``); a parameter left out stays fixed. The default rates go with the
-            default steps: where ``iterations`` is None they are scaled by
-            :func:`default_rate_scale` (rates or steps given are used as given).
+            default steps: where ``iterations`` is None they are scaled by the factor
+            :func:`default_steps` gives (rates or steps given are used as given).
         nearby_views: cameras beside the source whose target is the dense set's render
             (0..6; 0 fits the source view alone). None: ``DILATED_NEARBY_VIEWS`` (2) beside
             a file rendered with dilation, ``UNDILATED_NEARBY_VIEWS`` (4) beside one without
@@ -134,29 +134,35 @@ class FitOptions:
         return self.iterations != 0
 
 
-def _dilated_coarse(ratio: float | None, eps2d: float | None) -> bool:
-    """A set kept to at most FIT_STEPS_BY_KEEP's first ratio of a file known to be dilated."""
-    return ratio is not None and bool(eps2d) and ratio <= FIT_STEPS_BY_KEEP[0][0]
+def default_steps(
+    ratio: float | None, eps2d: float | None = None, several: bool = False
+) -> tuple[int, float]:
+    """The fit's default Adam steps and the factor on the default rates they run at.
+
+    Args:
+        ratio: the keep ratio, reduced over dense (None: not known).
+        eps2d: the file's rasterizer dilation (None: not known, read as dilated, the
+            rasterizer's default).
+        several: several source views (the keep ratio does not matter then).
+
+    Returns:
+        ``(steps, rate factor)``: a row of ``DILATED_FIT_STEPS`` / ``UNDILATED_FIT_STEPS``,
+        or ``*_SEVERAL_VIEW_STEPS`` with several source views, and
+        ``DEFAULT_SEVERAL_VIEW_STEPS`` where ``ratio`` is None.
+    """
+    dilated = eps2d is None or eps2d > 0
+    if several:
+        return DILATED_SEVERAL_VIEW_STEPS if dilated else UNDILATED_SEVERAL_VIEW_STEPS
+    if ratio is None:
+        return DEFAULT_SEVERAL_VIEW_STEPS
+    table = DILATED_FIT_STEPS if dilated else UNDILATED_FIT_STEPS
+    _, steps, scale = next((row for row in table if ratio <= row[0]), table[-1])
+    return steps, scale
 
 
 def default_iterations(ratio: float | None, eps2d: float | None = None) -> int:
-    """The fit's Adam steps for a set kept to ``ratio`` of its dense file (None: not known),
-    rendered with dilation ``eps2d`` (None: not known): ``FIT_STEPS_BY_KEEP``,
-    ``DILATED_COARSE_FIT_STEPS`` in its first row where ``eps2d`` > 0, and
-    ``UNDILATED_FINE_FIT_STEPS`` above ``UNDILATED_MAX_KEEP_RATIO`` where ``eps2d`` is 0."""
-    if ratio is None:
-        return DEFAULT_FIT_STEPS
-    if eps2d == 0 and ratio > UNDILATED_MAX_KEEP_RATIO:
-        return UNDILATED_FINE_FIT_STEPS
-    if _dilated_coarse(ratio, eps2d):
-        return DILATED_COARSE_FIT_STEPS
-    return next((n for top, n in FIT_STEPS_BY_KEEP if ratio <= top), FIT_STEPS_BY_KEEP[-1][1])
-
-
-def default_rate_scale(ratio: float | None, eps2d: float | None = None) -> float:
-    """The factor on the default rates that goes with :func:`default_iterations`' steps:
-    ``DILATED_COARSE_RATE_SCALE`` where those are ``DILATED_COARSE_FIT_STEPS``, else 1."""
-    return DILATED_COARSE_RATE_SCALE if _dilated_coarse(ratio, eps2d) else 1.0
+    """The fit's default Adam steps for one source view (:func:`default_steps`)."""
+    return default_steps(ratio, eps2d)[0]
 
 
 def fit_iterations(
@@ -171,14 +177,20 @@ def fit_iterations(
 
 
 def with_iterations(
-    options: FitOptions, n_reduced: int, n_dense: int | None, eps2d: float | None = None
+    options: FitOptions,
+    n_reduced: int,
+    n_dense: int | None,
+    eps2d: float | None = None,
+    several: bool = False,
 ) -> FitOptions:
-    """``options`` with :func:`fit_iterations`'s step count filled in, and where both the
-    steps and the rates are the defaults, the rates scaled by :func:`default_rate_scale`."""
-    steps = fit_iterations(options, n_reduced, n_dense, eps2d)
+    """``options`` with the steps filled in where None (:func:`default_steps`), and where
+    both the steps and the rates are the defaults, the rates scaled by its factor."""
+    if options.iterations is not None:
+        return options
+    ratio = n_reduced / n_dense if n_dense else None
+    steps, scale = default_steps(ratio, eps2d, several)
     rates = options.rates
-    if options.iterations is None and rates == tuple(DEFAULT_RATES.items()):
-        scale = default_rate_scale(n_reduced / n_dense if n_dense else None, eps2d)
+    if rates == tuple(DEFAULT_RATES.items()):
         rates = tuple((k, r * scale) for k, r in rates)
     return replace(options, iterations=steps, rates=rates)
 
