@@ -50,10 +50,11 @@ SUPERSAMPLED_NEARBY_SCALE = 0.75
 DILATED_FIT_STEPS = ((0.25, 15, 1.5), (0.5, 10, 1.5), (1.0, 10, 1.0))
 UNDILATED_FIT_STEPS = ((0.25, 20, 1.0), (UNDILATED_MAX_KEEP_RATIO, 10, 1.5), (1.0, 5, 1.0))
 # Several source views of a dilated file (steps, rate factor), and of one without dilation,
-# whatever the keep ratio; also a lone source view whose dense set is not known.
+# whatever the keep ratio; a lone source view whose dense set is not known takes
+# UNKNOWN_RATIO_STEPS.
 DILATED_SEVERAL_VIEW_STEPS = (15, 1.5)
-UNDILATED_SEVERAL_VIEW_STEPS = DEFAULT_SEVERAL_VIEW_STEPS = (20, 1.0)
-DEFAULT_FIT_STEPS = DEFAULT_SEVERAL_VIEW_STEPS[0]
+UNDILATED_SEVERAL_VIEW_STEPS = UNKNOWN_RATIO_STEPS = (20, 1.0)
+DEFAULT_FIT_STEPS = UNKNOWN_RATIO_STEPS[0]
 
 
 @dataclass(frozen=True)
@@ -148,13 +149,13 @@ def default_steps(
     Returns:
         ``(steps, rate factor)``: a row of ``DILATED_FIT_STEPS`` / ``UNDILATED_FIT_STEPS``,
         or ``*_SEVERAL_VIEW_STEPS`` with several source views, and
-        ``DEFAULT_SEVERAL_VIEW_STEPS`` where ``ratio`` is None.
+        ``UNKNOWN_RATIO_STEPS`` where ``ratio`` is None.
     """
     dilated = eps2d is None or eps2d > 0
     if several:
         return DILATED_SEVERAL_VIEW_STEPS if dilated else UNDILATED_SEVERAL_VIEW_STEPS
     if ratio is None:
-        return DEFAULT_SEVERAL_VIEW_STEPS
+        return UNKNOWN_RATIO_STEPS
     table = DILATED_FIT_STEPS if dilated else UNDILATED_FIT_STEPS
     _, steps, scale = next((row for row in table if ratio <= row[0]), table[-1])
     return steps, scale
