@@ -127,7 +127,7 @@ def test_default_steps_follow_the_keep_ratio_and_the_dilation():
     for eps2d in (0.3, None):
         assert default_steps(0.1, eps2d) == default_steps(0.25, eps2d) == (15, 1.5)
         assert default_steps(0.2501, eps2d) == default_steps(0.5, eps2d) == (10, 1.5)
-        assert default_steps(0.5001, eps2d) == default_steps(1.0, eps2d) == (10, 1.0)
+        assert default_steps(0.5001, eps2d) == default_steps(1.0, eps2d) == (7, 1.5)
     # without dilation
     assert default_steps(0.1, 0.0) == default_steps(0.25, 0.0) == (20, 1.0)
     assert default_steps(0.2501, 0.0) == default_steps(0.5, 0.0) == (10, 1.5)
@@ -157,7 +157,7 @@ def test_the_default_rates_scale_with_the_default_steps():
     assert fitted(FitOptions(), 25, 0.3) == (15, pytest.approx(scaled, rel=1e-12))
     assert fitted(FitOptions(), 50, 0.0) == (10, pytest.approx(scaled, rel=1e-12))
     assert fitted(FitOptions(), 25, 0.0) == (20, dict(base))
-    assert fitted(FitOptions(), 75, 0.3) == (10, dict(base))
+    assert fitted(FitOptions(), 75, 0.3) == (7, pytest.approx(scaled, rel=1e-12))
     assert fitted(FitOptions(), 75, 0.3, several=True) == (15, pytest.approx(scaled, rel=1e-12))
     assert fitted(FitOptions(iterations=15), 25, 0.3) == (15, dict(base))  # steps given
     own = (("sh_dc", 0.02),)

@@ -47,7 +47,7 @@ SUPERSAMPLED_NEARBY_SCALE = 0.75
 # dilation keep 20 steps at the rates up to a quarter, where larger rates cost them more, and
 # above half take 5: their source view peaks that early, so more steps end on the same
 # iterate.
-DILATED_FIT_STEPS = ((0.25, 15, 1.5), (0.5, 10, 1.5), (1.0, 10, 1.0))
+DILATED_FIT_STEPS = ((0.25, 15, 1.5), (0.5, 10, 1.5), (1.0, 7, 1.5))
 UNDILATED_FIT_STEPS = ((0.25, 20, 1.0), (UNDILATED_MAX_KEEP_RATIO, 10, 1.5), (1.0, 5, 1.0))
 # Several source views of a dilated file (steps, rate factor), and of one without dilation,
 # whatever the keep ratio; a lone source view whose dense set is not known takes
