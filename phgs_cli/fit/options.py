@@ -172,9 +172,7 @@ def fit_iterations(
     """The Adam steps the fit takes: ``options.iterations``, or where None the default for
     the keep ratio ``n_reduced / n_dense`` (no dense set known: ``DEFAULT_FIT_STEPS``) and
     dilation ``eps2d``."""
-    if options.iterations is not None:
-        return options.iterations
-    return default_iterations(n_reduced / n_dense if n_dense else None, eps2d)
+    return with_iterations(options, n_reduced, n_dense, eps2d).iterations
 
 
 def with_iterations(
