@@ -43,8 +43,13 @@ def quat_to_rotmat(quats: np.ndarray) -> np.ndarray:
     """[N, 4] w-first quaternions (any norm) -> [N, 3, 3] float64 rotation matrices."""
     q = np.asarray(quats, dtype=np.float64)
     q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
-    r = np.stack(rotmat_entries(q[:, 0], q[:, 1], q[:, 2], q[:, 3]), axis=-1)
-    return r.reshape(-1, 3, 3)
+    # The formula's dozens of array operations run on contiguous components, each entry
+    # written into its own row: on a strided column each costs more than the whole copy.
+    w, x, y, z = np.ascontiguousarray(q.T)
+    r = np.empty((9, len(q)))
+    for i, entry in enumerate(rotmat_entries(w, x, y, z)):
+        r[i] = entry
+    return r.T.reshape(-1, 3, 3)
 
 
 def sigmoid(x: np.ndarray) -> np.ndarray:

@@ -71,12 +71,21 @@ def test_without_a_photo_the_check_reuses_the_source_views_dense_render(capsys, 
     assert n not in sizes and sizes  # the reduced set was rendered, the dense one not
     sv = rep["source_view"]
     assert sv["psnr_output_vs_source"] == sv["psnr_output_vs_dense"]
-    # With the photo the dense set is rendered for the check, as before.
+    # With the photo the check takes the dense render the fit made beside its dense
+    # targets, and reports what rendering the dense set on its own gives.
     sizes.clear()
-    code, _, err = compact(capsys, room / "dense.ply", "--camera", room / "camera.json",
-                           "--image", room / "source.png")  # fmt: skip
+    code, rep, err = compact(capsys, room / "dense.ply", "--camera", room / "camera.json",
+                             "--image", room / "source.png")  # fmt: skip
     assert code == 0, err
-    assert n in sizes
+    assert n not in sizes and sizes
+    from phgs_cli.evaluate.metrics import psnr
+    from phgs_cli.io.image import load_image
+
+    photo = load_image(room / "source.png")
+    assert rep["source_view"]["view_size"] == [photo.shape[1], photo.shape[0]]
+    alone = plain(read_gaussians(room / "dense.ply"), load_camera(room / "camera.json"),
+                  rep["eps2d"])  # fmt: skip
+    assert rep["source_view"]["psnr_dense_vs_source"] == psnr(alone, photo, crop=0.0)
 
 
 def test_no_image_no_camera_derives_the_grid_camera(capsys, room):

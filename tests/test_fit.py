@@ -316,6 +316,27 @@ def test_a_supersampled_target_keeps_the_light_of_a_sub_pixel_gaussian():
         np.testing.assert_array_equal(beside.image, dense_target(one, beside.camera, eps2d, s))
 
 
+@pytest.mark.parametrize("eps2d", [0.0, 0.3])
+def test_the_dense_render_at_the_source_comes_with_the_dense_targets(example_dir, eps2d):
+    # The check's render of the dense set at the source view is made in the targets' pass:
+    # the same values as rendering it on its own, the same targets as fit_views'.
+    from phgs_cli.fit.views import fit_views_and_source
+
+    gs, img, cam = _scene(example_dir)
+    opts = FitOptions(iterations=2)
+    views, source = fit_views_and_source(gs, img, cam, opts, eps2d)
+    np.testing.assert_array_equal(source, render(gs, cam, eps2d))
+    alone = fit_views(gs, img, cam, opts, eps2d)
+    assert len(views) == len(alone) == 1 + nearby_views_for(opts, eps2d)
+    for v, w in zip(views, alone, strict=True):
+        np.testing.assert_array_equal(v.image, w.image)
+    assert fit_source_view(gs, img, cam, opts, eps2d, dense=gs).dense_render is not None
+    # No dense target, no render: the check makes its own.
+    for none in (FitOptions(iterations=0), FitOptions(iterations=2, nearby_views=0)):
+        assert fit_views_and_source(gs, img, cam, none, eps2d)[1] is None
+    assert fit_source_view(gs, img, cam, opts, eps2d).dense_render is None
+
+
 @pytest.mark.parametrize("samples", [1, 2])
 def test_dense_targets_match_one_render_per_camera(example_dir, samples):
     # The reference: each camera rendered on its own, every sample clipped as metrics clip it,

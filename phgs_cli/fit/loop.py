@@ -12,7 +12,7 @@ from phgs_cli.errors import UsageError
 from phgs_cli.evaluate.metrics import psnr_of_mse
 from phgs_cli.fit.antialias import antialias_width, widen_footprints
 from phgs_cli.fit.options import UNSEEN_SHRINK, FitOptions, FitResult, FitView, with_iterations
-from phgs_cli.fit.views import fit_views, view_schedule
+from phgs_cli.fit.views import fit_views_and_source, view_schedule
 from phgs_cli.gaussians import GaussianSet, quat_to_rotmat
 from phgs_cli.io.camera import Camera
 from phgs_cli.profiling import span
@@ -37,7 +37,8 @@ def footprint_rates(gs: GaussianSet, camera: Camera) -> np.ndarray:
     z = pc[:, 2]
     ray = pc / np.maximum(np.linalg.norm(pc, axis=1, keepdims=True), 1e-12)
     w2c = np.asarray(camera.world_to_camera, dtype=np.float64)
-    axes = np.einsum("ij,njk->nik", w2c[:3, :3], quat_to_rotmat(gs.quats))  # columns: axes
+    # columns: axes; einsum's own loop over this product is several times slower than BLAS
+    axes = np.einsum("ij,njk->nik", w2c[:3, :3], quat_to_rotmat(gs.quats), optimize=True)
     cos = np.einsum("ni,nik->nk", ray, axes)
     visible = z > NEAR
     k = np.zeros((len(gs), 3))
@@ -92,14 +93,15 @@ def fit_source_view(
     run = _loop_of(backend)
     n_dense = None if dense is None else len(dense)
     options = with_iterations(options or FitOptions(), len(gs), n_dense, eps2d)
-    views = fit_views(dense, image, camera, options, eps2d)
+    views, dense_render = fit_views_and_source(dense, image, camera, options, eps2d)
     width = antialias_width(options.antialias, len(gs), n_dense, eps2d)
     # Visibility is judged at the source view's size: at a smaller view a Gaussian smaller
     # than its pixels can cover no pixel centre although a render at full size shows it.
     seen_from = [v.camera.scaled_to(camera.width, camera.height) for v in views]
     nearby = (views[1].camera.width, views[1].camera.height) if len(views) > 1 else None
     if width == 0:
-        result = replace(run(gs, views, options, eps2d, on_step), nearby_size=nearby)
+        result = replace(run(gs, views, options, eps2d, on_step), nearby_size=nearby,
+                         dense_render=dense_render)  # fmt: skip
         return _shrink_unseen(result, seen_from, options, eps2d)
     # The widened set is where the fit starts and what it may fall back to (iterate 0): the
     # widening trades some source-view PSNR for novel views by design. What is written is
@@ -121,7 +123,8 @@ def fit_source_view(
                          antialias_tried=width)  # fmt: skip
     else:
         result = replace(fitted, initial_render=plain, antialias_px=width, antialias_tried=width)
-    return _shrink_unseen(replace(result, nearby_size=nearby), seen_from, options, eps2d)
+    result = replace(result, nearby_size=nearby, dense_render=dense_render)
+    return _shrink_unseen(result, seen_from, options, eps2d)
 
 
 def fit_source_views(

@@ -261,6 +261,8 @@ class FitResult:
         given_errors: with several source views and at least one round of steps, the mean
             squared error of the set as given at each source view, from the loop's first
             round (empty otherwise).
+        dense_render: [H, W, 3] float64 the dense set's render at the source view, clipped
+            to [0, 1], where the fit made one beside its dense targets (None otherwise).
     """
 
     gaussians: GaussianSet
@@ -279,3 +281,4 @@ class FitResult:
     rates: tuple[tuple[str, float], ...] = ()
     source_psnr: list[tuple[float, float]] = field(default_factory=list)
     given_errors: list[float] = field(default_factory=list)
+    dense_render: np.ndarray | None = None

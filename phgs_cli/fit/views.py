@@ -61,18 +61,33 @@ def fit_views(
         options: how many nearby views and how far.
         eps2d: rasterizer dilation.
     """
+    return fit_views_and_source(dense, image, camera, options, eps2d)[0]
+
+
+def fit_views_and_source(
+    dense: GaussianSet | None,
+    image: np.ndarray,
+    camera: Camera,
+    options: FitOptions,
+    eps2d: float = DEFAULT_EPS2D,
+) -> tuple[list[FitView], np.ndarray | None]:
+    """:func:`fit_views`, and where it renders the dense set beside the source, the dense
+    set's render at the source view too (``render_image``'s [H, W, 3] float64, the same
+    values; None where no dense target is made): one gather of the dense set's arrays and one
+    depth sort serve both, and the check compares the written set against that render."""
     views = [FitView(np.ascontiguousarray(image, dtype=np.float32), camera)]
     n = nearby_views_for(options, eps2d)
     if dense is None or n == 0 or options.iterations == 0:
-        return views
+        return views, None
     depth = median_depth(dense, camera)
     supersample = target_samples(options.supersample, eps2d)
     s = nearby_scale_for(options, eps2d)
     size = (max(1, round(camera.width * s)), max(1, round(camera.height * s)))
     cams = [c.scaled_to(*size) for c in nearby_cameras(camera, depth, n, options.baseline)]
     with span("fit.dense_targets"):
-        targets = dense_targets(dense, cams, eps2d, supersample)
-    return views + [FitView(t, c) for t, c in zip(targets, cams, strict=True)]
+        source, *targets = _dense_renders(dense, cams, eps2d, supersample, camera)
+    views += [FitView(t, c) for t, c in zip(targets, cams, strict=True)]
+    return views, np.clip(source.astype(np.float64), 0.0, 1.0)
 
 
 def dense_targets(
@@ -85,12 +100,20 @@ def dense_targets(
     sub-pixel Gaussians of a dense set rendered without dilation (SHARP-layout files, eps2d 0),
     and a reduced set fitted to that aliasing inherits it at novel views.
     """
+    return _dense_renders(dense, cameras, eps2d, supersample)
+
+
+def _dense_renders(dense, cameras, eps2d, supersample, source=None) -> list[np.ndarray]:
+    """:func:`dense_targets`, after the unclipped one-sample render at ``source`` where
+    given (``render_colors``' image there)."""
     from phgs_cli.raster.numpy_api import render_colors
 
     s = supersample
     fine = [c if s == 1 else c.scaled_to(c.width * s, c.height * s) for c in cameras]
-    out = []
-    for camera, img in zip(cameras, render_colors(dense, fine, eps2d), strict=True):
+    first = [] if source is None else [source]
+    renders = render_colors(dense, first + fine, eps2d)
+    out = renders[: len(first)]
+    for camera, img in zip(cameras, renders[len(first) :], strict=True):
         if s > 1:  # each sample clipped, then averaged in float64
             img = np.clip(img, 0.0, 1.0, dtype=np.float64)
             img = img.reshape(camera.height, s, camera.width, s, 3).mean(axis=(1, 3))

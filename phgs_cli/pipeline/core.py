@@ -183,7 +183,7 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings,
         camera = camera.scaled_to(image.shape[1], image.shape[0])
     h, w = image.shape[:2]
     refine_report = fit_report = None
-    pruned_render = out_render = None
+    pruned_render = out_render = fitted_dense = None
     if steps > 0:
         from phgs_cli.refine import load_refiner_shared, refine_gaussians
 
@@ -239,13 +239,15 @@ def _refine_and_check(gs, pruned, image, camera, options, steps, stage, timings,
                 "source view, so the reduced set was fitted without it"
             )
         fit_report = rep.fit_entries(fit, dropped)
-        pruned = fit.gaussians
+        pruned, fitted_dense = fit.gaussians, fit.dense_render
     # The check always runs here: with refinement, or because it was asked for.
     stage("check")
     t = time.perf_counter()
     if views and views[0].dense_render:
         # The source view's target is that render already (no photo there).
         dense_render = views[0].image.astype(np.float64)
+    elif fitted_dense is not None:
+        dense_render = fitted_dense  # made beside the fit's dense targets
     else:
         dense_render = render(gs, camera, eps2d)
     if out_render is None:
