@@ -331,6 +331,14 @@ def test_the_dense_render_at_the_source_comes_with_the_dense_targets(example_dir
     for v, w in zip(views, alone, strict=True):
         np.testing.assert_array_equal(v.image, w.image)
     assert fit_source_view(gs, img, cam, opts, eps2d, dense=gs).dense_render is not None
+    # A source target that is that render already is not rendered again.
+    again, none = fit_views_and_source(gs, img, cam, opts, eps2d, source=False)
+    assert none is None and len(again) == len(views)
+    for v, w in zip(again, views, strict=True):
+        np.testing.assert_array_equal(v.image, w.image)
+    assert (
+        fit_source_view(gs, img, cam, opts, eps2d, dense=gs, dense_source=True).dense_render is None
+    )
     # No dense target, no render: the check makes its own.
     for none in (FitOptions(iterations=0), FitOptions(iterations=2, nearby_views=0)):
         assert fit_views_and_source(gs, img, cam, none, eps2d)[1] is None

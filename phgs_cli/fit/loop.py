@@ -75,6 +75,7 @@ def fit_source_view(
     on_step: Callable[[int], None] | None = None,
     dense: GaussianSet | None = None,
     backend: str = "numpy",
+    dense_source: bool = False,
 ) -> FitResult:
     """Fit colour, opacity and scales of ``gs`` to its source image (and ``dense`` beside it).
 
@@ -89,11 +90,14 @@ def fit_source_view(
             targets (None: the source view alone).
         backend: ``numpy`` (the kernels and a numpy Adam) or ``torch`` (autograd and
             ``torch.optim.Adam``: the reference, slower).
+        dense_source: ``image`` is the dense set's render at ``camera`` (one sample a
+            pixel): the result's ``dense_render`` is not made again.
     """
     run = _loop_of(backend)
     n_dense = None if dense is None else len(dense)
     options = with_iterations(options or FitOptions(), len(gs), n_dense, eps2d)
-    views, dense_render = fit_views_and_source(dense, image, camera, options, eps2d)
+    views, dense_render = fit_views_and_source(dense, image, camera, options, eps2d,
+                                               source=not dense_source)  # fmt: skip
     width = antialias_width(options.antialias, len(gs), n_dense, eps2d)
     # Visibility is judged at the source view's size: at a smaller view a Gaussian smaller
     # than its pixels can cover no pixel centre although a render at full size shows it.
@@ -155,7 +159,7 @@ def fit_source_views(
         raise UsageError("the fit needs at least one source view")
     if len(sources) == 1:
         return fit_source_view(gs, sources[0].image, sources[0].camera, options, eps2d,
-                               on_step, dense, backend)  # fmt: skip
+                               on_step, dense, backend, sources[0].dense_render)  # fmt: skip
     loop = _loop_of(backend)
     # The steps by keep ratio were measured on one source view and the views beside it;
     # several source views take their own (benchmarks/results/peers_fit_rates15.md).

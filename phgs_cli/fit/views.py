@@ -70,11 +70,13 @@ def fit_views_and_source(
     camera: Camera,
     options: FitOptions,
     eps2d: float = DEFAULT_EPS2D,
+    source: bool = True,
 ) -> tuple[list[FitView], np.ndarray | None]:
     """:func:`fit_views`, and where it renders the dense set beside the source, the dense
     set's render at the source view too (``render_image``'s [H, W, 3] float64, the same
-    values; None where no dense target is made): one gather of the dense set's arrays and one
-    depth sort serve both, and the check compares the written set against that render."""
+    values; None where no dense target is made, or ``source`` is False: the caller holds that
+    render already): one gather of the dense set's arrays and one depth sort serve both, and
+    the check compares the written set against that render."""
     views = [FitView(np.ascontiguousarray(image, dtype=np.float32), camera)]
     n = nearby_views_for(options, eps2d)
     if dense is None or n == 0 or options.iterations == 0:
@@ -85,9 +87,11 @@ def fit_views_and_source(
     size = (max(1, round(camera.width * s)), max(1, round(camera.height * s)))
     cams = [c.scaled_to(*size) for c in nearby_cameras(camera, depth, n, options.baseline)]
     with span("fit.dense_targets"):
-        source, *targets = _dense_renders(dense, cams, eps2d, supersample, camera)
-    views += [FitView(t, c) for t, c in zip(targets, cams, strict=True)]
-    return views, np.clip(source.astype(np.float64), 0.0, 1.0)
+        renders = _dense_renders(dense, cams, eps2d, supersample, camera if source else None)
+    views += [FitView(t, c) for t, c in zip(renders[-len(cams) :], cams, strict=True)]
+    if not source:
+        return views, None
+    return views, np.clip(renders[0].astype(np.float64), 0.0, 1.0)
 
 
 def dense_targets(
