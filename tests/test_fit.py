@@ -382,6 +382,34 @@ def test_footprint_rates_by_hand():
     np.testing.assert_array_equal(k[2], [0.0, 0.0, 0.0])  # behind the camera: culled
 
 
+def test_footprint_rates_follow_each_gaussians_rotation():
+    # A quarter turn about y (any quaternion norm) takes the x axis along the ray through
+    # (0, 0, 2) and the z axis across it: 0, 50 and 50 px per unit of scale.
+    cam = Camera(width=64, height=64, fx=100.0, fy=100.0, cx=32.0, cy=32.0)
+    h = np.sqrt(0.5)
+    gs = GaussianSet(
+        means=np.array([[0.0, 0.0, 2.0]], np.float32),
+        quats=np.array([[3 * h, 0.0, 3 * h, 0.0]], np.float32),
+        log_scales=np.zeros((1, 3), np.float32),
+        opacity_logits=np.zeros(1, np.float32),
+        sh_dc=np.zeros((1, 3), np.float32),
+        sh_rest=np.zeros((1, 0, 3), np.float32),
+    )
+    np.testing.assert_allclose(footprint_rates(gs, cam)[0], [0.0, 50.0, 50.0], atol=1e-4)
+
+
+def test_rotation_matrices_match_the_torch_twin():
+    import torch
+
+    from phgs_cli.gaussians import quat_to_rotmat
+    from phgs_cli.raster.torch_impl import quat_to_rotmat as torch_rotmat
+
+    q = np.random.default_rng(3).normal(size=(257, 4)) * 3.0
+    want = torch_rotmat(torch.from_numpy(q)).numpy()
+    np.testing.assert_allclose(quat_to_rotmat(q), want, atol=1e-12)
+    assert quat_to_rotmat(q[:0]).shape == (0, 3, 3)
+
+
 def _extent(gs, cam):
     return float(np.sum(footprint_rates(gs, cam) * np.exp(gs.log_scales.astype(np.float64))))
 
