@@ -61,7 +61,7 @@ def fit_views(
         options: how many nearby views and how far.
         eps2d: rasterizer dilation.
     """
-    return fit_views_and_source(dense, image, camera, options, eps2d)[0]
+    return fit_views_and_source(dense, image, camera, options, eps2d, source=False)[0]
 
 
 def fit_views_and_source(
@@ -88,7 +88,8 @@ def fit_views_and_source(
     cams = [c.scaled_to(*size) for c in nearby_cameras(camera, depth, n, options.baseline)]
     with span("fit.dense_targets"):
         renders = _dense_renders(dense, cams, eps2d, supersample, camera if source else None)
-    views += [FitView(t, c) for t, c in zip(renders[-len(cams) :], cams, strict=True)]
+    targets = renders[1:] if source else renders
+    views += [FitView(t, c) for t, c in zip(targets, cams, strict=True)]
     if not source:
         return views, None
     return views, np.clip(renders[0].astype(np.float64), 0.0, 1.0)
